@@ -1,0 +1,201 @@
+"""The bake command line: one parser and one function behind two doors.
+
+- ``python -m farm bake SCENE.blend --out DIR ...`` (the bpy module), and
+- ``blender -b SCENE.blend -c gimap bake --out DIR ...`` (registered by the extension; the .blend
+  argument may then be left out, the open file is used).
+
+Progress goes to stderr, the summary to stdout (a JSON object with --json). Exit codes: 0 when
+every planned node is baked or rightly skipped, 1 when a node failed or the bake was interrupted,
+2 for bad input (one line on stderr, nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from ..core import planning
+from ..core.octree import Octree
+from ..core.settings import BakeSettings, SettingsError, check_depth
+from ..core.store import Store, StoreError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class InputError(Exception):
+    """Bad input: reported as one line and exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse exits with 2 too; keep its one line, drop the usage
+        raise InputError(message)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
+    d = BakeSettings()
+    p = _Parser(prog="gimap bake", description="Bake GI cube maps of an octree over a scene.")
+    p.add_argument("blend", nargs=None if blend_required else "?", metavar="SCENE.blend",
+                   help="the scene to bake" + ("" if blend_required else " (default: open file)"))
+    p.add_argument("--out", required=True, type=Path, help="store folder (created if needed)")
+    p.add_argument("--depth", type=int, default=3, help="octree depth (leaf level), default 3")
+    p.add_argument("--levels", type=int, default=1,
+                   help="prebake every node of levels 0..K (default 1), plus the scene camera's "
+                        "path from the root to its leaf")
+    p.add_argument("--res", type=_positive_int, default=d.resolution, help="face resolution N")
+    p.add_argument("--samples", type=_positive_int, default=d.samples, help="Cycles samples")
+    p.add_argument("--noise-threshold", type=float, default=d.noise_threshold,
+                   help="adaptive sampling noise threshold, 0 for off")
+    p.add_argument("--bounces", type=int, default=d.max_bounces, help="Cycles max bounces")
+    p.add_argument("--bounds", default="auto",
+                   help="'auto' (all visible meshes) or the name of a box object")
+    p.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=d.denoise,
+                   help="denoise the GI pass with OpenImageDenoise")
+    p.add_argument("--glossy", action=argparse.BooleanOptionalAction, default=d.glossy,
+                   help="also store the glossy-indirect pass")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    return p
+
+
+def _open_blend(path: Path) -> None:
+    import bpy
+    if not path.is_file():
+        raise InputError(f"scene file {path} does not exist")
+    if not os.access(path, os.R_OK):
+        raise InputError(f"scene file {path} cannot be read")
+    bpy.context.preferences.filepaths.use_scripts_auto_execute = False
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(path), use_scripts=False)
+    except RuntimeError as err:
+        reason = str(err).strip().splitlines()[-1] if str(err).strip() else "unknown error"
+        raise InputError(f"cannot open {path} as a .blend file: {reason}") from None
+
+
+def _check_writable(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".gimap_write_test_{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise InputError(f"output folder {out} cannot be written: {err.strerror}") from None
+
+
+def _progress_line(info: dict) -> None:
+    print(f"[{info['i']:>4}/{info['n']}] level {info['level']} node {info['key']:<8} "
+          f"{info['status']:<13} {info['seconds']:6.2f}s  ETA {info['eta']:6.1f}s",
+          file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Blender prints a line per saved render to the process's stdout (C level); silence it so
+    stdout holds the summary alone and stderr the progress lines."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def run(argv: list[str], blend_required: bool = True) -> int:
+    """Parse ``argv`` (without the program name), bake, print the summary; return the exit code."""
+    try:
+        return _run(argv, blend_required)
+    except InputError as err:
+        print(f"gimap bake: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("gimap bake: interrupted; finished nodes are kept, run again to resume",
+              file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _run(argv, blend_required) -> int:
+    args = build_parser(blend_required).parse_args(argv)
+    try:
+        settings = BakeSettings(resolution=args.res, samples=args.samples,
+                                noise_threshold=args.noise_threshold, max_bounces=args.bounces,
+                                denoise=args.denoise, glossy=args.glossy)
+        depth = check_depth(args.depth)
+    except SettingsError as err:
+        raise InputError(str(err)) from None
+    if not 0 <= args.levels <= depth:
+        raise InputError(f"levels must be 0..depth ({depth}), got {args.levels}")
+    if args.blend is not None:
+        _open_blend(Path(args.blend))
+    import bpy
+    from . import bake
+    scene = bpy.context.scene
+    bounds_name = None if args.bounds == "auto" else args.bounds
+    try:
+        lo, hi = bake.scene_bounds(scene, bounds_name)
+    except KeyError:
+        raise InputError(f"no object named {args.bounds!r} for --bounds") from None
+    except ValueError as err:
+        raise InputError(str(err)) from None
+    _check_writable(args.out)
+    tree = Octree(lo, hi, depth)
+    try:
+        store = Store.create(args.out, Path(bpy.data.filepath).stem or scene.name, tree,
+                             settings.resolution)
+    except StoreError as err:
+        raise InputError(str(err)) from None
+    started = time.perf_counter()
+    with store, _quiet_stdout():
+        state = bake.dynamic_light_state(scene)
+        light = store.put_light_state(state)
+        store.set_meta("light_key", light)
+        store.set_meta("dynamic_lights", sorted(state))
+        store.set_meta("bake_settings", json.loads(settings.to_json()))
+        starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
+        keys = planning.plan_prebake(tree, args.levels, starts)
+        print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"
+              f"{', camera path' if starts else ''}), {settings.resolution}px faces, "
+              f"{settings.samples} samples, light key {light}", file=sys.stderr)
+        summary = bake.bake(scene, store, keys, settings, light, progress=_progress_line)
+        bake.export_gltf(args.out)
+    result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
+              "total_seconds": round(time.perf_counter() - started, 3)}
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        print(f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
+              f"{result['skipped']}, failed {result['failed']} of {result['planned']} nodes in "
+              f"{result['total_seconds']:.1f}s ({result['seconds_per_node']:.2f}s per baked node)"
+              f"\nstore: {result['store']}")
+    return EXIT_OK if summary.ok else EXIT_FAILED
+
+
+def register_cli():
+    """Register ``blender -c gimap ...`` (Blender 4.2+); returns the handle to unregister."""
+    import bpy
+
+    def gimap_command(argv):
+        if not argv or argv[0] != "bake":
+            print("usage: blender -b SCENE.blend -c gimap bake --out DIR [options]",
+                  file=sys.stderr)
+            return EXIT_BAD_INPUT
+        return run(argv[1:], blend_required=False)
+
+    return bpy.utils.register_cli_command("gimap", gimap_command)

@@ -1,0 +1,192 @@
+"""Scene generators: the demo apartment and a Cornell box for tests, built with bmesh and saved.
+
+Walls are solid boxes (outward normals), so capture points inside a wall see back faces and are
+rightly skipped. The dynamic light carries the custom property bake.DYNAMIC_PROP.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import bpy  # first: bmesh and mathutils exist only once bpy is imported
+import bmesh
+
+from .bake import DYNAMIC_PROP
+
+
+def reset() -> None:
+    """Empty the current file (factory settings, no default objects)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def material(name: str, color, roughness: float = 0.8, metallic: float = 0.0):
+    """A Principled BSDF material (reused by name)."""
+    mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+    mat.diffuse_color = (*color, 1.0)
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    bsdf = mat.node_tree.nodes.get("Principled BSDF")
+    bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    bsdf.inputs["Roughness"].default_value = roughness
+    bsdf.inputs["Metallic"].default_value = metallic
+    return mat
+
+
+def box(name: str, lo, hi, mat, collection=None):
+    """An axis-aligned solid box from corner ``lo`` to corner ``hi`` (world space, outward normals)."""
+    mesh = bpy.data.meshes.new(name)
+    bm = bmesh.new()
+    bmesh.ops.create_cube(bm, size=1.0)
+    for v in bm.verts:
+        v.co = [l + (c + 0.5) * (h - l) for c, l, h in zip(v.co, lo, hi)]
+    bm.to_mesh(mesh)
+    bm.free()
+    mesh.materials.append(mat)
+    obj = bpy.data.objects.new(name, mesh)
+    (collection or bpy.context.scene.collection).objects.link(obj)
+    return obj
+
+
+def wall_x(name, x0, x1, y, thickness, height, mat, openings=()):
+    """A wall along x from x0 to x1 centred on y, with openings (start, end, bottom, top)."""
+    _wall(name, 0, x0, x1, y, thickness, height, mat, openings)
+
+
+def wall_y(name, y0, y1, x, thickness, height, mat, openings=()):
+    """A wall along y from y0 to y1 centred on x, with openings (start, end, bottom, top)."""
+    _wall(name, 1, y0, y1, x, thickness, height, mat, openings)
+
+
+def _wall(name, axis, a0, a1, c, t, height, mat, openings):
+    def piece(i, s0, s1, z0, z1):
+        if s1 - s0 <= 1e-6 or z1 - z0 <= 1e-6:
+            return
+        lo = [0.0, 0.0, z0]
+        hi = [0.0, 0.0, z1]
+        lo[axis], hi[axis] = s0, s1
+        lo[1 - axis], hi[1 - axis] = c - t / 2, c + t / 2
+        box(f"{name}.{i}", lo, hi, mat)
+
+    cursor, i = a0, 0
+    for s0, s1, z0, z1 in sorted(openings):
+        piece(i, cursor, s0, 0.0, height)
+        piece(i + 1, s0, s1, 0.0, z0)
+        piece(i + 2, s0, s1, z1, height)
+        cursor, i = s1, i + 3
+    piece(i, cursor, a1, 0.0, height)
+
+
+def cycles_defaults(scene) -> None:
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 64
+    scene.render.resolution_x, scene.render.resolution_y = 960, 540
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    scene.world.color = (0.0, 0.0, 0.0)
+
+
+def area_light(name, location, size, energy, color=(1.0, 1.0, 1.0), dynamic=True,
+               rotation=(0.0, 0.0, 0.0)):
+    data = bpy.data.lights.new(name, "AREA")
+    data.size = size
+    data.energy = energy
+    data.color = color
+    obj = bpy.data.objects.new(name, data)
+    obj.location = location
+    obj.rotation_euler = rotation
+    bpy.context.scene.collection.objects.link(obj)
+    if dynamic:
+        obj[DYNAMIC_PROP] = True
+    return obj
+
+
+def camera(name, location, rotation_deg, lens=24.0):
+    data = bpy.data.cameras.new(name)
+    data.lens = lens
+    obj = bpy.data.objects.new(name, data)
+    obj.location = location
+    obj.rotation_euler = [math.radians(a) for a in rotation_deg]
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.scene.camera = obj
+    return obj
+
+
+def build_cornell_box() -> None:
+    """A closed Cornell box: interior [-1, 1] x [-1, 1] x [0, 2] m, red wall at x = -1, green at
+    x = +1, white elsewhere, a tall solid block and a short one, an area light under the ceiling.
+    """
+    reset()
+    scene = bpy.context.scene
+    cycles_defaults(scene)
+    white, red, green = (material("white", (0.73, 0.73, 0.73)), material("red", (0.65, 0.05, 0.05)),
+                         material("green", (0.12, 0.45, 0.15)))
+    t = 0.1
+    box("floor", (-1 - t, -1 - t, -t), (1 + t, 1 + t, 0), white)
+    box("ceiling", (-1 - t, -1 - t, 2), (1 + t, 1 + t, 2 + t), white)
+    box("back", (-1, 1, 0), (1, 1 + t, 2), white)
+    box("front", (-1, -1 - t, 0), (1, -1, 2), white)
+    box("red_wall", (-1 - t, -1, 0), (-1, 1, 2), red)
+    box("green_wall", (1, -1, 0), (1 + t, 1, 2), green)
+    box("tall_block", (0.2, 0.2, 0.0), (0.9, 0.9, 1.2), white)
+    box("short_block", (-0.8, -0.3, 0.0), (-0.2, 0.3, 0.6), white)
+    area_light("ceiling_light", (0.0, 0.0, 1.98), 0.5, 60.0)
+    camera("Camera", (0.0, -0.9, 1.0), (90.0, 0.0, 0.0), lens=14.0)
+
+
+def build_demo_scene() -> None:
+    """A small apartment: living room, bedroom and kitchen joined by doorways, coloured walls,
+    furniture made of boxes, a glossy floor, a dynamic area light and a window with sun."""
+    reset()
+    scene = bpy.context.scene
+    cycles_defaults(scene)
+    t, h = 0.15, 2.7
+    plaster = material("plaster", (0.8, 0.78, 0.74))
+    terracotta = material("terracotta", (0.7, 0.32, 0.2))
+    sage = material("sage", (0.45, 0.6, 0.45))
+    blue = material("blue", (0.25, 0.35, 0.65))
+    wood = material("wood", (0.45, 0.3, 0.18), roughness=0.5)
+    floor = material("floor_glossy", (0.55, 0.5, 0.45), roughness=0.15)
+    fabric = material("fabric", (0.2, 0.25, 0.5))
+    # Footprint 0..8 x 0..5: living room x 0..5, bedroom x 5..8 y 0..2.5, kitchen x 5..8 y 2.5..5.
+    box("floor", (-t, -t, -t), (8 + t, 5 + t, 0), floor)
+    box("ceiling", (-t, -t, h), (8 + t, 5 + t, h + t), plaster)
+    wall_x("wall_south", -t, 8 + t, 0, t, h, plaster, openings=[(1.5, 3.5, 0.8, 2.2)])  # window
+    wall_x("wall_north", -t, 8 + t, 5, t, h, sage)
+    wall_y("wall_west", 0, 5, 0, t, h, terracotta)
+    wall_y("wall_east", 0, 5, 8, t, h, blue)
+    wall_y("wall_living", 0, 5, 5, t, h, plaster, openings=[(0.8, 1.7, 0.0, 2.1),
+                                                             (3.3, 4.2, 0.0, 2.1)])
+    wall_x("wall_bedroom", 5, 8, 2.5, t, h, plaster, openings=[(6.0, 6.9, 0.0, 2.1)])
+    # Furniture.
+    box("sofa_seat", (0.6, 3.6, 0.0), (3.0, 4.5, 0.45), fabric)
+    box("sofa_back", (0.6, 4.3, 0.45), (3.0, 4.6, 0.9), fabric)
+    box("table", (1.3, 1.8, 0.7), (2.7, 2.8, 0.76), wood)
+    for i, (x, y) in enumerate([(1.35, 1.85), (2.6, 1.85), (1.35, 2.7), (2.6, 2.7)]):
+        box(f"table_leg.{i}", (x, y, 0.0), (x + 0.05, y + 0.05, 0.7), wood)
+    box("bookshelf", (4.4, 0.3, 0.0), (4.85, 2.2, 2.0), wood)
+    box("bed", (5.6, 0.3, 0.0), (7.7, 1.9, 0.5), fabric)
+    box("counter", (5.3, 4.3, 0.0), (7.8, 4.85, 0.9), wood)
+    box("fridge", (7.1, 3.0, 0.0), (7.8, 3.7, 1.9), plaster)
+    area_light("room_light", (2.5, 2.5, h - 0.05), 1.0, 150.0, color=(1.0, 0.9, 0.8))
+    sun_data = bpy.data.lights.new("sun", "SUN")
+    sun_data.energy = 3.0
+    sun = bpy.data.objects.new("sun", sun_data)
+    sun.rotation_euler = (math.radians(55), 0.0, math.radians(20))  # shines in through the window
+    scene.collection.objects.link(sun)
+    camera("Camera", (1.0, 0.8, 1.6), (88.0, 0.0, -40.0))
+
+
+SCENES = {"demo": build_demo_scene, "cornell": build_cornell_box}
+
+
+def build_and_save(name: str, path) -> Path:
+    """Build scene ``name`` (demo or cornell) and save it to ``path``."""
+    if name not in SCENES:
+        raise KeyError(f"unknown scene {name!r}; choose from {sorted(SCENES)}")
+    SCENES[name]()
+    path = Path(path).resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path

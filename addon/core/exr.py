@@ -1,0 +1,135 @@
+"""The node map file: a multi-part OpenEXR, one part per cube face, written atomically.
+
+Each part is named after its face (+X ... -Z) and holds channels R, G, B (half: the diffuse
+indirect light) and Z (float: planar depth, +inf for background); an optional glossy-indirect
+part of the GI goes in channels glossy.R, glossy.G, glossy.B (half) of the same parts.
+
+This is the one module of addon.core that uses a package beyond numpy: the OpenEXR bindings, which
+the store needs in the add-on and the farm alike (DESIGN.md, "Store"). It never imports bpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+from .atomic import atomic_path
+from .cube import FACE_NAMES
+
+HALF_MAX = float(np.finfo(np.float16).max)
+
+
+@dataclass
+class Sanitised:
+    """Counts of values replaced while sanitising a GI map (all zero for a clean map)."""
+
+    nan: int = 0
+    infinite: int = 0
+    negative: int = 0
+    above_half: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.nan + self.infinite + self.negative + self.above_half
+
+    def __add__(self, other: "Sanitised") -> "Sanitised":
+        return Sanitised(self.nan + other.nan, self.infinite + other.infinite,
+                         self.negative + other.negative, self.above_half + other.above_half)
+
+
+def sanitise_gi(gi: np.ndarray) -> tuple[np.ndarray, Sanitised]:
+    """GI as finite, non-negative half floats; what was replaced is counted.
+
+    NaN becomes 0, negatives (denoiser undershoot) become 0, +inf and values above the half-float
+    maximum become that maximum.
+    """
+    gi = np.asarray(gi, dtype=np.float32)
+    nan = np.isnan(gi)
+    inf = np.isinf(gi)
+    with np.errstate(invalid="ignore"):
+        neg = gi < 0
+        big = (gi > HALF_MAX) & ~inf
+    counts = Sanitised(int(nan.sum()), int(inf.sum()), int((neg & ~inf).sum()), int(big.sum()))
+    clean = np.nan_to_num(gi, nan=0.0, posinf=HALF_MAX, neginf=0.0)
+    clean = np.clip(clean, 0.0, HALF_MAX)
+    return clean.astype(np.float16), counts
+
+
+def sanitise_depth(depth: np.ndarray) -> tuple[np.ndarray, int]:
+    """Depth as float32 with NaN and non-positive values made background (+inf); count replaced."""
+    depth = np.asarray(depth, dtype=np.float32).copy()
+    with np.errstate(invalid="ignore"):
+        bad = np.isnan(depth) | (depth <= 0) | np.isneginf(depth)
+    depth[bad] = np.inf
+    return depth, int(bad.sum())
+
+
+@dataclass
+class CubeMaps:
+    """The maps of one node: gi (6, N, N, 3) float16, depth (6, N, N) float32, glossy or None."""
+
+    gi: np.ndarray
+    depth: np.ndarray
+    glossy: np.ndarray | None = None
+
+    @property
+    def resolution(self) -> int:
+        return int(self.depth.shape[-1])
+
+
+def write_cube_exr(path, maps: CubeMaps, header: dict | None = None) -> Sanitised:
+    """Write a node's maps to ``path`` atomically; returns what sanitising replaced.
+
+    gi and glossy are sanitised to finite non-negative half floats, depth to float32 with
+    background as +inf, so a bad render never reaches a served map.
+    """
+    n = maps.resolution
+    if maps.gi.shape != (6, n, n, 3) or maps.depth.shape != (6, n, n):
+        raise ValueError(f"cube maps must be (6, N, N, 3) and (6, N, N), got {maps.gi.shape} "
+                         f"and {maps.depth.shape}")
+    gi, report = sanitise_gi(maps.gi)
+    depth, _ = sanitise_depth(maps.depth)
+    glossy = None
+    if maps.glossy is not None:
+        glossy, glossy_report = sanitise_gi(maps.glossy)
+        report = report + glossy_report
+    parts = []
+    for f, name in enumerate(FACE_NAMES):
+        channels = {c: np.ascontiguousarray(gi[f, :, :, i]) for i, c in enumerate("RGB")}
+        channels["Z"] = np.ascontiguousarray(depth[f])
+        if glossy is not None:
+            channels.update({f"glossy.{c}": np.ascontiguousarray(glossy[f, :, :, i])
+                             for i, c in enumerate("RGB")})
+        part_header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        part_header.update(header or {})
+        parts.append(OpenEXR.Part(part_header, channels, name))
+    with atomic_path(path) as tmp:
+        OpenEXR.File(parts).write(str(tmp))
+    return report
+
+
+def read_cube_exr(path) -> CubeMaps:
+    """Read a node's maps; ValueError naming what is wrong for a file of another layout."""
+    path = Path(path)
+    try:
+        exr = OpenEXR.File(str(path), separate_channels=True)
+    except Exception as err:  # the bindings raise bare RuntimeErrors for any unreadable file
+        raise ValueError(f"cannot read the map {path}: {err}") from None
+    by_name = {p.name(): p for p in exr.parts}
+    missing = [f for f in FACE_NAMES if f not in by_name]
+    if missing:
+        raise ValueError(f"map {path} lacks the face parts {missing}")
+    gi, depth, glossy = [], [], []
+    for name in FACE_NAMES:
+        ch = by_name[name].channels
+        if not all(c in ch for c in "RGBZ"):
+            raise ValueError(f"face {name} of {path} lacks one of the channels R, G, B, Z")
+        gi.append(np.stack([ch[c].pixels for c in "RGB"], axis=-1))
+        depth.append(ch["Z"].pixels)
+        if "glossy.R" in ch:
+            glossy.append(np.stack([ch[f"glossy.{c}"].pixels for c in "RGB"], axis=-1))
+    return CubeMaps(np.stack(gi).astype(np.float16), np.stack(depth).astype(np.float32),
+                    np.stack(glossy).astype(np.float16) if len(glossy) == 6 else None)

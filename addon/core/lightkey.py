@@ -1,0 +1,55 @@
+"""Light-state keys: canonical JSON of the dynamic lights' parameters, hashed to a short key.
+
+Maps belong to (node key, light key). Two light states that differ only in dict order, in the
+type of a number (1 against 1.0), in the sign of a zero, or in float noise below
+LIGHT_SIGNIFICANT_DIGITS significant digits give the same canonical JSON and so the same key.
+(Rounding is to the nearest 6-significant-digit decimal; two values either side of a rounding
+midpoint still differ, as any quantisation must allow.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import numbers
+from typing import Any
+
+from .tolerances import LIGHT_KEY_HEX_DIGITS, LIGHT_SIGNIFICANT_DIGITS
+
+
+def _canonical_value(value: Any, where: str) -> Any:
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, numbers.Real):
+        x = float(value)
+        if not math.isfinite(x):
+            raise ValueError(f"light parameter {where} is not finite: {value!r}")
+        x = float(f"{x:.{LIGHT_SIGNIFICANT_DIGITS}g}")
+        return 0.0 if x == 0 else x
+    if isinstance(value, dict):
+        return {str(k): _canonical_value(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+        value = value.tolist() if hasattr(value, "tolist") else value
+        return [_canonical_value(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    raise TypeError(f"light parameter {where} has unsupported type {type(value).__name__}")
+
+
+def canonical_light_state(state: dict) -> str:
+    """Canonical JSON text of a light state ``{light name: {parameter: value}}``."""
+    if not isinstance(state, dict):
+        raise TypeError("a light state is a dict of light name to parameters")
+    canon = _canonical_value(state, "lights")
+    return json.dumps(canon, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def light_key(state: dict) -> str:
+    """Short hexadecimal key of a light state (SHA-256 of its canonical JSON)."""
+    digest = hashlib.sha256(canonical_light_state(state).encode("ascii")).hexdigest()
+    return digest[:LIGHT_KEY_HEX_DIGITS]
+
+
+def is_light_key(text: str) -> bool:
+    """True for a well-formed light key (it is then safe as a path component)."""
+    return (isinstance(text, str) and len(text) == LIGHT_KEY_HEX_DIGITS
+            and all(c in "0123456789abcdef" for c in text))

@@ -1,0 +1,50 @@
+"""Bake planning: which nodes to prebake, and which capture points are inside solid geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import octree as oct
+from .tolerances import INVALID_BACKFACE_RATIO, VALIDITY_RAYS
+
+
+def plan_prebake(tree: oct.Octree, levels: int, start_points=()) -> list[int]:
+    """Keys to prebake, coarse to fine: every node of levels 0 .. ``levels``, and the path from
+    the root to the leaf of each start point (the paper prebakes the start leaf and its parent;
+    we take the whole path so the viewer never starts without a map).
+
+    Start points outside the bounds are ignored (a scene camera may stand outside the tree).
+    """
+    levels = min(int(levels), tree.depth)
+    if levels < 0:
+        raise ValueError("levels must be >= 0")
+    keys = set()
+    for level in range(levels + 1):
+        keys.update(int(k) for k in tree.level_keys(level))
+    pts = np.asarray(start_points, dtype=np.float64).reshape(-1, 3)
+    for leaf in tree.locate_keys(pts) if len(pts) else []:
+        if leaf:
+            keys.update(oct.path_keys(int(leaf)))
+    return sorted(keys, key=lambda k: (oct.key_level(k), k))
+
+
+def sphere_directions(n: int = VALIDITY_RAYS) -> np.ndarray:
+    """``n`` unit directions spread evenly over the sphere (Fibonacci lattice), (n, 3) float64."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def backface_ratio(hit: np.ndarray, backface: np.ndarray) -> np.ndarray:
+    """Share of rays that hit a back face, per point: hit, backface (n_points, n_rays) bool.
+
+    Rays that escape count as front-facing: a point with open sky around it is not inside.
+    """
+    return np.mean(np.asarray(hit) & np.asarray(backface), axis=-1)
+
+
+def is_invalid(ratio) -> np.ndarray:
+    """True where a capture point is inside solid geometry (DDGI's back-face test)."""
+    return np.asarray(ratio) > INVALID_BACKFACE_RATIO

@@ -1,0 +1,68 @@
+"""The frozen bake settings that the operator, the CLI and the farm's workers all build and pass on."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+
+from .tolerances import MAX_LEVEL
+
+#: Largest face resolution and sample count accepted (caps on what a request can make us do).
+MAX_RESOLUTION = 4096
+MAX_SAMPLES = 1 << 16
+MAX_BOUNCES = 1024
+
+
+class SettingsError(ValueError):
+    """A bake setting out of its range; the message names the setting."""
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """How each node is rendered. Two bakes with equal settings produce interchangeable maps.
+
+    resolution : face size N in pixels (N x N per face)
+    samples : Cycles samples per pixel (the maximum when adaptive sampling is on)
+    noise_threshold : adaptive-sampling noise threshold; 0 turns adaptive sampling off
+    max_bounces : Cycles total light bounces
+    denoise : run OpenImageDenoise (compositor Denoise node) on the GI pass
+    glossy : also store the glossy-indirect pass
+    """
+
+    resolution: int = 64
+    samples: int = 64
+    noise_threshold: float = 0.02
+    max_bounces: int = 4
+    denoise: bool = True
+    glossy: bool = False
+
+    def __post_init__(self):
+        checks = (
+            ("resolution", 1 <= self.resolution <= MAX_RESOLUTION, f"1..{MAX_RESOLUTION}"),
+            ("samples", 1 <= self.samples <= MAX_SAMPLES, f"1..{MAX_SAMPLES}"),
+            ("noise_threshold", 0 <= self.noise_threshold < 1, "0 (off) up to below 1"),
+            ("max_bounces", 0 <= self.max_bounces <= MAX_BOUNCES, f"0..{MAX_BOUNCES}"),
+        )
+        for name, ok, allowed in checks:
+            if not ok:
+                raise SettingsError(f"{name} must be {allowed}, got {getattr(self, name)}")
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
+
+    @property
+    def hash(self) -> str:
+        """Short hash of the settings, recorded with every map baked with them."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:12]
+
+    @classmethod
+    def from_json(cls, text: str) -> "BakeSettings":
+        return cls(**json.loads(text))
+
+
+def check_depth(depth: int) -> int:
+    """The tree depth as an int, or SettingsError."""
+    if not 0 <= int(depth) <= MAX_LEVEL:
+        raise SettingsError(f"depth must be 0..{MAX_LEVEL}, got {depth}")
+    return int(depth)

@@ -1,0 +1,310 @@
+"""The store: an SQLite index and the node maps in a folder, shared by the add-on and the farm.
+
+Layout (DESIGN.md, "Store")::
+
+    store.sqlite                              index: scene, tree, settings, light states, nodes
+    maps/<light key>/<level>/<node key>.exr   one multi-part EXR per (node, light key)
+    scene.glb                                 the scene for the viewer
+
+A node's status for a light key is derived, never stored twice: ``skipped-invalid`` or
+``skipped-not-needed`` when the node is skipped (a property of the geometry, whatever the light),
+else the status of its map row (``queued``, ``baked``, ``failed``), else ``missing``.
+A map row says ``baked`` only after its file has been renamed into place, so every ``baked`` row
+has a complete file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import octree as oct
+from .exr import CubeMaps, Sanitised, read_cube_exr, write_cube_exr
+from .lightkey import canonical_light_state, is_light_key, light_key
+from .settings import BakeSettings
+
+SCHEMA_VERSION = 1
+INDEX_NAME = "store.sqlite"
+GLTF_NAME = "scene.glb"
+
+MISSING, QUEUED, BAKED, FAILED = "missing", "queued", "baked", "failed"
+SKIPPED_INVALID, SKIPPED_NOT_NEEDED = "skipped-invalid", "skipped-not-needed"
+SKIP_KINDS = {"invalid": SKIPPED_INVALID, "not-needed": SKIPPED_NOT_NEEDED}
+
+#: (x, y, z)_three = (x, z, -y)_blender, as a row-major 4 x 4 matrix from Blender to three.js.
+BLENDER_TO_THREE = ((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0),
+                    (0.0, -1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS settings (hash TEXT PRIMARY KEY, json TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS light_states (
+    light_key TEXT PRIMARY KEY, state TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS nodes (
+    key INTEGER PRIMARY KEY,
+    level INTEGER NOT NULL,
+    cx REAL NOT NULL, cy REAL NOT NULL, cz REAL NOT NULL,
+    skip TEXT CHECK (skip IN ('invalid', 'not-needed')),
+    skip_reason TEXT,
+    heat INTEGER NOT NULL DEFAULT 0);
+CREATE TABLE IF NOT EXISTS maps (
+    key INTEGER NOT NULL REFERENCES nodes(key),
+    light_key TEXT NOT NULL REFERENCES light_states(light_key),
+    status TEXT NOT NULL CHECK (status IN ('queued', 'baked', 'failed')),
+    settings_hash TEXT REFERENCES settings(hash),
+    bake_seconds REAL,
+    error_estimate REAL,
+    error TEXT,
+    updated REAL NOT NULL,
+    PRIMARY KEY (key, light_key));
+CREATE INDEX IF NOT EXISTS maps_by_light ON maps (light_key, status);
+"""
+
+
+class StoreError(RuntimeError):
+    """The store cannot be used as asked; the message says why and what to do."""
+
+
+def map_relpath(light: str, key: int) -> Path:
+    """Path of a node's map inside the store. Only validated keys reach the file system."""
+    if not is_light_key(light):
+        raise ValueError(f"malformed light key {light!r}")
+    level = oct.key_level(key)
+    return Path("maps") / light / str(level) / f"{int(key)}.exr"
+
+
+@dataclass(frozen=True)
+class NodeRecord:
+    key: int
+    level: int
+    centre: tuple[float, float, float]
+    skip: str | None
+    skip_reason: str | None
+    heat: int
+
+
+class Store:
+    """An open store folder. Cheap to open; one SQLite connection per Store (not thread-shared)."""
+
+    def __init__(self, root, _create: bool = False):
+        self.root = Path(root)
+        index = self.root / INDEX_NAME
+        if not _create and not index.is_file():
+            raise StoreError(f"no store at {self.root} (missing {INDEX_NAME}); bake one first")
+        try:
+            self.db = sqlite3.connect(index, timeout=30.0, isolation_level=None)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            self.db.executescript(_SCHEMA)
+        except sqlite3.Error as err:
+            raise StoreError(f"cannot open the store index {index}: {err}") from None
+        if not _create:
+            self._check_version()
+
+    # -- creation and metadata -------------------------------------------------------------
+
+    @classmethod
+    def create(cls, root, scene: str, tree: oct.Octree, resolution: int) -> "Store":
+        """Open ``root`` as the store of this tree, creating it if needed.
+
+        An existing store made for other bounds, depth or face resolution is refused: its maps
+        would not fit the new tree.
+        """
+        root = Path(root)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StoreError(f"cannot create the output folder {root}: {err.strerror}") from None
+        store = cls(root, _create=True)
+        wanted = {"schema_version": SCHEMA_VERSION, "bounds_min": list(tree.bounds_min),
+                  "bounds_max": list(tree.bounds_max), "depth": tree.depth,
+                  "resolution": int(resolution)}
+        have = store._meta()
+        clash = [k for k, v in wanted.items() if k in have and have[k] != v]
+        if clash:
+            store.close()
+            raise StoreError(
+                f"the store at {root} was made for another tree ({', '.join(clash)} differ): "
+                "bake into a new --out folder or delete this one")
+        with store.transaction():
+            for k, v in {**wanted, "scene": scene, "three_matrix": BLENDER_TO_THREE}.items():
+                store.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (k, json.dumps(v)))
+        return store
+
+    def _meta(self) -> dict:
+        return {k: json.loads(v) for k, v in self.db.execute("SELECT name, value FROM meta")}
+
+    def _check_version(self) -> None:
+        version = self._meta().get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise StoreError(f"the store at {self.root} has schema version {version}; "
+                             f"this version reads {SCHEMA_VERSION}")
+
+    @property
+    def meta(self) -> dict:
+        return self._meta()
+
+    @property
+    def tree(self) -> oct.Octree:
+        m = self._meta()
+        return oct.Octree(tuple(m["bounds_min"]), tuple(m["bounds_max"]), int(m["depth"]))
+
+    @property
+    def resolution(self) -> int:
+        return int(self._meta()["resolution"])
+
+    def set_meta(self, name: str, value) -> None:
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (name, json.dumps(value)))
+
+    @contextlib.contextmanager
+    def transaction(self):
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.db
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- light states and settings ---------------------------------------------------------
+
+    def put_light_state(self, state: dict) -> str:
+        """Record a light state; returns its key (the same for equal states)."""
+        key = light_key(state)
+        self.db.execute("INSERT OR IGNORE INTO light_states VALUES (?, ?, ?)",
+                        (key, canonical_light_state(state), time.time()))
+        return key
+
+    def light_state(self, key: str) -> dict:
+        row = self.db.execute("SELECT state FROM light_states WHERE light_key = ?", (key,)).fetchone()
+        if row is None:
+            raise KeyError(f"unknown light key {key!r}")
+        return json.loads(row[0])
+
+    def put_settings(self, settings: BakeSettings) -> str:
+        self.db.execute("INSERT OR IGNORE INTO settings VALUES (?, ?)",
+                        (settings.hash, settings.to_json()))
+        return settings.hash
+
+    # -- nodes -----------------------------------------------------------------------------
+
+    def add_nodes(self, keys, centres=None) -> None:
+        """Register nodes (idempotent). ``centres`` (n, 3) defaults to the box centres."""
+        tree = self.tree
+        keys = [int(k) for k in keys]
+        if centres is None:
+            centres = [tree.node_centre(k) for k in keys]
+        rows = [(k, oct.key_level(k), *map(float, c)) for k, c in zip(keys, centres)]
+        with self.transaction():
+            self.db.executemany(
+                "INSERT OR IGNORE INTO nodes (key, level, cx, cy, cz) VALUES (?, ?, ?, ?, ?)", rows)
+
+    def mark_skipped(self, key: int, kind: str, reason: str) -> None:
+        if kind not in SKIP_KINDS:
+            raise ValueError(f"skip kind must be one of {sorted(SKIP_KINDS)}")
+        self.db.execute("UPDATE nodes SET skip = ?, skip_reason = ? WHERE key = ?",
+                        (kind, reason, int(key)))
+
+    def node(self, key: int) -> NodeRecord | None:
+        row = self.db.execute("SELECT key, level, cx, cy, cz, skip, skip_reason, heat FROM nodes "
+                              "WHERE key = ?", (int(key),)).fetchone()
+        if row is None:
+            return None
+        return NodeRecord(row[0], row[1], (row[2], row[3], row[4]), row[5], row[6], row[7])
+
+    def nodes(self) -> list[NodeRecord]:
+        rows = self.db.execute("SELECT key, level, cx, cy, cz, skip, skip_reason, heat FROM nodes "
+                               "ORDER BY level, key")
+        return [NodeRecord(r[0], r[1], (r[2], r[3], r[4]), r[5], r[6], r[7]) for r in rows]
+
+    def add_heat(self, key: int, amount: int = 1) -> None:
+        self.db.execute("UPDATE nodes SET heat = heat + ? WHERE key = ?", (int(amount), int(key)))
+
+    # -- maps ------------------------------------------------------------------------------
+
+    def status(self, key: int, light: str) -> str:
+        """Status of a node for a light key (see the module docstring)."""
+        node = self.node(key)
+        if node is None:
+            return MISSING
+        if node.skip:
+            return SKIP_KINDS[node.skip]
+        row = self.db.execute("SELECT status FROM maps WHERE key = ? AND light_key = ?",
+                              (int(key), light)).fetchone()
+        return row[0] if row else MISSING
+
+    def map_info(self, key: int, light: str) -> dict | None:
+        cur = self.db.execute("SELECT status, settings_hash, bake_seconds, error_estimate, error, "
+                              "updated FROM maps WHERE key = ? AND light_key = ?", (int(key), light))
+        row = cur.fetchone()
+        if row is None:
+            return None
+        return dict(zip(("status", "settings_hash", "bake_seconds", "error_estimate", "error",
+                         "updated"), row))
+
+    def is_baked(self, key: int, light: str, settings_hash: str | None = None) -> bool:
+        """True when the node has a complete map for the light key (with these settings)."""
+        info = self.map_info(key, light)
+        if info is None or info["status"] != BAKED:
+            return False
+        if settings_hash is not None and info["settings_hash"] != settings_hash:
+            return False
+        return (self.root / map_relpath(light, key)).is_file()
+
+    def set_status(self, key: int, light: str, status: str, error: str | None = None) -> None:
+        if status not in (QUEUED, FAILED):
+            raise ValueError("only queued and failed are set directly; baked comes with a map")
+        self.db.execute(
+            "INSERT INTO maps (key, light_key, status, error, updated) VALUES (?, ?, ?, ?, ?) "
+            "ON CONFLICT (key, light_key) DO UPDATE SET status = excluded.status, "
+            "error = excluded.error, updated = excluded.updated",
+            (int(key), light, status, error, time.time()))
+
+    def write_map(self, key: int, light: str, maps: CubeMaps, settings: BakeSettings,
+                  bake_seconds: float, error_estimate: float | None = None) -> Sanitised:
+        """Write a node's maps (atomically) and then record them as baked."""
+        if self.node(key) is None:
+            self.add_nodes([key])
+        path = self.root / map_relpath(light, key)
+        report = write_cube_exr(path, maps, header={"gimap_light_key": light,
+                                                     "gimap_node_key": str(int(key))})
+        settings_hash = self.put_settings(settings)
+        self.db.execute(
+            "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, bake_seconds, "
+            "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, ?, ?, NULL, ?)",
+            (int(key), light, settings_hash, float(bake_seconds), error_estimate, time.time()))
+        return report
+
+    def read_map(self, key: int, light: str) -> CubeMaps:
+        if not self.is_baked(key, light):
+            raise KeyError(f"node {key} has no baked map for light key {light}")
+        return read_cube_exr(self.root / map_relpath(light, key))
+
+    def counts(self, light: str) -> dict[str, int]:
+        """Number of registered nodes per status for a light key."""
+        rows = self.db.execute(
+            "SELECT CASE n.skip WHEN 'invalid' THEN ? WHEN 'not-needed' THEN ? "
+            "ELSE COALESCE(m.status, ?) END AS s, COUNT(*) FROM nodes n "
+            "LEFT JOIN maps m ON m.key = n.key AND m.light_key = ? GROUP BY s",
+            (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, MISSING, light))
+        return dict(rows.fetchall())
+
+    def node_centre(self, key: int) -> np.ndarray:
+        """The recorded capture point of a node (its box centre unless it was moved)."""
+        node = self.node(key)
+        return np.array(node.centre) if node else self.tree.node_centre(key)

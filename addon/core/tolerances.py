@@ -1,0 +1,32 @@
+"""Named tolerances and limits shared by the core, the farm and the viewer's port of the core."""
+
+#: Deepest octree level a node key can express. Keys are locational codes of 3 * level + 1 bits,
+#: so level 16 needs 49 bits and stays exact in a JavaScript Number (53-bit mantissa).
+MAX_LEVEL = 16
+
+#: Light-state values are rounded to this many significant decimal digits before hashing, so
+#: float formatting noise (e.g. 1.0 against 0.9999999999) does not change the light key.
+LIGHT_SIGNIFICANT_DIGITS = 6
+
+#: Length of the light key, in hexadecimal digits of the SHA-256 of the canonical light state.
+LIGHT_KEY_HEX_DIGITS = 16
+
+#: Depth test of the warp: a stored depth z_ref accepts a point at depth z along the same face when
+#: |z_ref - z| <= DEPTH_REL_TOL * z + DEPTH_TEXEL_TOL * texel_size(z), with texel_size(z) = 2 z / N
+#: the width of one texel at that depth. The texel term lets surfaces seen at grazing angles pass,
+#: whose depth changes by up to a texel's width per texel.
+DEPTH_REL_TOL = 0.01
+DEPTH_TEXEL_TOL = 1.5
+
+#: Hole fill searches the best reference cube in square rings up to this radius (in texels).
+HOLE_FILL_RADIUS = 2
+
+#: Cycles writes this depth for rays that hit nothing; depth maps store +inf instead.
+CYCLES_BACKGROUND_DEPTH = 1e9
+
+#: A capture point is invalid when more than this share of rays from it hit back faces
+#: (it is inside solid geometry).
+INVALID_BACKFACE_RATIO = 0.25
+
+#: Number of rays cast from a node centre to estimate its back-face ratio.
+VALIDITY_RAYS = 64
