@@ -1,8 +1,10 @@
 """Light-state keys: canonical JSON of the dynamic lights' parameters, hashed to a short key.
 
 Maps belong to (node key, light key). Two light states that differ only in dict order, in the
-type of a number (1 against 1.0), in the sign of a zero, or in float noise below
-LIGHT_SIGNIFICANT_DIGITS significant digits give the same canonical JSON and so the same key.
+type of a number (1 against 1.0), in the sign of a zero, or in float noise below the quantum
+give the same canonical JSON and so the same key. The quantum: each value is rounded to
+LIGHT_ABSOLUTE_DECIMALS decimals (1e-9, so noise around zero vanishes), then to
+LIGHT_SIGNIFICANT_DIGITS significant digits (relative noise below 5e-7 vanishes).
 (Rounding is to the nearest 6-significant-digit decimal; two values either side of a rounding
 midpoint still differ, as any quantisation must allow.)
 """
@@ -15,7 +17,7 @@ import math
 import numbers
 from typing import Any
 
-from .tolerances import LIGHT_KEY_HEX_DIGITS, LIGHT_SIGNIFICANT_DIGITS
+from .tolerances import LIGHT_ABSOLUTE_DECIMALS, LIGHT_KEY_HEX_DIGITS, LIGHT_SIGNIFICANT_DIGITS
 
 
 def _canonical_value(value: Any, where: str) -> Any:
@@ -25,7 +27,7 @@ def _canonical_value(value: Any, where: str) -> Any:
         x = float(value)
         if not math.isfinite(x):
             raise ValueError(f"light parameter {where} is not finite: {value!r}")
-        x = float(f"{x:.{LIGHT_SIGNIFICANT_DIGITS}g}")
+        x = float(f"{round(x, LIGHT_ABSOLUTE_DECIMALS):.{LIGHT_SIGNIFICANT_DIGITS}g}")
         return 0.0 if x == 0 else x
     if isinstance(value, dict):
         return {str(k): _canonical_value(v, f"{where}.{k}") for k, v in value.items()}

@@ -8,6 +8,9 @@ MAX_LEVEL = 16
 #: float formatting noise (e.g. 1.0 against 0.9999999999) does not change the light key.
 LIGHT_SIGNIFICANT_DIGITS = 6
 
+#: ... after rounding to this many decimals (an absolute quantum of 1e-9).
+LIGHT_ABSOLUTE_DECIMALS = 9
+
 #: Length of the light key, in hexadecimal digits of the SHA-256 of the canonical light state.
 LIGHT_KEY_HEX_DIGITS = 16
 

@@ -1,0 +1,31 @@
+"""Session fixtures: generated scenes and a baked Cornell box store (real Cycles, tiny sizes)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from helpers import ARTIFACTS, TINY_BAKE, run_farm
+
+
+@pytest.fixture(scope="session")
+def artifacts() -> Path:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    return ARTIFACTS
+
+
+@pytest.fixture(scope="session")
+def cornell_blend(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("scenes") / "cornell.blend"
+    run_farm("scene", "cornell", path, check=True)
+    return path
+
+
+@pytest.fixture(scope="session")
+def cornell_store(cornell_blend, tmp_path_factory):
+    """A baked Cornell box store and the JSON summary of its bake."""
+    out = tmp_path_factory.mktemp("stores") / "cornell"
+    proc = run_farm("bake", cornell_blend, "--out", out, *TINY_BAKE, "--json", check=True)
+    return out, json.loads(proc.stdout)
