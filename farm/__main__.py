@@ -22,8 +22,9 @@ def scene_main(argv) -> int:
     p.add_argument("name", choices=("demo", "cornell"))
     p.add_argument("out", help="where to save the .blend")
     args = p.parse_args(argv)
-    from addon.blender import scenes
-    path = scenes.build_and_save(args.name, args.out)
+    from addon.blender import cli, scenes
+    with cli.quiet_stdout():
+        path = scenes.build_and_save(args.name, args.out)
     print(f"saved {args.name} scene to {path}", file=sys.stderr)
     return 0
 

@@ -102,7 +102,7 @@ def _progress_line(info: dict) -> None:
 
 
 @contextlib.contextmanager
-def _quiet_stdout():
+def quiet_stdout():
     """Blender prints a line per saved render to the process's stdout (C level); silence it so
     stdout holds the summary alone and stderr the progress lines."""
     sys.stdout.flush()
@@ -121,7 +121,10 @@ def _quiet_stdout():
 def run(argv: list[str], blend_required: bool = True) -> int:
     """Parse ``argv`` (without the program name), bake, print the summary; return the exit code."""
     try:
-        return _run(argv, blend_required)
+        with quiet_stdout():
+            code, summary = _run(argv, blend_required)
+        print(summary, flush=True)
+        return code
     except InputError as err:
         print(f"gimap bake: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -162,7 +165,7 @@ def _run(argv, blend_required) -> int:
     except StoreError as err:
         raise InputError(str(err)) from None
     started = time.perf_counter()
-    with store, _quiet_stdout():
+    with store:
         state = bake.dynamic_light_state(scene)
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
@@ -178,24 +181,24 @@ def _run(argv, blend_required) -> int:
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
               "total_seconds": round(time.perf_counter() - started, 3)}
     if args.json:
-        print(json.dumps(result, sort_keys=True))
+        text = json.dumps(result, sort_keys=True)
     else:
-        print(f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
+        text = (f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
               f"{result['skipped']}, failed {result['failed']} of {result['planned']} nodes in "
               f"{result['total_seconds']:.1f}s ({result['seconds_per_node']:.2f}s per baked node)"
               f"\nstore: {result['store']}")
-    return EXIT_OK if summary.ok else EXIT_FAILED
+    return (EXIT_OK if summary.ok else EXIT_FAILED), text
+
+
+def gimap_command(argv: list[str]) -> int:
+    """Handler of ``blender -b SCENE.blend -c gimap bake ...``: the open file is the scene."""
+    if not argv or argv[0] != "bake":
+        print("usage: blender -b SCENE.blend -c gimap bake --out DIR [options]", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return run(argv[1:], blend_required=False)
 
 
 def register_cli():
     """Register ``blender -c gimap ...`` (Blender 4.2+); returns the handle to unregister."""
     import bpy
-
-    def gimap_command(argv):
-        if not argv or argv[0] != "bake":
-            print("usage: blender -b SCENE.blend -c gimap bake --out DIR [options]",
-                  file=sys.stderr)
-            return EXIT_BAD_INPUT
-        return run(argv[1:], blend_required=False)
-
     return bpy.utils.register_cli_command("gimap", gimap_command)

@@ -1,0 +1,152 @@
+"""The store: schema, status derivation, EXR layout, atomic writes and sanitising."""
+
+import os
+import sqlite3
+
+import numpy as np
+import OpenEXR
+import pytest
+from numpy.testing import assert_array_equal
+
+from addon.core import exr
+from addon.core.octree import Octree
+from addon.core.settings import BakeSettings, SettingsError
+from addon.core.store import (BAKED, FAILED, MISSING, QUEUED, SKIPPED_INVALID, Store, StoreError,
+                              map_relpath)
+
+TREE = Octree((0, 0, 0), (4, 2, 2), 2)
+
+
+def maps(n=4, value=1.0):
+    gi = np.full((6, n, n, 3), value, np.float32)
+    gi[2, 0, 0] = (5.0, 6.0, 7.0)
+    depth = np.linspace(0.5, 3.0, 6 * n * n, dtype=np.float32).reshape(6, n, n)
+    depth[5, 1, 1] = np.inf
+    return exr.CubeMaps(gi, depth)
+
+
+@pytest.fixture
+def store(tmp_path):
+    with Store.create(tmp_path / "s", "test", TREE, 4) as s:
+        yield s
+
+
+def test_exr_has_six_named_parts_with_typed_channels(store):
+    light = store.put_light_state({})
+    store.write_map(9, light, maps(), BakeSettings(resolution=4), 1.5)
+    path = store.root / map_relpath(light, 9)
+    assert path.parts[-4:] == ("maps", light, "1", "9.exr")
+    f = OpenEXR.File(str(path), separate_channels=True)
+    assert [p.name() for p in f.parts] == ["+X", "-X", "+Y", "-Y", "+Z", "-Z"]
+    for part in f.parts:
+        ch = part.channels
+        assert sorted(ch) == ["B", "G", "R", "Z"]
+        assert all(ch[c].pixels.dtype == np.float16 for c in "RGB")
+        assert ch["Z"].pixels.dtype == np.float32
+
+
+def test_round_trip_and_status(store):
+    light = store.put_light_state({"lamp": {"energy": 3}})
+    assert store.status(9, light) == MISSING
+    store.add_nodes([9])
+    store.set_status(9, light, QUEUED)
+    assert store.status(9, light) == QUEUED
+    settings = BakeSettings(resolution=4, samples=8)
+    store.write_map(9, light, maps(), settings, 2.0)
+    assert store.status(9, light) == BAKED
+    assert store.is_baked(9, light, settings.hash)
+    assert not store.is_baked(9, light, BakeSettings(resolution=4, samples=9).hash)
+    back = store.read_map(9, light)
+    assert_array_equal(back.gi, maps().gi.astype(np.float16))
+    assert_array_equal(back.depth, maps().depth)
+    assert store.counts(light) == {BAKED: 1}
+    store.set_status(9, light, FAILED, error="boom")
+    assert store.map_info(9, light)["error"] == "boom"
+
+
+def test_skipped_nodes_report_their_kind_for_every_light(store):
+    store.add_nodes([8, 9])
+    store.mark_skipped(8, "invalid", "inside a wall")
+    for light in (store.put_light_state({}), store.put_light_state({"a": {"on": True}})):
+        assert store.status(8, light) == SKIPPED_INVALID
+    assert store.node(8).skip_reason == "inside a wall"
+
+
+def test_store_for_another_tree_is_refused(tmp_path):
+    Store.create(tmp_path, "a", TREE, 4).close()
+    with pytest.raises(StoreError, match="another tree"):
+        Store.create(tmp_path, "a", Octree((0, 0, 0), (4, 2, 2), 3), 4)
+    with pytest.raises(StoreError, match="another tree"):
+        Store.create(tmp_path, "a", TREE, 8)
+    with Store(tmp_path) as s:  # reopens as it was
+        assert s.tree == TREE and s.resolution == 4
+
+
+def test_opening_a_folder_without_a_store_is_a_clear_error(tmp_path):
+    with pytest.raises(StoreError, match="no store"):
+        Store(tmp_path)
+
+
+def test_reopen_sees_the_same_rows_and_heat(tmp_path):
+    with Store.create(tmp_path, "a", TREE, 4) as s:
+        s.add_nodes([1, 8])
+        s.add_heat(8, 5)
+    with Store(tmp_path) as s:
+        assert s.node(8).heat == 5 and s.node(1).heat == 0
+
+
+def test_failed_write_leaves_no_file_under_the_final_name(store, monkeypatch):
+    light = store.put_light_state({})
+
+    def crash(self, path):
+        with open(path, "wb") as fh:
+            fh.write(b"half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(OpenEXR.File, "write", crash)
+    with pytest.raises(OSError):
+        store.write_map(9, light, maps(), BakeSettings(resolution=4), 1.0)
+    folder = store.root / map_relpath(light, 9).parent
+    assert not (store.root / map_relpath(light, 9)).exists()
+    assert list(folder.iterdir()) == []  # the temporary file went too
+    assert store.status(9, light) == MISSING
+
+
+def test_sanitising_counts_and_replaces_bad_values(store):
+    bad = maps()
+    bad.gi[0, 0, 0] = (np.nan, np.inf, -1.0)
+    bad.gi[0, 0, 1] = (1e6, 0.5, 0.5)
+    bad.depth[0, 0, 0] = np.nan
+    light = store.put_light_state({})
+    report = store.write_map(9, light, bad, BakeSettings(resolution=4), 1.0)
+    assert (report.nan, report.infinite, report.negative, report.above_half) == (1, 1, 1, 1)
+    back = store.read_map(9, light)
+    assert np.all(np.isfinite(back.gi)) and back.gi.min() >= 0
+    assert back.gi[0, 0, 0, 1] == np.float16(exr.HALF_MAX)
+    assert back.depth[0, 0, 0] == np.inf
+
+
+def test_malformed_light_keys_never_reach_the_file_system():
+    for bad in ("../x", "", "zzzzzzzzzzzzzzzz"):
+        with pytest.raises(ValueError):
+            map_relpath(bad, 9)
+
+
+def test_a_corrupt_map_is_a_clear_error(tmp_path):
+    path = tmp_path / "bad.exr"
+    path.write_bytes(b"not an exr")
+    with pytest.raises(ValueError, match="cannot read the map"):
+        exr.read_cube_exr(path)
+
+
+def test_schema_constraints_hold(store):
+    with pytest.raises(sqlite3.IntegrityError):
+        store.db.execute("INSERT INTO maps (key, light_key, status, updated) "
+                         "VALUES (1, 'x', 'bogus', 0)")
+
+
+@pytest.mark.parametrize("kwargs", [dict(resolution=0), dict(samples=0),
+                                    dict(noise_threshold=-0.1), dict(max_bounces=-1)])
+def test_bad_settings_name_the_setting(kwargs):
+    with pytest.raises(SettingsError, match=next(iter(kwargs))):
+        BakeSettings(**kwargs)
