@@ -26,7 +26,7 @@ test: setup
 	$(PY) -m pytest
 
 bench: setup
-	$(PY) -m tests.bench
+	$(PY) tests/bench/run_all.py
 
 clean:
 	rm -rf build dist

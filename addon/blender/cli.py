@@ -121,8 +121,9 @@ def quiet_stdout():
 def run(argv: list[str], blend_required: bool = True) -> int:
     """Parse ``argv`` (without the program name), bake, print the summary; return the exit code."""
     try:
+        args = build_parser(blend_required).parse_args(argv)  # --help prints here
         with quiet_stdout():
-            code, summary = _run(argv, blend_required)
+            code, summary = _run(args)
         print(summary, flush=True)
         return code
     except InputError as err:
@@ -134,8 +135,7 @@ def run(argv: list[str], blend_required: bool = True) -> int:
         return EXIT_FAILED
 
 
-def _run(argv, blend_required) -> int:
-    args = build_parser(blend_required).parse_args(argv)
+def _run(args: argparse.Namespace) -> tuple[int, str]:
     try:
         settings = BakeSettings(resolution=args.res, samples=args.samples,
                                 noise_threshold=args.noise_threshold, max_bounces=args.bounces,
