@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 USAGE = """usage: python -m farm COMMAND ...
 
 commands:
   bake SCENE.blend --out DIR [options]   bake GI maps into a store (see: bake --help)
   scene {demo,cornell} OUT.blend          build and save a generated scene
+  serve --store DIR [--blend SCENE.blend] [--host H] [--port P] [--workers N]
+                                          start the farm (API, render workers, viewer)
 """
 
 
@@ -29,6 +32,48 @@ def scene_main(argv) -> int:
     return 0
 
 
+def serve_main(argv) -> int:
+    p = argparse.ArgumentParser(prog="python -m farm serve",
+                                description="Serve a store: HTTP API, render workers, viewer.")
+    p.add_argument("--store", required=True, help="store folder made by `bake`")
+    p.add_argument("--blend", help="scene to render missing nodes from (default: the baked one)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--workers", type=int, default=1, help="render worker processes (0: none)")
+    p.add_argument("--heat-capacity", type=int, default=None,
+                   help="heat table size (default 1/5 of the leaf count)")
+    p.add_argument("--task-timeout", type=float, default=300.0, help="seconds per render task")
+    p.add_argument("--max-renders", type=int, default=50, help="renders before a worker recycles")
+    p.add_argument("--memory-limit-mb", type=float, default=4096.0,
+                   help="resident memory past which a worker recycles")
+    args = p.parse_args(argv)
+    if not 0 <= args.workers <= 64:
+        p.error("--workers must be 0..64")
+    if not 0 < args.port < 65536:
+        p.error("--port must be 1..65535")
+    import uvicorn
+    from addon.core.store import StoreError
+    from .app import Farm, create_app
+    try:
+        farm = Farm(args.store, blend=args.blend, workers=args.workers,
+                    heat_capacity=args.heat_capacity, task_timeout=args.task_timeout,
+                    max_renders=args.max_renders, memory_limit_mb=args.memory_limit_mb)
+    except StoreError as err:
+        print(f"python -m farm serve: error: {err}", file=sys.stderr)
+        return 2
+    if args.blend and farm.blend is None:
+        print(f"python -m farm serve: error: scene file {args.blend} does not exist",
+              file=sys.stderr)
+        return 2
+    rendering = f"{args.workers} render worker(s) on {farm.blend}" if farm.supervisor else \
+        "no render workers (no .blend)"
+    print(f"GI Map Tree farm: store {Path(args.store).resolve()}, {rendering}\n"
+          f"viewer: http://{args.host}:{args.port}/  API: http://{args.host}:{args.port}"
+          f"/api/v1/docs", file=sys.stderr, flush=True)
+    uvicorn.run(create_app(farm), host=args.host, port=args.port, log_level="warning")
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help"):
@@ -40,6 +85,8 @@ def main(argv=None) -> int:
         return cli.run(rest)
     if command == "scene":
         return scene_main(rest)
+    if command == "serve":
+        return serve_main(rest)
     print(f"python -m farm: unknown command {command!r}\n{USAGE}", file=sys.stderr, end="")
     return 2
 

@@ -353,6 +353,31 @@ def dynamic_light_state(scene) -> dict:
     return state
 
 
+def apply_light_state(scene, state: dict) -> None:
+    """Set the dynamic lights' parameters (as dynamic_light_state gives them) on the scene.
+
+    Unknown light names are a KeyError; parameters not given keep their values.
+    """
+    for name, params in state.items():
+        obj = scene.objects.get(name)
+        if obj is None or obj.type != "LIGHT":
+            raise KeyError(f"no light named {name!r} in the scene")
+        light = obj.data
+        if "location" in params:
+            obj.location = params["location"]
+        if "rotation" in params:
+            obj.rotation_euler = params["rotation"]
+        if "color" in params:
+            light.color = params["color"]
+        if "energy" in params:
+            light.energy = params["energy"]
+        if "on" in params:
+            obj.hide_render = not params["on"]
+        for attr in ("size", "size_y", "spot_size", "spot_blend", "angle"):
+            if attr in params and hasattr(light, attr):
+                setattr(light, attr, params[attr])
+
+
 def export_gltf(store_root, scene=None) -> Path:
     """Export the scene with Blender's bundled glTF exporter (lights included) to scene.glb."""
     path = Path(store_root) / GLTF_NAME

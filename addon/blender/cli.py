@@ -171,6 +171,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         store.set_meta("light_key", light)
         store.set_meta("dynamic_lights", sorted(state))
         store.set_meta("bake_settings", json.loads(settings.to_json()))
+        store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
         keys = planning.plan_prebake(tree, args.levels, starts)
         print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"

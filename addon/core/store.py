@@ -90,7 +90,8 @@ class NodeRecord:
 
 
 class Store:
-    """An open store folder. Cheap to open; one SQLite connection per Store (not thread-shared)."""
+    """An open store folder. Cheap to open; one SQLite connection per Store, which may move
+    between threads but must be used by one thread at a time (the farm holds a lock)."""
 
     def __init__(self, root, _create: bool = False):
         self.root = Path(root)
@@ -98,7 +99,8 @@ class Store:
         if not _create and not index.is_file():
             raise StoreError(f"no store at {self.root} (missing {INDEX_NAME}); bake one first")
         try:
-            self.db = sqlite3.connect(index, timeout=30.0, isolation_level=None)
+            self.db = sqlite3.connect(index, timeout=30.0, isolation_level=None,
+                                      check_same_thread=False)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA foreign_keys=ON")
             self.db.executescript(_SCHEMA)

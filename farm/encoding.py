@@ -1,0 +1,123 @@
+"""Transport encodings of a node's maps for the viewer.
+
+Both put the six faces one below the other in FACE_NAMES order (+X on top), each N x N with its
+row 0 on top, so the image is N wide and 6N high.
+
+- ``exr-half``: a single-part OpenEXR (what three.js' EXRLoader reads), channels R, G, B = GI and
+  A = planar depth, all half float (+inf for background). Half keeps depth to 1/2048 relative,
+  far inside the warp's depth tolerance (1%).
+- ``rgbe8``: a PNG, RGB 8-bit, 3N wide: columns 0..N-1 the GI mantissas and N..2N-1 the shared
+  exponent in R (Ward's RGBE, split so there is no alpha for a browser to premultiply), columns
+  2N..3N-1 the depth as a 24-bit code of log(z) over [DEPTH_MIN, DEPTH_MAX] (relative step
+  1.2e-6), code 2^24 - 1 for background.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import cv2
+import numpy as np
+import OpenEXR
+
+from addon.core.exr import CubeMaps
+
+ENCODINGS = {"exr-half": "image/x-exr", "rgbe8": "image/png"}
+DEFAULT_ENCODING = "rgbe8"
+DEPTH_MIN, DEPTH_MAX = 1e-4, 1e5
+_DEPTH_CODES = (1 << 24) - 2
+_BACKGROUND_CODE = (1 << 24) - 1
+
+
+def _stack(faces: np.ndarray) -> np.ndarray:
+    return faces.reshape((-1,) + faces.shape[2:])  # (6, N, N, ...) -> (6N, N, ...)
+
+
+def _unstack(image: np.ndarray, n: int) -> np.ndarray:
+    return image.reshape((6, n) + image.shape[1:])
+
+
+def encode(maps: CubeMaps, encoding: str) -> bytes:
+    """Bytes of the maps in ``encoding`` (a key of ENCODINGS)."""
+    if encoding == "exr-half":
+        return _encode_exr(maps)
+    if encoding == "rgbe8":
+        return _encode_rgbe8(maps)
+    raise ValueError(f"unknown encoding {encoding!r}; choose from {sorted(ENCODINGS)}")
+
+
+def decode(data: bytes, encoding: str) -> CubeMaps:
+    """Inverse of :func:`encode` (for tests and the benchmarks)."""
+    if encoding == "exr-half":
+        return _decode_exr(data)
+    if encoding == "rgbe8":
+        return _decode_rgbe8(data)
+    raise ValueError(f"unknown encoding {encoding!r}")
+
+
+def _encode_exr(maps: CubeMaps) -> bytes:
+    gi = _stack(maps.gi.astype(np.float16))
+    depth = _stack(maps.depth).astype(np.float16)
+    channels = {c: np.ascontiguousarray(gi[..., i]) for i, c in enumerate("RGB")}
+    channels["A"] = np.ascontiguousarray(depth)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    # The bindings write to a path only; a private temporary file it is.
+    fd, path = tempfile.mkstemp(suffix=".exr")
+    os.close(fd)
+    try:
+        OpenEXR.File(header, channels).write(path)
+        with open(path, "rb") as fh:
+            return fh.read()
+    finally:
+        os.unlink(path)
+
+
+def _decode_exr(data: bytes) -> CubeMaps:
+    import io
+    exr = OpenEXR.File(io.BytesIO(data), separate_channels=True)
+    ch = exr.parts[0].channels
+    n = ch["R"].pixels.shape[1]
+    gi = np.stack([ch[c].pixels for c in "RGB"], axis=-1)
+    return CubeMaps(_unstack(gi, n).astype(np.float16),
+                    _unstack(ch["A"].pixels.astype(np.float32), n))
+
+
+def _encode_rgbe8(maps: CubeMaps) -> bytes:
+    gi = _stack(maps.gi.astype(np.float32))
+    peak = gi.max(axis=-1)
+    mant, exp = np.frexp(peak)  # peak = mant * 2**exp, mant in [0.5, 1)
+    scale = np.where(peak > 1e-32, 256.0 / np.exp2(exp.astype(np.float64)), 0.0)
+    rgb = np.clip(np.floor(gi * scale[..., None]), 0, 255).astype(np.uint8)
+    e = np.where(peak > 1e-32, np.clip(exp + 128, 0, 255), 0).astype(np.uint8)
+    z = _stack(maps.depth).astype(np.float64)
+    finite = np.isfinite(z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (np.log(np.clip(z, DEPTH_MIN, DEPTH_MAX)) - np.log(DEPTH_MIN)) / (
+            np.log(DEPTH_MAX) - np.log(DEPTH_MIN))
+    code = np.where(finite, np.round(np.nan_to_num(t) * _DEPTH_CODES), _BACKGROUND_CODE)
+    code = code.astype(np.uint32)
+    depth_rgb = np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255], -1).astype(np.uint8)
+    exp_rgb = np.zeros_like(rgb)
+    exp_rgb[..., 0] = e
+    image = np.concatenate([rgb, exp_rgb, depth_rgb], axis=1)
+    ok, png = cv2.imencode(".png", image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return png.tobytes()
+
+
+def _decode_rgbe8(data: bytes) -> CubeMaps:
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
+    n = image.shape[1] // 3
+    rgb = image[:, :n].astype(np.float64)
+    e = image[:, n:2 * n, 0].astype(np.int64)
+    scale = np.where(e > 0, np.exp2((e - 128).astype(np.float64)) / 256.0, 0.0)
+    gi = (rgb + 0.5) * scale[..., None]
+    gi[e == 0] = 0.0
+    c = image[:, 2 * n:].astype(np.uint32)
+    code = (c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]
+    t = code / _DEPTH_CODES
+    z = np.exp(np.log(DEPTH_MIN) + t * (np.log(DEPTH_MAX) - np.log(DEPTH_MIN)))
+    z[code == _BACKGROUND_CODE] = np.inf
+    return CubeMaps(_unstack(gi, n).astype(np.float16), _unstack(z.astype(np.float32), n))

@@ -1,0 +1,142 @@
+"""The request flow of the map tree (Algorithm 1) on a store with synthetic maps (no bpy)."""
+
+import numpy as np
+import pytest
+
+from addon.core import octree as oct
+from addon.core.exr import CubeMaps
+from addon.core.octree import Octree
+from addon.core.settings import BakeSettings
+from addon.core.store import Store
+from farm.maptree import NEAR_SECONDS, MapTree
+from farm.tasks import Task
+
+TREE = Octree((0, 0, 0), (4, 4, 4), 2)
+P = np.array([0.5, 0.5, 0.5])  # its path: 1 -> 8 -> 64
+PATH = oct.path_keys(int(TREE.locate_keys(P[None])[0]))
+
+
+class Clock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self):
+        return self.t
+
+
+def synthetic(n=4):
+    return CubeMaps(np.ones((6, n, n, 3), np.float32), np.ones((6, n, n), np.float32))
+
+
+@pytest.fixture
+def store(tmp_path):
+    with Store.create(tmp_path, "synthetic", TREE, 4) as s:
+        s.set_meta("light_key", s.put_light_state({"lamp": {"energy": 1.0}}))
+        yield s
+
+
+def bake(store, keys, light=None):
+    light = light or store.meta["light_key"]
+    for k in keys:
+        store.write_map(k, light, synthetic(), BakeSettings(resolution=4), 0.1)
+
+
+def test_cold_start_queues_the_root(store):
+    mt = MapTree(store)
+    answer = mt.locate(P)
+    assert answer.served is None and answer.pending == [1] and answer.leaf == PATH[-1]
+
+
+def test_deepest_ready_node_is_served_and_the_next_one_queued(store):
+    bake(store, [1, PATH[1]])
+    answer = MapTree(store).locate(P)
+    assert answer.served.key == PATH[1] and answer.served.fresh and not answer.is_leaf
+    assert answer.pending == [PATH[2]]
+
+
+def test_ready_leaf_goes_to_the_heat_table_and_hits_next_time(store):
+    bake(store, PATH)
+    mt = MapTree(store)
+    first, second = mt.locate(P), mt.locate(P)
+    assert first.is_leaf and not first.from_heat_table
+    assert second.from_heat_table and second.served.key == PATH[-1]
+    assert mt.heat[PATH[-1]] == 2
+
+
+def test_skipped_nodes_are_passed_over(store):
+    bake(store, [1])
+    store.add_nodes([PATH[1]])
+    store.mark_skipped(PATH[1], "invalid", "inside a wall")
+    answer = MapTree(store).locate(P)
+    assert answer.served.key == 1 and answer.pending == [PATH[2]]
+
+
+def test_outside_positions_are_refused(store):
+    with pytest.raises(ValueError, match="outside"):
+        MapTree(store).locate((9.0, 0.0, 0.0))
+
+
+def test_light_change_serves_stale_and_requeues_hottest_first(store):
+    bake(store, PATH)
+    mt = MapTree(store)
+    for _ in range(3):
+        mt.locate(P)
+    mt.locate((3.5, 3.5, 3.5))  # another leaf, visited once, not baked
+    old = mt.light_key
+    mt.queue.put(Task(PATH[-1], old, 1.0, mt.centre(PATH[-1])))
+    new = mt.set_lights({"lamp": {"energy": 2.0}})
+    assert new != old and mt.light_key == new
+    answer = mt.locate(P)
+    assert answer.served.key == PATH[-1] and not answer.served.fresh
+    assert answer.served.light_key == old
+    # The old-key task was dropped; every node baked for the old key is queued for the new one.
+    pending = {t.key: t for t in mt.queue.pending()}
+    assert set(pending) == set(PATH) and all(t.light_key == new for t in pending.values())
+    order = [mt.queue.take(timeout=0).key for _ in range(3)]
+    assert order[0] == 1  # the root's subtree holds all the heat
+
+
+def test_fresh_maps_replace_stale_ones(store):
+    bake(store, PATH)
+    mt = MapTree(store)
+    new = mt.set_lights({"lamp": {"energy": 2.0}})
+    bake(store, [1], light=new)
+    mt.mark_ready(1, new)
+    answer = mt.locate(P)
+    assert not answer.served.fresh  # the stale leaf is deeper than the fresh root
+    bake(store, PATH[1:], light=new)
+    for k in PATH[1:]:
+        mt.mark_ready(k, new)
+    answer = mt.locate(P)
+    assert answer.served.fresh and answer.served.key == PATH[-1]
+
+
+def test_work_nobody_stands_near_any_more_is_dropped(store):
+    clock = Clock()
+    mt = MapTree(store, clock=clock)
+    mt.locate(P)
+    task = mt.queue.pending()[0]
+    assert mt.wanted(task)
+    clock.t += NEAR_SECONDS + 1
+    assert not mt.wanted(task)
+    assert mt.queue.take(keep=mt.wanted, timeout=0) is None and mt.queue.dropped == 1
+
+
+def test_duplicate_requests_merge(store):
+    mt = MapTree(store)
+    for _ in range(5):
+        mt.locate(P)
+    assert len(mt.queue) == 1
+
+
+def test_heat_persists_across_a_restart(store, tmp_path):
+    mt = MapTree(store)
+    for _ in range(4):
+        mt.locate(P)
+    assert mt.flush_heat() == 1
+    with Store(tmp_path) as again:
+        assert MapTree(again).heat[PATH[-1]] == 4
+
+
+def test_default_heat_capacity_is_a_fifth_of_the_leaves(store):
+    assert MapTree(store).heat_table.capacity == 64 // 5
