@@ -4,6 +4,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 DEMO := build/demo
 DEMO_BAKE := --depth 3 --levels 1 --res 32 --samples 32
+PORT ?= 8000
+WORKERS ?= 1
 
 .PHONY: setup demo test bench clean
 
@@ -20,7 +22,8 @@ demo: setup
 	@start=$$(date +%s); \
 	$(PY) -m farm bake $(DEMO)/demo.blend --out $(DEMO)/store $(DEMO_BAKE); \
 	rc=$$?; echo "demo bake took $$(( $$(date +%s) - start ))s; store: $(abspath $(DEMO))/store"; \
-	exit $$rc
+	test $$rc -eq 0
+	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS)
 
 test: setup
 	$(PY) -m pytest

@@ -46,6 +46,8 @@ def serve_main(argv) -> int:
     p.add_argument("--max-renders", type=int, default=50, help="renders before a worker recycles")
     p.add_argument("--memory-limit-mb", type=float, default=4096.0,
                    help="resident memory past which a worker recycles")
+    p.add_argument("--heat-flush-seconds", type=float, default=10.0,
+                   help="how often heat is written back to the store")
     args = p.parse_args(argv)
     if not 0 <= args.workers <= 64:
         p.error("--workers must be 0..64")
@@ -57,7 +59,8 @@ def serve_main(argv) -> int:
     try:
         farm = Farm(args.store, blend=args.blend, workers=args.workers,
                     heat_capacity=args.heat_capacity, task_timeout=args.task_timeout,
-                    max_renders=args.max_renders, memory_limit_mb=args.memory_limit_mb)
+                    max_renders=args.max_renders, memory_limit_mb=args.memory_limit_mb,
+                    heat_flush_seconds=args.heat_flush_seconds)
     except StoreError as err:
         print(f"python -m farm serve: error: {err}", file=sys.stderr)
         return 2

@@ -28,3 +28,73 @@ def run_farm(*args, timeout=600, check=False) -> subprocess.CompletedProcess:
     if check and proc.returncode != 0:
         raise AssertionError(f"farm {args} exited {proc.returncode}:\n{proc.stderr[-4000:]}")
     return proc
+
+
+def free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FarmServer:
+    """``python -m farm serve`` on a free loopback port, as a subprocess (real server, workers)."""
+
+    def __init__(self, store, *extra, workers=1):
+        self.store, self.extra, self.workers = store, [str(e) for e in extra], workers
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.proc = None
+
+    def start(self, timeout=60):
+        import httpx
+        import time
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        self.log = open(Path(self.store) / f"serve_{self.port}.log", "a")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "farm", "serve", "--store", str(self.store), "--port",
+             str(self.port), "--workers", str(self.workers), *self.extra], cwd=ROOT, env=env,
+            stdout=self.log, stderr=subprocess.STDOUT)
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"farm exited with {self.proc.returncode}")
+            try:
+                if httpx.get(self.base + "/api/v1/scene", timeout=1).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        raise RuntimeError("farm did not answer in time")
+
+    def worker_pids(self) -> list[int]:
+        """PIDs of the render worker processes (children of the server)."""
+        kids = []
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                stat = (entry / "stat").read_text()
+                cmd = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid == self.proc.pid and b"multiprocessing" in cmd:
+                kids.append(int(entry.name))
+        return kids
+
+    def stop(self, sig=None):
+        import signal
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(sig or signal.SIGTERM)
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()

@@ -67,6 +67,9 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
                    help="denoise the GI pass with OpenImageDenoise")
     p.add_argument("--glossy", action=argparse.BooleanOptionalAction, default=d.glossy,
                    help="also store the glossy-indirect pass")
+    p.add_argument("--no-prebake", action="store_true",
+                   help="set up the store (index, lights, settings, scene.glb) and bake nothing: "
+                        "the farm renders every node on demand")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     return p
 
@@ -173,7 +176,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         store.set_meta("bake_settings", json.loads(settings.to_json()))
         store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
-        keys = planning.plan_prebake(tree, args.levels, starts)
+        keys = [] if args.no_prebake else planning.plan_prebake(tree, args.levels, starts)
         print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"
               f"{', camera path' if starts else ''}), {settings.resolution}px faces, "
               f"{settings.samples} samples, light key {light}", file=sys.stderr)

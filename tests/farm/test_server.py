@@ -1,0 +1,231 @@
+"""The farm for real: server on loopback, spawned bpy workers rendering the Cornell box.
+
+One module-scoped store set up with --no-prebake (nothing baked: a cold start), 16 px faces.
+"""
+
+import json
+import math
+import os
+import signal
+import time
+
+import httpx
+import numpy as np
+import pytest
+from websockets.sync.client import connect
+
+from addon.core.store import BAKED, Store
+from farm import encoding as enc
+
+from helpers import FarmServer, run_farm
+
+API = "/api/v1"
+POSITION = (-0.5, -0.5, 0.5)  # in front of the short block, away from the tall one
+SETTINGS = ("--depth", "1", "--res", "16", "--samples", "8", "--no-denoise")
+
+
+@pytest.fixture(scope="module")
+def cold_store(cornell_blend, tmp_path_factory):
+    out = tmp_path_factory.mktemp("farm") / "store"
+    run_farm("bake", cornell_blend, "--out", out, *SETTINGS, "--no-prebake", check=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def farm(cold_store):
+    with FarmServer(cold_store, "--heat-flush-seconds", "0.5") as server:
+        yield server
+
+
+def locate(server, pos=POSITION, **params):
+    x, y, z = pos
+    return httpx.get(f"{server.base}{API}/locate", params={"x": x, "y": y, "z": z, **params},
+                     timeout=10)
+
+
+def wait_for(events, predicate, timeout=120):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            event = json.loads(events.recv(timeout=max(0.1, deadline - time.time())))
+        except TimeoutError:
+            break
+        if predicate(event):
+            return event
+    raise AssertionError("the awaited event did not come")
+
+
+def walk_to_leaf(server, events, light=None):
+    """Locate until the leaf is served fresh, waiting for each node-ready event between."""
+    served = []
+    for _ in range(6):
+        answer = locate(server).json()
+        if answer["served"]:
+            served.append((answer["served"]["key"], answer["served"]["fresh"]))
+        if answer["is_leaf"] and answer["served"]["fresh"]:
+            return answer, served
+        pending = answer["pending"]
+        assert pending, answer
+        wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == pending[-1])
+    raise AssertionError(f"never reached the leaf: {served}")
+
+
+def test_cold_start_renders_the_root_first_then_the_leaf(farm):
+    with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
+        assert json.loads(events.recv(timeout=10))["type"] == "hello"
+        first = locate(farm).json()
+        assert first["served"] is None and first["pending"] == [1]
+        answer, served = walk_to_leaf(farm, events)
+    assert served[0] == (1, True) and answer["served"]["key"] == answer["leaf"]
+    assert answer["served"]["level"] == 1
+    again = locate(farm).json()
+    assert again["from_heat_table"] and again["served"]["key"] == answer["leaf"]
+
+
+def test_maps_are_served_with_cache_headers_and_decode(farm):
+    answer = locate(farm).json()
+    url = farm.base + answer["served"]["url"]
+    r = httpx.get(url, timeout=10)
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    assert "immutable" in r.headers["cache-control"]
+    assert httpx.get(url, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
+    maps = enc.decode(r.content, "rgbe8")
+    assert maps.gi.shape == (6, 16, 16, 3) and np.all(np.isfinite(maps.depth))
+    exr = httpx.get(url.replace("rgbe8", "exr-half"), timeout=10)
+    assert exr.status_code == 200 and exr.content[:4] == b"\x76\x2f\x31\x01"
+
+
+def test_manifest_and_glb(farm):
+    m = httpx.get(f"{farm.base}{API}/scene").json()
+    assert m["depth"] == 1 and m["resolution"] == 16 and m["rendering"]
+    assert m["three_matrix"][1] == [0.0, 0.0, 1.0, 0.0]
+    assert "ceiling_light" in m["lights"]
+    assert httpx.get(farm.base + m["gltf_url"]).content[:4] == b"glTF"
+
+
+def test_light_change_serves_stale_then_fresh(farm):
+    walk_to_leaf(farm, connect(f"ws://127.0.0.1:{farm.port}{API}/events"))
+    with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
+        events.recv(timeout=10)
+        r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 20.0,
+                                                                        "color": [1, 0.5, 0.5]})
+        assert r.status_code == 200
+        new = r.json()["light_key"]
+        wait_for(events, lambda e: e["type"] == "light_changed" and e["light_key"] == new)
+        stale = locate(farm).json()
+        assert stale["light_key"] == new
+        assert stale["served"] is not None and not stale["served"]["fresh"]
+        wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == stale["leaf"]
+                 and e["light_key"] == new)
+    fresh = locate(farm).json()
+    assert fresh["served"]["fresh"] and fresh["served"]["light_key"] == new
+    old_leaf = enc.decode(httpx.get(farm.base + stale["served"]["url"]).content, "rgbe8")
+    new_leaf = enc.decode(httpx.get(farm.base + fresh["served"]["url"]).content, "rgbe8")
+    # A dimmer, redder light: less GI, and more red than green than before.
+    assert new_leaf.gi.astype(float).mean() < old_leaf.gi.astype(float).mean()
+
+
+def test_a_killed_worker_is_replaced_and_its_task_completes(farm):
+    pids = farm.worker_pids()
+    assert pids
+    with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
+        events.recv(timeout=10)
+        r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 45.0})
+        new = r.json()["light_key"]
+        time.sleep(0.3)  # the worker has taken the first re-render task
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        answer = locate(farm).json()
+        wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == answer["leaf"]
+                 and e["light_key"] == new, timeout=180)
+    assert set(farm.worker_pids()).isdisjoint(pids)
+    stats = httpx.get(f"{farm.base}{API}/stats").text
+    restarts = float(next(l.split()[1] for l in stats.splitlines()
+                          if l.startswith("gimap_worker_restarts_total")))
+    assert restarts >= 1
+    with Store(farm.store) as store:  # every baked map under its final name is complete
+        for path in store.root.glob("maps/*/*/*.exr"):
+            assert store.read_map(int(path.stem), path.parts[-3]).gi.shape[0] == 6
+
+
+BAD_REQUESTS = [
+    ("get", "/locate", {"x": "nan", "y": 0, "z": 0}, 422, "x"),
+    ("get", "/locate", {"x": "inf", "y": 0, "z": 0}, 422, "x"),
+    ("get", "/locate", {"x": 50.0, "y": 0, "z": 0}, 422, "x"),
+    ("get", "/locate", {"x": 0, "y": 0}, 422, "z"),
+    ("get", "/locate", {"x": 0, "y": 0, "z": 1, "light": "../../etc/passwd"}, 422, "light"),
+    ("get", "/nodes/0/maps", {"light": "0" * 16}, 422, "key"),
+    ("get", "/nodes/2/maps", {"light": "0" * 16}, 422, "key"),
+    ("get", "/nodes/abc/maps", {"light": "0" * 16}, 422, "key"),
+    ("get", "/nodes/512/maps", {"light": "0" * 16}, 404, "key"),
+    ("get", "/nodes/1/maps", {"light": "0" * 16}, 404, "key"),
+    ("get", "/nodes/1/maps", {"light": "0" * 16, "encoding": "gif"}, 422, "encoding"),
+    ("get", f"/nodes/{1 << 60}/maps", {"light": "0" * 16}, 422, "key"),
+]
+
+
+@pytest.mark.parametrize("method, path, params, status, field", BAD_REQUESTS,
+                         ids=[f"{b[1]}-{b[2]}" for b in BAD_REQUESTS])
+def test_bad_queries_get_a_4xx_naming_the_field(farm, method, path, params, status, field):
+    r = httpx.request(method, f"{farm.base}{API}{path}", params=params, timeout=10)
+    assert r.status_code == status, r.text
+    locs = [str(part) for d in r.json()["detail"] for part in d["loc"]]
+    assert any(field in part for part in locs), r.text
+
+
+@pytest.mark.parametrize("name, body, status, field", [
+    ("nope", {"energy": 1.0}, 404, "name"),
+    ("ceiling_light", {"energy": -1.0}, 422, "energy"),
+    ("ceiling_light", {"energy": 1e12}, 422, "energy"),
+    ("ceiling_light", {"color": [1, 2, 3]}, 422, "color"),
+    ("ceiling_light", {"location": [0, 0]}, 422, "location"),
+    ("ceiling_light", {"location": [1e9, 0, 0]}, 422, "location"),
+    ("ceiling_light", {"wattage": 3}, 422, "wattage"),
+    ("ceiling_light", {"on": "maybe"}, 422, "on"),
+])
+def test_bad_light_changes_get_a_4xx_and_change_nothing(farm, name, body, status, field):
+    before = httpx.get(f"{farm.base}{API}/lights").json()
+    r = httpx.put(f"{farm.base}{API}/lights/{name}", json=body, timeout=10)
+    assert r.status_code == status, r.text
+    assert any(field in str(part) for d in r.json()["detail"] for part in d["loc"]), r.text
+    assert httpx.get(f"{farm.base}{API}/lights").json() == before
+
+
+def test_oversized_bodies_are_refused(farm):
+    big = {"energy": 1.0, "pad": "x" * 20000}
+    r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json=big, timeout=10)
+    assert r.status_code == 413
+
+
+def test_stats_are_prometheus_text(farm):
+    text = httpx.get(f"{farm.base}{API}/stats").text
+    for name in ("locates_total", "heat_hits_total", "heat_hit_rate", "queue_depth",
+                 "render_seconds_total", "worker_restarts_total"):
+        assert f"# TYPE gimap_{name}" in text
+
+
+def test_schemathesis_finds_no_server_error(farm):
+    import subprocess
+    import sys
+    proc = subprocess.run(
+        [os.path.join(os.path.dirname(sys.executable), "schemathesis"), "run",
+         f"{farm.base}{API}/openapi.json", "--checks", "not_a_server_error", "-n", "40",
+         "--generation-deterministic", "--request-timeout", "20"],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+
+
+def test_killed_server_restarts_with_maps_and_heat_intact(cold_store, farm):
+    leaf = locate(farm).json()["leaf"]
+    time.sleep(1.0)  # a heat flush (every 0.5 s) has happened
+    farm.stop(signal.SIGKILL)
+    with Store(cold_store) as store:
+        light = store.meta["light_key"]
+        heat = store.node(leaf).heat
+        baked = {n.key for n in store.nodes() if store.status(n.key, light) == BAKED}
+    assert heat >= 3 and baked
+    with FarmServer(cold_store) as again:
+        answer = locate(again).json()
+        assert answer["served"]["key"] == leaf and answer["served"]["fresh"]
+    with Store(cold_store) as store:
+        assert store.node(leaf).heat > heat
