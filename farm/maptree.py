@@ -29,6 +29,8 @@ NEAR_SECONDS = 60.0
 NEAR_NODE_SIZES = 1.5
 #: Recent request positions remembered for nearness (a ring buffer).
 RECENT_POSITIONS = 256
+#: Cap on queued render tasks: past it, requests are still answered but queue nothing new.
+MAX_QUEUED = 10000
 
 
 @dataclass
@@ -182,7 +184,7 @@ class MapTree:
                                                                    - oct.key_level(key)) * 1e-3
 
     def _queue(self, key: int, light: str, position, leaf: int) -> int | None:
-        if key in self._skipped:
+        if key in self._skipped or len(self.queue) >= MAX_QUEUED:
             return None
         task = Task(key, light, self.priority(key, position, leaf), self.centre(key))
         self.queue.put(task)
@@ -224,8 +226,15 @@ class MapTree:
             for leaf, h in self.heat.items():
                 for k in oct.path_keys(leaf):
                     subtree_heat[k] += h
+            last_seen = self._recent[-1][1] if self._recent else None
             for key in [k for k, m in self._maps.items() if old in m and light not in m]:
-                priority = (1.0 + math.log1p(subtree_heat[key])
+                # Hottest first; among equally hot nodes, nearest the latest camera first.
+                near = 0.0
+                if last_seen is not None:
+                    diag = self.tree.node_diagonal(key) or 1.0
+                    near = 1.0 / (1.0 + np.linalg.norm(np.asarray(self.centre(key)) - last_seen)
+                                  / diag)
+                priority = (1.0 + math.log1p(subtree_heat[key]) + 0.5 * near
                             + (oct.MAX_LEVEL - oct.key_level(key)) * 1e-3)
                 self.queue.put(Task(key, light, priority, self.centre(key), anchored=False))
             self.counters["light_changes"] += 1

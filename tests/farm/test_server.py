@@ -33,7 +33,7 @@ def cold_store(cornell_blend, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def farm(cold_store):
-    with FarmServer(cold_store, "--heat-flush-seconds", "0.5") as server:
+    with FarmServer(cold_store, "--heat-flush-seconds", "0.5", "--max-renders", "3") as server:
         yield server
 
 
@@ -139,10 +139,7 @@ def test_a_killed_worker_is_replaced_and_its_task_completes(farm):
         wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == answer["leaf"]
                  and e["light_key"] == new, timeout=180)
     assert set(farm.worker_pids()).isdisjoint(pids)
-    stats = httpx.get(f"{farm.base}{API}/stats").text
-    restarts = float(next(l.split()[1] for l in stats.splitlines()
-                          if l.startswith("gimap_worker_restarts_total")))
-    assert restarts >= 1
+    assert metric(farm, "worker_restarts_total") >= 1
     with Store(farm.store) as store:  # every baked map under its final name is complete
         for path in store.root.glob("maps/*/*/*.exr"):
             assert store.read_map(int(path.stem), path.parts[-3]).gi.shape[0] == 6
@@ -195,6 +192,30 @@ def test_oversized_bodies_are_refused(farm):
     big = {"energy": 1.0, "pad": "x" * 20000}
     r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json=big, timeout=10)
     assert r.status_code == 413
+
+
+def metric(server, name) -> float:
+    text = httpx.get(f"{server.base}{API}/stats").text
+    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
+
+
+def test_workers_are_recycled_after_max_renders(farm):
+    assert metric(farm, "renders_total") > 3  # earlier tests rendered more than one worker's share
+    assert metric(farm, "worker_recycles_total") >= 1
+
+
+def test_a_task_that_always_times_out_fails_after_two_retries(cornell_blend, tmp_path):
+    out = tmp_path / "store"
+    run_farm("bake", cornell_blend, "--out", out, *SETTINGS, "--no-prebake", check=True)
+    with FarmServer(out, "--task-timeout", "0.01") as server:
+        assert locate(server).json()["pending"] == [1]
+        deadline = time.time() + 120
+        while metric(server, "render_failures_total") < 1 and time.time() < deadline:
+            time.sleep(0.5)
+        assert metric(server, "worker_restarts_total") >= 3  # three attempts, each killed
+    with Store(out) as store:
+        info = store.map_info(1, store.meta["light_key"])
+    assert info["status"] == "failed" and "timed out" in info["error"]
 
 
 def test_stats_are_prometheus_text(farm):
