@@ -191,17 +191,20 @@ class Octree:
         level = self.depth if level is None else _check_level(level)
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         lo, size, n = self.min, self.size, 1 << level
-        hi = np.array(self.bounds_max)
-        inside = np.all((p >= lo) & (p <= hi), axis=1)  # False for NaN
-        with np.errstate(divide="ignore", invalid="ignore"):
-            guess = np.floor((p - lo) / np.where(size > 0, size, 1.0) * n)
-        guess = np.clip(np.nan_to_num(guess, nan=0.0), 0, n - 1).astype(np.int64)
-        # The division above may round across a boundary; settle each coordinate against the
+        inside = np.all((p >= lo) & (p <= np.array(self.bounds_max)), axis=1)  # False for NaN
+        scale = np.divide(float(n), size, out=np.zeros(3), where=size > 0)
+        with np.errstate(invalid="ignore"):
+            guess = ((p - lo) * scale).astype(np.int64)  # truncation = floor inside the box
+        np.clip(guess, 0, n - 1, out=guess)
+        # The scaling above may round across a boundary; settle each coordinate against the
         # boundaries themselves so that locate agrees with node_box bit for bit.
-        below = p < self.boundary(level, guess)
-        guess = np.where(below & (guess > 0), guess - 1, guess)
-        above = p >= self.boundary(level, guess + 1)
-        guess = np.where(above & (guess < n - 1), guess + 1, guess)
+        hi = np.array(self.bounds_max)
+
+        def bound(index):  # boundary() for index < n, which is all the settling needs
+            return np.minimum(lo + size * (index * (1.0 / n)), hi)
+
+        guess -= (p < bound(guess)) & (guess > 0)
+        guess += (p >= bound(guess + 1)) & (guess < n - 1)
         guess[:, size == 0] = 0  # a flat axis has one cell, which holds the plane
         guess[~inside] = OUTSIDE
         return guess

@@ -1,0 +1,47 @@
+"""Helpers shared by the benchmarks: results folder, timing, markdown tables, plots."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def best_of(fn, repeats: int = 5) -> float:
+    """Smallest wall time of ``repeats`` calls of ``fn`` (the least disturbed run)."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def table(header: list[str], rows: list[list]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def write(name: str, result: dict, lines: list[str]) -> None:
+    """Write results/<name>.json and results/<name>.md, and print the markdown."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=2, sort_keys=True))
+    (RESULTS / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines), flush=True)
+
+
+def plot(name: str, draw) -> str:
+    """Save a matplotlib figure drawn by ``draw(ax)`` to results/<name>.png; returns the file name."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    draw(ax)
+    fig.tight_layout()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    fig.savefig(RESULTS / f"{name}.png")
+    plt.close(fig)
+    return f"{name}.png"
