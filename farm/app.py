@@ -22,6 +22,7 @@ from typing import Annotated, Literal
 from fastapi import FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.websockets import WebSocketDisconnect
 
@@ -161,6 +162,13 @@ class Farm:
         self.events.publish({"type": "node_ready", "key": key, "level": oct.key_level(key),
                              "light_key": light, "url": map_url(key, light)})
 
+    def cached(self, key: int, light: str, encoding: str) -> bytes | None:
+        with self._encoded_lock:
+            data = self._encoded.get((key, light, encoding))
+            if data is not None:
+                self._encoded.move_to_end((key, light, encoding))
+            return data
+
     def encoded(self, key: int, light: str, encoding: str) -> bytes:
         """Encoded maps of (key, light), from a small LRU of immutable payloads."""
         ident = (key, light, encoding)
@@ -223,7 +231,7 @@ def create_app(farm: Farm) -> FastAPI:
                 "rendering": farm.supervisor is not None}
 
     @app.get(f"{API}/locate", tags=["viewer"], summary="Node to use at a position")
-    def locate(x: Annotated[float, Query(allow_inf_nan=False)],
+    async def locate(x: Annotated[float, Query(allow_inf_nan=False)],
                y: Annotated[float, Query(allow_inf_nan=False)],
                z: Annotated[float, Query(allow_inf_nan=False)],
                light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None):
@@ -235,7 +243,7 @@ def create_app(farm: Farm) -> FastAPI:
 
     @app.get(f"{API}/nodes/{{key}}/maps", tags=["viewer"], summary="A node's encoded maps",
              responses={200: {"content": {"image/png": {}, "image/x-exr": {}}}})
-    def node_maps(request: Request, key: Annotated[int, PathParam(ge=1, le=MAX_KEY)],
+    async def node_maps(request: Request, key: Annotated[int, PathParam(ge=1, le=MAX_KEY)],
                   light: Annotated[str, Query(pattern=LIGHT_KEY_PATTERN)],
                   encoding: Literal["rgbe8", "exr-half"] = enc.DEFAULT_ENCODING):
         try:
@@ -250,7 +258,9 @@ def create_app(farm: Farm) -> FastAPI:
         headers = {"ETag": etag, "Cache-Control": "public, max-age=31536000, immutable"}
         if request.headers.get("if-none-match") == etag:
             return Response(status_code=304, headers=headers)
-        data = farm.encoded(key, light, encoding)
+        data = farm.cached(key, light, encoding)
+        if data is None:  # read and encode off the event loop
+            data = await run_in_threadpool(farm.encoded, key, light, encoding)
         farm.bytes_served += len(data)
         return Response(data, media_type=enc.ENCODINGS[encoding], headers=headers)
 

@@ -140,7 +140,7 @@ class MapTree:
         """Answer a viewer at ``position`` (Blender world space, (3,) finite) for ``light``."""
         light = light or self.light_key
         p = np.asarray(position, dtype=np.float64).reshape(1, 3)
-        leaf = int(self.tree.locate_keys(p)[0])
+        leaf = self.tree.locate_point_key(p[0])
         if leaf == 0:
             raise ValueError("position is outside the scene bounds")
         with self._lock:

@@ -209,6 +209,29 @@ class Octree:
         guess[~inside] = OUTSIDE
         return guess
 
+    def locate_point_key(self, point) -> int:
+        """Leaf key of one point, 0 when it is outside: :meth:`locate_keys` for a single point in
+        plain Python floats (the same IEEE double operations, without numpy's per-call cost on
+        a request's hot path)."""
+        n = 1 << self.depth
+        lo, hi = self.bounds_min, self.bounds_max
+        code = 0
+        for axis in range(3):
+            p = float(point[axis])
+            if not lo[axis] <= p <= hi[axis]:  # False for NaN too
+                return 0
+            size = hi[axis] - lo[axis]
+            if size == 0:
+                continue
+            g = min(max(int((p - lo[axis]) * (n / size)), 0), n - 1)
+            if g > 0 and p < min(lo[axis] + size * (g * (1.0 / n)), hi[axis]):
+                g -= 1
+            elif g < n - 1 and p >= min(lo[axis] + size * ((g + 1) * (1.0 / n)), hi[axis]):
+                g += 1
+            for bit in range(self.depth):
+                code |= ((g >> bit) & 1) << (3 * bit + axis)
+        return code | (1 << 3 * self.depth)
+
     def locate_keys(self, points, level: int | None = None) -> np.ndarray:
         """Node keys of points at ``level`` (leaves by default): (n,) int64, 0 for outside points."""
         level = self.depth if level is None else _check_level(level)

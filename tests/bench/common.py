@@ -45,3 +45,25 @@ def plot(name: str, draw) -> str:
     fig.savefig(RESULTS / f"{name}.png")
     plt.close(fig)
     return f"{name}.png"
+
+
+WORK = Path(__file__).parent / "work"
+
+
+def demo_store(name: str = "demo_d2", *bake_args) -> tuple[Path, Path]:
+    """A baked demo-scene store for benchmarks (built once, reused): (blend, store)."""
+    import os
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[2]
+    blend = WORK / "demo.blend"
+    store = WORK / name
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    if not blend.is_file():
+        subprocess.run([sys.executable, "-m", "farm", "scene", "demo", str(blend)], check=True,
+                       env=env, cwd=root, capture_output=True)
+    if not (store / "store.sqlite").is_file():
+        args = bake_args or ("--depth", "2", "--levels", "1", "--res", "32", "--samples", "32")
+        subprocess.run([sys.executable, "-m", "farm", "bake", str(blend), "--out", str(store),
+                        *args], check=True, env=env, cwd=root, capture_output=True)
+    return blend, store

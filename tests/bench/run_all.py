@@ -10,7 +10,7 @@ HERE = Path(__file__).parent
 
 
 def main() -> int:
-    sys.path[:0] = [str(HERE.parents[1])]
+    sys.path[:0] = [str(HERE.parents[1]), str(HERE.parent), str(HERE)]
     reports = []
     for path in sorted(HERE.glob("bench_*.py")):
         print(f"== {path.stem}", flush=True)

@@ -118,6 +118,26 @@ def test_locate_parent_children_and_path_agree(x, y, z):
             assert key in oct.children_keys(path[level - 1])
 
 
+@settings(max_examples=300, deadline=None)
+@given(x=st.floats(-1.5, 3.5), y=st.floats(-2.5, 2.5), z=st.floats(-0.5, 1.5),
+       depth=st.integers(0, 16))
+def test_scalar_locate_matches_the_vectorised_one(x, y, z, depth):
+    tree = oct.Octree(TREE.bounds_min, TREE.bounds_max, depth)
+    p = np.array([x, y, z])
+    assert tree.locate_point_key(p) == int(tree.locate_keys(p[None])[0])
+
+
+def test_scalar_locate_on_boundaries_and_flat_axes():
+    flat = oct.Octree((0, 0, 5), (1, 1, 5), 3)
+    for p in ([0.5, 0.5, 5.0], [1.0, 1.0, 5.0], [0.25, 0.125, 5.0], [0.5, 0.5, 5.1]):
+        assert flat.locate_point_key(p) == int(flat.locate_keys(np.array([p]))[0])
+    tree = oct.Octree((-1, -2, 0), (3, 2, 1), 10)
+    b = tree.boundary(10, np.arange(1025)[:, None].repeat(3, axis=1))
+    for q in (b, np.nextafter(b, -np.inf), np.nextafter(b, np.inf)):
+        for point in q[::37]:
+            assert tree.locate_point_key(point) == int(tree.locate_keys(point[None])[0])
+
+
 def test_outside_points_are_reported_not_clamped():
     pts = np.array([[3.5, 0, 0.5], [-1.0, 0.0, -1e-300], [np.nan, 0, 0], [0, np.inf, 0]])
     assert_array_equal(TREE.locate(pts), -1)
