@@ -7,7 +7,11 @@ DEMO_BAKE := --depth 3 --levels 1 --res 32 --samples 32
 PORT ?= 8000
 WORKERS ?= 1
 
-.PHONY: setup demo test bench clean
+BLENDER_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+EXR_WHEEL_PLATFORMS := manylinux_2_28_x86_64 manylinux_2_28_aarch64 win_amd64 macosx_11_0_arm64 macosx_10_15_x86_64
+VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
+
+.PHONY: setup demo test bench extension clean
 
 setup: $(VENV)/.installed
 
@@ -30,6 +34,16 @@ test: setup
 
 bench: setup
 	$(PY) tests/bench/run_all.py
+
+extension: setup
+	@for plat in $(EXR_WHEEL_PLATFORMS); do \
+	  ls wheels/openexr-3.5.3-cp311-cp311-$$plat.whl >/dev/null 2>&1 || \
+	  $(PY) -m pip download -q --only-binary=:all: --no-deps --python-version 3.11 \
+	    --platform $$plat OpenEXR==3.5.3 -d wheels || exit 1; \
+	done
+	mkdir -p dist
+	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist
+	$(PY) $(BLENDER_EXT) validate dist/gimap_tree-$(VERSION).zip
 
 clean:
 	rm -rf build dist

@@ -215,24 +215,40 @@ def _read_face(path: Path, layer: str, settings: BakeSettings):
     return gi, depth, glossy
 
 
+def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
+                settings: BakeSettings):
+    """Render one face at ``centre``; returns (gi (N, N, 3), depth (N, N), glossy or None)."""
+    from mathutils import Matrix
+    m = np.eye(4)
+    m[:3, :3] = cube.camera_rotation(face)
+    m[:3, 3] = centre
+    cam.matrix_world = Matrix(m.tolist())
+    bpy.ops.render.render(write_still=True, scene=scene.name)
+    return _read_face(outdir / "face.exr", layer, settings)
+
+
 def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSettings,
                 should_cancel: Callable[[], bool] = lambda: False) -> CubeMaps:
     """Render the six faces at ``centre`` with the camera that render_setup made."""
-    from mathutils import Matrix
     gi, depth, glossy = [], [], []
     for face in range(6):
         if should_cancel():
             raise Cancelled()
-        m = np.eye(4)
-        m[:3, :3] = cube.camera_rotation(face)
-        m[:3, 3] = centre
-        cam.matrix_world = Matrix(m.tolist())
-        bpy.ops.render.render(write_still=True, scene=scene.name)
-        g, d, gl = _read_face(outdir / "face.exr", layer, settings)
+        g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
         gi.append(g)
         depth.append(d)
         glossy.append(gl)
     return CubeMaps(np.stack(gi), np.stack(depth), np.stack(glossy) if settings.glossy else None)
+
+
+def calibrate(scene, settings: BakeSettings, centre) -> float:
+    """Seconds one face takes at these settings (the second of two renders: the first also
+    builds the scene's BVH, which persistent data keeps for the rest of a bake)."""
+    with render_setup(scene, settings) as (cam, outdir, layer):
+        render_face(scene, cam, outdir, layer, centre, 0, settings)
+        t0 = time.perf_counter()
+        render_face(scene, cam, outdir, layer, centre, 1, settings)
+        return time.perf_counter() - t0
 
 
 # -- validity --------------------------------------------------------------------------------

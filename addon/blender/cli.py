@@ -15,11 +15,12 @@ import argparse
 import contextlib
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
 
-from ..core import planning
+from ..core import octree as oct, planning
 from ..core.octree import Octree
 from ..core.settings import BakeSettings, SettingsError, check_depth
 from ..core.store import Store, StoreError
@@ -46,6 +47,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _key_list(text: str) -> list[int]:
+    from ..core.octree import key_level
+    try:
+        keys = [int(k) for k in text.split(",") if k.strip()]
+        for k in keys:
+            key_level(k)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"not a list of node keys: {err}") from None
+    return keys
+
+
 def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
     d = BakeSettings()
     p = _Parser(prog="gimap bake", description="Bake GI cube maps of an octree over a scene.")
@@ -70,6 +82,10 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--no-prebake", action="store_true",
                    help="set up the store (index, lights, settings, scene.glb) and bake nothing: "
                         "the farm renders every node on demand")
+    p.add_argument("--nodes", type=_key_list, default=None, metavar="KEY,KEY",
+                   help="bake exactly these node keys (and nothing else)")
+    p.add_argument("--progress", choices=("text", "json"), default="text",
+                   help="progress lines on stderr: text for people, json for programs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     return p
 
@@ -98,6 +114,10 @@ def _check_writable(out: Path) -> None:
         raise InputError(f"output folder {out} cannot be written: {err.strerror}") from None
 
 
+def _progress_json(info: dict) -> None:
+    print("GIMAP_PROGRESS " + json.dumps(info, sort_keys=True), file=sys.stderr, flush=True)
+
+
 def _progress_line(info: dict) -> None:
     print(f"[{info['i']:>4}/{info['n']}] level {info['level']} node {info['key']:<8} "
           f"{info['status']:<13} {info['seconds']:6.2f}s  ETA {info['eta']:6.1f}s",
@@ -123,6 +143,11 @@ def quiet_stdout():
 
 def run(argv: list[str], blend_required: bool = True) -> int:
     """Parse ``argv`` (without the program name), bake, print the summary; return the exit code."""
+    # A terminated bake (Cancel in Blender sends SIGTERM) stops between faces: temporary files
+    # are removed and finished nodes stay valid.
+    global _terminated
+    _terminated = False
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         args = build_parser(blend_required).parse_args(argv)  # --help prints here
         with quiet_stdout():
@@ -136,6 +161,18 @@ def run(argv: list[str], blend_required: bool = True) -> int:
         print("gimap bake: interrupted; finished nodes are kept, run again to resume",
               file=sys.stderr)
         return EXIT_FAILED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+_terminated = False
+
+
+def _terminate(signum, frame):
+    """SIGTERM: stop between faces (an exception raised here could surface inside a Blender
+    callback during a render and be swallowed there; a flag polled by the runner cannot)."""
+    global _terminated
+    _terminated = True
 
 
 def _run(args: argparse.Namespace) -> tuple[int, str]:
@@ -148,9 +185,11 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         raise InputError(str(err)) from None
     if not 0 <= args.levels <= depth:
         raise InputError(f"levels must be 0..depth ({depth}), got {args.levels}")
+    import bpy
+    # Importing bpy sets Blender's own signal handlers; ours for SIGTERM goes on top.
+    signal.signal(signal.SIGTERM, _terminate)
     if args.blend is not None:
         _open_blend(Path(args.blend))
-    import bpy
     from . import bake
     scene = bpy.context.scene
     bounds_name = None if args.bounds == "auto" else args.bounds
@@ -176,11 +215,19 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         store.set_meta("bake_settings", json.loads(settings.to_json()))
         store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
-        keys = [] if args.no_prebake else planning.plan_prebake(tree, args.levels, starts)
+        if args.nodes is not None:
+            bad = [k for k in args.nodes if oct.key_level(k) > depth]
+            if bad:
+                raise InputError(f"nodes {bad} are deeper than the tree's depth {depth}")
+            keys = args.nodes
+        else:
+            keys = [] if args.no_prebake else planning.plan_prebake(tree, args.levels, starts)
         print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"
               f"{', camera path' if starts else ''}), {settings.resolution}px faces, "
               f"{settings.samples} samples, light key {light}", file=sys.stderr)
-        summary = bake.bake(scene, store, keys, settings, light, progress=_progress_line)
+        progress = _progress_json if args.progress == "json" else _progress_line
+        summary = bake.bake(scene, store, keys, settings, light, progress=progress,
+                            should_cancel=lambda: _terminated)
         bake.export_gltf(args.out)
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
               "total_seconds": round(time.perf_counter() - started, 3)}

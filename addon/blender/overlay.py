@@ -1,0 +1,77 @@
+"""Viewport overlay: the octree's node boxes coloured by status (geometry from addon.core).
+
+Never registered in background mode, where GPU drawing is not available.
+"""
+
+import time
+
+import bpy
+
+from ..core import overlay as core_overlay
+from ..core.store import INDEX_NAME, Store
+from . import operators
+
+_handle = None
+_cache = {"key": None, "batch": None, "time": 0.0}
+REFRESH_SECONDS = 2.0
+
+
+def statuses(context):
+    """Node statuses and heat from the store in the output folder (empty when there is none)."""
+    out = operators.output_dir(context)
+    if not (out / INDEX_NAME).is_file():
+        return {}, {}
+    with Store(out) as store:
+        light = store.meta.get("light_key")
+        nodes = store.nodes()
+        return ({n.key: store.status(n.key, light) for n in nodes},
+                {n.key: n.heat for n in nodes if n.heat})
+
+
+def _batch(context):
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+    g = context.scene.gimap
+    tree = operators.scene_tree(context)
+    key = (tree, g.overlay_level, g.output_dir)
+    if _cache["key"] == key and time.monotonic() - _cache["time"] < REFRESH_SECONDS:
+        return _cache["batch"]
+    status, heat = statuses(context)
+    hot = max(heat.values()) // 2 + 1 if heat else None
+    vertices, colors, _ = core_overlay.box_lines(tree, status, g.overlay_level, heat, hot)
+    shader = gpu.shader.from_builtin("SMOOTH_COLOR")
+    batch = batch_for_shader(shader, "LINES", {"pos": vertices.tolist(),
+                                               "color": colors.tolist()})
+    _cache.update(key=key, batch=(shader, batch), time=time.monotonic())
+    return shader, batch
+
+
+def draw():
+    context = bpy.context
+    scene = context.scene
+    if scene is None or not hasattr(scene, "gimap") or not scene.gimap.show_overlay:
+        return
+    import gpu
+    try:
+        shader, batch = _batch(context)
+    except (ValueError, KeyError):
+        return  # no geometry for bounds yet
+    gpu.state.blend_set("ALPHA")
+    gpu.state.line_width_set(1.5)
+    batch.draw(shader)
+    gpu.state.blend_set("NONE")
+
+
+def register():
+    global _handle
+    if bpy.app.background or _handle is not None:
+        return
+    _handle = bpy.types.SpaceView3D.draw_handler_add(draw, (), "WINDOW", "POST_VIEW")
+
+
+def unregister():
+    global _handle
+    if _handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
+        _handle = None
+    _cache.update(key=None, batch=None, time=0.0)

@@ -1,0 +1,133 @@
+"""The "GI Tree" sidebar panel (3D Viewport > Sidebar) and its sub-panels."""
+
+import bpy
+
+from ..core import overlay as core_overlay
+from . import bake, operators, preferences
+
+
+class GIMAP_PanelMixin:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "GI Tree"
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and hasattr(context.scene, "gimap")
+
+
+class GIMAP_PT_main(GIMAP_PanelMixin, bpy.types.Panel):
+    bl_label = "GI Map Tree"
+
+    def draw(self, context):
+        progress = context.window_manager.gimap_progress
+        if progress.running or progress.text:
+            col = self.layout.column(align=True)
+            if progress.running:
+                col.progress(factor=progress.fraction, text=progress.text)
+            else:
+                col.label(text=progress.text)
+
+
+class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
+    bl_label = "Tree"
+    bl_parent_id = "GIMAP_PT_main"
+
+    def draw(self, context):
+        g, layout = context.scene.gimap, self.layout
+        layout.prop(g, "bounds_source")
+        if g.bounds_source == "OBJECT":
+            layout.prop(g, "bounds_object")
+        try:
+            tree = operators.scene_tree(context)
+            nodes = len(operators.planned_nodes(context))
+        except (ValueError, KeyError) as err:
+            layout.label(text=str(err), icon="ERROR")
+            return
+        box = layout.box().column(align=True)
+        box.label(text="Min  " + "  ".join(f"{v:.2f}" for v in tree.bounds_min))
+        box.label(text="Max  " + "  ".join(f"{v:.2f}" for v in tree.bounds_max))
+        layout.prop(g, "max_depth")
+        layout.prop(g, "prebake_levels")
+        layout.label(text=f"{nodes} nodes to prebake, {8 ** g.max_depth} leaves")
+        row = layout.row(align=True)
+        if g.seconds_per_face > 0:
+            est = core_overlay.estimate_bake(nodes, g.seconds_per_face, g.resolution)
+            row.label(text=f"≈ {est['seconds']:.0f} s, {est['bytes'] / 2 ** 20:.1f} MiB")
+        row.operator("gimap.calibrate", text="Estimate", icon="TIME")
+        row = layout.row(align=True)
+        row.prop(g, "show_overlay", toggle=True, icon="MESH_CUBE")
+        row.prop(g, "overlay_level", text="Level")
+
+
+class GIMAP_PT_bake(GIMAP_PanelMixin, bpy.types.Panel):
+    bl_label = "Bake"
+    bl_parent_id = "GIMAP_PT_main"
+
+    def draw(self, context):
+        g, layout = context.scene.gimap, self.layout
+        col = layout.column(align=True)
+        for name in ("resolution", "samples", "noise_threshold", "bounces"):
+            col.prop(g, name)
+        row = layout.row(align=True)
+        row.prop(g, "denoise")
+        row.prop(g, "glossy")
+        row = layout.row(align=True)
+        row.scale_y = 1.4
+        row.operator("gimap.bake", text="Bake", icon="RENDER_STILL")
+        op = row.operator("gimap.bake", text="Selected Node", icon="PIVOT_CURSOR")
+        op.selected_only = True
+        row = layout.row(align=True)
+        row.operator("gimap.cancel", icon="CANCEL")
+        row.operator("gimap.clear", icon="TRASH")
+
+
+class GIMAP_PT_lights(GIMAP_PanelMixin, bpy.types.Panel):
+    bl_label = "Lights"
+    bl_parent_id = "GIMAP_PT_main"
+
+    def draw(self, context):
+        lights = [o for o in context.scene.objects if o.type == "LIGHT"]
+        if not lights:
+            self.layout.label(text="No lights in the scene")
+        for obj in lights:
+            dynamic = bool(obj.get(bake.DYNAMIC_PROP, False))
+            row = self.layout.row()
+            row.label(text=obj.name, icon="LIGHT")
+            op = row.operator("gimap.toggle_dynamic", text="Dynamic" if dynamic else "Static",
+                              icon="CHECKBOX_HLT" if dynamic else "CHECKBOX_DEHLT",
+                              depress=dynamic)
+            op.light = obj.name
+
+
+class GIMAP_PT_output(GIMAP_PanelMixin, bpy.types.Panel):
+    bl_label = "Output"
+    bl_parent_id = "GIMAP_PT_main"
+
+    def draw(self, context):
+        self.layout.prop(context.scene.gimap, "output_dir", text="")
+        self.layout.operator("gimap.export_bundle", icon="EXPORT")
+
+
+class GIMAP_PT_farm(GIMAP_PanelMixin, bpy.types.Panel):
+    bl_label = "Farm"
+    bl_parent_id = "GIMAP_PT_main"
+
+    def draw(self, context):
+        prefs = preferences.get(context)
+        self.layout.label(text=prefs.farm_url if prefs else "http://127.0.0.1:8000")
+        self.layout.operator("gimap.open_viewer", icon="URL")
+
+
+classes = (GIMAP_PT_main, GIMAP_PT_tree, GIMAP_PT_bake, GIMAP_PT_lights, GIMAP_PT_output,
+           GIMAP_PT_farm)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

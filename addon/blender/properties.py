@@ -1,0 +1,100 @@
+"""Scene properties of the GI Tree panel: bounds, depth, bake settings, output, overlay."""
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from ..core.settings import MAX_BOUNCES, MAX_RESOLUTION, MAX_SAMPLES, BakeSettings
+from ..core.tolerances import MAX_LEVEL
+
+_DEFAULTS = BakeSettings()
+
+
+class GIMAP_PG_settings(bpy.types.PropertyGroup):
+    """GI Map Tree settings of a scene"""
+
+    bounds_source: EnumProperty(
+        name="Bounds", default="SCENE",
+        items=[("SCENE", "Whole Scene", "The box of all visible meshes"),
+               ("OBJECT", "Box Object", "The box of a chosen object")])
+    bounds_object: PointerProperty(name="Box", type=bpy.types.Object,
+                                   description="Object whose bounding box is the octree's root")
+    max_depth: IntProperty(name="Depth", default=3, min=0, max=MAX_LEVEL, soft_max=6,
+                           description="Level of the leaves")
+    prebake_levels: IntProperty(name="Prebake Levels", default=1, min=0, max=MAX_LEVEL,
+                                soft_max=4, description="Bake every node of levels 0..K")
+    resolution: IntProperty(name="Face Resolution", default=_DEFAULTS.resolution, min=4,
+                            max=MAX_RESOLUTION, soft_max=512, subtype="PIXEL")
+    samples: IntProperty(name="Samples", default=_DEFAULTS.samples, min=1, max=MAX_SAMPLES,
+                         soft_max=4096)
+    noise_threshold: FloatProperty(name="Noise Threshold", default=_DEFAULTS.noise_threshold,
+                                   min=0.0, max=0.5, precision=3,
+                                   description="Adaptive sampling threshold; 0 turns it off")
+    bounces: IntProperty(name="Bounces", default=_DEFAULTS.max_bounces, min=0, max=MAX_BOUNCES,
+                         soft_max=32)
+    denoise: BoolProperty(name="Denoise", default=_DEFAULTS.denoise,
+                          description="OpenImageDenoise on the GI pass")
+    glossy: BoolProperty(name="Glossy Indirect", default=_DEFAULTS.glossy,
+                         description="Also store the glossy-indirect pass")
+    output_dir: StringProperty(name="Output", default="//gimap_store", subtype="DIR_PATH",
+                               description="Store folder (maps, index, scene.glb)")
+    show_overlay: BoolProperty(name="Show Octree", default=False,
+                               description="Draw the node boxes in the viewport")
+    overlay_level: IntProperty(name="Overlay Level", default=1, min=0, max=MAX_LEVEL,
+                               soft_max=5)
+    seconds_per_face: FloatProperty(name="Calibrated Seconds per Face", default=0.0, min=0.0,
+                                    options={"SKIP_SAVE"})
+
+    def bake_settings(self) -> BakeSettings:
+        return BakeSettings(resolution=self.resolution, samples=self.samples,
+                            noise_threshold=self.noise_threshold, max_bounces=self.bounces,
+                            denoise=self.denoise, glossy=self.glossy)
+
+    def cli_arguments(self) -> list[str]:
+        """The bake CLI's arguments for these settings (the operator and CLI share one path)."""
+        args = ["--depth", str(self.max_depth), "--levels", str(min(self.prebake_levels,
+                                                                    self.max_depth)),
+                "--res", str(self.resolution), "--samples", str(self.samples),
+                "--noise-threshold", f"{self.noise_threshold:.6g}", "--bounces", str(self.bounces),
+                "--denoise" if self.denoise else "--no-denoise",
+                "--glossy" if self.glossy else "--no-glossy"]
+        if self.bounds_source == "OBJECT" and self.bounds_object is not None:
+            args += ["--bounds", self.bounds_object.name]
+        return args
+
+    @classmethod
+    def register(cls):
+        bpy.types.Scene.gimap = PointerProperty(type=cls)
+
+    @classmethod
+    def unregister(cls):
+        del bpy.types.Scene.gimap
+
+
+class GIMAP_PG_progress(bpy.types.PropertyGroup):
+    """Progress of the running background bake (window manager, not saved)"""
+
+    running: BoolProperty(default=False)
+    fraction: FloatProperty(default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    text: StringProperty(default="")
+
+    @classmethod
+    def register(cls):
+        bpy.types.WindowManager.gimap_progress = PointerProperty(type=cls)
+
+    @classmethod
+    def unregister(cls):
+        del bpy.types.WindowManager.gimap_progress
+
+
+classes = (GIMAP_PG_settings, GIMAP_PG_progress)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
