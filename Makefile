@@ -11,7 +11,10 @@ BLENDER_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/b
 EXR_WHEEL_PLATFORMS := manylinux_2_28_x86_64 manylinux_2_28_aarch64 win_amd64 macosx_11_0_arm64 macosx_10_15_x86_64
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
 
-.PHONY: setup demo test bench extension clean
+VIEWER_SOURCES := $(shell find viewer/src -type f) viewer/index.html viewer/warp_test.html \
+	viewer/vite.config.js viewer/package-lock.json
+
+.PHONY: setup viewer chromium demo test bench extension clean
 
 setup: $(VENV)/.installed
 
@@ -21,7 +24,17 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $@
 
-demo: setup
+viewer: viewer/dist/index.html
+
+viewer/dist/index.html: $(VIEWER_SOURCES)
+	cd viewer && npm ci --no-audit --no-fund --loglevel=error && npx vite build --logLevel warn
+
+# The browser tests drive Debian's Chromium (never a downloaded browser).
+chromium:
+	@command -v chromium >/dev/null || (apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+
+demo: setup viewer
 	$(PY) -m farm scene demo $(DEMO)/demo.blend
 	@start=$$(date +%s); \
 	$(PY) -m farm bake $(DEMO)/demo.blend --out $(DEMO)/store $(DEMO_BAKE); \
@@ -29,7 +42,8 @@ demo: setup
 	test $$rc -eq 0
 	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS)
 
-test: setup
+test: setup viewer chromium
+	cd viewer && node --test test/
 	$(PY) -m pytest
 
 bench: setup

@@ -226,7 +226,8 @@ def create_app(farm: Farm) -> FastAPI:
                                                        "max": list(tree.bounds_max)},
                 "depth": tree.depth, "resolution": farm.store.resolution,
                 "three_matrix": meta.get("three_matrix"), "light_key": farm.maptree.light_key,
-                "lights": farm.maptree.lights, "gltf_url": "/scene.glb",
+                "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
+                "gltf_url": "/scene.glb",
                 "encodings": sorted(enc.ENCODINGS), "default_encoding": enc.DEFAULT_ENCODING,
                 "rendering": farm.supervisor is not None}
 

@@ -346,27 +346,35 @@ def _report(progress, summary: BakeSummary, keys, key, status, seconds, started)
 
 # -- lights and export -----------------------------------------------------------------------
 
+def light_params(obj) -> dict:
+    """A light object's parameters in Blender units (W, W/m^2 for suns, metres, radians)."""
+    light = obj.data
+    params = {
+        "type": light.type,
+        "location": list(obj.matrix_world.translation),
+        "rotation": list(obj.matrix_world.to_euler()),
+        "color": list(light.color),
+        "energy": float(light.energy),
+        "on": not obj.hide_render,
+    }
+    # glTF's punctual lights have no area light: the viewer needs the shape from here.
+    for attr in ("shape", "size", "size_y", "spot_size", "spot_blend", "angle"):
+        if hasattr(light, attr):
+            value = getattr(light, attr)
+            params[attr] = value if isinstance(value, str) else float(value)
+    return params
+
+
 def dynamic_light_state(scene) -> dict:
     """Parameters of the lights marked dynamic: the input of the light key."""
-    state = {}
-    for obj in scene.objects:
-        if obj.type != "LIGHT" or not obj.get(DYNAMIC_PROP):
-            continue
-        light = obj.data
-        state[obj.name] = {
-            "type": light.type,
-            "location": list(obj.matrix_world.translation),
-            "rotation": list(obj.matrix_world.to_euler()),
-            "color": list(light.color),
-            "energy": float(light.energy),
-            "on": not obj.hide_render,
-        }
-        # glTF's punctual lights have no area light: the viewer needs the shape from here.
-        for attr in ("shape", "size", "size_y", "spot_size", "spot_blend", "angle"):
-            if hasattr(light, attr):
-                value = getattr(light, attr)
-                state[obj.name][attr] = value if isinstance(value, str) else float(value)
-    return state
+    return {obj.name: light_params(obj) for obj in scene.objects
+            if obj.type == "LIGHT" and obj.get(DYNAMIC_PROP)}
+
+
+def static_lights(scene) -> dict:
+    """Parameters of the other lights (fixed for the store's life), for the viewer."""
+    return {obj.name: light_params(obj) for obj in scene.objects
+            if obj.type == "LIGHT" and not obj.get(DYNAMIC_PROP)}
 
 
 def apply_light_state(scene, state: dict) -> None:

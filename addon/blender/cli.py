@@ -212,6 +212,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
         store.set_meta("dynamic_lights", sorted(state))
+        store.set_meta("static_lights", bake.static_lights(scene))
         store.set_meta("bake_settings", json.loads(settings.to_json()))
         store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []

@@ -7,23 +7,9 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from addon.core import cube, warp
 from addon.core.similarity import rank_references
-from farm.geometry import cube_depth, first_hits, view_positions
+from farm.geometry import first_hits, view_positions
 
-
-def room_with_pillar():
-    """A closed 8 x 6 x 4 m room (inward faces) and a solid pillar in front of the origin."""
-    room = trimesh.creation.box(extents=(8, 6, 4))
-    room.invert()  # normals inward: we stand inside
-    pillar = trimesh.creation.box(extents=(0.6, 0.6, 4.0))
-    pillar.apply_translation((1.5, 0.0, 0.0))
-    return trimesh.util.concatenate([room, pillar])
-
-
-def textured_cube(mesh, centre, n, seed=0):
-    """A reference cube with ray-cast depth and a GI that differs per texel (random)."""
-    rng = np.random.default_rng(seed)
-    gi = rng.uniform(0.1, 2.0, size=(6, n, n, 3)).astype(np.float32)
-    return warp.RefCube(np.asarray(centre, float), gi, cube_depth(mesh, centre, n))
+from helpers import room_with_pillar, textured_cube
 
 
 @pytest.mark.parametrize("face", range(6))

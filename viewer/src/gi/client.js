@@ -1,0 +1,199 @@
+// The GI client: asks the farm for the node to use, keeps a swap chain of node buffers
+// (current, standby), prefetches the node it is heading to, upgrades on node-ready events with
+// a cross-fade, and keeps stale maps after a light change until fresh ones arrive.
+import { threeToBlender } from '../core/cube.js';
+import { decodeRgbe8 } from '../core/encoding.js';
+import { Octree, parentKey } from '../core/octree.js';
+import { rankReferences } from '../core/similarity.js';
+import { cubeTexture } from './cubes.js';
+
+// A leaf is kept while the camera stays within this share of a node size outside its box:
+// float32 noise on a boundary never flips nodes (hysteresis).
+export const HYSTERESIS = 0.02;
+// Ask again (and prefetch) when the camera is this near a face of its leaf's box.
+export const NEAR_BOUNDARY = 0.15;
+// Look this far ahead (seconds at the current velocity) for the node to prefetch.
+export const LOOKAHEAD_S = 0.6;
+export const FADE_S = 0.35;
+const CACHE_NODES = 24;
+
+async function decodePng(blob) {
+  const bitmap = await createImageBitmap(blob, { colorSpaceConversion: 'none',
+                                                premultiplyAlpha: 'none' });
+  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+  const ctx = canvas.getContext('2d', { willReadFrequently: true });
+  ctx.drawImage(bitmap, 0, 0);
+  const { data } = ctx.getImageData(0, 0, bitmap.width, bitmap.height);
+  return decodeRgbe8(data, bitmap.width, bitmap.height);
+}
+
+export class GIClient {
+  constructor(manifest, base = '') {
+    this.base = base;
+    this.tree = new Octree(manifest.bounds.min, manifest.bounds.max, manifest.depth);
+    this.lightKey = manifest.light_key;
+    this.cache = new Map(); // `${key}/${lightKey}` -> {key, lightKey, centre, n, texture}
+    this.current = null;    // the buffer in use
+    this.standby = null;    // the prefetched buffer for the node we are heading to
+    this.previous = null;   // faded out over FADE_S after a swap
+    this.fade = 1;
+    this.leaf = 0;
+    this.served = null;     // the farm's last answer for our leaf
+    this.stats = { bytes: 0, latencyMs: 0, requests: 0, fresh: true, events: 0 };
+    this.inflight = new Map();
+    this.listeners = new Set();
+  }
+
+  onChange(fn) { this.listeners.add(fn); }
+  emit() { for (const fn of this.listeners) fn(this); }
+
+  connect() {
+    const url = new URL(`${this.base}/api/v1/events`, location.href);
+    url.protocol = url.protocol.replace('http', 'ws');
+    const ws = new WebSocket(url);
+    ws.onmessage = (msg) => this.onEvent(JSON.parse(msg.data));
+    ws.onclose = () => setTimeout(() => this.connect(), 1000);
+    this.ws = ws;
+  }
+
+  onEvent(event) {
+    this.stats.events++;
+    if (event.type === 'light_changed') {
+      this.lightKey = event.light_key; // keep the current (now stale) maps until fresh ones
+      this.stats.fresh = false;
+      this.relocate();
+    } else if (event.type === 'node_ready' && event.light_key === this.lightKey && this.leaf) {
+      // Upgrade when the ready node is on our path and better than what we show.
+      const level = event.level;
+      const onPath = Math.floor(this.leaf / 8 ** (this.tree.depth - level)) === event.key;
+      const better = !this.current || !this.stats.fresh || level > this.current.level;
+      if (onPath && better) this.relocate();
+    }
+  }
+
+  // The leaf for a Blender-space position, with hysteresis around the current leaf's box.
+  leafFor(p) {
+    if (this.leaf) {
+      const { lo, hi } = this.tree.nodeBox(this.leaf);
+      const margin = HYSTERESIS * Math.max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
+      if (p.every((v, a) => v >= lo[a] - margin && v <= hi[a] + margin)) return this.leaf;
+    }
+    return this.tree.locateKey(p);
+  }
+
+  nearBoundary(p) {
+    const { lo, hi } = this.tree.nodeBox(this.leaf);
+    return p.some((v, a) => Math.min(v - lo[a], hi[a] - v) < NEAR_BOUNDARY * (hi[a] - lo[a]));
+  }
+
+  // Called every frame with the camera position and velocity in three.js space.
+  update(cameraThree, velocityThree, dt) {
+    if (this.fade < 1) this.fade = Math.min(1, this.fade + dt / FADE_S);
+    const p = threeToBlender(cameraThree);
+    const leaf = this.leafFor(p);
+    if (!leaf) return;
+    if (leaf !== this.leaf) {
+      this.leaf = leaf;
+      this.relocate(p);
+    } else if (this.nearBoundary(p)) {
+      const v = threeToBlender(velocityThree);
+      const ahead = p.map((x, a) => x + v[a] * LOOKAHEAD_S);
+      const next = this.tree.locateKey(ahead);
+      if (next && next !== leaf) this.prefetch(ahead, next);
+    }
+    this.position = p;
+  }
+
+  async locate(p) {
+    const t0 = performance.now();
+    const q = new URLSearchParams({ x: p[0], y: p[1], z: p[2], light: this.lightKey });
+    const r = await fetch(`${this.base}/api/v1/locate?${q}`);
+    this.stats.latencyMs = performance.now() - t0;
+    this.stats.requests++;
+    if (!r.ok) throw new Error(`locate: ${r.status}`);
+    return r.json();
+  }
+
+  async buffer(served) {
+    const id = `${served.key}/${served.light_key}`;
+    if (this.cache.has(id)) return this.cache.get(id);
+    if (!this.inflight.has(id)) {
+      this.inflight.set(id, (async () => {
+        const r = await fetch(`${this.base}${served.url}`);
+        if (!r.ok) throw new Error(`maps ${served.key}: ${r.status}`);
+        const blob = await r.blob();
+        this.stats.bytes += blob.size;
+        const { n, data } = await decodePng(blob);
+        const buf = { key: served.key, level: served.level, lightKey: served.light_key,
+                      centre: served.centre, n, texture: cubeTexture(n, data),
+                      fresh: served.fresh };
+        this.cache.set(id, buf);
+        if (this.cache.size > CACHE_NODES) this.evict();
+        return buf;
+      })().finally(() => this.inflight.delete(id)));
+    }
+    return this.inflight.get(id);
+  }
+
+  evict() {
+    const keep = new Set([this.current, this.standby, this.previous, this.parent]);
+    for (const [id, buf] of this.cache) {
+      if (this.cache.size <= CACHE_NODES) break;
+      if (!keep.has(buf)) { buf.texture.dispose(); this.cache.delete(id); }
+    }
+  }
+
+  async relocate(p = this.position) {
+    if (!p) return;
+    const answer = await this.locate(p);
+    this.served = answer;
+    if (!answer.served) { this.emit(); return; }
+    const buf = await this.buffer(answer.served);
+    this.stats.fresh = answer.served.fresh;
+    this.swapTo(buf);
+    this.loadParent(answer.served);
+  }
+
+  async prefetch(p, leaf) {
+    if (this.standby && this.standby.leaf === leaf) return;
+    const answer = await this.locate(p);
+    if (answer.served) {
+      const buf = await this.buffer(answer.served);
+      buf.leaf = leaf;
+      this.standby = buf;
+    }
+  }
+
+  async loadParent(served) {
+    if (served.level === 0) { this.parent = null; return; }
+    const key = parentKey(served.key);
+    const url = `/api/v1/nodes/${key}/maps?light=${served.light_key}&encoding=rgbe8`;
+    try {
+      this.parent = await this.buffer({ key, level: served.level - 1, url,
+                                        light_key: served.light_key,
+                                        centre: this.tree.nodeCentre(key), fresh: served.fresh });
+    } catch { this.parent = null; } // not baked: no fallback cube
+    this.emit();
+  }
+
+  // Swap chain: the new buffer becomes current; the old one fades out.
+  swapTo(buf) {
+    if (buf === this.current) { this.emit(); return; }
+    if (this.standby === buf) this.standby = this.current;
+    this.previous = this.current;
+    this.current = buf;
+    this.fade = this.previous ? 0 : 1;
+    this.emit();
+  }
+
+  // Up to 3 references for a camera (Blender space): current node, its parent, the standby
+  // (the nearest ready neighbour), ranked by camera similarity; and the fallback (parent).
+  references(cameraPos, cameraForward, set = 'current') {
+    const head = set === 'current' ? this.current : this.previous;
+    if (!head) return { refs: [], fallback: null };
+    const candidates = [head, this.standby, this.parent].filter((b, i, a) => b && a.indexOf(b) === i);
+    const order = rankReferences(cameraPos, cameraForward, candidates.map((b) => b.centre),
+                                 this.tree.nodeDiagonal(head.key));
+    return { refs: order.map((i) => candidates[i]), fallback: this.parent };
+  }
+}

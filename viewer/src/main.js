@@ -1,0 +1,222 @@
+// GI Map Tree viewer: the scene from the farm, direct light rendered here, GI cubes from the
+// farm warped onto the geometry in the fragment shader (final = albedo x (direct + GI) + emission).
+import GUI from 'lil-gui';
+import * as THREE from 'three';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+
+import { blenderToThree, threeToBlender } from './core/cube.js';
+import { GIClient } from './gi/client.js';
+import { assignSet, setUniforms } from './gi/cubes.js';
+import { applyParams, makeLight } from './lights.js';
+import { functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
+
+const VIEWS = { final: 0, 'GI only': 1, 'reference used': 2, holes: 3 };
+const MODES = { off: 0, copy: 1, warp: 2 };
+
+const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'warp',
+                speed: 2.0, navigation: 'orbit', fps: 0, lights: {} };
+window.__gimap = { state };
+
+const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), uGiFade: { value: 1 },
+                     uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiCamera: { value: new THREE.Vector3() } };
+
+// Extend the glTF's standard materials at their chunk anchors, so users' materials keep working.
+function patchMaterial(material) {
+  if (!material.isMeshStandardMaterial || material.userData.gimap) return;
+  material.userData.gimap = true;
+  material.onBeforeCompile = (shader) => {
+    Object.assign(shader.uniforms, giUniforms);
+    shader.vertexShader = shader.vertexShader
+      .replace('#include <common>', '#include <common>\nout vec3 vGiWorld;')
+      .replace('#include <project_vertex>',
+               '#include <project_vertex>\nvGiWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;');
+    shader.fragmentShader = shader.fragmentShader
+      .replace('#include <common>', `#include <common>
+in vec3 vGiWorld;
+uniform float uGiFade;
+uniform int uGiMode, uGiView;
+uniform vec3 uGiCamera;
+${setDecl('A')}${setDecl('B')}${functions}`)
+      .replace('#include <lights_fragment_end>', `#include <lights_fragment_end>
+vec3 giP = vec3(vGiWorld.x, -vGiWorld.z, vGiWorld.y); // three.js -> Blender world
+vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
+if (uGiMode == 2 && uGiCountA > 0) {
+  giA = ${setCall('A', 'giP', 'true')};
+  if (uGiFade < 1.0 && uGiCountB > 0) {
+    vec4 giB = ${setCall('B', 'giP', 'true')};
+    giA.rgb = mix(giB.rgb, giA.rgb, uGiFade);
+  }
+} else if (uGiMode == 1 && uGiCountA > 0) {
+  giA = vec4(giCopy(uGiRef0A, vec3(uGiCamera.x, -uGiCamera.z, uGiCamera.y), uGiN0A, giP), 0.0);
+}
+reflectedLight.indirectDiffuse += material.diffuseColor * giA.rgb;`)
+      .replace('#include <opaque_fragment>', `#include <opaque_fragment>
+if (uGiView == 1) gl_FragColor.rgb = giA.rgb;
+else if (uGiView == 2) gl_FragColor.rgb = giA.a < -0.5 ? vec3(1.0, 0.0, 1.0)
+  : giA.a > 3.5 ? vec3(0.2, 0.2, 1.0) : giA.a > 2.5 ? vec3(1.0, 1.0, 0.0)
+  : vec3(giA.a == 0.0 ? 1.0 : 0.0, giA.a == 1.0 ? 1.0 : 0.0, giA.a == 2.0 ? 1.0 : 0.0);
+else if (uGiView == 3 && giA.a < -0.5) gl_FragColor.rgb = vec3(1.0, 0.0, 0.0);`);
+  };
+  material.customProgramCacheKey = () => 'gimap-gi-v1';
+  material.needsUpdate = true;
+}
+
+async function main() {
+  const manifest = await (await fetch('api/v1/scene')).json();
+  const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+  renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
+  renderer.setSize(window.innerWidth, window.innerHeight);
+  renderer.shadowMap.enabled = true;
+  renderer.shadowMap.type = THREE.PCFSoftShadowMap;
+  renderer.toneMapping = THREE.AgXToneMapping; // Blender's default view transform
+  document.body.appendChild(renderer.domElement);
+
+  const scene = new THREE.Scene();
+  scene.background = new THREE.Color(0x000000);
+  const gltf = await new GLTFLoader().loadAsync(manifest.gltf_url.replace(/^\//, ''));
+  scene.add(gltf.scene);
+  // Lights come from the manifest (Blender units, dynamic ones editable), not from the glTF.
+  const gltfLights = [];
+  gltf.scene.traverse((o) => {
+    if (o.isLight) gltfLights.push(o);
+    if (o.isMesh) {
+      o.castShadow = o.receiveShadow = true;
+      (Array.isArray(o.material) ? o.material : [o.material]).forEach(patchMaterial);
+    }
+  });
+  gltfLights.forEach((l) => l.parent.remove(l));
+  for (const [name, params] of Object.entries({ ...manifest.static_lights, ...manifest.lights })) {
+    const light = makeLight(params);
+    scene.add(light);
+    if (light.target) scene.add(light.target);
+    state.lights[name] = light;
+  }
+
+  const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight, 0.01, 500);
+  const start = gltf.cameras[0];
+  if (start) {
+    start.updateMatrixWorld(true);
+    start.matrixWorld.decompose(camera.position, camera.quaternion, new THREE.Vector3());
+    camera.fov = start.fov ?? camera.fov;
+    camera.updateProjectionMatrix();
+  } else {
+    const c = blenderToThree(manifest.bounds.min.map((v, a) => 0.5 * (v + manifest.bounds.max[a])));
+    camera.position.set(...c);
+  }
+  const forward = new THREE.Vector3();
+  camera.getWorldDirection(forward);
+  const controls = new OrbitControls(camera, renderer.domElement);
+  controls.target.copy(camera.position).addScaledVector(forward, 1.0);
+  controls.update();
+  const keys = new Set();
+  window.addEventListener('keydown', (e) => keys.add(e.code));
+  window.addEventListener('keyup', (e) => keys.delete(e.code));
+
+  const client = new GIClient(manifest);
+  client.connect();
+  window.__gimap.client = client;
+
+  // UI: views, modes, speed, and the dynamic lights (direct light at once, GI via the farm).
+  const gui = new GUI({ title: 'GI Map Tree' });
+  gui.add(state, 'view', Object.keys(VIEWS)).onChange((v) => { giUniforms.uGiView.value = VIEWS[v]; });
+  gui.add(state, 'mode', Object.keys(MODES)).name('GI').onChange((v) => { giUniforms.uGiMode.value = MODES[v]; });
+  gui.add(state, 'navigation', ['orbit', 'walk']);
+  gui.add(state, 'speed', 0.2, 10, 0.1).name('walk speed (m/s)');
+  const pending = new Map();
+  async function sendLight(name, update) {
+    const r = await fetch(`api/v1/lights/${encodeURIComponent(name)}`, {
+      method: 'PUT', headers: { 'content-type': 'application/json' }, body: JSON.stringify(update) });
+    if (!r.ok) console.warn('light update refused', await r.text());
+  }
+  function setLight(name, update) { // also what tests call
+    applyParams(state.lights[name], update);
+    clearTimeout(pending.get(name));
+    pending.set(name, setTimeout(() => sendLight(name, update), 150));
+  }
+  window.__gimap.setLight = setLight;
+  for (const [name, params] of Object.entries(manifest.lights)) {
+    const folder = gui.addFolder(`light: ${name}`);
+    const p = { x: params.location[0], y: params.location[1], z: params.location[2],
+                color: params.color.slice(), energy: params.energy, on: params.on };
+    const loc = () => setLight(name, { location: [p.x, p.y, p.z] });
+    const ext = 10;
+    folder.add(p, 'x', manifest.bounds.min[0] - ext, manifest.bounds.max[0] + ext, 0.01).onChange(loc);
+    folder.add(p, 'y', manifest.bounds.min[1] - ext, manifest.bounds.max[1] + ext, 0.01).onChange(loc);
+    folder.add(p, 'z', manifest.bounds.min[2] - ext, manifest.bounds.max[2] + ext, 0.01).onChange(loc);
+    folder.addColor(p, 'color').onChange(() => setLight(name, { color: p.color.map((c) => Math.min(1, c)) }));
+    folder.add(p, 'energy', 0, Math.max(1000, params.energy * 4), 0.1).onChange(() => setLight(name, { energy: p.energy }));
+    folder.add(p, 'on').onChange(() => setLight(name, { on: p.on }));
+  }
+
+  const statsEl = document.getElementById('stats');
+  const clock = new THREE.Clock();
+  const lastPos = camera.position.clone();
+  const velocity = new THREE.Vector3();
+  let fpsFrames = 0, fpsTime = 0;
+
+  function walk(dt) {
+    if (state.navigation !== 'walk') return;
+    const move = new THREE.Vector3();
+    camera.getWorldDirection(forward);
+    forward.y = 0;
+    forward.normalize();
+    const right = new THREE.Vector3().crossVectors(forward, camera.up);
+    if (keys.has('KeyW')) move.add(forward);
+    if (keys.has('KeyS')) move.sub(forward);
+    if (keys.has('KeyD')) move.add(right);
+    if (keys.has('KeyA')) move.sub(right);
+    if (move.lengthSq() > 0) {
+      move.normalize().multiplyScalar(state.speed * dt);
+      camera.position.add(move);
+      controls.target.add(move);
+    }
+  }
+
+  function frame() {
+    const dt = Math.min(clock.getDelta(), 0.1);
+    walk(dt);
+    controls.update();
+    velocity.subVectors(camera.position, lastPos).divideScalar(Math.max(dt, 1e-3));
+    lastPos.copy(camera.position);
+    client.update(camera.position.toArray(), velocity.toArray(), dt);
+    camera.getWorldDirection(forward);
+    const camB = threeToBlender(camera.position.toArray());
+    const fwdB = threeToBlender(forward.toArray());
+    const a = client.references(camB, fwdB, 'current');
+    assignSet(giUniforms, 'A', a.refs, a.fallback);
+    const b = client.references(camB, fwdB, 'previous');
+    assignSet(giUniforms, 'B', b.refs, b.fallback);
+    giUniforms.uGiFade.value = client.fade;
+    giUniforms.uGiCamera.value.copy(camera.position);
+    renderer.render(scene, camera);
+    state.frames++;
+    state.giReady = Boolean(client.current);
+    fpsFrames++;
+    fpsTime += dt;
+    if (fpsTime > 0.5) { state.fps = fpsFrames / fpsTime; fpsFrames = 0; fpsTime = 0; }
+    const cur = client.current;
+    statsEl.textContent = [
+      cur ? `node ${cur.key} (level ${cur.level}) ${client.stats.fresh ? 'fresh' : 'stale'}` : 'no GI yet',
+      `leaf ${client.leaf}${client.served && client.served.pending.length ? `, pending ${client.served.pending.join(' ')}` : ''}`,
+      `received ${(client.stats.bytes / 1024).toFixed(1)} KiB, latency ${client.stats.latencyMs.toFixed(0)} ms`,
+      `${state.fps.toFixed(0)} fps`,
+    ].join('\n');
+    requestAnimationFrame(frame);
+  }
+  window.addEventListener('resize', () => {
+    camera.aspect = window.innerWidth / window.innerHeight;
+    camera.updateProjectionMatrix();
+    renderer.setSize(window.innerWidth, window.innerHeight);
+  });
+  state.ready = true;
+  window.__gimap.camera = camera;
+  window.__gimap.controls = controls;
+  frame();
+}
+
+main().catch((err) => {
+  document.getElementById('stats').textContent = `error: ${err.message}`;
+  window.__gimap.error = String(err);
+  console.error(err);
+});

@@ -1,0 +1,142 @@
+// GI warping in the fragment shader: the GLSL twin of addon/core/warp.py (section 4 of the
+// paper, made exact). A reference cube is a float texture N wide and 6N high (faces stacked in
+// +X, -X, +Y, -Y, +Z, -Z order, each face's row 0 first) holding GI in rgb and planar depth in a.
+// All maths is in Blender world space (Z up); callers convert three.js positions first.
+
+export const name = 'gi_warp';
+
+// Named tolerances, equal to addon/core/tolerances.py and warp.py.
+export const DEPTH_REL_TOL = 0.01;
+export const DEPTH_TEXEL_TOL = 1.5;
+export const HOLE_FILL_TOL_SCALE = 4.0;
+export const HOLE_FILL_RADIUS = 2;
+
+// Codes of the per-pixel "used" output, as in warp.py.
+export const CODES = { FILLED: 3, FALLBACK: 4, HOLE: -1, BACKGROUND: -2 };
+
+const f = (x) => x.toFixed(6);
+
+export const functions = /* glsl */ `
+const float GI_DEPTH_REL_TOL = ${f(DEPTH_REL_TOL)};
+const float GI_DEPTH_TEXEL_TOL = ${f(DEPTH_TEXEL_TOL)};
+const float GI_FILL_TOL_SCALE = ${f(HOLE_FILL_TOL_SCALE)};
+const vec3 GI_RIGHT[6] = vec3[6](vec3(0., -1., 0.), vec3(0., 1., 0.), vec3(1., 0., 0.),
+                                 vec3(-1., 0., 0.), vec3(1., 0., 0.), vec3(1., 0., 0.));
+const vec3 GI_UP[6] = vec3[6](vec3(0., 0., 1.), vec3(0., 0., 1.), vec3(0., 0., 1.),
+                              vec3(0., 0., 1.), vec3(0., -1., 0.), vec3(0., 1., 0.));
+
+// Face (major axis; ties go to x, then y), continuous texel (row, col) and planar depth of the
+// offset d from a cube's centre.
+void giLocate(vec3 d, float n, out int face, out float row, out float col, out float z) {
+  vec3 a = abs(d);
+  int axis = (a.x >= a.y && a.x >= a.z) ? 0 : ((a.y >= a.z) ? 1 : 2);
+  float comp = axis == 0 ? d.x : (axis == 1 ? d.y : d.z);
+  face = 2 * axis + (comp < 0.0 ? 1 : 0);
+  z = abs(comp);
+  float x = dot(d, GI_RIGHT[face]) / z;
+  float y = dot(d, GI_UP[face]) / z;
+  row = (1.0 - y) * 0.5 * n;
+  col = (x + 1.0) * 0.5 * n;
+}
+
+vec4 giTexel(sampler2D cube, int face, int row, int col, int n) {
+  return texelFetch(cube, ivec2(col, face * n + row), 0);
+}
+
+float giTolerance(float z, float n) {
+  return GI_DEPTH_REL_TOL * z + GI_DEPTH_TEXEL_TOL * (2.0 * z / n);
+}
+
+// Depth-tested bilinear GI of one cube at P: rgb = GI, a = accepted weight (0: rejected).
+// Taps beyond a face's edge reuse the edge texel (seams are not crossed).
+vec4 giSampleCube(sampler2D cube, vec3 centre, float n, vec3 P, bool depthTest) {
+  int face; float row; float col; float z;
+  vec3 d = P - centre;
+  if (dot(d, d) == 0.0) return vec4(0.0);
+  giLocate(d, n, face, row, col, z);
+  float v = row - 0.5, u = col - 0.5;
+  float r0f = floor(v), c0f = floor(u);
+  float fv = v - r0f, fu = u - c0f;
+  int r0 = int(r0f), c0 = int(c0f), ni = int(n);
+  float tol = giTolerance(z, n);
+  vec3 total = vec3(0.0);
+  float weight = 0.0;
+  for (int t = 0; t < 4; t++) {
+    int dr = t / 2, dc = t - 2 * (t / 2);
+    float w = (dr == 0 ? 1.0 - fv : fv) * (dc == 0 ? 1.0 - fu : fu);
+    vec4 texel = giTexel(cube, face, clamp(r0 + dr, 0, ni - 1), clamp(c0 + dc, 0, ni - 1), ni);
+    bool ok = !depthTest || abs(texel.a - z) <= tol;
+    if (ok) { total += w * texel.rgb; weight += w; }
+  }
+  return weight > 0.0 ? vec4(total / weight, weight) : vec4(0.0);
+}
+
+// Hole fill: mean GI of the texels in the nearest square ring (radius 1, then 2) around P's
+// texel in the best cube that pass a depth test GI_FILL_TOL_SCALE times looser.
+vec4 giFillNeighbourhood(sampler2D cube, vec3 centre, float n, vec3 P) {
+  int face; float row; float col; float z;
+  vec3 d = P - centre;
+  if (dot(d, d) == 0.0) return vec4(0.0);
+  giLocate(d, n, face, row, col, z);
+  int ni = int(n);
+  int r0 = clamp(int(floor(row)), 0, ni - 1), c0 = clamp(int(floor(col)), 0, ni - 1);
+  float tol = GI_FILL_TOL_SCALE * giTolerance(z, n);
+  for (int rad = 1; rad <= ${HOLE_FILL_RADIUS}; rad++) {
+    vec3 total = vec3(0.0);
+    float count = 0.0;
+    for (int dr = -rad; dr <= rad; dr++) {
+      for (int dc = -rad; dc <= rad; dc++) {
+        if (max(abs(dr), abs(dc)) != rad) continue;
+        int rr = r0 + dr, cc = c0 + dc;
+        if (rr < 0 || rr >= ni || cc < 0 || cc >= ni) continue;
+        vec4 texel = giTexel(cube, face, rr, cc, ni);
+        if (abs(texel.a - z) <= tol) { total += texel.rgb; count += 1.0; }
+      }
+    }
+    if (count > 0.0) return vec4(total / count, 1.0);
+  }
+  return vec4(0.0);
+}
+
+// The warp of one set of ranked references: rgb = GI, a = code (rank 0..2, 3 filled,
+// 4 fallback, -1 hole).
+vec4 giWarp(vec3 P, int count, bool fill,
+            sampler2D ref0, vec3 c0, float n0, sampler2D ref1, vec3 c1, float n1,
+            sampler2D ref2, vec3 c2, float n2, bool hasFallback, sampler2D fb, vec3 cf, float nf) {
+  vec4 r;
+  if (count > 0) { r = giSampleCube(ref0, c0, n0, P, true); if (r.a > 0.0) return vec4(r.rgb, 0.0); }
+  if (count > 1) { r = giSampleCube(ref1, c1, n1, P, true); if (r.a > 0.0) return vec4(r.rgb, 1.0); }
+  if (count > 2) { r = giSampleCube(ref2, c2, n2, P, true); if (r.a > 0.0) return vec4(r.rgb, 2.0); }
+  if (fill && count > 0) {
+    r = giFillNeighbourhood(ref0, c0, n0, P);
+    if (r.a > 0.0) return vec4(r.rgb, 3.0);
+  }
+  if (fill && hasFallback) {
+    r = giSampleCube(fb, cf, nf, P, false);
+    if (r.a > 0.0) return vec4(r.rgb, 4.0);
+  }
+  return vec4(0.0, 0.0, 0.0, -1.0);
+}
+
+// Cube lookup without parallax (the paper's "copy" baseline): the GI seen along the view ray.
+vec3 giCopy(sampler2D cube, vec3 cameraPos, float n, vec3 P) {
+  int face; float row; float col; float z;
+  giLocate(P - cameraPos, n, face, row, col, z);
+  int ni = int(n);
+  return giTexel(cube, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).rgb;
+}
+`;
+
+// Uniform declarations of one reference set (suffix A: current, B: previous, for cross-fades).
+export const setUniforms = (s) => /* glsl */ `
+uniform sampler2D uGiRef0${s}, uGiRef1${s}, uGiRef2${s}, uGiFallback${s};
+uniform vec3 uGiCentre0${s}, uGiCentre1${s}, uGiCentre2${s}, uGiCentreF${s};
+uniform float uGiN0${s}, uGiN1${s}, uGiN2${s}, uGiNF${s};
+uniform int uGiCount${s};
+uniform bool uGiHasFallback${s};
+`;
+
+export const setCall = (s, P, fill) => /* glsl */ `giWarp(${P}, uGiCount${s}, ${fill},
+  uGiRef0${s}, uGiCentre0${s}, uGiN0${s}, uGiRef1${s}, uGiCentre1${s}, uGiN1${s},
+  uGiRef2${s}, uGiCentre2${s}, uGiN2${s}, uGiHasFallback${s}, uGiFallback${s}, uGiCentreF${s},
+  uGiNF${s})`;
