@@ -73,7 +73,8 @@ def serve_main(argv) -> int:
     print(f"GI Map Tree farm: store {Path(args.store).resolve()}, {rendering}\n"
           f"viewer: http://{args.host}:{args.port}/  API: http://{args.host}:{args.port}"
           f"/api/v1/docs", file=sys.stderr, flush=True)
-    uvicorn.run(create_app(farm), host=args.host, port=args.port, log_level="warning")
+    uvicorn.run(create_app(farm), host=args.host, port=args.port, log_level="warning",
+                timeout_graceful_shutdown=3)
     return 0
 
 

@@ -7,6 +7,7 @@ const farm = process.env.FARM_URL || 'http://127.0.0.1:8000';
 export default defineConfig({
   base: './',
   build: {
+    chunkSizeWarningLimit: 2000,
     outDir: 'dist',
     emptyOutDir: true,
     rollupOptions: {

@@ -135,6 +135,8 @@ async function main() {
     pending.set(name, setTimeout(() => sendLight(name, update), 150));
   }
   window.__gimap.setLight = setLight;
+  window.__gimap.setMode = (m) => { state.mode = m; giUniforms.uGiMode.value = MODES[m]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
+  window.__gimap.setView = (v) => { state.view = v; giUniforms.uGiView.value = VIEWS[v]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   for (const [name, params] of Object.entries(manifest.lights)) {
     const folder = gui.addFolder(`light: ${name}`);
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],

@@ -1,0 +1,125 @@
+"""End to end: the farm on a baked Cornell box, the viewer in headless Chromium (WebGL2)."""
+
+import os
+import re
+import time
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+
+from helpers import ROOT
+
+EXPECTED = ROOT / "tests" / "viewer" / "expected"
+VIEWPORT = {"width": 480, "height": 320}
+
+
+@pytest.fixture
+def viewer(browser, viewer_farm):
+    page = browser.new_page(viewport=VIEWPORT)
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{viewer_farm.base}/")
+    page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || window.__gimap.error)",
+                           timeout=90000)
+    assert page.evaluate("window.__gimap.error || ''") == ""
+    # Fixed view for comparable screenshots: no overlays, camera looking up at the ceiling.
+    page.evaluate("""(() => {
+        document.querySelector('.lil-gui').style.display = 'none';
+        document.getElementById('stats').style.display = 'none';
+        const g = window.__gimap; g.controls.target.set(0, 1.6, -0.3); g.controls.update();
+    })()""")
+    settle(page)
+    yield page
+    assert not errors, errors
+    page.close()
+
+
+def settle(page, frames=8):
+    """Let the cross-fade finish and a few frames render."""
+    page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
+    start = page.evaluate("window.__gimap.state.frames")
+    page.wait_for_function(f"window.__gimap.state.frames > {start + frames}", timeout=30000)
+
+
+def shot(page, path=None) -> np.ndarray:
+    data = page.screenshot(path=str(path) if path else None)
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def test_gi_arrives_and_lights_the_ceiling_direct_light_does_not_reach(viewer, artifacts):
+    final = shot(viewer, artifacts / "viewer_final.png")
+    assert final.mean() > 40, "the frame is black"
+    viewer.evaluate("window.__gimap.setMode('off')")
+    settle(viewer)
+    direct = shot(viewer, artifacts / "viewer_gi_off.png")
+    viewer.evaluate("window.__gimap.setMode('warp')")
+    ceiling = slice(0, VIEWPORT["height"] // 6)
+    # The area light shines down: the ceiling's corners get no direct light, only GI.
+    assert direct[ceiling, :40].mean() < 15
+    assert final[ceiling, :40].mean() > direct[ceiling, :40].mean() + 40
+    stats = viewer.evaluate("window.__gimap.client.stats")
+    assert stats["bytes"] > 0 and stats["fresh"]
+
+
+def test_debug_views_render(viewer, artifacts):
+    for view in ("GI only", "reference used", "holes"):
+        viewer.evaluate(f"window.__gimap.setView({view!r})")
+        settle(viewer, 3)
+        img = shot(viewer, artifacts / f"viewer_{view.replace(' ', '_')}.png")
+        assert img.mean() > 10, view
+    viewer.evaluate("window.__gimap.setView('final')")
+
+
+def test_moving_the_light_in_the_panel_reaches_the_farm_and_changes_the_image(viewer, viewer_farm,
+                                                                              artifacts):
+    before = shot(viewer)
+    viewer.evaluate("document.querySelector('.lil-gui').style.display = ''")
+    light_key = viewer.evaluate("window.__gimap.client.lightKey")
+    # Type a new x into the light's panel field, as a visitor would.
+    name = viewer.locator(".lil-name", has_text=re.compile(r"^x$"))
+    field = viewer.locator(".lil-controller.lil-number", has=name).locator("input").first
+    field.fill("0.6")
+    field.press("Enter")
+    deadline = time.time() + 30
+    lights = {}
+    while time.time() < deadline:
+        lights = httpx.get(f"{viewer_farm.base}/api/v1/lights").json()
+        if abs(lights["lights"]["ceiling_light"]["location"][0] - 0.6) < 1e-6:
+            break
+        time.sleep(0.2)
+    assert lights["lights"]["ceiling_light"]["location"][0] == pytest.approx(0.6)
+    assert lights["light_key"] != light_key
+    # GI follows: the client switches to the new key and fresh maps arrive from the workers.
+    viewer.wait_for_function(f"window.__gimap.client.lightKey === {lights['light_key']!r} && "
+                             "window.__gimap.client.stats.fresh && "
+                             f"window.__gimap.client.current.lightKey === {lights['light_key']!r}",
+                             timeout=120000)
+    viewer.evaluate("document.querySelector('.lil-gui').style.display = 'none'")
+    settle(viewer)
+    after = shot(viewer, artifacts / "viewer_light_moved.png")
+    assert np.abs(after.astype(int) - before.astype(int)).mean() > 2
+    # Put the light back (the farm is shared by the module's tests); its maps are still there.
+    viewer.evaluate("window.__gimap.setLight('ceiling_light', {location: [0, 0, 1.98]})")
+    viewer.wait_for_function(f"window.__gimap.client.lightKey === {light_key!r} && "
+                             f"window.__gimap.client.current.lightKey === {light_key!r}",
+                             timeout=60000)
+
+
+def test_screenshot_matches_the_expected_image(viewer, artifacts):
+    """Fixed camera, seeded bake, no animation: within a pixel tolerance of the expected image."""
+    actual = shot(viewer)
+    expected_path = EXPECTED / "cornell_ceiling.png"
+    if os.environ.get("GIMAP_UPDATE_SCREENSHOTS"):
+        EXPECTED.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(expected_path), actual)
+    expected = cv2.imread(str(expected_path))
+    assert expected is not None, f"{expected_path} is missing (GIMAP_UPDATE_SCREENSHOTS=1 makes it)"
+    diff = np.abs(actual.astype(int) - expected.astype(int))
+    bad = (diff.max(axis=-1) > 12).mean()
+    if bad > 0.01:
+        cv2.imwrite(str(artifacts / "screenshot_actual.png"), actual)
+        cv2.imwrite(str(artifacts / "screenshot_expected.png"), expected)
+        cv2.imwrite(str(artifacts / "screenshot_diff.png"), np.clip(diff * 4, 0, 255).astype(np.uint8))
+    assert bad <= 0.01, f"{bad:.2%} of pixels differ by more than 12 levels"
