@@ -14,7 +14,7 @@ import { functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.gl
 const VIEWS = { final: 0, 'GI only': 1, 'reference used': 2, holes: 3 };
 const MODES = { off: 0, copy: 1, warp: 2 };
 
-const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'warp',
+const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'warp', nodeBoxes: false,
                 speed: 2.0, navigation: 'orbit', fps: 0, lights: {} };
 window.__gimap = { state };
 
@@ -121,6 +121,7 @@ async function main() {
   const gui = new GUI({ title: 'GI Map Tree' });
   gui.add(state, 'view', Object.keys(VIEWS)).onChange((v) => { giUniforms.uGiView.value = VIEWS[v]; });
   gui.add(state, 'mode', Object.keys(MODES)).name('GI').onChange((v) => { giUniforms.uGiMode.value = MODES[v]; });
+  gui.add(state, 'nodeBoxes').name('node boxes');
   gui.add(state, 'navigation', ['orbit', 'walk']);
   gui.add(state, 'speed', 0.2, 10, 0.1).name('walk speed (m/s)');
   const pending = new Map();
@@ -149,6 +150,18 @@ async function main() {
     folder.addColor(p, 'color').onChange(() => setLight(name, { color: p.color.map((c) => Math.min(1, c)) }));
     folder.add(p, 'energy', 0, Math.max(1000, params.energy * 4), 0.1).onChange(() => setLight(name, { energy: p.energy }));
     folder.add(p, 'on').onChange(() => setLight(name, { on: p.on }));
+  }
+
+  // Node boxes: the node in use (white) and the leaf the camera is in (cyan), in three.js space.
+  const boxes = { used: new THREE.Box3Helper(new THREE.Box3(), 0xffffff),
+                  leaf: new THREE.Box3Helper(new THREE.Box3(), 0x00ffff) };
+  Object.values(boxes).forEach((b) => { b.visible = false; scene.add(b); });
+  function showBox(helper, key) {
+    helper.visible = state.nodeBoxes && Boolean(key);
+    if (!helper.visible) return;
+    const { lo, hi } = client.tree.nodeBox(key);
+    helper.box.makeEmpty().expandByPoint(new THREE.Vector3(...blenderToThree(lo)))
+      .expandByPoint(new THREE.Vector3(...blenderToThree(hi)));
   }
 
   const statsEl = document.getElementById('stats');
@@ -191,6 +204,8 @@ async function main() {
     assignSet(giUniforms, 'B', b.refs, b.fallback);
     giUniforms.uGiFade.value = client.fade;
     giUniforms.uGiCamera.value.copy(camera.position);
+    showBox(boxes.used, client.current && client.current.key);
+    showBox(boxes.leaf, client.leaf);
     renderer.render(scene, camera);
     state.frames++;
     state.giReady = Boolean(client.current);

@@ -1,0 +1,28 @@
+// The GI client's hysteresis: float32 noise on a node boundary never flips the leaf.
+import assert from 'node:assert/strict';
+import { test } from 'node:test';
+
+import { GIClient, HYSTERESIS } from '../src/gi/client.js';
+
+const manifest = { bounds: { min: [0, 0, 0], max: [8, 4, 2] }, depth: 3, light_key: '0'.repeat(16) };
+
+test('a camera jittering across a boundary keeps its leaf', () => {
+  const client = new GIClient(manifest);
+  const x = 4.0; // a boundary at every level below the root
+  client.leaf = client.tree.locateKey([x - 1e-3, 1, 1]);
+  const f32 = (v) => Math.fround(v);
+  for (const dx of [0, 1e-7, -1e-7, 1e-6, f32(x + 1e-6) - x]) {
+    assert.equal(client.leafFor([x + dx, 1, 1]), client.leaf);
+  }
+  // Far enough across (beyond the hysteresis band) it does switch.
+  const size = 8 / 2 ** 3;
+  const across = client.leafFor([x + 2 * HYSTERESIS * size, 1, 1]);
+  assert.notEqual(across, client.leaf);
+  assert.equal(across, client.tree.locateKey([x + 2 * HYSTERESIS * size, 1, 1]));
+});
+
+test('positions outside the bounds give no leaf', () => {
+  const client = new GIClient(manifest);
+  assert.equal(client.leafFor([9, 1, 1]), 0);
+  assert.equal(client.leafFor([NaN, 1, 1]), 0);
+});
