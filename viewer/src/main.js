@@ -208,6 +208,7 @@ async function main() {
     showBox(boxes.leaf, client.leaf);
     renderer.render(scene, camera);
     state.frames++;
+    client.frameShown(performance.now());
     state.giReady = Boolean(client.current);
     fpsFrames++;
     fpsTime += dt;
@@ -226,6 +227,17 @@ async function main() {
     camera.updateProjectionMatrix();
     renderer.setSize(window.innerWidth, window.innerHeight);
   });
+  // Benchmarks: n frames back to back, waiting for the GPU after each; returns ms per frame.
+  window.__gimap.timeFrames = (n) => {
+    const gl = renderer.getContext();
+    const px = new Uint8Array(4);
+    const t0 = performance.now();
+    for (let i = 0; i < n; i++) {
+      renderer.render(scene, camera);
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+    }
+    return (performance.now() - t0) / n;
+  };
   state.ready = true;
   window.__gimap.camera = camera;
   window.__gimap.controls = controls;

@@ -41,6 +41,8 @@ export class GIClient {
     this.served = null;     // the farm's last answer for our leaf
     this.stats = { bytes: 0, latencyMs: 0, requests: 0, fresh: true, events: 0 };
     this.inflight = new Map();
+    this.readyAt = new Map();  // node key -> when its node-ready event arrived (ms)
+    this.upgrades = [];        // {key, ms}: node-ready event to the first frame using the node
     this.listeners = new Set();
   }
 
@@ -63,6 +65,7 @@ export class GIClient {
       this.stats.fresh = false;
       this.relocate();
     } else if (event.type === 'node_ready' && event.light_key === this.lightKey && this.leaf) {
+      this.readyAt.set(event.key, performance.now());
       // Upgrade when the ready node is on our path and better than what we show.
       const level = event.level;
       const onPath = Math.floor(this.leaf / 8 ** (this.tree.depth - level)) === event.key;
@@ -184,6 +187,15 @@ export class GIClient {
     this.current = buf;
     this.fade = this.previous ? 0 : 1;
     this.emit();
+  }
+
+  // Called after each rendered frame: records how long upgrades took to show.
+  frameShown(now) {
+    const key = this.current && this.current.key;
+    if (key && this.readyAt.has(key)) {
+      this.upgrades.push({ key, ms: now - this.readyAt.get(key) });
+      this.readyAt.delete(key);
+    }
   }
 
   // Up to 3 references for a camera (Blender space): current node, its parent, the standby
