@@ -110,9 +110,13 @@ def _locate(ref: RefCube, points: np.ndarray):
     """Face, continuous row/col and planar depth of points (m, 3) in one cube."""
     d = points - np.asarray(ref.centre, dtype=np.float64)
     face, y, x = cube.direction_to_face(d)
-    row, col = cube.face_coords_to_texel(y, x, ref.resolution)
+    nonzero = face >= 0
+    # A point exactly at the centre has no direction; give it harmless coordinates, it is
+    # rejected through ``nonzero``.
+    row, col = cube.face_coords_to_texel(np.where(nonzero, y, 0.0), np.where(nonzero, x, 0.0),
+                                         ref.resolution)
     z = np.abs(d[np.arange(len(d)), np.clip(face, 0, 5) // 2])
-    return np.clip(face, 0, 5), row, col, z, face >= 0
+    return np.clip(face, 0, 5), row, col, z, nonzero
 
 
 def sample_cube(ref: RefCube, points: np.ndarray, depth_test: bool = True):
