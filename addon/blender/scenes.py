@@ -165,7 +165,7 @@ def build_demo_scene() -> None:
     box("table", (1.3, 1.8, 0.7), (2.7, 2.8, 0.76), wood)
     for i, (x, y) in enumerate([(1.35, 1.85), (2.6, 1.85), (1.35, 2.7), (2.6, 2.7)]):
         box(f"table_leg.{i}", (x, y, 0.0), (x + 0.05, y + 0.05, 0.7), wood)
-    box("bookshelf", (4.4, 0.3, 0.0), (4.85, 2.2, 2.0), wood)
+    box("bookshelf", (4.4, 1.9, 0.0), (4.85, 3.1, 2.0), wood)  # between the two doorways
     box("bed", (5.6, 0.3, 0.0), (7.7, 1.9, 0.5), fabric)
     box("counter", (5.3, 4.3, 0.0), (7.8, 4.85, 0.9), wood)
     box("fridge", (7.1, 3.0, 0.0), (7.8, 3.7, 1.9), plaster)

@@ -12,7 +12,14 @@ HERE = Path(__file__).parent
 def main() -> int:
     sys.path[:0] = [str(HERE.parents[1]), str(HERE.parent), str(HERE)]
     reports = []
-    for path in sorted(HERE.glob("bench_*.py")):
+    # storage measures the maps that warp_quality bakes; the rest in any order.
+    order = ["warp_quality", "storage"]
+    paths = sorted(HERE.glob("bench_*.py"),
+                   key=lambda p: (order.index(p.stem[6:]) if p.stem[6:] in order else 99, p.stem))
+    only = sys.argv[1:]  # e.g. `run_all.py lookup farm`
+    for path in paths:
+        if only and path.stem.removeprefix("bench_") not in only:
+            continue
         print(f"== {path.stem}", flush=True)
         spec = importlib.util.spec_from_file_location(path.stem, path)
         module = importlib.util.module_from_spec(spec)
@@ -20,7 +27,8 @@ def main() -> int:
         module.main()
         reports.append(path.stem.removeprefix("bench_"))
     index = ["# Benchmark results", "", "Written by `make bench`.", ""]
-    index += [f"- [{name}]({name}.md)" for name in reports]
+    index += [f"- [{p.stem[6:]}]({p.stem[6:]}.md)" for p in paths
+              if (HERE / "results" / f"{p.stem[6:]}.md").is_file()]
     (HERE / "results" / "README.md").write_text("\n".join(index) + "\n")
     return 0
 
