@@ -22,6 +22,10 @@ class SettingsError(ValueError):
 class BakeSettings:
     """How each node is rendered. Two bakes with equal settings produce interchangeable maps.
 
+    The defaults are the knee of the measured time/error front (tests/bench/results/
+    bake_settings.md): adaptive sampling at 0.05 with denoising reaches the error plain path
+    tracing reaches in about 15 times the time; more samples buy little past it.
+
     resolution : face size N in pixels (N x N per face)
     samples : Cycles samples per pixel (the maximum when adaptive sampling is on)
     noise_threshold : adaptive-sampling noise threshold; 0 turns adaptive sampling off
@@ -32,7 +36,7 @@ class BakeSettings:
 
     resolution: int = 64
     samples: int = 64
-    noise_threshold: float = 0.02
+    noise_threshold: float = 0.05
     max_bounces: int = 4
     denoise: bool = True
     glossy: bool = False

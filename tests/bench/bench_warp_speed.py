@@ -6,38 +6,17 @@ the target view is ray-cast with trimesh once and reused.
 
 from __future__ import annotations
 
-import json
-import time
-from pathlib import Path
-
 import numpy as np
-import trimesh
 
 from addon.core import warp
 from farm.geometry import cube_depth, view_positions
 
-RESULTS = Path(__file__).parent / "results"
-
-
-def scene():
-    room = trimesh.creation.box(extents=(8, 6, 4))
-    room.invert()
-    pillar = trimesh.creation.box(extents=(0.6, 0.6, 4.0))
-    pillar.apply_translation((1.5, 0.0, 0.0))
-    return trimesh.util.concatenate([room, pillar])
-
-
-def best_of(fn, repeats=5):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+from common import best_of, table, write
+from helpers import room_with_pillar
 
 
 def main() -> dict:
-    mesh, n = scene(), 64
+    mesh, n = room_with_pillar(), 64
     rng = np.random.default_rng(0)
     refs = []
     for centre in ((0.0, 0.0, 0.0), (0.0, -1.5, 0.0), (-2.0, 1.0, 0.5)):
@@ -59,15 +38,12 @@ def main() -> dict:
     for row in rows.values():
         row["ratio_to_1_ref"] = row["seconds_per_megapixel"] / base
     result = {"image": list(positions.shape[:2]), "cube_resolution": n, "methods": rows}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "warp_speed.json").write_text(json.dumps(result, indent=2))
     lines = ["# Reference warp speed (numpy)", "",
              f"Target {positions.shape[1]} x {positions.shape[0]}, cubes {n} px, best of 5.", "",
-             "| method | s / megapixel | ratio to 1 ref | hole share |", "|---|---|---|---|"]
-    lines += [f"| {k} | {v['seconds_per_megapixel']:.3f} | {v['ratio_to_1_ref']:.2f} | "
-              f"{v['hole_share']:.4f} |" for k, v in rows.items()]
-    (RESULTS / "warp_speed.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+             *table(["method", "s / megapixel", "ratio to 1 ref", "hole share"],
+                    [[k, f"{v['seconds_per_megapixel']:.3f}", f"{v['ratio_to_1_ref']:.2f}",
+                      f"{v['hole_share']:.4f}"] for k, v in rows.items()])]
+    write("warp_speed", result, lines)
     return result
 
 

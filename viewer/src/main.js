@@ -58,7 +58,7 @@ else if (uGiView == 2) gl_FragColor.rgb = giA.a < -0.5 ? vec3(1.0, 0.0, 1.0)
   : vec3(giA.a == 0.0 ? 1.0 : 0.0, giA.a == 1.0 ? 1.0 : 0.0, giA.a == 2.0 ? 1.0 : 0.0);
 else if (uGiView == 3 && giA.a < -0.5) gl_FragColor.rgb = vec3(1.0, 0.0, 0.0);`);
   };
-  material.customProgramCacheKey = () => 'gimap-gi-v1';
+  material.customProgramCacheKey = () => 'gimap-gi-v2';
   material.needsUpdate = true;
 }
 
@@ -98,12 +98,21 @@ async function main() {
   if (start) {
     start.updateMatrixWorld(true);
     start.matrixWorld.decompose(camera.position, camera.quaternion, new THREE.Vector3());
-    camera.fov = start.fov ?? camera.fov;
-    camera.updateProjectionMatrix();
+    // Blender keeps the horizontal field of view of the render's aspect; so do we.
+    const exported = start.aspect || camera.aspect;
+    state.hfov = 2 * Math.atan(Math.tan(THREE.MathUtils.degToRad(start.fov) / 2) * exported);
   } else {
     const c = blenderToThree(manifest.bounds.min.map((v, a) => 0.5 * (v + manifest.bounds.max[a])));
     camera.position.set(...c);
   }
+  const fitFov = () => {
+    camera.aspect = window.innerWidth / window.innerHeight;
+    if (state.hfov) {
+      camera.fov = THREE.MathUtils.radToDeg(2 * Math.atan(Math.tan(state.hfov / 2) / camera.aspect));
+    }
+    camera.updateProjectionMatrix();
+  };
+  fitFov();
   const forward = new THREE.Vector3();
   camera.getWorldDirection(forward);
   const controls = new OrbitControls(camera, renderer.domElement);
@@ -223,8 +232,7 @@ async function main() {
     requestAnimationFrame(frame);
   }
   window.addEventListener('resize', () => {
-    camera.aspect = window.innerWidth / window.innerHeight;
-    camera.updateProjectionMatrix();
+    fitFov();
     renderer.setSize(window.innerWidth, window.innerHeight);
   });
   // Benchmarks: n frames back to back, waiting for the GPU after each; returns ms per frame.
