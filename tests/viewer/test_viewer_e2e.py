@@ -55,10 +55,11 @@ def test_gi_arrives_and_lights_the_ceiling_direct_light_does_not_reach(viewer, a
     settle(viewer)
     direct = shot(viewer, artifacts / "viewer_gi_off.png")
     viewer.evaluate("window.__gimap.setMode('warp')")
-    ceiling = slice(0, VIEWPORT["height"] // 6)
-    # The area light shines down: the ceiling's corners get no direct light, only GI.
-    assert direct[ceiling, :40].mean() < 15
-    assert final[ceiling, :40].mean() > direct[ceiling, :40].mean() + 40
+    w = VIEWPORT["width"]
+    ceiling = (slice(0, VIEWPORT["height"] // 8), slice(int(0.35 * w), int(0.65 * w)))
+    # The area light shines down: the ceiling gets no direct light, only GI.
+    assert direct[ceiling].mean() < 15
+    assert final[ceiling].mean() > direct[ceiling].mean() + 40
     stats = viewer.evaluate("window.__gimap.client.stats")
     assert stats["bytes"] > 0 and stats["fresh"]
 

@@ -9,11 +9,14 @@ import { RectAreaLightUniformsLib } from 'three/addons/lights/RectAreaLightUnifo
 // Blender world -> three.js world: (x, y, z)_three = (x, z, -y)_blender.
 const BASIS = new THREE.Matrix4().set(1, 0, 0, 0, 0, 0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1);
 
+// World matrix in three.js space of a Blender light. Only the world is converted (B M): a light's
+// own axes mean the same in both (it shines down local -Z, local +Y is up), so there is no
+// change of basis on the right.
 export function blenderMatrix(params) {
   const m = new THREE.Matrix4().makeRotationFromEuler(
     new THREE.Euler(...params.rotation, 'XYZ'));
   m.setPosition(...params.location);
-  return BASIS.clone().multiply(m).multiply(BASIS.clone().transpose());
+  return BASIS.clone().multiply(m);
 }
 
 function area(params) {

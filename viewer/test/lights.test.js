@@ -1,0 +1,23 @@
+// Blender light orientation in three.js space: a light shines down its local -Z in both.
+import assert from 'node:assert/strict';
+import { test } from 'node:test';
+import * as THREE from 'three';
+
+import { blenderMatrix } from '../src/lights.js';
+
+const shine = (params) => new THREE.Vector3(0, 0, -1).transformDirection(blenderMatrix(params))
+  .toArray().map((v) => Math.round(v * 1e6) / 1e6 + 0);
+
+test('an unrotated Blender light shines down (-Y in three.js)', () => {
+  assert.deepEqual(shine({ rotation: [0, 0, 0], location: [1, 2, 3] }), [0, -1, 0]);
+});
+
+test('a light turned 90 degrees about X shines along +Y Blender (-Z in three.js)', () => {
+  assert.deepEqual(shine({ rotation: [Math.PI / 2, 0, 0], location: [0, 0, 0] }), [0, 0, -1]);
+});
+
+test('positions map as (x, z, -y)', () => {
+  const p = new THREE.Vector3().setFromMatrixPosition(
+    blenderMatrix({ rotation: [0, 0, 0], location: [1, 2, 3] }));
+  assert.deepEqual(p.toArray(), [1, 3, -2]);
+});
