@@ -225,14 +225,14 @@ def test_stats_are_prometheus_text(farm):
         assert f"# TYPE gimap_{name}" in text
 
 
-def test_schemathesis_finds_no_server_error(farm):
+def test_schemathesis_finds_no_server_error(farm, tmp_path):
     import subprocess
     import sys
     proc = subprocess.run(
         [os.path.join(os.path.dirname(sys.executable), "schemathesis"), "run",
          f"{farm.base}{API}/openapi.json", "--checks", "not_a_server_error", "-n", "40",
          "--generation-deterministic", "--request-timeout", "20"],
-        capture_output=True, text=True, timeout=600)
+        capture_output=True, text=True, timeout=600, cwd=tmp_path)  # its cache stays out of the tree
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
 
 
