@@ -163,11 +163,17 @@ class Farm:
                              "light_key": light, "url": map_url(key, light)})
 
     def cached(self, key: int, light: str, encoding: str) -> bytes | None:
+        """Encoded maps already at hand: a hot leaf's (the heat table), else the LRU's."""
+        hot = self.maptree.heat_table.peek(key, light)
+        if hot is not None and encoding in hot.encoded:
+            return hot.encoded[encoding]
         with self._encoded_lock:
             data = self._encoded.get((key, light, encoding))
             if data is not None:
                 self._encoded.move_to_end((key, light, encoding))
-            return data
+        if data is not None and hot is not None:
+            hot.encoded[encoding] = data
+        return data
 
     def encoded(self, key: int, light: str, encoding: str) -> bytes:
         """Encoded maps of (key, light), from a small LRU of immutable payloads."""
@@ -179,6 +185,9 @@ class Farm:
         with self.maptree._lock:
             maps = self.store.read_map(key, light)
         data = enc.encode(maps, encoding)
+        hot = self.maptree.heat_table.peek(key, light)
+        if hot is not None:
+            hot.encoded[encoding] = data
         with self._encoded_lock:
             self._encoded[ident] = data
             while len(self._encoded) > ENCODED_CACHE:

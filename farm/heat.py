@@ -69,6 +69,12 @@ class HeatTable:
             self._entries[key] = Entry(heat, light_key, payload)
             return True
 
+    def peek(self, key: int, light_key: str):
+        """The payload of ``key`` for ``light_key`` without counting a visit, or None."""
+        with self._lock:
+            entry = self._entries.get(key)
+            return entry.payload if entry is not None and entry.light_key == light_key else None
+
     def drop(self, key: int) -> None:
         with self._lock:
             self._entries.pop(key, None)

@@ -43,6 +43,14 @@ class Served:
 
 
 @dataclass
+class HotLeaf:
+    """A heat-table payload: the served record and the leaf's encoded maps by encoding."""
+
+    served: Served
+    encoded: dict = field(default_factory=dict)
+
+
+@dataclass
 class Answer:
     leaf: int
     light_key: str
@@ -169,7 +177,8 @@ class MapTree:
                 pending.append(self._queue(below, light, p[0], leaf))
             is_leaf = served is not None and served.key == leaf
             if is_leaf and served.fresh:
-                self.heat_table.offer(leaf, self.heat[leaf], light, served)
+                # The entry holds the leaf's encoded maps once a viewer has fetched them.
+                self.heat_table.offer(leaf, self.heat[leaf], light, HotLeaf(served))
             self.counters["locates"] += 1
             return Answer(leaf, light, served, is_leaf, [k for k in pending if k is not None])
 

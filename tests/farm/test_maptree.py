@@ -140,3 +140,18 @@ def test_heat_persists_across_a_restart(store, tmp_path):
 
 def test_default_heat_capacity_is_a_fifth_of_the_leaves(store):
     assert MapTree(store).heat_table.capacity == 64 // 5
+
+
+def test_hot_leaves_keep_their_encoded_maps_in_the_heat_table(store):
+    from farm.app import Farm
+    bake(store, PATH)
+    store.close()
+    farm = Farm(store.root, workers=0)
+    try:
+        light = farm.maptree.light_key
+        farm.maptree.locate(P)  # the leaf is ready: it enters the heat table
+        data = farm.encoded(PATH[-1], light, "rgbe8")
+        hot = farm.maptree.heat_table.peek(PATH[-1], light)
+        assert hot.encoded["rgbe8"] == data and farm.cached(PATH[-1], light, "rgbe8") == data
+    finally:
+        farm.store.close()
