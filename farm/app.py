@@ -182,8 +182,7 @@ class Farm:
             if ident in self._encoded:
                 self._encoded.move_to_end(ident)
                 return self._encoded[ident]
-        with self.maptree._lock:
-            maps = self.store.read_map(key, light)
+        maps = self.maptree.read_map(key, light)
         data = enc.encode(maps, encoding)
         hot = self.maptree.heat_table.peek(key, light)
         if hot is not None:
@@ -303,7 +302,7 @@ def create_app(farm: Farm) -> FastAPI:
             lines.extend([f"# HELP gimap_{name} {help_text}", f"# TYPE gimap_{name} {kind}",
                           f"gimap_{name} {value}"])
 
-        metric("locates_total", "counter", mt.counters["locates"] + mt.counters["heat_hits"],
+        metric("locates_total", "counter", mt.counters["locates"],
                "locate requests answered")
         metric("heat_hits_total", "counter", mt.heat_table.hits, "heat table hits")
         metric("heat_misses_total", "counter", mt.heat_table.misses, "heat table misses")

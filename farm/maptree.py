@@ -136,7 +136,10 @@ class MapTree:
         with self._lock:
             self.store.add_nodes([key])
             self.store.set_status(key, light, "failed", error=error[-2000:])
-            self.counters["render_failures"] += 1
+
+    def read_map(self, key: int, light: str):
+        with self._lock:
+            return self.store.read_map(key, light)
 
     def store_light_state(self, light: str) -> dict:
         with self._lock:
@@ -155,11 +158,10 @@ class MapTree:
             self._recent.append((self.clock(), p[0].copy()))
             self.heat[leaf] += 1
             self._heat_dirty.add(leaf)
-            if self.heat_table.lookup(leaf, light) is not None:
-                self.counters["heat_hits"] += 1
+            self.counters["locates"] += 1
+            if self.heat_table.lookup(leaf, light) is not None:  # it counts hits and misses
                 return Answer(leaf, light, self._served(leaf, light, True), True,
                               from_heat_table=True)
-            self.counters["heat_misses"] += 1
             path = oct.path_keys(leaf)
             fresh = next((k for k in reversed(path) if self.has_maps(k, light)), None)
             stale = next((k for k in reversed(path) if self._maps.get(k)), None)
@@ -179,7 +181,6 @@ class MapTree:
             if is_leaf and served.fresh:
                 # The entry holds the leaf's encoded maps once a viewer has fetched them.
                 self.heat_table.offer(leaf, self.heat[leaf], light, HotLeaf(served))
-            self.counters["locates"] += 1
             return Answer(leaf, light, served, is_leaf, [k for k in pending if k is not None])
 
     def _served(self, key: int, light: str, fresh: bool) -> Served:

@@ -3,9 +3,9 @@
 Each worker loads the .blend once (auto-execution off, persistent data on) and renders tasks
 through the foundation's bake runner, writing maps straight into the store (atomically). The
 task protocol over a pipe is small: the supervisor sends ``("render", task dict)`` or
-``("stop",)``; the worker answers ``("ready", pid)`` once, then ``("done", result dict)`` per task,
-and says ``("recycle", reason)`` before it exits after ``max_renders`` tasks or past its memory
-limit (one process rendering many times grows). A worker that dies or hangs past the task
+``("stop",)``; the worker answers ``("ready", pid)`` once, then ``("done", result dict)`` per task;
+a result with a ``recycle`` reason is its last: the worker exits after ``max_renders`` tasks or
+past its memory limit (one process rendering many times grows). A worker that dies or hangs past the task
 timeout is killed and replaced, and its task retried (tasks.MAX_RETRIES times, then failed with
 the error kept). Workers are started with the spawn method: bpy breaks after a fork.
 """
@@ -64,12 +64,12 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
                 result = {"failed": 1, "errors": {str(task["key"]): f"{err}\n"
                                                   f"{traceback.format_exc(limit=3)}"}}
             renders += 1
-            conn.send(("done", result))
             if renders >= max_renders:
-                conn.send(("recycle", f"{renders} renders"))
-                return
-            if _rss_mb() > memory_limit_mb:
-                conn.send(("recycle", f"resident memory {_rss_mb():.0f} MB"))
+                result["recycle"] = f"{renders} renders"
+            elif _rss_mb() > memory_limit_mb:
+                result["recycle"] = f"resident memory {_rss_mb():.0f} MB"
+            conn.send(("done", result))
+            if "recycle" in result:
                 return
 
 
@@ -206,13 +206,6 @@ class Supervisor:
         except (EOFError, OSError, BrokenPipeError):
             return "lost", f"worker died (exit code {proc.exitcode})"
         self.stats.render_seconds += time.perf_counter() - started
-        # A worker about to recycle says so right after its result.
-        if conn.poll(0.2):
-            try:
-                if conn.recv()[0] == "recycle":
-                    result["recycle"] = True
-            except EOFError:
-                result["recycle"] = True
         return "done", result
 
     def _finish(self, task: Task, result: dict) -> None:

@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import OpenEXR
-import pytest
 
 from addon.core import cube
 from addon.core.store import BAKED, SKIPPED_INVALID, Store, map_relpath

@@ -98,13 +98,11 @@ def test_an_exception_escaping_the_runner_still_restores(scene, store, monkeypat
 
 
 def test_denoising_reduces_noise_of_the_gi_pass(scene, store):
-    light = store.put_light_state({})
     noisy = BakeSettings(resolution=16, samples=4, denoise=False, noise_threshold=0)
     clean = BakeSettings(resolution=16, samples=4, denoise=True, noise_threshold=0)
-    cam_ready = bake.render_setup
     results = {}
     for name, settings in (("noisy", noisy), ("clean", clean)):
-        with cam_ready(scene, settings) as (cam, outdir, layer):
+        with bake.render_setup(scene, settings) as (cam, outdir, layer):
             results[name] = bake.render_node(scene, cam, outdir, layer, (0.0, 0.0, 1.0), settings)
     import numpy as np
     # The -Y face sees the flat, evenly lit front wall: its pixel-to-pixel variation is noise.

@@ -1,6 +1,5 @@
 """The store: schema, status derivation, EXR layout, atomic writes and sanitising."""
 
-import os
 import sqlite3
 
 import numpy as np

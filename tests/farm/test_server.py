@@ -4,7 +4,6 @@ One module-scoped store set up with --no-prebake (nothing baked: a cold start), 
 """
 
 import json
-import math
 import os
 import signal
 import time
