@@ -78,7 +78,7 @@ class FarmServer:
             except OSError:
                 continue
             ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == self.proc.pid and b"multiprocessing" in cmd:
+            if ppid == self.proc.pid and b"spawn_main" in cmd:
                 kids.append(int(entry.name))
         return kids
 

@@ -124,20 +124,34 @@ def test_light_change_serves_stale_then_fresh(farm):
     assert new_leaf.gi.astype(float).mean() < old_leaf.gi.astype(float).mean()
 
 
+def kill_workers(server, tries=20):
+    """SIGKILL the live workers; one may be recycling (--max-renders) and gone before the kill."""
+    for _ in range(tries):
+        killed = []
+        for pid in server.worker_pids():
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            except ProcessLookupError:
+                pass
+        if killed:
+            return killed
+        time.sleep(0.1)
+    raise AssertionError("no live worker to kill")
+
+
 def test_a_killed_worker_is_replaced_and_its_task_completes(farm):
-    pids = farm.worker_pids()
-    assert pids
+    assert farm.worker_pids()
     with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
         events.recv(timeout=10)
         r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 45.0})
         new = r.json()["light_key"]
         time.sleep(0.3)  # the worker has taken the first re-render task
-        for pid in pids:
-            os.kill(pid, signal.SIGKILL)
+        killed = kill_workers(farm)
         answer = locate(farm).json()
         wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == answer["leaf"]
                  and e["light_key"] == new, timeout=180)
-    assert set(farm.worker_pids()).isdisjoint(pids)
+    assert set(farm.worker_pids()).isdisjoint(killed)
     assert metric(farm, "worker_restarts_total") >= 1
     with Store(farm.store) as store:  # every baked map under its final name is complete
         for path in store.root.glob("maps/*/*/*.exr"):
