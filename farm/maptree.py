@@ -123,7 +123,7 @@ class MapTree:
         """A worker finished maps for (key, light)."""
         with self._lock:
             self._maps[key][light] = time.time()
-            self._centres.setdefault(key, tuple(self.store.node_centre(key)))
+            self._centres[key] = tuple(self.store.node_centre(key))  # it may have moved
 
     def mark_skipped_from_store(self, key: int) -> None:
         """A worker found the node's capture point invalid and recorded it in the store."""

@@ -8,6 +8,7 @@ render workers. It changes the scene's render settings, camera and passes only i
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import shutil
 import tempfile
@@ -20,12 +21,13 @@ import bpy
 import numpy as np
 import OpenEXR
 
-from ..core import cube, octree as oct, planning
+from ..core import cube, octree as oct, planning, skipping, warp
 from ..core.exr import CubeMaps
-from ..core.settings import BakeSettings
+from ..core.settings import BakeSettings, probe_settings
 from ..core.store import GLTF_NAME, Store
 from ..core.atomic import atomic_path
-from ..core.tolerances import CYCLES_BACKGROUND_DEPTH, VALIDITY_RAYS
+from ..core.tolerances import (CAPTURE_GRID_STEPS, CYCLES_BACKGROUND_DEPTH, INVALID_BACKFACE_RATIO,
+                               VALIDITY_RAYS)
 
 #: Custom property on a light object that marks it dynamic (its parameters form the light key).
 DYNAMIC_PROP = "gimap_dynamic"
@@ -47,6 +49,18 @@ class BakeSummary:
     node_seconds: list = field(default_factory=list)
     errors: dict = field(default_factory=dict)
     sanitised: int = 0
+    #: skipped, by kind: inside geometry / predicted by an ancestor (splits that do not pay)
+    skipped_invalid: int = 0
+    skipped_not_needed: int = 0
+    #: capture points moved off geometry; maps carried over to a new light key without a render
+    moved: int = 0
+    carried_over: int = 0
+    #: faces stored as background without path tracing; probe cubes rendered and their time
+    background_faces: int = 0
+    probes: int = 0
+    probe_seconds: float = 0.0
+    #: why the glossy pass was left out although asked for (None: it was not)
+    glossy_skipped: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -55,7 +69,12 @@ class BakeSummary:
     def as_dict(self) -> dict:
         mean = sum(self.node_seconds) / len(self.node_seconds) if self.node_seconds else 0.0
         return {"planned": self.planned, "baked": self.baked, "already_baked": self.already,
-                "skipped": self.skipped, "failed": self.failed, "cancelled": self.cancelled,
+                "skipped": self.skipped, "skipped_invalid": self.skipped_invalid,
+                "skipped_not_needed": self.skipped_not_needed, "moved": self.moved,
+                "carried_over": self.carried_over, "background_faces": self.background_faces,
+                "probes": self.probes, "probe_seconds": round(self.probe_seconds, 3),
+                "glossy_skipped": self.glossy_skipped,
+                "failed": self.failed, "cancelled": self.cancelled,
                 "seconds": round(self.seconds, 3), "seconds_per_node": round(mean, 3),
                 "sanitised_values": self.sanitised, "errors": self.errors}
 
@@ -110,10 +129,21 @@ def _denoise_tree(scene, view_layer):
     return tree
 
 
+def _view_layer(scene):
+    return bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
+
+
+#: The denoise compositor tree of the render_setup in progress, per scene name.
+_DENOISE_TREES: dict = {}
+
+
 @contextlib.contextmanager
 def render_setup(scene, settings: BakeSettings):
-    """Configure Cycles for face renders; yield (camera object, output folder, view layer name)."""
-    view_layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
+    """Configure Cycles for face renders; yield (camera object, output folder, view layer name).
+
+    :func:`configure` switches between settings inside it (full renders and probe cubes).
+    """
+    view_layer = _view_layer(scene)
     tmpdir = Path(tempfile.mkdtemp(prefix="gimap_faces_"))
     cam_data = bpy.data.cameras.new("gimap_face_camera")
     cam = bpy.data.objects.new("gimap_face_camera", cam_data)
@@ -130,7 +160,6 @@ def render_setup(scene, settings: BakeSettings):
             r, c = scene.render, scene.cycles
             r.engine = "CYCLES"
             c.device = "CPU"
-            r.resolution_x = r.resolution_y = settings.resolution
             r.resolution_percentage = 100
             r.pixel_aspect_x = r.pixel_aspect_y = 1.0
             r.use_border = False
@@ -143,33 +172,47 @@ def render_setup(scene, settings: BakeSettings):
             im.file_format = "OPEN_EXR_MULTILAYER"
             im.color_depth = "32"
             im.exr_codec = "NONE"
-            c.samples = settings.samples
-            c.use_adaptive_sampling = settings.noise_threshold > 0
-            if settings.noise_threshold > 0:
-                c.adaptive_threshold = settings.noise_threshold
-            c.max_bounces = settings.max_bounces
             c.use_denoising = False
             c.filter_width = 1.0
             view_layer.use_pass_diffuse_indirect = True
-            view_layer.use_pass_glossy_indirect = settings.glossy
             view_layer.use_pass_z = True
-            view_layer.use_pass_normal = settings.denoise
-            if settings.denoise:
-                tree = _denoise_tree(scene, view_layer)
-                scene.compositing_node_group = tree
-                r.use_compositing = True
-            else:
-                scene.compositing_node_group = None
+            # Made whatever the settings: probe cubes are always denoised. The render layer node
+            # has a Normal socket only while the pass is on.
+            view_layer.use_pass_normal = True
+            tree = _denoise_tree(scene, view_layer)
+            _DENOISE_TREES[scene.name] = tree
+            configure(scene, settings)
             scene.camera = cam
             r.filepath = str(tmpdir / "face.exr")
             yield cam, tmpdir, view_layer.name
         finally:
+            _DENOISE_TREES.pop(scene.name, None)
             scene.camera = None
             bpy.data.objects.remove(cam)
             bpy.data.cameras.remove(cam_data)
             if tree is not None:
                 bpy.data.node_groups.remove(tree)
             shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def configure(scene, settings: BakeSettings) -> None:
+    """Set what differs between renders (resolution, sampling, passes, denoising); only inside
+    render_setup, which restores all of it."""
+    view_layer = _view_layer(scene)
+    r, c = scene.render, scene.cycles
+    r.resolution_x = r.resolution_y = settings.resolution
+    c.samples = settings.samples
+    c.use_adaptive_sampling = settings.noise_threshold > 0
+    if settings.noise_threshold > 0:
+        c.adaptive_threshold = settings.noise_threshold
+    c.max_bounces = settings.max_bounces
+    view_layer.use_pass_glossy_indirect = settings.glossy
+    view_layer.use_pass_normal = settings.denoise
+    if settings.denoise:
+        scene.compositing_node_group = _DENOISE_TREES[scene.name]
+        r.use_compositing = True
+    else:
+        scene.compositing_node_group = None
 
 
 def _scene_diagonal(scene) -> float:
@@ -228,17 +271,49 @@ def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
 
 
 def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSettings,
-                should_cancel: Callable[[], bool] = lambda: False) -> CubeMaps:
-    """Render the six faces at ``centre`` with the camera that render_setup made."""
+                should_cancel: Callable[[], bool] = lambda: False,
+                skip_background: bool = True) -> CubeMaps:
+    """Render the six faces at ``centre`` with the camera that render_setup made.
+
+    A face whose pixel rays all miss the scene is stored as background (GI 0, depth +inf)
+    without path tracing: the Diffuse Indirect pass is 0 wherever a camera ray hits nothing.
+    """
+    configure(scene, settings)
+    n = settings.resolution
     gi, depth, glossy = [], [], []
     for face in range(6):
         if should_cancel():
             raise Cancelled()
-        g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
+        if skip_background and face_sees_nothing(scene, centre, face, n):
+            g, d = np.zeros((n, n, 3), np.float32), np.full((n, n), np.inf, np.float32)
+            gl = np.zeros((n, n, 3), np.float32) if settings.glossy else None
+        else:
+            g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
         gi.append(g)
         depth.append(d)
         glossy.append(gl)
     return CubeMaps(np.stack(gi), np.stack(depth), np.stack(glossy) if settings.glossy else None)
+
+
+def face_sees_nothing(scene, centre, face: int, n: int) -> bool:
+    """True when no ray through a face's pixel centres hits the scene.
+
+    A coarse grid first, so that a face that sees anything (nearly every face indoors) costs a
+    ray or two; then every pixel centre. Geometry thinner than a pixel that falls between pixel
+    centres can be missed; Cycles would cover it with a fraction of a pixel's samples at most.
+    """
+    from mathutils import Vector
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    origin = Vector(tuple(float(v) for v in centre))
+    dirs = cube.pixel_directions(face, n)
+    step = max(1, n // 4)
+    coarse = dirs[step // 2::step, step // 2::step].reshape(-1, 3)
+    # scene.ray_cast takes one ray per call; there is no batched form in the Python API.
+    for d in (coarse, dirs.reshape(-1, 3)):
+        for v in d:
+            if scene.ray_cast(depsgraph, origin, Vector(tuple(v)))[0]:
+                return False
+    return True
 
 
 def calibrate(scene, settings: BakeSettings, centre) -> float:
@@ -253,21 +328,94 @@ def calibrate(scene, settings: BakeSettings, centre) -> float:
 
 # -- validity --------------------------------------------------------------------------------
 
-def backface_ratios(scene, points, n_rays: int = VALIDITY_RAYS) -> np.ndarray:
-    """Share of rays from each point that hit a back face (scene.ray_cast), (n,) float64."""
+def ray_stats(scene, points, n_rays: int = VALIDITY_RAYS) -> tuple[np.ndarray, np.ndarray]:
+    """Back-face ratio and nearest front-face distance of rays from each point (scene.ray_cast),
+    two (n,) float64 arrays (see skipping.ray_stats)."""
     from mathutils import Vector
     depsgraph = bpy.context.evaluated_depsgraph_get()
     dirs = planning.sphere_directions(n_rays)
     hit = np.zeros((len(points), n_rays), dtype=bool)
     back = np.zeros_like(hit)
+    dist = np.full(hit.shape, np.inf)
     # scene.ray_cast takes one ray per call; there is no batched form in the Python API.
     for i, p in enumerate(points):
-        origin = Vector(tuple(p))
+        origin = Vector(tuple(float(v) for v in p))
         for j, d in enumerate(dirs):
-            ok, _, normal, *_ = scene.ray_cast(depsgraph, origin, Vector(tuple(d)))
-            hit[i, j] = ok
-            back[i, j] = ok and normal.dot(Vector(tuple(d))) > 0
-    return planning.backface_ratio(hit, back)
+            direction = Vector(tuple(d))
+            ok, location, normal, *_ = scene.ray_cast(depsgraph, origin, direction)
+            if ok:
+                hit[i, j] = True
+                back[i, j] = normal.dot(direction) > 0
+                dist[i, j] = (location - origin).length
+    return skipping.ray_stats(hit, back, dist)
+
+
+def backface_ratios(scene, points, n_rays: int = VALIDITY_RAYS) -> np.ndarray:
+    """Share of rays from each point that hit a back face, (n,) float64."""
+    return ray_stats(scene, points, n_rays)[0]
+
+
+def capture_point(scene, tree: oct.Octree, key: int):
+    """Where to capture a node: (point, None) with the box centre when it is valid, else the
+    nearest valid point of a grid inside the box; (None, reason) when no point is valid."""
+    lo, hi = tree.node_box(key)
+    size = hi - lo
+    centre = tree.node_centre(key)
+    ratio, nearest = ray_stats(scene, [centre])
+    if skipping.valid_capture(ratio, nearest, size)[0]:
+        return centre, None
+    # One candidate at a time, nearest first: most moved points are found in a few tries.
+    for point in skipping.capture_candidates(lo, hi, CAPTURE_GRID_STEPS):
+        r, d = ray_stats(scene, [point])
+        if skipping.valid_capture(r, d, size)[0]:
+            return point, None
+    if ratio[0] > INVALID_BACKFACE_RATIO:
+        why = f"inside geometry ({ratio[0]:.0%} of rays from its centre hit back faces)"
+    else:
+        why = f"too close to a surface ({nearest[0]:.3g} m from its centre)"
+    return None, f"{why}, and so is every other point tried inside it"
+
+
+# -- materials -------------------------------------------------------------------------------
+
+_GLOSSY_NODES = {"BSDF_GLOSSY", "BSDF_ANISOTROPIC", "BSDF_GLASS", "BSDF_REFRACTION",
+                 "BSDF_METALLIC", "BSDF_TOON", "BSDF_HAIR", "BSDF_HAIR_PRINCIPLED",
+                 "BSDF_RAY_PORTAL", "EEVEE_SPECULAR"}
+_NOT_GLOSSY_NODES = {"BSDF_DIFFUSE", "EMISSION", "BSDF_TRANSLUCENT", "BSDF_TRANSPARENT",
+                     "HOLDOUT", "SUBSURFACE_SCATTERING", "BSDF_SHEEN", "BACKGROUND"}
+
+
+def _principled_glossy(node) -> bool:
+    def nonzero(name):
+        socket = node.inputs.get(name)
+        return socket is not None and (socket.is_linked or float(socket.default_value) > 0)
+    return any(nonzero(n) for n in ("Specular IOR Level", "Metallic", "Coat Weight",
+                                    "Transmission Weight"))
+
+
+def _node_glossy(node) -> bool:
+    kind = node.type
+    if kind == "BSDF_PRINCIPLED":
+        return _principled_glossy(node)
+    if kind in _GLOSSY_NODES or kind == "GROUP":  # a group may hold anything
+        return True
+    return kind.startswith("BSDF") and kind not in _NOT_GLOSSY_NODES  # a BSDF we do not know
+
+
+def glossy_materials(scene) -> list[str]:
+    """Names of the materials on visible meshes that reflect glossily (or may: a node group or
+    shader this does not know counts as glossy)."""
+    found = []
+    mats = {slot.material for o in scene.objects if o.type == "MESH" and o.visible_get()
+            for slot in o.material_slots if slot.material is not None}
+    for mat in sorted(mats, key=lambda m: m.name):
+        if mat.node_tree is None:  # (use_nodes is deprecated in 5.0: a tree means nodes)
+            glossy = mat.metallic > 0 or mat.specular_intensity > 0
+        else:
+            glossy = any(_node_glossy(node) for node in mat.node_tree.nodes)
+        if glossy:
+            found.append(mat.name)
+    return found
 
 
 # -- the runner ------------------------------------------------------------------------------
@@ -275,33 +423,64 @@ def backface_ratios(scene, points, n_rays: int = VALIDITY_RAYS) -> np.ndarray:
 ProgressFn = Callable[[dict], None]
 
 
+@dataclass(frozen=True)
+class Skipping:
+    """What the runner may skip beyond invalid capture points.
+
+    split_tolerance : bake a node only when its nearest baked ancestor, warped, misses the
+        node's probe cube by more than this (skipping.gi_difference); None bakes every node
+    change_tolerance : with ``previous_light``, carry a node's maps over from that light key
+        when its probes under both light states differ by at most this; None re-renders
+    previous_light : (light key, light state) the node's current maps were baked for
+    keep : keys never skipped as not needed (a visitor's hot leaves, the scene camera's path)
+    """
+
+    split_tolerance: float | None = None
+    change_tolerance: float | None = None
+    previous_light: tuple[str, dict] | None = None
+    keep: frozenset = frozenset()
+
+
 def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light: str,
          progress: ProgressFn | None = None, should_cancel: Callable[[], bool] = lambda: False,
-         check_validity: bool = True) -> BakeSummary:
+         check_validity: bool = True, skip: Skipping = Skipping()) -> BakeSummary:
     """Bake ``keys`` (coarse to fine) for light key ``light`` into ``store``.
 
-    Nodes already baked with the same settings and light key are not rendered again; nodes
-    whose centre is inside solid geometry are marked skipped-invalid. ``progress`` gets a dict
-    per node (i, n, key, level, status, seconds, eta); ``should_cancel`` is polled between faces.
+    Nodes already baked with the same settings and light key are not rendered again. A node
+    whose centre is inside or too close to geometry is captured at the nearest valid point of
+    its box (recorded in the store), or marked skipped-invalid when it has none. ``skip`` adds
+    the probe decisions (splits that do not pay, light changes that do not matter).
+    ``progress`` gets a dict per node (i, n, key, level, status, seconds, eta); ``should_cancel``
+    is polled between faces.
     """
     keys = [int(k) for k in keys]
     summary = BakeSummary(planned=len(keys))
     started = time.perf_counter()
     tree = store.tree
+    glossy = glossy_materials(scene) if settings.glossy else []
+    if settings.glossy and not glossy:
+        summary.glossy_skipped = "no material on a visible mesh is glossy"
+        settings = BakeSettings(**{**json.loads(settings.to_json()), "glossy": False})
     store.add_nodes(keys)
     store.put_settings(settings)
     if check_validity:
-        fresh = [k for k in keys if store.node(k).skip is None and not store.is_baked(k, light)]
-        if fresh:
-            ratios = backface_ratios(scene, np.array([tree.node_centre(k) for k in fresh]))
-            for k, ratio in zip(fresh, ratios):
-                if planning.is_invalid(ratio):
-                    store.mark_skipped(k, "invalid", f"{ratio:.0%} of rays hit back faces")
+        for k in keys:
+            node = store.node(k)
+            if node.skip is not None or store.is_baked(k, light) or store.is_moved(node):
+                continue
+            point, why = capture_point(scene, tree, k)
+            if point is None:
+                store.mark_skipped(k, "invalid", why)
+            elif np.any(point != tree.node_centre(k)):
+                store.set_centre(k, point)
+                summary.moved += 1
     todo = []
     for k in keys:
         node = store.node(k)
         if node.skip:
             summary.skipped += 1
+            if node.skip == "invalid":
+                summary.skipped_invalid += 1
             _report(progress, summary, keys, k, "skipped", 0.0, started)
         elif store.is_baked(k, light, settings.hash):
             summary.already += 1
@@ -309,11 +488,19 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
         else:
             todo.append(k)
     if todo:
+        probe = probe_settings(settings)
         with render_setup(scene, settings) as (cam, outdir, layer):
             for k in todo:
                 t0 = time.perf_counter()
+                centre = store.node_centre(k)
                 try:
-                    maps = render_node(scene, cam, outdir, layer, store.node_centre(k), settings,
+                    decision = _probe_decision(scene, store, k, centre, light, skip, probe,
+                                               (cam, outdir, layer), summary, should_cancel)
+                    if decision is not None:
+                        _report(progress, summary, keys, k, decision, time.perf_counter() - t0,
+                                started)
+                        continue
+                    maps = render_node(scene, cam, outdir, layer, centre, settings,
                                        should_cancel)
                     seconds = time.perf_counter() - t0
                     report = store.write_map(k, light, maps, settings, seconds)
@@ -329,9 +516,58 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
                 summary.baked += 1
                 summary.node_seconds.append(seconds)
                 summary.sanitised += report.total
+                summary.background_faces += int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
                 _report(progress, summary, keys, k, "baked", seconds, started)
     summary.seconds = time.perf_counter() - started
     return summary
+
+
+def _render_probe(scene, rig, centre, probe, summary, should_cancel) -> CubeMaps:
+    t0 = time.perf_counter()
+    maps = render_node(scene, *rig, centre, probe, should_cancel)
+    summary.probes += 1
+    summary.probe_seconds += time.perf_counter() - t0
+    return maps
+
+
+def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Skipping, probe,
+                    rig, summary: BakeSummary, should_cancel) -> str | None:
+    """Settle a node with probe cubes where ``skip`` allows: "carried over" (its maps for the
+    previous light key still hold), "not needed" (an ancestor predicts it), or None: render."""
+    if skip.change_tolerance is not None and skip.previous_light is not None:
+        old_key, old_state = skip.previous_light
+        if old_key != light and store.is_baked(key, old_key):
+            current = dynamic_light_state(scene)
+            apply_light_state(scene, old_state)
+            try:
+                before = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+            finally:
+                apply_light_state(scene, current)
+            after = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+            change = skipping.gi_difference(after.gi, before.gi)
+            if change <= skip.change_tolerance:
+                store.adopt_map(key, old_key, light, change)
+                summary.carried_over += 1
+                return "carried over"
+            return None
+    if skip.split_tolerance is None or key in skip.keep:
+        return None
+    ancestor = next((a for a in reversed(oct.path_keys(key)[:-1]) if store.is_baked(a, light)),
+                    None)
+    if ancestor is None:
+        return None
+    maps = store.read_map(ancestor, light)
+    reference = warp.RefCube(store.node_centre(ancestor), maps.gi.astype(np.float32), maps.depth)
+    own = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+    error = skipping.split_error(reference, centre, own.gi, own.depth)
+    if error > skip.split_tolerance:
+        return None
+    store.mark_skipped(key, "not-needed",
+                       f"node {ancestor} predicts its GI within {error:.1%} (tolerance "
+                       f"{skip.split_tolerance:.0%})")
+    summary.skipped += 1
+    summary.skipped_not_needed += 1
+    return "not needed"
 
 
 def _report(progress, summary: BakeSummary, keys, key, status, seconds, started):
@@ -365,14 +601,22 @@ def light_params(obj) -> dict:
     return params
 
 
+def _update(scene) -> None:
+    """Bring matrix_world up to date after location/rotation changes (it lags until then)."""
+    layer = _view_layer(scene)
+    layer.update()
+
+
 def dynamic_light_state(scene) -> dict:
     """Parameters of the lights marked dynamic: the input of the light key."""
+    _update(scene)
     return {obj.name: light_params(obj) for obj in scene.objects
             if obj.type == "LIGHT" and obj.get(DYNAMIC_PROP)}
 
 
 def static_lights(scene) -> dict:
     """Parameters of the other lights (fixed for the store's life), for the viewer."""
+    _update(scene)
     return {obj.name: light_params(obj) for obj in scene.objects
             if obj.type == "LIGHT" and not obj.get(DYNAMIC_PROP)}
 
@@ -400,6 +644,7 @@ def apply_light_state(scene, state: dict) -> None:
         for attr in ("size", "size_y", "spot_size", "spot_blend", "angle"):
             if attr in params and hasattr(light, attr):
                 setattr(light, attr, params[attr])
+    _update(scene)
 
 
 def export_gltf(store_root, scene=None) -> Path:

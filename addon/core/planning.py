@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import octree as oct
-from .tolerances import INVALID_BACKFACE_RATIO, VALIDITY_RAYS
+from .tolerances import VALIDITY_RAYS
 
 
 def plan_prebake(tree: oct.Octree, levels: int, start_points=()) -> list[int]:
@@ -35,16 +35,3 @@ def sphere_directions(n: int = VALIDITY_RAYS) -> np.ndarray:
     phi = np.pi * (1.0 + 5.0 ** 0.5) * i
     r = np.sqrt(1.0 - z * z)
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-def backface_ratio(hit: np.ndarray, backface: np.ndarray) -> np.ndarray:
-    """Share of rays that hit a back face, per point: hit, backface (n_points, n_rays) bool.
-
-    Rays that escape count as front-facing: a point with open sky around it is not inside.
-    """
-    return np.mean(np.asarray(hit) & np.asarray(backface), axis=-1)
-
-
-def is_invalid(ratio) -> np.ndarray:
-    """True where a capture point is inside solid geometry (DDGI's back-face test)."""
-    return np.asarray(ratio) > INVALID_BACKFACE_RATIO

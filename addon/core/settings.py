@@ -6,7 +6,7 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 
-from .tolerances import MAX_LEVEL
+from .tolerances import MAX_LEVEL, PROBE_BLOCK
 
 #: Largest face resolution and sample count accepted (caps on what a request can make us do).
 MAX_RESOLUTION = 4096
@@ -63,6 +63,28 @@ class BakeSettings:
     @classmethod
     def from_json(cls, text: str) -> "BakeSettings":
         return cls(**json.loads(text))
+
+
+#: Probe cubes: a 16 px, 16 sample, denoised cube costs about a tenth of a default node.
+PROBE_RESOLUTION = 16
+PROBE_SAMPLES = 16
+#: Progressive refinement: an on-demand render first delivers a node at this many samples.
+PREVIEW_SAMPLES = 8
+
+
+def probe_settings(settings: BakeSettings) -> BakeSettings:
+    """The cheap probe render that goes with ``settings`` (same bounces; GI pass only)."""
+    assert PROBE_RESOLUTION % PROBE_BLOCK == 0
+    return BakeSettings(resolution=PROBE_RESOLUTION, samples=PROBE_SAMPLES,
+                        noise_threshold=0.0, max_bounces=settings.max_bounces, denoise=True,
+                        glossy=False)
+
+
+def preview_settings(settings: BakeSettings) -> BakeSettings:
+    """The fast first pass of an on-demand render: same faces, few samples, denoised."""
+    return BakeSettings(resolution=settings.resolution,
+                        samples=min(PREVIEW_SAMPLES, settings.samples), noise_threshold=0.0,
+                        max_bounces=settings.max_bounces, denoise=True, glossy=settings.glossy)
 
 
 def check_depth(depth: int) -> int:

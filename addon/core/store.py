@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import shutil
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -25,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import octree as oct
+from .atomic import atomic_path
 from .exr import CubeMaps, Sanitised, read_cube_exr, write_cube_exr
 from .lightkey import canonical_light_state, is_light_key, light_key
 from .settings import BakeSettings
@@ -222,6 +225,17 @@ class Store:
         self.db.execute("UPDATE nodes SET skip = ?, skip_reason = ? WHERE key = ?",
                         (kind, reason, int(key)))
 
+    def set_centre(self, key: int, centre) -> None:
+        """Record a moved capture point (the warp and the farm use the recorded centre)."""
+        c = [float(v) for v in centre]
+        if not all(np.isfinite(c)):
+            raise ValueError(f"capture point {c} is not finite")
+        self.db.execute("UPDATE nodes SET cx = ?, cy = ?, cz = ? WHERE key = ?", (*c, int(key)))
+
+    def is_moved(self, node: NodeRecord) -> bool:
+        """True when the node's capture point is not its box centre."""
+        return bool(np.any(np.array(node.centre) != self.tree.node_centre(node.key)))
+
     def node(self, key: int) -> NodeRecord | None:
         row = self.db.execute("SELECT key, level, cx, cy, cz, skip, skip_reason, heat FROM nodes "
                               "WHERE key = ?", (int(key),)).fetchone()
@@ -291,6 +305,25 @@ class Store:
             "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, ?, ?, NULL, ?)",
             (int(key), light, settings_hash, float(bake_seconds), error_estimate, time.time()))
         return report
+
+    def adopt_map(self, key: int, old_light: str, new_light: str, difference: float) -> None:
+        """Carry a node's maps over to a new light key without a render (its GI did not change
+        beyond the tolerance): the same file under the new key's name (a hard link where the
+        file system has them, else a copy), recorded as baked with the measured difference as
+        its error estimate."""
+        info = self.map_info(key, old_light)
+        if not self.is_baked(key, old_light):
+            raise KeyError(f"node {key} has no baked map for light key {old_light}")
+        src, dst = self.root / map_relpath(old_light, key), self.root / map_relpath(new_light, key)
+        with atomic_path(dst) as tmp:
+            try:
+                os.link(src, tmp)
+            except OSError:
+                shutil.copyfile(src, tmp)
+        self.db.execute(
+            "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, bake_seconds, "
+            "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, 0.0, ?, NULL, ?)",
+            (int(key), new_light, info["settings_hash"], float(difference), time.time()))
 
     def read_map(self, key: int, light: str) -> CubeMaps:
         if not self.is_baked(key, light):

@@ -33,3 +33,25 @@ INVALID_BACKFACE_RATIO = 0.25
 
 #: Number of rays cast from a node centre to estimate its back-face ratio.
 VALIDITY_RAYS = 64
+
+#: A capture point closer to a front face than this share of its node's smallest edge is moved
+#: (DDGI's minimum front-face distance): a cube against a wall spends half its texels on it.
+MIN_SURFACE_DISTANCE = 0.05
+
+#: Grid steps per axis of the candidate capture points inside a node whose centre is invalid.
+CAPTURE_GRID_STEPS = 4
+
+#: Probe cubes (the cheap evidence for splits and light changes) are compared on the averages of
+#: PROBE_BLOCK x PROBE_BLOCK texel squares: sampling noise averages out, the light's layout stays.
+PROBE_BLOCK = 4
+
+#: Relative probe differences are taken against the probe's RMS plus this share of its mean.
+RELATIVE_ERROR_FLOOR = 0.1
+
+#: Default split tolerance: a node is baked when its ancestor's warped cube misses its probe's
+#: GI by more than this relative RMS (tests/bench/results/skipping.md chose it).
+SPLIT_TOLERANCE = 0.15
+
+#: Default light-change tolerance: a baked node is re-rendered after a light change when its
+#: probes under the old and the new light state differ by more than this relative RMS.
+LIGHT_CHANGE_TOLERANCE = 0.05

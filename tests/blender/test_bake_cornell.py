@@ -17,22 +17,29 @@ from farm.preview import write_preview
 from helpers import ROOT, TINY_BAKE, run_farm
 
 TALL_BLOCK_NODE = 11  # level 1, (i, j, k) = (1, 1, 0): its centre is inside the tall block
+TALL_BLOCK = ((0.2, 0.2, 0.0), (0.9, 0.9, 1.2))
 
 
-def test_summary_counts_the_skipped_node(cornell_store):
+def test_summary_counts_the_moved_node(cornell_store):
     _, summary = cornell_store
     assert (summary["planned"], summary["baked"], summary["skipped"], summary["failed"]) == \
-        (9, 8, 1, 0)
+        (9, 9, 0, 0)
+    assert summary["moved"] == 1
     assert summary["seconds_per_node"] > 0
 
 
-def test_node_inside_a_solid_block_is_skipped(cornell_store):
+def test_a_centre_inside_a_solid_block_is_moved_out_of_it(cornell_store):
     root, summary = cornell_store
     with Store(root) as store:
-        light = summary["light_key"]
-        assert store.status(TALL_BLOCK_NODE, light) == SKIPPED_INVALID
-        assert "back faces" in store.node(TALL_BLOCK_NODE).skip_reason
-        assert not (root / map_relpath(light, TALL_BLOCK_NODE)).exists()
+        node = store.node(TALL_BLOCK_NODE)
+        lo, hi = store.tree.node_box(TALL_BLOCK_NODE)
+        assert store.is_moved(node)
+        assert store.status(TALL_BLOCK_NODE, summary["light_key"]) == BAKED
+    centre = np.array(node.centre)
+    assert np.all(centre > lo) and np.all(centre < hi)  # still inside its node ...
+    inside_block = np.all(centre > TALL_BLOCK[0]) and np.all(centre < TALL_BLOCK[1])
+    assert not inside_block  # ... and out of the block
+    assert np.linalg.norm(centre - (lo + hi) / 2) < np.linalg.norm(hi - lo) / 2
 
 
 def test_depth_equals_the_analytic_planar_distance(cornell_store, artifacts):

@@ -1,0 +1,121 @@
+"""Skipping what a scene does not need: capture points, splits that pay, light changes that matter.
+
+Three decisions, each from cheap evidence (a few ray casts or a low-resolution probe cube):
+
+- **Capture point.** A node centre inside solid geometry (back-face ratio, as DDGI and Unity's
+  adaptive probe volumes test) or too close to a surface is moved to the nearest valid point of
+  a grid inside its node; a node with no valid point is skipped-invalid and its parent serves it.
+- **Split.** A node is baked only when warping its nearest baked ancestor's cube onto the node's
+  own probe cube misses the probe's GI by more than a tolerance (parallax, disocclusion or light
+  the ancestor does not see); otherwise it is skipped-not-needed and so is its whole subtree.
+- **Light change.** A baked node is re-rendered after a light change only when its probe cubes
+  under the old and the new light state differ by more than a tolerance; otherwise its maps carry
+  over to the new light key without a render.
+
+Both probe comparisons use :func:`gi_difference`: block averages (which cancel most of a probe's
+sampling noise while keeping the layout of the light) compared as a relative RMS.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import cube, warp
+from .tolerances import (INVALID_BACKFACE_RATIO, MIN_SURFACE_DISTANCE, PROBE_BLOCK,
+                         RELATIVE_ERROR_FLOOR)
+
+
+# -- capture points --------------------------------------------------------------------------
+
+def capture_candidates(box_min, box_max, steps: int = 4) -> np.ndarray:
+    """Points of a ``steps``^3 grid inside a node box (cell centres, so none lies on the box's
+    faces), nearest the box centre first. (steps^3, 3) float64."""
+    lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
+    t = (np.arange(steps) + 0.5) / steps
+    grid = np.stack(np.meshgrid(t, t, t, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = lo + grid * (hi - lo)
+    centre = 0.5 * (lo + hi)
+    # A stable sort keeps the grid order among equidistant points: the choice is reproducible.
+    order = np.argsort(np.linalg.norm(points - centre, axis=1), kind="stable")
+    return points[order]
+
+
+def ray_stats(hit, backface, distance) -> tuple[np.ndarray, np.ndarray]:
+    """Back-face ratio and nearest front-face hit per point.
+
+    hit, backface : (n_points, n_rays) bool
+    distance : (n_points, n_rays) float64, hit distance (ignored where there is no hit)
+    Returns (ratio (n,), nearest (n,)); nearest is +inf where no front face was hit.
+    """
+    hit, backface = np.asarray(hit, bool), np.asarray(backface, bool)
+    ratio = np.mean(hit & backface, axis=-1)
+    front = hit & ~backface
+    nearest = np.where(front, np.asarray(distance, np.float64), np.inf).min(axis=-1)
+    return ratio, nearest
+
+
+def valid_capture(ratio, nearest, node_size) -> np.ndarray:
+    """True where a capture point is usable: not inside geometry (back-face ratio at most
+    INVALID_BACKFACE_RATIO) and no nearer to a surface than MIN_SURFACE_DISTANCE of the node's
+    smallest edge (a cube next to a wall sees half its texels magnified onto the wall)."""
+    limit = MIN_SURFACE_DISTANCE * float(np.min(node_size))
+    return (np.asarray(ratio) <= INVALID_BACKFACE_RATIO) & (np.asarray(nearest) >= limit)
+
+
+# -- probe comparisons -----------------------------------------------------------------------
+
+def cube_positions(centre, depth) -> np.ndarray:
+    """World position of what each texel of a cube sees, (6, N, N, 3); NaN for background.
+
+    depth : (6, N, N) planar depth along each face's forward axis, +inf for background
+    """
+    depth = np.asarray(depth, np.float64)
+    n = depth.shape[-1]
+    dirs = np.stack([cube.pixel_directions(f, n) for f in range(6)])
+    with np.errstate(invalid="ignore"):
+        points = np.asarray(centre, np.float64) + dirs * depth[..., None]
+    points[~np.isfinite(depth)] = np.nan
+    return points
+
+
+def block_means(gi, block: int = PROBE_BLOCK) -> np.ndarray:
+    """Per-face averages over block x block texel squares: (6, N, N, C) -> (6, N/b, N/b, C).
+
+    N must be a multiple of ``block`` (probe resolutions are chosen so)."""
+    gi = np.asarray(gi, np.float64)
+    f, n, _, c = gi.shape
+    if n % block:
+        raise ValueError(f"face resolution {n} is not a multiple of the block size {block}")
+    m = n // block
+    return gi.reshape(f, m, block, m, block, c).mean(axis=(2, 4))
+
+
+def gi_difference(estimate, probe, block: int = PROBE_BLOCK) -> float:
+    """Relative RMS difference of two cubes' GI, (6, N, N, 3) each, on block averages.
+
+    The denominator is the probe's RMS plus RELATIVE_ERROR_FLOOR of its mean, so that a nearly
+    black probe (a dark corner, where noise is all there is) does not read as a large change.
+    """
+    a, b = block_means(estimate, block), block_means(probe, block)
+    scale = np.sqrt(np.mean(b ** 2)) + RELATIVE_ERROR_FLOOR * float(np.mean(np.abs(b)))
+    if scale <= 0:
+        return 0.0 if not np.any(a) else float("inf")
+    return float(np.sqrt(np.mean((a - b) ** 2)) / scale)
+
+
+def predict_from(reference: warp.RefCube, centre, probe_depth) -> tuple[np.ndarray, float]:
+    """What ``reference`` predicts a cube at ``centre`` sees: the reference warped (depth test,
+    hole fill) onto the probe's texels. Returns (gi (6, N, N, 3), hole share of seen texels).
+
+    Texels the reference cannot see (disocclusions) stay 0, so they count fully as error."""
+    positions = cube_positions(centre, probe_depth)
+    gi, used = warp.warp(positions.reshape(-1, 1, 3), [reference], fill=True)
+    seen = used != warp.BACKGROUND
+    holes = float(np.mean(used[seen] == warp.HOLE)) if np.any(seen) else 0.0
+    return gi.reshape(positions.shape), holes
+
+
+def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth) -> float:
+    """How badly the reference's cube, warped, predicts a node's probe (see gi_difference)."""
+    predicted, _ = predict_from(reference, centre, probe_depth)
+    return gi_difference(predicted, probe_gi)

@@ -1,0 +1,113 @@
+"""Skipping decisions from cheap evidence: capture candidates, ray statistics, probe differences."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from addon.core import skipping, warp
+from addon.core.tolerances import MIN_SURFACE_DISTANCE
+
+N = 16
+
+
+def room_cube(centre, half=2.0, n=N):
+    """Depth of a cube at ``centre`` inside the axis-aligned room [-half, half]^3 and a GI that
+    varies with the wall point seen (so parallax matters)."""
+    centre = np.asarray(centre, np.float64)
+    from addon.core import cube
+    depth = np.zeros((6, n, n))
+    gi = np.zeros((6, n, n, 3))
+    for f in range(6):
+        d = cube.pixel_directions(f, n)  # forward component 1: the ray parameter is planar depth
+        with np.errstate(divide="ignore"):
+            t = np.where(d > 0, (half - centre) / d, np.where(d < 0, (-half - centre) / d, np.inf))
+        depth[f] = t.min(axis=-1)  # the nearest wall along the ray
+        p = centre + d * depth[f][..., None]
+        gi[f] = 0.5 + 0.4 * np.sin(p[..., :1] * 2.0 + p[..., 1:2] * 1.3) + 0.1 * np.array([1, 0, -1])
+    return gi, depth
+
+
+def test_candidates_fill_the_box_nearest_the_centre_first():
+    pts = skipping.capture_candidates((0, 0, 0), (2, 4, 6), steps=4)
+    assert pts.shape == (64, 3)
+    assert np.all(pts > 0) and np.all(pts < (2, 4, 6))  # strictly inside: none on a face
+    dist = np.linalg.norm(pts - (1, 2, 3), axis=1)
+    assert np.all(np.diff(dist) >= 0)
+    assert_allclose(skipping.capture_candidates((0, 0, 0), (2, 4, 6), steps=4), pts)
+
+
+def test_ray_stats_count_back_faces_and_the_nearest_front_face():
+    hit = np.array([[True, True, False, True]])
+    back = np.array([[True, False, False, False]])
+    dist = np.array([[0.1, 2.0, np.nan, 0.5]])
+    ratio, nearest = skipping.ray_stats(hit, back, dist)
+    assert_allclose(ratio, [0.25])
+    assert_allclose(nearest, [0.5])  # the back face at 0.1 does not count
+    ratio, nearest = skipping.ray_stats(np.zeros((1, 4), bool), np.zeros((1, 4), bool),
+                                        np.full((1, 4), np.inf))
+    assert ratio[0] == 0 and nearest[0] == np.inf  # open sky all around: valid
+
+
+@pytest.mark.parametrize("ratio, nearest, valid", [
+    (0.0, 10.0, True), (0.26, 10.0, False), (0.25, 10.0, True),
+    (0.0, 0.9 * MIN_SURFACE_DISTANCE, False), (0.0, 1.1 * MIN_SURFACE_DISTANCE, True),
+])
+def test_valid_capture(ratio, nearest, valid):
+    assert skipping.valid_capture([ratio], [nearest], (1.0, 2.0, 3.0))[0] == valid
+
+
+def test_block_means_average_squares_per_face():
+    gi = np.arange(6 * 8 * 8 * 3, dtype=np.float64).reshape(6, 8, 8, 3)
+    b = skipping.block_means(gi, 4)
+    assert b.shape == (6, 2, 2, 3)
+    assert_allclose(b[2, 1, 0], gi[2, 4:, :4].mean(axis=(0, 1)))
+    with pytest.raises(ValueError, match="multiple"):
+        skipping.block_means(np.zeros((6, 6, 6, 3)), 4)
+
+
+def test_difference_is_relative_and_ignores_zero_mean_noise():
+    rng = np.random.default_rng(1)
+    gi, _ = room_cube((0.0, 0.0, 0.0))
+    assert skipping.gi_difference(gi, gi) == 0.0
+    assert_allclose(skipping.gi_difference(2 * gi, gi), skipping.gi_difference(20 * gi, 10 * gi))
+    assert skipping.gi_difference(2 * gi, gi) > 0.5
+    noisy = gi * (1 + 0.2 * rng.standard_normal(gi.shape))  # 20% per texel
+    assert skipping.gi_difference(noisy, gi) < 0.06  # block means cancel most of it
+    dark = np.zeros_like(gi)
+    assert skipping.gi_difference(dark, dark) == 0.0
+
+
+def test_cube_positions_land_on_the_walls():
+    c = (0.3, -0.2, 0.5)
+    _, depth = room_cube(c)
+    depth[1, 0, 0] = np.inf
+    p = skipping.cube_positions(c, depth)
+    assert np.isnan(p[1, 0, 0]).all()
+    assert_allclose(np.abs(p[0]).max(axis=-1), 2.0)  # every texel lands on a wall of the room
+    assert_allclose(p[0, 8, 8, 0], 2.0)              # +X face, middle: the wall x = 2
+
+
+def test_a_cube_predicts_itself_and_a_near_point_better_than_a_far_one():
+    gi, depth = room_cube((0, 0, 0))
+    ref = warp.RefCube(np.zeros(3), gi.astype(np.float32), depth.astype(np.float32))
+    assert skipping.split_error(ref, (0, 0, 0), gi, depth) < 1e-3
+    # In a convex room the walls are seen from everywhere: the warp predicts other points well
+    # (the GI is a function of the wall point), up to resampling.
+    for c in [(0.2, 0.1, 0.0), (1.0, -0.8, 0.5)]:
+        gi_c, depth_c = room_cube(c)
+        assert skipping.split_error(ref, c, gi_c, depth_c) < 0.05
+    # A point whose GI differs (a light the parent does not see) is not predicted.
+    gi_c, depth_c = room_cube((0.2, 0.1, 0.0))
+    assert skipping.split_error(ref, (0.2, 0.1, 0.0), 1.5 * gi_c, depth_c) > 0.2
+
+
+def test_disoccluded_texels_count_as_error():
+    gi, depth = room_cube((0, 0, 0))
+    ref = warp.RefCube(np.zeros(3), gi.astype(np.float32), depth.astype(np.float32))
+    c = (0.5, 0.0, 0.0)
+    gi_c, depth_c = room_cube(c)
+    depth_c[0] *= 0.3  # a bright obstacle the reference never saw fills the child's +X face
+    gi_c[0] = 1.5
+    predicted, holes = skipping.predict_from(ref, c, depth_c)
+    assert holes > 0.1
+    assert skipping.split_error(ref, c, gi_c, depth_c) > 0.2
