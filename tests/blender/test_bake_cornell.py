@@ -93,7 +93,7 @@ def test_second_bake_renders_nothing(cornell_store, cornell_blend):
     root, _ = cornell_store
     proc = run_farm("bake", cornell_blend, "--out", root, *TINY_BAKE, "--json", check=True)
     again = json.loads(proc.stdout)
-    assert (again["baked"], again["already_baked"], again["skipped"]) == (0, 8, 1)
+    assert (again["baked"], again["already_baked"], again["skipped"]) == (0, 9, 0)
 
 
 def test_interrupted_bake_leaves_only_complete_maps_and_resumes(cornell_blend, tmp_path):
@@ -121,7 +121,7 @@ def test_interrupted_bake_leaves_only_complete_maps_and_resumes(cornell_blend, t
         assert len(OpenEXR.File(str(p)).parts) == 6
     resumed = json.loads(run_farm(*args, "--json", check=True).stdout)
     assert resumed["already_baked"] == len(baked)
-    assert resumed["baked"] + resumed["already_baked"] == 8
+    assert resumed["baked"] + resumed["already_baked"] == 9
 
 
 def test_scene_glb_is_exported_into_the_store(cornell_store):

@@ -60,7 +60,7 @@ def test_blender_door_bakes_the_open_file_like_the_module_door(cornell_blend, tm
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, timeout=300)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert (summary["baked"], summary["skipped"]) == (8, 1)
+    assert (summary["baked"], summary["skipped"], summary["moved"]) == (9, 0, 1)
 
 
 def test_blender_door_usage_error(cornell_blend):
