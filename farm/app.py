@@ -311,6 +311,11 @@ def create_app(farm: Farm) -> FastAPI:
         metric("queue_depth", "gauge", len(mt.queue), "render tasks queued")
         metric("tasks_dropped_total", "counter", mt.queue.dropped, "queued tasks dropped")
         metric("renders_total", "counter", ws.renders if ws else 0, "nodes rendered")
+        metric("carried_over_total", "counter", ws.carried_over if ws else 0,
+               "maps carried over to a new light key without a render")
+        metric("not_needed_total", "counter", ws.not_needed if ws else 0,
+               "nodes found not needed (their ancestor predicts them)")
+        metric("probe_renders_total", "counter", ws.probes if ws else 0, "probe cubes rendered")
         metric("render_seconds_total", "counter", f"{ws.render_seconds if ws else 0:.3f}",
                "seconds spent rendering")
         metric("render_failures_total", "counter", ws.failures if ws else 0, "tasks failed")

@@ -31,6 +31,9 @@ NEAR_NODE_SIZES = 1.5
 RECENT_POSITIONS = 256
 #: Cap on queued render tasks: past it, requests are still answered but queue nothing new.
 MAX_QUEUED = 10000
+#: In an adaptive store, a node whose subtree visitors entered this often is rendered on demand
+#: without the probe test: visitor heat calls for the split.
+HOT_SPLIT_HEAT = 200
 
 
 @dataclass
@@ -76,6 +79,7 @@ class MapTree:
         self._lock = threading.RLock()
         meta = store.meta
         self.light_key: str = meta.get("light_key") or store.put_light_state({})
+        self.split_tolerance: float | None = meta.get("split_tolerance")
         self.lights: dict = store.light_state(self.light_key)
         leaves = 8 ** self.tree.depth
         cap = leaves // 5 if heat_capacity is None else heat_capacity
@@ -163,12 +167,17 @@ class MapTree:
                 return Answer(leaf, light, self._served(leaf, light, True), True,
                               from_heat_table=True)
             path = oct.path_keys(leaf)
+            # A skipped-not-needed node's parent serves its whole subtree: the path ends there.
+            cut = next((i for i, k in enumerate(path) if self._skipped.get(k) == "not-needed"),
+                       None)
+            path = path[:cut]
             fresh = next((k for k in reversed(path) if self.has_maps(k, light)), None)
             stale = next((k for k in reversed(path) if self._maps.get(k)), None)
             pending = []
             if stale is not None and (fresh is None or oct.key_level(stale) > oct.key_level(fresh)):
                 served = self._served(stale, self.latest_light(stale), False)
-                pending.append(self._queue(stale, light, p[0], leaf))
+                pending.append(self._queue(stale, light, p[0], leaf,
+                                           previous=self.latest_light(stale)))
             elif fresh is not None:
                 served = self._served(fresh, light, True)
             else:
@@ -193,12 +202,23 @@ class MapTree:
         return (1.0 + math.log1p(self.heat[leaf])) / (1.0 + dist) + (oct.MAX_LEVEL
                                                                    - oct.key_level(key)) * 1e-3
 
-    def _queue(self, key: int, light: str, position, leaf: int) -> int | None:
+    def _queue(self, key: int, light: str, position, leaf: int,
+               previous: str | None = None) -> int | None:
         if key in self._skipped or len(self.queue) >= MAX_QUEUED:
             return None
-        task = Task(key, light, self.priority(key, position, leaf), self.centre(key))
+        split = self.split_tolerance
+        if split is not None and (previous is not None or self.subtree_heat(key) >= HOT_SPLIT_HEAT):
+            split = None  # it had maps (it was needed), or visitors call for it
+        task = Task(key, light, self.priority(key, position, leaf), self.centre(key),
+                    previous_light=previous, split_tolerance=split)
         self.queue.put(task)
         return key
+
+    def subtree_heat(self, key: int) -> int:
+        """Visits of the leaves below (or at) a node."""
+        level = oct.key_level(key)
+        shift = 3 * (self.tree.depth - level)
+        return sum(h for leaf, h in self.heat.items() if leaf >> shift == key)
 
     def wanted(self, task: Task) -> bool:
         """Whether a queued task is still worth rendering: its light key is current and, for
@@ -222,6 +242,8 @@ class MapTree:
 
         Queued work for the old key is dropped; every node that had maps for the old key is
         queued for the new one, hottest first, so stale maps are replaced where they matter.
+        Each task carries the old key: the worker re-renders the node only when its probe
+        cubes under the two light states differ, and otherwise carries its maps over.
         """
         with self._lock:
             old = self.light_key
@@ -246,7 +268,8 @@ class MapTree:
                                   / diag)
                 priority = (1.0 + math.log1p(subtree_heat[key]) + 0.5 * near
                             + (oct.MAX_LEVEL - oct.key_level(key)) * 1e-3)
-                self.queue.put(Task(key, light, priority, self.centre(key), anchored=False))
+                self.queue.put(Task(key, light, priority, self.centre(key), anchored=False,
+                                    previous_light=old))
             self.counters["light_changes"] += 1
             return light
 

@@ -35,6 +35,12 @@ class Task:
     #: True for work asked for by a position (dropped when nobody is near any more); False for
     #: work that a light change queued (kept while its light key is current).
     anchored: bool = True
+    #: Light key of the node's newest maps when it has some for another key: the worker first
+    #: checks with probe cubes whether the light change matters to the node at all.
+    previous_light: str | None = None
+    #: Split tolerance for a node not baked yet (an adaptive store): probe first, skip the node
+    #: when its ancestor predicts it. None: render it whatever (not adaptive, or a hot node).
+    split_tolerance: float | None = None
     created: float = field(default_factory=time.monotonic)
 
     @property

@@ -20,6 +20,8 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
+
 from .tasks import DONE, FAILED, QUEUED, Task
 
 SPAWN = mp.get_context("spawn")
@@ -58,7 +60,14 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
             try:
                 bake.apply_light_state(scene, task["lights"])
                 settings = BakeSettings.from_json(task["settings"])
-                summary = bake.bake(scene, store, [task["key"]], settings, task["light_key"])
+                previous = task.get("previous")
+                skip = bake.Skipping(
+                    split_tolerance=task.get("split_tolerance"),
+                    change_tolerance=task.get("change_tolerance"),
+                    previous_light=(previous["light_key"], previous["lights"]) if previous
+                    else None)
+                summary = bake.bake(scene, store, [task["key"]], settings, task["light_key"],
+                                    skip=skip)
                 result = summary.as_dict()
             except Exception as err:  # reported to the supervisor, which retries or fails it
                 result = {"failed": 1, "errors": {str(task["key"]): f"{err}\n"
@@ -76,6 +85,9 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
 @dataclass
 class WorkerStats:
     renders: int = 0
+    carried_over: int = 0
+    not_needed: int = 0
+    probes: int = 0
     failures: int = 0
     restarts: int = 0
     recycles: int = 0
@@ -92,7 +104,8 @@ class Supervisor:
 
     def __init__(self, maptree, blend: Path, n_workers: int = 1, settings_json: str = "{}",
                  task_timeout: float = 300.0, startup_timeout: float = 120.0,
-                 max_renders: int = 50, memory_limit_mb: float = 4096.0, on_ready=None):
+                 max_renders: int = 50, memory_limit_mb: float = 4096.0, on_ready=None,
+                 change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE):
         self.maptree = maptree
         self.blend = str(Path(blend).resolve())
         self.store_root = str(maptree.store.root.resolve())
@@ -103,6 +116,7 @@ class Supervisor:
         self.max_renders = max_renders
         self.memory_limit_mb = memory_limit_mb
         self.on_ready = on_ready or (lambda key, light: None)
+        self.change_tolerance = change_tolerance
         self.stats = WorkerStats()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -196,7 +210,12 @@ class Supervisor:
 
     def _render(self, proc, conn, task: Task):
         payload = {"key": task.key, "light_key": task.light_key, "settings": self.settings_json,
-                   "lights": self.maptree.store_light_state(task.light_key)}
+                   "lights": self.maptree.store_light_state(task.light_key),
+                   "split_tolerance": task.split_tolerance,
+                   "change_tolerance": self.change_tolerance}
+        if task.previous_light and task.previous_light != task.light_key:
+            payload["previous"] = {"light_key": task.previous_light,
+                                   "lights": self.maptree.store_light_state(task.previous_light)}
         started = time.perf_counter()
         try:
             conn.send(("render", payload))
@@ -216,7 +235,10 @@ class Supervisor:
             return
         task.move(DONE)
         queue.finish(task)
-        self.stats.renders += 1
+        self.stats.renders += result.get("baked", 0)
+        self.stats.carried_over += result.get("carried_over", 0)
+        self.stats.not_needed += result.get("skipped_not_needed", 0)
+        self.stats.probes += result.get("probes", 0)
         if result.get("skipped"):
             maptree.mark_skipped_from_store(task.key)
             return

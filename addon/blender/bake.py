@@ -66,6 +66,17 @@ class BakeSummary:
     def ok(self) -> bool:
         return not self.failed and not self.cancelled
 
+    def add(self, other: "BakeSummary") -> None:
+        """Fold the summary of a later pass (a deeper level) into this one."""
+        for name in ("planned", "baked", "already", "skipped", "failed", "sanitised",
+                     "skipped_invalid", "skipped_not_needed", "moved", "carried_over",
+                     "background_faces", "probes", "probe_seconds", "seconds"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+        self.cancelled |= other.cancelled
+        self.node_seconds += other.node_seconds
+        self.errors.update(other.errors)
+        self.glossy_skipped = self.glossy_skipped or other.glossy_skipped
+
     def as_dict(self) -> dict:
         mean = sum(self.node_seconds) / len(self.node_seconds) if self.node_seconds else 0.0
         return {"planned": self.planned, "baked": self.baked, "already_baked": self.already,
@@ -519,6 +530,34 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
                 summary.background_faces += int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
                 _report(progress, summary, keys, k, "baked", seconds, started)
     summary.seconds = time.perf_counter() - started
+    return summary
+
+
+def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, tolerance: float,
+                  keep=(), progress: ProgressFn | None = None,
+                  should_cancel: Callable[[], bool] = lambda: False) -> BakeSummary:
+    """Bake the tree top-down, splitting a node only where it pays.
+
+    Level by level, the children of every node that was baked (or skipped-invalid: its space
+    is its parent's, but its children may stand in open air) are probed; a child whose nearest
+    baked ancestor predicts its probe within ``tolerance`` is skipped-not-needed, and its
+    subtree is never visited. Nodes in ``keep`` (prebake levels, the scene camera's path) are
+    baked whatever their probe says.
+    """
+    tree = store.tree
+    skip = Skipping(split_tolerance=tolerance, keep=frozenset(int(k) for k in keep))
+    summary = BakeSummary()
+    level_keys = [1]
+    for level in range(tree.depth + 1):
+        part = bake(scene, store, level_keys, settings, light, progress, should_cancel, skip=skip)
+        summary.add(part)
+        if part.cancelled:
+            break
+        open_nodes = [k for k in level_keys
+                      if store.node(k).skip == "invalid" or store.is_baked(k, light)]
+        level_keys = [c for k in open_nodes for c in oct.children_keys(k)]
+        if not level_keys or level == tree.depth:
+            break
     return summary
 
 

@@ -24,6 +24,7 @@ from ..core import octree as oct, planning
 from ..core.octree import Octree
 from ..core.settings import BakeSettings, SettingsError, check_depth
 from ..core.store import Store, StoreError
+from ..core.tolerances import SPLIT_TOLERANCE
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -82,6 +83,13 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--no-prebake", action="store_true",
                    help="set up the store (index, lights, settings, scene.glb) and bake nothing: "
                         "the farm renders every node on demand")
+    p.add_argument("--adaptive", action="store_true",
+                   help="bake the whole tree down to --depth, splitting a node only where its "
+                        "children's GI differs from what warping its own cube predicts (probe "
+                        "renders decide); levels 0..K and the camera path are always baked")
+    p.add_argument("--split-tolerance", type=float, default=SPLIT_TOLERANCE,
+                   help=f"relative GI error above which a node is split (default "
+                        f"{SPLIT_TOLERANCE}); with --adaptive")
     p.add_argument("--nodes", type=_key_list, default=None, metavar="KEY,KEY",
                    help="bake exactly these node keys (and nothing else)")
     p.add_argument("--progress", choices=("text", "json"), default="text",
@@ -185,6 +193,10 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         raise InputError(str(err)) from None
     if not 0 <= args.levels <= depth:
         raise InputError(f"levels must be 0..depth ({depth}), got {args.levels}")
+    if not 0 <= args.split_tolerance < 100:
+        raise InputError(f"split tolerance must be 0 up to below 100, got {args.split_tolerance}")
+    if args.adaptive and (args.nodes is not None or args.no_prebake):
+        raise InputError("--adaptive plans the nodes itself: leave out --nodes and --no-prebake")
     import bpy
     # Importing bpy sets Blender's own signal handlers; ours for SIGTERM goes on top.
     signal.signal(signal.SIGTERM, _terminate)
@@ -227,8 +239,14 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
               f"{', camera path' if starts else ''}), {settings.resolution}px faces, "
               f"{settings.samples} samples, light key {light}", file=sys.stderr)
         progress = _progress_json if args.progress == "json" else _progress_line
-        summary = bake.bake(scene, store, keys, settings, light, progress=progress,
-                            should_cancel=lambda: _terminated)
+        if args.adaptive:
+            store.set_meta("split_tolerance", args.split_tolerance)
+            summary = bake.bake_adaptive(scene, store, settings, light, args.split_tolerance,
+                                         keep=keys, progress=progress,
+                                         should_cancel=lambda: _terminated)
+        else:
+            summary = bake.bake(scene, store, keys, settings, light, progress=progress,
+                                should_cancel=lambda: _terminated)
         bake.export_gltf(args.out)
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
               "total_seconds": round(time.perf_counter() - started, 3)}
@@ -236,9 +254,16 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         text = json.dumps(result, sort_keys=True)
     else:
         text = (f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
-              f"{result['skipped']}, failed {result['failed']} of {result['planned']} nodes in "
-              f"{result['total_seconds']:.1f}s ({result['seconds_per_node']:.2f}s per baked node)"
-              f"\nstore: {result['store']}")
+                f"{result['skipped']} ({result['skipped_invalid']} invalid, "
+                f"{result['skipped_not_needed']} not needed), failed {result['failed']} of "
+                f"{result['planned']} nodes in {result['total_seconds']:.1f}s "
+                f"({result['seconds_per_node']:.2f}s per baked node)\n"
+                f"moved capture points {result['moved']}, background faces "
+                f"{result['background_faces']}, probe renders {result['probes']} "
+                f"({result['probe_seconds']:.1f}s)"
+                + (f"\nglossy pass left out: {result['glossy_skipped']}"
+                   if result["glossy_skipped"] else "")
+                + f"\nstore: {result['store']}")
     return (EXIT_OK if summary.ok else EXIT_FAILED), text
 
 

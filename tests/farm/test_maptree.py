@@ -155,3 +155,39 @@ def test_hot_leaves_keep_their_encoded_maps_in_the_heat_table(store):
         assert hot.encoded["rgbe8"] == data and farm.cached(PATH[-1], light, "rgbe8") == data
     finally:
         farm.store.close()
+
+
+def test_a_not_needed_node_ends_the_path_its_parent_serves_the_subtree(store):
+    bake(store, PATH[:2])
+    store.add_nodes([PATH[2]])
+    store.mark_skipped(PATH[2], "not-needed", "its parent predicts it")
+    answer = MapTree(store).locate(P)
+    assert answer.served.key == PATH[1] and answer.pending == []  # nothing below is queued
+    assert not answer.is_leaf
+
+
+def test_an_adaptive_store_probes_new_nodes_unless_visitors_call_for_them(store):
+    from farm.maptree import HOT_SPLIT_HEAT
+    store.set_meta("split_tolerance", 0.15)
+    bake(store, PATH[:1])
+    mt = MapTree(store)
+    mt.locate(P)
+    task = mt.queue.take(timeout=0)
+    assert task.key == PATH[1] and task.split_tolerance == 0.15
+    task.move("done")
+    mt.queue.finish(task)
+    mt.heat[PATH[-1]] += HOT_SPLIT_HEAT
+    mt.locate(P)
+    assert mt.queue.take(timeout=0).split_tolerance is None
+
+
+def test_a_light_change_queues_tasks_that_know_the_old_light_key(store):
+    bake(store, PATH)
+    mt = MapTree(store)
+    old = mt.light_key
+    new = mt.set_lights({"lamp": {"energy": 2.0}})
+    tasks = [mt.queue.take(timeout=0) for _ in PATH]
+    assert {t.key for t in tasks} == set(PATH)
+    assert all(t.previous_light == old and t.light_key == new for t in tasks)
+    stale = mt.locate(P)  # served stale; the re-render it asks for knows the old key too
+    assert stale.served.light_key == old and not stale.served.fresh
