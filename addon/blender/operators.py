@@ -148,7 +148,7 @@ class GIMAP_OT_bake(bpy.types.Operator):
 
     def args(self, context) -> list[str]:
         g = context.scene.gimap
-        args = g.cli_arguments()
+        args = g.cli_arguments(adaptive=False if self.selected_only else None)
         if self.selected_only:
             tree = scene_tree(context)
             key = tree.locate_point_key(tuple(context.scene.cursor.location))
@@ -246,7 +246,9 @@ class GIMAP_OT_bake(bpy.types.Operator):
             self.report({"ERROR"}, f"GI Tree bake failed (exit {job.proc.returncode}): {tail}")
             return {"CANCELLED"}
         text = (f"GI Tree: baked {summary['baked']}, already baked {summary['already_baked']}, "
-                f"skipped {summary['skipped']}, failed {summary['failed']} in {seconds:.1f}s")
+                f"skipped {summary['skipped']} ({summary['skipped_invalid']} invalid, "
+                f"{summary['skipped_not_needed']} not needed), moved {summary['moved']}, "
+                f"failed {summary['failed']} in {seconds:.1f}s")
         wm.gimap_progress.text, wm.gimap_progress.fraction = text, 1.0
         self.report({"INFO"} if summary["failed"] == 0 else {"WARNING"}, text)
         return {"FINISHED"}

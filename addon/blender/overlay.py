@@ -28,6 +28,32 @@ def statuses(context):
                 {n.key: n.heat for n in nodes if n.heat})
 
 
+def store_report(context) -> dict | None:
+    """What the panel shows of the store: node counts by status, moved capture points, and
+    the node at the 3D cursor (key, status, skip reason, capture point). None: no store yet."""
+    out = operators.output_dir(context)
+    if not (out / INDEX_NAME).is_file():
+        return None
+    with Store(out) as store:
+        light = store.meta.get("light_key")
+        counts = store.counts(light) if light else {}
+        nodes = store.nodes()
+        moved = sum(store.is_moved(n) for n in nodes)
+        tree = store.tree
+        cursor = None
+        leaf = tree.locate_point_key(tuple(context.scene.cursor.location))
+        if leaf:
+            level = min(context.scene.gimap.overlay_level, tree.depth)
+            key = leaf >> 3 * (tree.depth - level)
+            node = store.node(key)
+            cursor = {"key": key, "level": level,
+                      "status": store.status(key, light) if light else "missing",
+                      "reason": node.skip_reason if node else None,
+                      "moved": bool(node and store.is_moved(node)),
+                      "centre": node.centre if node else tuple(tree.node_centre(key))}
+    return {"counts": counts, "moved": moved, "cursor": cursor}
+
+
 def _batch(context):
     import gpu
     from gpu_extras.batch import batch_for_shader

@@ -3,7 +3,7 @@
 import bpy
 
 from ..core import overlay as core_overlay
-from . import bake, operators, preferences
+from . import bake, operators, overlay, preferences
 
 
 class GIMAP_PanelMixin:
@@ -58,6 +58,31 @@ class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(g, "show_overlay", toggle=True, icon="MESH_CUBE")
         row.prop(g, "overlay_level", text="Level")
+        draw_store_report(layout, overlay.store_report(context))
+
+
+def draw_store_report(layout, report) -> None:
+    """Counts by status (skipped ones by reason) and the node at the 3D cursor."""
+    if report is None:
+        layout.label(text="Not baked yet", icon="INFO")
+        return
+    col = layout.box().column(align=True)
+    counts = report["counts"]
+    for status in ("baked", "queued", "failed", "skipped-invalid", "skipped-not-needed",
+                   "missing"):
+        if counts.get(status):
+            col.label(text=f"{status}: {counts[status]}",
+                      icon="ERROR" if status in ("failed", "skipped-invalid") else "DOT")
+    if report["moved"]:
+        col.label(text=f"capture points moved off geometry: {report['moved']}")
+    cursor = report["cursor"]
+    if cursor:
+        col = layout.box().column(align=True)
+        col.label(text=f"At the cursor: node {cursor['key']} (level {cursor['level']})",
+                  icon="PIVOT_CURSOR")
+        col.label(text=cursor["status"] + (", capture point moved" if cursor["moved"] else ""))
+        if cursor["reason"]:
+            col.label(text=cursor["reason"])
 
 
 class GIMAP_PT_bake(GIMAP_PanelMixin, bpy.types.Panel):
@@ -72,6 +97,11 @@ class GIMAP_PT_bake(GIMAP_PanelMixin, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(g, "denoise")
         row.prop(g, "glossy")
+        row = layout.row(align=True)
+        row.prop(g, "adaptive")
+        sub = row.row()
+        sub.active = g.adaptive
+        sub.prop(g, "split_tolerance", text="Tolerance")
         row = layout.row(align=True)
         row.scale_y = 1.4
         row.operator("gimap.bake", text="Bake", icon="RENDER_STILL")

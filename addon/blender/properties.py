@@ -5,7 +5,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, P
                        StringProperty)
 
 from ..core.settings import MAX_BOUNCES, MAX_RESOLUTION, MAX_SAMPLES, BakeSettings
-from ..core.tolerances import MAX_LEVEL
+from ..core.tolerances import MAX_LEVEL, SPLIT_TOLERANCE
 
 _DEFAULTS = BakeSettings()
 
@@ -36,6 +36,13 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                           description="OpenImageDenoise on the GI pass")
     glossy: BoolProperty(name="Glossy Indirect", default=_DEFAULTS.glossy,
                          description="Also store the glossy-indirect pass")
+    adaptive: BoolProperty(name="Adaptive", default=False,
+                           description="Bake the whole tree to its depth, splitting a node only "
+                                       "where its children's GI differs from what warping its "
+                                       "own cube predicts (cheap probe renders decide)")
+    split_tolerance: FloatProperty(name="Split Tolerance", default=SPLIT_TOLERANCE, min=0.0,
+                                   max=2.0, precision=3, subtype="FACTOR",
+                                   description="Relative GI error above which a node is split")
     output_dir: StringProperty(name="Output", default="//gimap_store", subtype="DIR_PATH",
                                description="Store folder (maps, index, scene.glb)")
     show_overlay: BoolProperty(name="Show Octree", default=False,
@@ -50,8 +57,10 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                             noise_threshold=self.noise_threshold, max_bounces=self.bounces,
                             denoise=self.denoise, glossy=self.glossy)
 
-    def cli_arguments(self) -> list[str]:
-        """The bake CLI's arguments for these settings (the operator and CLI share one path)."""
+    def cli_arguments(self, adaptive: bool | None = None) -> list[str]:
+        """The bake CLI's arguments for these settings (the operator and CLI share one path).
+
+        ``adaptive`` overrides the property (a single-node bake is never adaptive)."""
         args = ["--depth", str(self.max_depth), "--levels", str(min(self.prebake_levels,
                                                                     self.max_depth)),
                 "--res", str(self.resolution), "--samples", str(self.samples),
@@ -60,6 +69,8 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                 "--glossy" if self.glossy else "--no-glossy"]
         if self.bounds_source == "OBJECT" and self.bounds_object is not None:
             args += ["--bounds", self.bounds_object.name]
+        if self.adaptive if adaptive is None else adaptive:
+            args += ["--adaptive", "--split-tolerance", f"{self.split_tolerance:.6g}"]
         return args
 
     @classmethod

@@ -178,11 +178,41 @@ def build_demo_scene() -> None:
     camera("Camera", (1.0, 0.8, 1.6), (88.0, 0.0, -40.0))
 
 
-SCENES = {"demo": build_demo_scene, "cornell": build_cornell_box}
+def build_courtyard() -> None:
+    """Large empty regions: a 24 x 24 m courtyard under open sky with a pavilion in one corner,
+    two free-standing walls and an 8 m tower in the opposite corner (it gives the tree its
+    height), a low sun and a dynamic lamp in the pavilion. All materials are matte."""
+    reset()
+    scene = bpy.context.scene
+    cycles_defaults(scene)
+    stone = material("stone", (0.6, 0.58, 0.52), roughness=1.0)
+    brick = material("brick", (0.62, 0.3, 0.22), roughness=1.0)
+    moss = material("moss", (0.3, 0.5, 0.28), roughness=1.0)
+    for mat in (stone, brick, moss):  # matte: no specular layer
+        mat.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    box("ground", (-12, -12, -0.1), (12, 12, 0.0), stone)
+    # The pavilion: three walls and a roof, open to the east.
+    box("pavilion_roof", (-10.5, -10.5, 3.0), (-5.5, -5.5, 3.25), brick)
+    box("pavilion_west", (-10.5, -10.5, 0.0), (-10.2, -5.5, 3.0), brick)
+    box("pavilion_south", (-10.5, -10.5, 0.0), (-5.5, -10.2, 3.0), brick)
+    box("pavilion_north", (-10.5, -5.8, 0.0), (-5.5, -5.5, 3.0), brick)
+    box("wall_a", (-2.0, 2.0, 0.0), (3.0, 2.3, 2.2), moss)
+    box("wall_b", (4.0, -5.0, 0.0), (4.3, 0.0, 2.2), moss)
+    box("tower", (8.0, 8.0, 0.0), (10.0, 10.0, 8.0), stone)
+    area_light("pavilion_lamp", (-8.0, -8.0, 2.9), 0.8, 400.0, color=(1.0, 0.85, 0.7))
+    sun_data = bpy.data.lights.new("sun", "SUN")
+    sun_data.energy = 3.0
+    sun = bpy.data.objects.new("sun", sun_data)
+    sun.rotation_euler = (math.radians(60), 0.0, math.radians(35))
+    scene.collection.objects.link(sun)
+    camera("Camera", (0.0, -8.0, 1.7), (88.0, 0.0, 0.0))
+
+
+SCENES = {"demo": build_demo_scene, "cornell": build_cornell_box, "courtyard": build_courtyard}
 
 
 def build_and_save(name: str, path) -> Path:
-    """Build scene ``name`` (demo or cornell) and save it to ``path``."""
+    """Build scene ``name`` (demo, cornell or courtyard) and save it to ``path``."""
     if name not in SCENES:
         raise KeyError(f"unknown scene {name!r}; choose from {sorted(SCENES)}")
     SCENES[name]()

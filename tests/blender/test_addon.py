@@ -213,3 +213,23 @@ def test_panels_draw_and_their_layout_is_saved(scene, artifacts):
                     (230, 230, 230) if not line.startswith("==") else (120, 200, 255), 1,
                     cv2.LINE_AA)
     cv2.imwrite(str(artifacts / "panel_layout.png"), img)
+
+
+def test_the_tree_panel_reports_skipped_and_moved_nodes_with_their_reasons(scene, tmp_path):
+    from addon.blender import panels
+    from addon.core.store import Store
+    assert bpy.ops.gimap.bake() == {"FINISHED"}
+    with Store(tmp_path / "store") as store:  # a node the parent predicts, as an adaptive bake
+        store.mark_skipped(12, "not-needed", "node 1 predicts its GI within 4.2% (tolerance 15%)")
+    scene.gimap.overlay_level = 1
+    rows = []
+    scene.cursor.location = (0.55, 0.55, 0.5)  # in node 11, whose centre is in the tall block
+    panels.GIMAP_PT_tree.draw(SimpleNamespace(layout=RecordingLayout(rows)), bpy.context)
+    text = "\n".join(rows)
+    for expected in ("baked: 8", "skipped-not-needed: 1", "capture points moved off geometry: 1",
+                     "At the cursor: node 11", "baked, capture point moved"):
+        assert expected in text, text
+    rows.clear()
+    scene.cursor.location = (-0.5, -0.5, 1.5)  # node 12: the upper half, x and y low
+    panels.GIMAP_PT_tree.draw(SimpleNamespace(layout=RecordingLayout(rows)), bpy.context)
+    assert "node 1 predicts its GI within 4.2%" in "\n".join(rows)
