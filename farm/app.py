@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.websockets import WebSocketDisconnect
 
 from addon.core import octree as oct
-from addon.core.settings import BakeSettings
+from addon.core.settings import BakeSettings, preview_settings
 from addon.core.store import GLTF_NAME, Store
 
 from . import encoding as enc
@@ -39,6 +39,7 @@ VIEWER_DIST = Path(__file__).resolve().parents[1] / "viewer" / "dist"
 MAX_BODY_BYTES = 16 * 1024
 MAX_KEY = (1 << (3 * oct.MAX_LEVEL + 1)) - 1
 LIGHT_KEY_PATTERN = r"^[0-9a-f]{16}$"
+VERSION_PATTERN = r"^[0-9a-f]{1,32}$"
 #: Lights may move at most this many scene diagonals outside the bounds.
 LIGHT_REACH = 2.0
 MAX_ENERGY = 1e7
@@ -159,50 +160,59 @@ class Farm:
             self.maptree.flush_heat()
 
     def _on_ready(self, key: int, light: str) -> None:
+        version = self.maptree.version(key, light)
+        quality = "preview" if version == preview_settings(self.settings).hash else "final"
         self.events.publish({"type": "node_ready", "key": key, "level": oct.key_level(key),
-                             "light_key": light, "url": map_url(key, light)})
+                             "light_key": light, "url": map_url(key, light, version=version),
+                             "quality": quality})
 
-    def cached(self, key: int, light: str, encoding: str) -> bytes | None:
+    def cached(self, key: int, light: str, encoding: str, version: str | None) -> bytes | None:
         """Encoded maps already at hand: a hot leaf's (the heat table), else the LRU's."""
         hot = self.maptree.heat_table.peek(key, light)
-        if hot is not None and encoding in hot.encoded:
+        if hot is not None and hot.served.version == version and encoding in hot.encoded:
             return hot.encoded[encoding]
+        ident = (key, light, encoding, version)
         with self._encoded_lock:
-            data = self._encoded.get((key, light, encoding))
+            data = self._encoded.get(ident)
             if data is not None:
-                self._encoded.move_to_end((key, light, encoding))
-        if data is not None and hot is not None:
+                self._encoded.move_to_end(ident)
+        if data is not None and hot is not None and hot.served.version == version:
             hot.encoded[encoding] = data
         return data
 
-    def encoded(self, key: int, light: str, encoding: str) -> bytes:
-        """Encoded maps of (key, light), from a small LRU of immutable payloads."""
-        ident = (key, light, encoding)
-        with self._encoded_lock:
-            if ident in self._encoded:
-                self._encoded.move_to_end(ident)
-                return self._encoded[ident]
+    def encoded(self, key: int, light: str, encoding: str, version: str | None) -> bytes:
+        """Encoded maps of (key, light) at ``version``, from a small LRU of immutable payloads."""
+        data = self.cached(key, light, encoding, version)
+        if data is not None:
+            return data
         maps = self.maptree.read_map(key, light)
         data = enc.encode(maps, encoding)
+        if self.maptree.version(key, light) != version:
+            return data  # replaced while we read (a preview's final maps): do not cache it
         hot = self.maptree.heat_table.peek(key, light)
-        if hot is not None:
+        if hot is not None and hot.served.version == version:
             hot.encoded[encoding] = data
         with self._encoded_lock:
-            self._encoded[ident] = data
+            self._encoded[(key, light, encoding, version)] = data
             while len(self._encoded) > ENCODED_CACHE:
                 self._encoded.popitem(last=False)
         return data
 
 
-def map_url(key: int, light: str, encoding: str = enc.DEFAULT_ENCODING) -> str:
-    return f"{API}/nodes/{key}/maps?light={light}&encoding={encoding}"
+def map_url(key: int, light: str, encoding: str = enc.DEFAULT_ENCODING,
+            version: str | None = None) -> str:
+    """URL of a node's maps; ``version`` (the maps' settings hash) makes it immutable: a
+    preview and the full-quality maps that replace it have different URLs."""
+    url = f"{API}/nodes/{key}/maps?light={light}&encoding={encoding}"
+    return url + f"&v={version}" if version else url
 
 
 def _answer_json(answer: Answer) -> dict:
     served = None
     if answer.served is not None:
         served = {**asdict(answer.served), "url": map_url(answer.served.key,
-                                                          answer.served.light_key)}
+                                                          answer.served.light_key,
+                                                          version=answer.served.version)}
     return {"leaf": answer.leaf, "light_key": answer.light_key, "served": served,
             "is_leaf": answer.is_leaf, "pending": answer.pending,
             "from_heat_table": answer.from_heat_table}
@@ -254,7 +264,8 @@ def create_app(farm: Farm) -> FastAPI:
              responses={200: {"content": {"image/png": {}, "image/x-exr": {}}}})
     async def node_maps(request: Request, key: Annotated[int, PathParam(ge=1, le=MAX_KEY)],
                   light: Annotated[str, Query(pattern=LIGHT_KEY_PATTERN)],
-                  encoding: Literal["rgbe8", "exr-half"] = enc.DEFAULT_ENCODING):
+                  encoding: Literal["rgbe8", "exr-half"] = enc.DEFAULT_ENCODING,
+                  v: Annotated[str | None, Query(pattern=VERSION_PATTERN)] = None):
         try:
             level = oct.key_level(key)
         except ValueError as err:
@@ -263,13 +274,18 @@ def create_app(farm: Farm) -> FastAPI:
             _bad(404, "path.key", f"node {key} is below the tree's depth {tree.depth}")
         if not farm.maptree.has_maps(key, light):
             _bad(404, "path.key", f"node {key} has no maps for light key {light}")
-        etag = f'"{light}-{key}-{encoding}"'
-        headers = {"ETag": etag, "Cache-Control": "public, max-age=31536000, immutable"}
+        version = farm.maptree.version(key, light)
+        etag = f'"{light}-{key}-{encoding}-{version}"'
+        # Immutable only under the versioned URL: a preview is replaced by the final maps.
+        cache = "public, max-age=31536000, immutable" if v == version else "no-cache"
+        centre = ",".join(f"{c:.9g}" for c in farm.maptree.centre(key))
+        headers = {"ETag": etag, "Cache-Control": cache, "X-Gimap-Centre": centre,
+                   "Access-Control-Expose-Headers": "X-Gimap-Centre"}
         if request.headers.get("if-none-match") == etag:
             return Response(status_code=304, headers=headers)
-        data = farm.cached(key, light, encoding)
+        data = farm.cached(key, light, encoding, version)
         if data is None:  # read and encode off the event loop
-            data = await run_in_threadpool(farm.encoded, key, light, encoding)
+            data = await run_in_threadpool(farm.encoded, key, light, encoding, version)
         farm.bytes_served += len(data)
         return Response(data, media_type=enc.ENCODINGS[encoding], headers=headers)
 
@@ -311,6 +327,8 @@ def create_app(farm: Farm) -> FastAPI:
         metric("queue_depth", "gauge", len(mt.queue), "render tasks queued")
         metric("tasks_dropped_total", "counter", mt.queue.dropped, "queued tasks dropped")
         metric("renders_total", "counter", ws.renders if ws else 0, "nodes rendered")
+        metric("previews_total", "counter", ws.previews if ws else 0,
+               "fast low-sample renders delivered before the full-quality one")
         metric("carried_over_total", "counter", ws.carried_over if ws else 0,
                "maps carried over to a new light key without a render")
         metric("not_needed_total", "counter", ws.not_needed if ws else 0,

@@ -43,6 +43,8 @@ class Served:
     centre: tuple
     light_key: str
     fresh: bool
+    #: Settings hash of the maps: a preview and its full-quality replacement differ in it.
+    version: str | None = None
 
 
 @dataclass
@@ -86,6 +88,7 @@ class MapTree:
         self.heat_table = HeatTable(min(cap, max_heat_capacity))
         self.queue = TaskQueue()
         self._maps: dict[int, dict[str, float]] = collections.defaultdict(dict)  # key -> lk -> t
+        self._versions: dict[tuple[int, str], str] = {}  # (key, lk) -> settings hash
         self._skipped: dict[int, str] = {}
         self._centres: dict[int, tuple] = {}
         self.heat: collections.Counter = collections.Counter()
@@ -107,9 +110,11 @@ class MapTree:
                 if node.heat:
                     self.heat[node.key] = node.heat
             rows = self.store.db.execute(
-                "SELECT key, light_key, updated FROM maps WHERE status = ?", (BAKED,))
-            for key, light, updated in rows:
+                "SELECT key, light_key, updated, settings_hash FROM maps WHERE status = ?",
+                (BAKED,))
+            for key, light, updated, version in rows:
                 self._maps[key][light] = updated
+                self._versions[(key, light)] = version
 
     def centre(self, key: int) -> tuple:
         c = self._centres.get(key)
@@ -128,6 +133,13 @@ class MapTree:
         with self._lock:
             self._maps[key][light] = time.time()
             self._centres[key] = tuple(self.store.node_centre(key))  # it may have moved
+            info = self.store.map_info(key, light)
+            self._versions[(key, light)] = info["settings_hash"] if info else None
+            if self.heat_table.peek(key, light) is not None:
+                self.heat_table.drop(key)  # it held a preview's record and encoded maps
+
+    def version(self, key: int, light: str) -> str | None:
+        return self._versions.get((key, light))
 
     def mark_skipped_from_store(self, key: int) -> None:
         """A worker found the node's capture point invalid and recorded it in the store."""
@@ -193,7 +205,8 @@ class MapTree:
             return Answer(leaf, light, served, is_leaf, [k for k in pending if k is not None])
 
     def _served(self, key: int, light: str, fresh: bool) -> Served:
-        return Served(key, oct.key_level(key), self.centre(key), light, fresh)
+        return Served(key, oct.key_level(key), self.centre(key), light, fresh,
+                      self._versions.get((key, light)))
 
     def priority(self, key: int, position, leaf: int) -> float:
         """Hotter leaves and nodes nearer the requesting camera first; coarse levels first."""
@@ -210,7 +223,8 @@ class MapTree:
         if split is not None and (previous is not None or self.subtree_heat(key) >= HOT_SPLIT_HEAT):
             split = None  # it had maps (it was needed), or visitors call for it
         task = Task(key, light, self.priority(key, position, leaf), self.centre(key),
-                    previous_light=previous, split_tolerance=split)
+                    previous_light=previous, split_tolerance=split,
+                    preview=previous is None and not self._maps.get(key))
         self.queue.put(task)
         return key
 

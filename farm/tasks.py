@@ -41,6 +41,9 @@ class Task:
     #: Split tolerance for a node not baked yet (an adaptive store): probe first, skip the node
     #: when its ancestor predicts it. None: render it whatever (not adaptive, or a hot node).
     split_tolerance: float | None = None
+    #: Progressive refinement: deliver a fast low-sample render first (a viewer is waiting and
+    #: the node has no maps at all), then the full-quality one.
+    preview: bool = False
     created: float = field(default_factory=time.monotonic)
 
     @property

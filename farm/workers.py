@@ -39,7 +39,7 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
     os.close(devnull)
     import bpy
     from addon.blender import bake
-    from addon.core.settings import BakeSettings
+    from addon.core.settings import BakeSettings, preview_settings
     from addon.core.store import Store
 
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
@@ -66,6 +66,17 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
                     change_tolerance=task.get("change_tolerance"),
                     previous_light=(previous["light_key"], previous["lights"]) if previous
                     else None)
+                if task.get("preview"):
+                    # Progressive refinement: a fast pass the viewer can use at once ...
+                    first = bake.bake(scene, store, [task["key"]], preview_settings(settings),
+                                      task["light_key"], skip=skip)
+                    if first.baked:
+                        conn.send(("partial", first.as_dict()))
+                    elif not first.ok or first.skipped or first.carried_over:
+                        conn.send(("done", first.as_dict()))  # nothing more to do
+                        renders += 1
+                        continue
+                    skip = bake.Skipping()  # ... then the full one; the probes have spoken
                 summary = bake.bake(scene, store, [task["key"]], settings, task["light_key"],
                                     skip=skip)
                 result = summary.as_dict()
@@ -85,6 +96,7 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
 @dataclass
 class WorkerStats:
     renders: int = 0
+    previews: int = 0
     carried_over: int = 0
     not_needed: int = 0
     probes: int = 0
@@ -105,7 +117,8 @@ class Supervisor:
     def __init__(self, maptree, blend: Path, n_workers: int = 1, settings_json: str = "{}",
                  task_timeout: float = 300.0, startup_timeout: float = 120.0,
                  max_renders: int = 50, memory_limit_mb: float = 4096.0, on_ready=None,
-                 change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE):
+                 change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
+                 progressive: bool = True):
         self.maptree = maptree
         self.blend = str(Path(blend).resolve())
         self.store_root = str(maptree.store.root.resolve())
@@ -117,6 +130,7 @@ class Supervisor:
         self.memory_limit_mb = memory_limit_mb
         self.on_ready = on_ready or (lambda key, light: None)
         self.change_tolerance = change_tolerance
+        self.progressive = progressive
         self.stats = WorkerStats()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -210,6 +224,7 @@ class Supervisor:
 
     def _render(self, proc, conn, task: Task):
         payload = {"key": task.key, "light_key": task.light_key, "settings": self.settings_json,
+                   "preview": task.preview and self.progressive,
                    "lights": self.maptree.store_light_state(task.light_key),
                    "split_tolerance": task.split_tolerance,
                    "change_tolerance": self.change_tolerance}
@@ -219,9 +234,16 @@ class Supervisor:
         started = time.perf_counter()
         try:
             conn.send(("render", payload))
-            if not conn.poll(self.task_timeout):
-                return "lost", f"task timed out after {self.task_timeout:.0f}s"
-            kind, result = conn.recv()
+            while True:
+                if not conn.poll(self.task_timeout):
+                    return "lost", f"task timed out after {self.task_timeout:.0f}s"
+                kind, result = conn.recv()
+                if kind != "partial":
+                    break
+                # The preview is in the store: the viewer may use it while the full one renders.
+                self.stats.previews += 1
+                self.maptree.mark_ready(task.key, task.light_key)
+                self.on_ready(task.key, task.light_key)
         except (EOFError, OSError, BrokenPipeError):
             return "lost", f"worker died (exit code {proc.exitcode})"
         self.stats.render_seconds += time.perf_counter() - started

@@ -150,9 +150,12 @@ def test_hot_leaves_keep_their_encoded_maps_in_the_heat_table(store):
     try:
         light = farm.maptree.light_key
         farm.maptree.locate(P)  # the leaf is ready: it enters the heat table
-        data = farm.encoded(PATH[-1], light, "rgbe8")
+        version = farm.maptree.version(PATH[-1], light)
+        data = farm.encoded(PATH[-1], light, "rgbe8", version)
         hot = farm.maptree.heat_table.peek(PATH[-1], light)
-        assert hot.encoded["rgbe8"] == data and farm.cached(PATH[-1], light, "rgbe8") == data
+        assert hot.encoded["rgbe8"] == data
+        assert farm.cached(PATH[-1], light, "rgbe8", version) == data
+        assert farm.cached(PATH[-1], light, "rgbe8", "0ther") is None  # another version
     finally:
         farm.store.close()
 

@@ -81,6 +81,29 @@ def test_cold_start_renders_the_root_first_then_the_leaf(farm):
     assert again["from_heat_table"] and again["served"]["key"] == answer["leaf"]
 
 
+def test_progressive_refinement_sends_a_preview_then_the_final_maps(farm):
+    with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
+        events.recv(timeout=10)
+        other = (0.5, 0.5, 1.5)  # a leaf nobody asked for yet
+        answer = locate(farm, other).json()
+        if answer["pending"] == [1]:  # run alone: the store is cold
+            wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == 1
+                     and e["quality"] == "final")
+            answer = locate(farm, other).json()
+        leaf = answer["leaf"]
+        assert answer["pending"] == [leaf], answer
+        preview = wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == leaf)
+        assert preview["quality"] == "preview"
+        final = wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == leaf)
+    assert final["quality"] == "final" and final["url"] != preview["url"]
+    a, b = (httpx.get(farm.base + e["url"], timeout=10) for e in (preview, final))
+    assert "immutable" in b.headers["cache-control"]
+    # The preview's URL now answers with the final maps, and was never cacheable for good.
+    assert a.headers["cache-control"] == "no-cache" and a.content == b.content
+    assert locate(farm, other).json()["served"]["version"] in final["url"]
+    assert metric(farm, "previews_total") >= 1
+
+
 def test_maps_are_served_with_cache_headers_and_decode(farm):
     answer = locate(farm).json()
     url = farm.base + answer["served"]["url"]

@@ -32,7 +32,7 @@ export class GIClient {
     this.base = base;
     this.tree = new Octree(manifest.bounds.min, manifest.bounds.max, manifest.depth);
     this.lightKey = manifest.light_key;
-    this.cache = new Map(); // `${key}/${lightKey}` -> {key, lightKey, centre, n, texture}
+    this.cache = new Map(); // map URL (key, light key, version) -> {key, lightKey, centre, n, texture}
     this.current = null;    // the buffer in use
     this.standby = null;    // the prefetched buffer for the node we are heading to
     this.previous = null;   // faded out over FADE_S after a swap
@@ -69,7 +69,10 @@ export class GIClient {
       // Upgrade when the ready node is on our path and better than what we show.
       const level = event.level;
       const onPath = Math.floor(this.leaf / 8 ** (this.tree.depth - level)) === event.key;
-      const better = !this.current || !this.stats.fresh || level > this.current.level;
+      // A full-quality render replacing the preview we show also counts (progressive refinement).
+      const refined = this.current && this.current.key === event.key && event.url
+                      && this.current.url !== event.url;
+      const better = !this.current || !this.stats.fresh || level > this.current.level || refined;
       if (onPath && better) this.relocate();
     }
   }
@@ -118,17 +121,20 @@ export class GIClient {
   }
 
   async buffer(served) {
-    const id = `${served.key}/${served.light_key}`;
+    const id = served.url; // key, light key and version (a preview and its final maps differ)
     if (this.cache.has(id)) return this.cache.get(id);
     if (!this.inflight.has(id)) {
       this.inflight.set(id, (async () => {
         const r = await fetch(`${this.base}${served.url}`);
         if (!r.ok) throw new Error(`maps ${served.key}: ${r.status}`);
+        // The capture point may have been moved off geometry: the farm says where it is.
+        const header = r.headers.get('X-Gimap-Centre');
+        const centre = header ? header.split(',').map(Number) : served.centre;
         const blob = await r.blob();
         this.stats.bytes += blob.size;
         const { n, data } = await decodePng(blob);
         const buf = { key: served.key, level: served.level, lightKey: served.light_key,
-                      centre: served.centre, n, texture: cubeTexture(n, data),
+                      url: served.url, centre, n, texture: cubeTexture(n, data),
                       fresh: served.fresh };
         this.cache.set(id, buf);
         if (this.cache.size > CACHE_NODES) this.evict();
