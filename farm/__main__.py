@@ -10,6 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
+
 USAGE = """usage: python -m farm COMMAND ...
 
 commands:
@@ -48,7 +50,20 @@ def serve_main(argv) -> int:
                    help="resident memory past which a worker recycles")
     p.add_argument("--heat-flush-seconds", type=float, default=10.0,
                    help="how often heat is written back to the store")
+    p.add_argument("--split-tolerance", type=float, default=None,
+                   help="render a missing node on demand only where its ancestor's warped cube "
+                        "misses its probe by more than this (default: the store's, set by an "
+                        "--adaptive bake; 0 renders every node asked for)")
+    p.add_argument("--light-change-tolerance", type=float, default=LIGHT_CHANGE_TOLERANCE,
+                   help="after a light change, re-render a node only where its probes differ "
+                        f"by more than this (default {LIGHT_CHANGE_TOLERANCE}; 0 re-renders all)")
+    p.add_argument("--no-progressive", dest="progressive", action="store_false",
+                   help="deliver on-demand renders at full quality only (no fast preview first)")
     args = p.parse_args(argv)
+    for name in ("split_tolerance", "light_change_tolerance"):
+        value = getattr(args, name)
+        if value is not None and not 0 <= value < 100:
+            p.error(f"--{name.replace('_', '-')} must be 0 up to below 100")
     if not 0 <= args.workers <= 64:
         p.error("--workers must be 0..64")
     if not 0 < args.port < 65536:
@@ -60,7 +75,10 @@ def serve_main(argv) -> int:
         farm = Farm(args.store, blend=args.blend, workers=args.workers,
                     heat_capacity=args.heat_capacity, task_timeout=args.task_timeout,
                     max_renders=args.max_renders, memory_limit_mb=args.memory_limit_mb,
-                    heat_flush_seconds=args.heat_flush_seconds)
+                    heat_flush_seconds=args.heat_flush_seconds,
+                    split_tolerance=args.split_tolerance,
+                    light_change_tolerance=args.light_change_tolerance,
+                    progressive=args.progressive)
     except StoreError as err:
         print(f"python -m farm serve: error: {err}", file=sys.stderr)
         return 2

@@ -29,6 +29,7 @@ from starlette.websockets import WebSocketDisconnect
 from addon.core import octree as oct
 from addon.core.settings import BakeSettings, preview_settings
 from addon.core.store import GLTF_NAME, Store
+from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 from . import encoding as enc
 from .maptree import Answer, MapTree
@@ -119,9 +120,14 @@ class Farm:
 
     def __init__(self, store_root, blend=None, workers: int = 1, heat_capacity=None,
                  task_timeout: float = 300.0, max_renders: int = 50,
-                 memory_limit_mb: float = 4096.0, heat_flush_seconds: float = 10.0):
+                 memory_limit_mb: float = 4096.0, heat_flush_seconds: float = 10.0,
+                 split_tolerance: float | None = None,
+                 light_change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
+                 progressive: bool = True):
         self.store = Store(store_root)
         self.maptree = MapTree(self.store, heat_capacity=heat_capacity)
+        if split_tolerance is not None:  # else the store's (an adaptive bake sets it)
+            self.maptree.split_tolerance = split_tolerance or None
         self.events = EventHub()
         meta = self.store.meta
         settings = meta.get("bake_settings") or {"resolution": self.store.resolution}
@@ -133,7 +139,9 @@ class Farm:
             self.supervisor = Supervisor(self.maptree, self.blend, workers,
                                          self.settings.to_json(), task_timeout=task_timeout,
                                          max_renders=max_renders, memory_limit_mb=memory_limit_mb,
-                                         on_ready=self._on_ready)
+                                         on_ready=self._on_ready,
+                                         change_tolerance=light_change_tolerance or None,
+                                         progressive=progressive)
         self.heat_flush_seconds = heat_flush_seconds
         self._flusher = None
         self._stop = threading.Event()
