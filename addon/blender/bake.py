@@ -444,12 +444,15 @@ class Skipping:
         when its probes under both light states differ by at most this; None re-renders
     previous_light : (light key, light state) the node's current maps were baked for
     keep : keys never skipped as not needed (a visitor's hot leaves, the scene camera's path)
+    probes : probe cubes by node key, (capture point, CubeMaps), shared between the levels of
+        an adaptive bake: the children probed to decide a node are probed once
     """
 
     split_tolerance: float | None = None
     change_tolerance: float | None = None
     previous_light: tuple[str, dict] | None = None
     keep: frozenset = frozenset()
+    probes: dict = field(default_factory=dict)
 
 
 def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light: str,
@@ -597,13 +600,32 @@ def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Ski
         return None
     maps = store.read_map(ancestor, light)
     reference = warp.RefCube(store.node_centre(ancestor), maps.gi.astype(np.float32), maps.depth)
-    own = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+    tree = store.tree
+
+    def probe_at(k, point):
+        cached = skip.probes.get(k)
+        if cached is not None and np.array_equal(cached[0], point):
+            return cached[1]
+        maps = _render_probe(scene, rig, point, probe, summary, should_cancel)
+        skip.probes[k] = (np.array(point), maps)
+        return maps
+
+    own = probe_at(key, centre)
     error = skipping.split_error(reference, centre, own.gi, own.depth)
+    # Once this node is skipped the ancestor serves its children's space too: look at them.
+    children = oct.children_keys(key) if oct.key_level(key) < tree.depth else []
+    for child in children:
+        if error > skip.split_tolerance:
+            break
+        point, _ = capture_point(scene, tree, child)
+        if point is not None:
+            seen = probe_at(child, point)
+            error = max(error, skipping.split_error(reference, point, seen.gi, seen.depth))
     if error > skip.split_tolerance:
         return None
     store.mark_skipped(key, "not-needed",
-                       f"node {ancestor} predicts its GI within {error:.1%} (tolerance "
-                       f"{skip.split_tolerance:.0%})")
+                       f"node {ancestor} predicts its GI{' and its children' if children else ''}"
+                       f" within {error:.1%} (tolerance {skip.split_tolerance:.0%})")
     summary.skipped += 1
     summary.skipped_not_needed += 1
     return "not needed"

@@ -137,7 +137,8 @@ def build_cornell_box() -> None:
 
 def build_demo_scene() -> None:
     """A small apartment: living room, bedroom and kitchen joined by doorways, coloured walls,
-    furniture made of boxes, a glossy floor, a dynamic area light and a window with sun."""
+    furniture made of boxes, a glossy floor, a window with sun and two dynamic lights: an area
+    light under the living-room ceiling and a lamp by the bed."""
     reset()
     scene = bpy.context.scene
     cycles_defaults(scene)
@@ -170,6 +171,12 @@ def build_demo_scene() -> None:
     box("counter", (5.3, 4.3, 0.0), (7.8, 4.85, 0.9), wood)
     box("fridge", (7.1, 3.0, 0.0), (7.8, 3.7, 1.9), plaster)
     area_light("room_light", (2.5, 2.5, h - 0.05), 1.0, 150.0, color=(1.0, 0.9, 0.8))
+    lamp = bpy.data.objects.new("bedside_lamp", bpy.data.lights.new("bedside_lamp", "POINT"))
+    lamp.data.energy, lamp.data.color = 40.0, (1.0, 0.8, 0.6)
+    lamp.data.shadow_soft_size = 0.1
+    lamp.location = (7.4, 1.0, 0.9)  # by the bed, in the bedroom
+    lamp[DYNAMIC_PROP] = True
+    scene.collection.objects.link(lamp)
     sun_data = bpy.data.lights.new("sun", "SUN")
     sun_data.energy = 3.0
     sun = bpy.data.objects.new("sun", sun_data)

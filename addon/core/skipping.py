@@ -6,8 +6,11 @@ Three decisions, each from cheap evidence (a few ray casts or a low-resolution p
   adaptive probe volumes test) or too close to a surface is moved to the nearest valid point of
   a grid inside its node; a node with no valid point is skipped-invalid and its parent serves it.
 - **Split.** A node is baked only when warping its nearest baked ancestor's cube onto the node's
-  own probe cube misses the probe's GI by more than a tolerance (parallax, disocclusion or light
-  the ancestor does not see); otherwise it is skipped-not-needed and so is its whole subtree.
+  own probe cube, or onto one of its children's, misses the probe's GI by more than a tolerance
+  (parallax, disocclusion or light the ancestor does not see); otherwise it is
+  skipped-not-needed and so is its whole subtree. The children are looked at too because the
+  ancestor serves their space once the node is skipped, and a node's centre can be well
+  predicted while a corner of it looks through a doorway the ancestor cannot see through.
 - **Light change.** A baked node is re-rendered after a light change only when its probe cubes
   under the old and the new light state differ by more than a tolerance; otherwise its maps carry
   over to the new light key without a render.
@@ -116,6 +119,11 @@ def predict_from(reference: warp.RefCube, centre, probe_depth) -> tuple[np.ndarr
 
 
 def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth) -> float:
-    """How badly the reference's cube, warped, predicts a node's probe (see gi_difference)."""
+    """How badly the reference's cube, warped, predicts a node's probe: the worst face's
+    gi_difference. Per face, because what the reference cannot see (a room behind a doorway)
+    fills part of one face and is diluted to nothing in a whole-cube average; measured on the
+    demo's walk, the per-face maximum keeps the warping SSIM where the cube average loses it
+    (tests/bench/results/skipping.md)."""
     predicted, _ = predict_from(reference, centre, probe_depth)
-    return gi_difference(predicted, probe_gi)
+    return max(gi_difference(predicted[f:f + 1], np.asarray(probe_gi)[f:f + 1])
+               for f in range(6))

@@ -48,9 +48,10 @@ PROBE_BLOCK = 4
 #: Relative probe differences are taken against the probe's RMS plus this share of its mean.
 RELATIVE_ERROR_FLOOR = 0.1
 
-#: Default split tolerance: a node is baked when its ancestor's warped cube misses its probe's
-#: GI by more than this relative RMS (tests/bench/results/skipping.md chose it).
-SPLIT_TOLERANCE = 0.15
+#: Default split tolerance: a node is baked when its ancestor's warped cube misses its (or a
+#: child's) probe on some face by more than this relative RMS. tests/bench/results/skipping.md
+#: chose it: the largest tolerance that kept the demo walk's SSIM within 0.005 of the full tree.
+SPLIT_TOLERANCE = 0.1
 
 #: Default light-change tolerance: a baked node is re-rendered after a light change when its
 #: probes under the old and the new light state differ by more than this relative RMS.

@@ -6,7 +6,7 @@ Full tree: every node of levels 0..3 (capture points moved off geometry, invalid
 as in any bake). Adaptive: levels 0..1 always, deeper nodes only where the parent's warped cube
 misses the node's probe by more than the split tolerance. Both trees are warped (3 references +
 hole fill + parent fallback, the viewer's method) along the same walk and compared with Cycles
-ground truth. Then the demo's living-room light moves by a metre and dims: every baked node of
+ground truth. Then the demo's bedside lamp moves by half a metre and dims: every baked node of
 the adaptive tree is checked with probes, and the re-renders are counted per room.
 """
 
@@ -34,6 +34,8 @@ WALKS = {
     "courtyard": [(-4.0, -9.0, 1.7), (0.0, -3.0, 1.7), (1.0, 4.0, 1.7), (-6.0, -4.0, 1.7)],
 }
 FRAMES = 10
+#: Split tolerances of the sweep (derived from the full tree and a probe of every node).
+SWEEP = (0.05, 0.08, 0.1, 0.15, 0.2, 0.3)
 
 
 def walk_cameras(points):
@@ -122,6 +124,47 @@ def warp_walk(tree, cubes, cams, frames):
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
+def probe_every_node(blend, root, light):
+    """A probe cube at every baked node's capture point: {key: CubeMaps}, seconds per probe."""
+    from addon.blender import bake
+    from addon.core.settings import probe_settings
+    scene = open_scene(blend)
+    probes = {}
+    with Store(root) as store:
+        keys = [n.key for n in store.nodes() if store.is_baked(n.key, light)]
+        with bake.render_setup(scene, BAKE) as rig:
+            t0 = time.perf_counter()
+            for k in keys:
+                probes[k] = bake.render_node(scene, *rig, store.node_centre(k),
+                                             probe_settings(BAKE))
+            seconds = (time.perf_counter() - t0) / max(len(keys), 1)
+        invalid = {n.key for n in store.nodes() if n.skip == "invalid"}
+    return probes, invalid, seconds
+
+
+def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
+    """The nodes bake_adaptive keeps at ``tolerance``, replayed on the full tree's maps (the
+    bake is deterministic, so an adaptive bake's maps are the full tree's): top-down, a node
+    whose parent was kept (or is invalid) is kept when its nearest kept ancestor's cube misses
+    its probe, or one of its children's, by more than the tolerance."""
+    from addon.core import skipping
+    kept = {k for k in cubes if oct.key_level(k) <= keep_level}
+    for level in range(keep_level + 1, tree.depth + 1):
+        for k in sorted(k for k in cubes if oct.key_level(k) == level):
+            parent = oct.parent_key(k)
+            if parent not in kept and parent not in invalid:
+                continue
+            ref = next((a for a in reversed(oct.path_keys(k)[:-1]) if a in kept), None)
+            if ref is None:
+                continue
+            group = [k] + ([c for c in oct.children_keys(k) if c in probes]
+                           if level < tree.depth else [])
+            if any(skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi, probes[g].depth)
+                   > tolerance for g in group):
+                kept.add(k)
+    return kept
+
+
 def demo_room(tree, key):
     """Which demo room a node lies in (by its box), or 'several' when it spans walls."""
     lo, hi = tree.node_box(key)
@@ -136,14 +179,14 @@ def demo_room(tree, key):
 
 
 def light_move(blend, root, light):
-    """Move and dim the living-room light; probe every baked node; count re-renders per room."""
+    """Move and dim the bedroom's lamp; probe every baked node; count re-renders per room."""
     from addon.blender import bake
     scene = open_scene(blend)
     with Store(root) as store:
         old_state = store.light_state(light)
         new_state = json.loads(json.dumps(old_state))
-        new_state["room_light"]["location"][0] += 1.0
-        new_state["room_light"]["energy"] *= 0.5
+        new_state["bedside_lamp"]["location"][1] += 0.5
+        new_state["bedside_lamp"]["energy"] *= 0.5
         bake.apply_light_state(scene, new_state)
         new = store.put_light_state(bake.dynamic_light_state(scene))
         keys = sorted((n.key for n in store.nodes() if store.is_baked(n.key, light)),
@@ -172,6 +215,7 @@ def main() -> dict:
         cams = walk_cameras(points)
         frames = render_ground_truth(open_scene(blend), cams)
         per = {}
+        sweep = []
         for mode in ("full", "adaptive"):
             root = WORK / f"skipping_{name}_{mode}"
             tree, light, summary, seconds = bake_tree(blend, root, mode == "adaptive")
@@ -185,8 +229,22 @@ def main() -> dict:
                          **quality}
             print(f"{name} {mode}: {summary.baked} renders, {seconds:.0f}s, "
                   f"SSIM {quality['ssim_gi']:.4f}", flush=True)
+            if mode == "full":
+                cubes = load_cubes(root, light)
+                probes, invalid, probe_seconds = probe_every_node(blend, root, light)
+                per_node = float(np.mean(summary.node_seconds)) if summary.node_seconds else 0.0
+                for tol in SWEEP:
+                    kept = simulate_adaptive(tree, cubes, probes, invalid, tol)
+                    q = warp_walk(tree, {k: cubes[k] for k in kept}, cams, frames)
+                    sweep.append({"tolerance": tol, "renders": len(kept),
+                                  "share": len(kept) / len(cubes),
+                                  "ssim_gi": q["ssim_gi"], "ssim_composite": q["ssim_composite"],
+                                  "ssim_gi_change": q["ssim_gi"] - quality["ssim_gi"]})
+                per["probe_seconds_each"] = probe_seconds
+                per["node_seconds_each"] = per_node
             if name == "demo" and mode == "adaptive":
                 result["light_move"] = light_move(blend, root, light)
+        per["sweep"] = sweep
         result["scenes"][name] = per
     return report(result)
 
@@ -196,13 +254,15 @@ def report(result) -> dict:
              f"Depth {result['depth']}, faces {BAKE.resolution} px, {BAKE.samples} samples, "
              f"denoised. Full: every node of levels 0..{result['depth']}. Adaptive: levels 0..1, "
              f"then a node only where its ancestor's warped cube misses its probe (16 px, 16 "
-             f"samples) by more than {result['split_tolerance']:.0%}. SSIM/PSNR of the GI term "
+             f"samples), or one of its children's, on some face by more than "
+             f"{result['split_tolerance']:.0%}. SSIM/PSNR of the GI term "
              "(composite in brackets) along a walk, 3 references + hole fill, against Cycles.", ""]
     header = ["scene", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
               "moved", "sky faces", "disk MB", "SSIM GI (composite)", "PSNR GI"]
     rows = []
     for name, per in result["scenes"].items():
-        for mode, r in per.items():
+        for mode in ("full", "adaptive"):
+            r = per[mode]
             rows.append([name, mode, r["renders"], r["probes"], f"{r['seconds']:.0f}",
                          r["skipped_not_needed"], r["skipped_invalid"], r["moved"],
                          r["background_faces"], f"{r['disk_bytes'] / 1e6:.1f}",
@@ -214,10 +274,31 @@ def report(result) -> dict:
                      f"{a['ssim_gi'] - f['ssim_gi']:+.4f} ({a['ssim_composite'] - f['ssim_composite']:+.4f})",
                      f"{a['psnr_gi'] - f['psnr_gi']:+.1f}"])
     lines += table(header, rows) + [""]
+    lines += ["## Split tolerance sweep", "",
+              "Replayed on the full tree's maps with a probe at every node (an adaptive bake is "
+              "deterministic: its maps are the full tree's). Node renders as a share of the "
+              "full tree, and the SSIM of the GI term along the walk against the full tree's.",
+              ""]
+    names = list(result["scenes"])
+    sweep_rows = []
+    for i, tol in enumerate(SWEEP):
+        row = [f"{tol:.2f}"]
+        for name in names:
+            sw = result["scenes"][name]["sweep"][i]
+            row += [f"{sw['renders']} ({sw['share']:.0%})", f"{sw['ssim_gi_change']:+.4f}"]
+        sweep_rows.append(row)
+    lines += table(["tolerance"] + [f"{n} {c}" for n in names for c in ("renders", "SSIM change")],
+                   sweep_rows) + [""]
+    for name in names:
+        per = result["scenes"][name]
+        lines.append(f"- {name}: a probe costs {per['probe_seconds_each']:.3f} s, a node "
+                     f"{per['node_seconds_each']:.3f} s "
+                     f"({per['probe_seconds_each'] / max(per['node_seconds_each'], 1e-9):.2f} of it).")
+    lines.append("")
     lm = result.get("light_move")
     if lm:
         rooms = sorted(set(lm["rerendered"]) | set(lm["carried_over"]))
-        lines += ["## After moving the living-room light (1 m east, half the power)", "",
+        lines += ["## After moving the bedroom's lamp (0.5 m north, half the power)", "",
                   f"Every baked node of the adaptive demo tree ({lm['nodes']}) checked with two "
                   f"probes (old and new light state); re-rendered when they differ by more than "
                   f"{result['light_change_tolerance']:.0%}, else its maps carried over "
@@ -227,14 +308,18 @@ def report(result) -> dict:
                           for r in rooms]), ""]
 
     def draw(ax):
-        names = list(result["scenes"])
-        x = np.arange(len(names))
-        for i, mode in enumerate(("full", "adaptive")):
-            ax.bar(x + 0.35 * i, [result["scenes"][n][mode]["renders"] for n in names], 0.35,
-                   label=mode)
-        ax.set_xticks(x + 0.175, names)
-        ax.set_ylabel("node renders")
-        ax.set_title(f"Node renders at depth {result['depth']}")
+        for name in names:
+            sw = result["scenes"][name]["sweep"]
+            ax.plot([s["share"] for s in sw], [s["ssim_gi_change"] for s in sw], marker="o",
+                    label=name)
+            for s in sw:
+                ax.annotate(f"{s['tolerance']:.2f}", (s["share"], s["ssim_gi_change"]),
+                            fontsize=7)
+        ax.axhline(-0.005, color="grey", lw=0.8, ls="--")
+        ax.axvline(0.5, color="grey", lw=0.8, ls=":")
+        ax.set_xlabel("node renders, share of the full tree")
+        ax.set_ylabel("SSIM change of the GI term")
+        ax.set_title(f"Split tolerance sweep, depth {result['depth']}")
         ax.legend()
 
     png = plot("skipping", draw)
