@@ -495,6 +495,8 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
             summary.skipped += 1
             if node.skip == "invalid":
                 summary.skipped_invalid += 1
+            else:
+                summary.skipped_not_needed += 1
             _report(progress, summary, keys, k, "skipped", 0.0, started)
         elif store.is_baked(k, light, settings.hash):
             summary.already += 1
