@@ -612,8 +612,11 @@ def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Ski
         skip.probes[k] = (np.array(point), maps)
         return maps
 
+    # The scene's GI level (the root's mean) sets the error floor; the reference's if no root.
+    root = store.read_map(1, light) if store.is_baked(1, light) else maps
+    level = float(np.mean(np.abs(root.gi.astype(np.float32))))
     own = probe_at(key, centre)
-    error = skipping.split_error(reference, centre, own.gi, own.depth)
+    error = skipping.split_error(reference, centre, own.gi, own.depth, level)
     # Once this node is skipped the ancestor serves its children's space too: look at them.
     children = oct.children_keys(key) if oct.key_level(key) < tree.depth else []
     for child in children:
@@ -622,7 +625,7 @@ def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Ski
         point, _ = capture_point(scene, tree, child)
         if point is not None:
             seen = probe_at(child, point)
-            error = max(error, skipping.split_error(reference, point, seen.gi, seen.depth))
+            error = max(error, skipping.split_error(reference, point, seen.gi, seen.depth, level))
     if error > skip.split_tolerance:
         return None
     store.mark_skipped(key, "not-needed",

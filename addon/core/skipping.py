@@ -25,7 +25,7 @@ import numpy as np
 
 from . import cube, warp
 from .tolerances import (INVALID_BACKFACE_RATIO, MIN_SURFACE_DISTANCE, PROBE_BLOCK,
-                         RELATIVE_ERROR_FLOOR)
+                         RELATIVE_ERROR_FLOOR, SCENE_LEVEL_FLOOR)
 
 
 # -- capture points --------------------------------------------------------------------------
@@ -93,14 +93,18 @@ def block_means(gi, block: int = PROBE_BLOCK) -> np.ndarray:
     return gi.reshape(f, m, block, m, block, c).mean(axis=(2, 4))
 
 
-def gi_difference(estimate, probe, block: int = PROBE_BLOCK) -> float:
-    """Relative RMS difference of two cubes' GI, (6, N, N, 3) each, on block averages.
+def gi_difference(estimate, probe, block: int = PROBE_BLOCK, floor: float | None = None) -> float:
+    """Relative RMS difference of two cubes' GI, (6, N, N, 3) each (or single faces), on block
+    averages: RMS(estimate - probe) / (RMS(probe) + floor).
 
-    The denominator is the probe's RMS plus RELATIVE_ERROR_FLOOR of its mean, so that a nearly
-    black probe (a dark corner, where noise is all there is) does not read as a large change.
+    ``floor`` (default RELATIVE_ERROR_FLOOR of the probe's mean) keeps a nearly black probe (a
+    dark corner, where noise is all there is) from reading as a large change. The split test
+    passes a floor from the scene's GI level instead (see split_error).
     """
     a, b = block_means(estimate, block), block_means(probe, block)
-    scale = np.sqrt(np.mean(b ** 2)) + RELATIVE_ERROR_FLOOR * float(np.mean(np.abs(b)))
+    if floor is None:
+        floor = RELATIVE_ERROR_FLOOR * float(np.mean(np.abs(b)))
+    scale = np.sqrt(np.mean(b ** 2)) + float(floor)
     if scale <= 0:
         return 0.0 if not np.any(a) else float("inf")
     return float(np.sqrt(np.mean((a - b) ** 2)) / scale)
@@ -118,12 +122,20 @@ def predict_from(reference: warp.RefCube, centre, probe_depth) -> tuple[np.ndarr
     return gi.reshape(positions.shape), holes
 
 
-def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth) -> float:
+def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth,
+                scene_level: float | None = None) -> float:
     """How badly the reference's cube, warped, predicts a node's probe: the worst face's
-    gi_difference. Per face, because what the reference cannot see (a room behind a doorway)
-    fills part of one face and is diluted to nothing in a whole-cube average; measured on the
-    demo's walk, the per-face maximum keeps the warping SSIM where the cube average loses it
-    (tests/bench/results/skipping.md)."""
+    gi_difference.
+
+    Per face, because what the reference cannot see (a room behind a doorway) fills part of one
+    face and is diluted to nothing in a whole-cube average. The floor is SCENE_LEVEL_FLOOR of
+    ``scene_level`` (the root cube's mean GI; default the probe's own mean): a face that is
+    dark next to the scene's light is judged against that light, not against its own noise.
+    Both choices were measured on the demo's and the courtyard's walks
+    (tests/bench/results/skipping.md).
+    """
     predicted, _ = predict_from(reference, centre, probe_depth)
-    return max(gi_difference(predicted[f:f + 1], np.asarray(probe_gi)[f:f + 1])
-               for f in range(6))
+    probe_gi = np.asarray(probe_gi)
+    level = float(np.mean(np.abs(probe_gi))) if scene_level is None else float(scene_level)
+    return max(gi_difference(predicted[f:f + 1], probe_gi[f:f + 1],
+                             floor=SCENE_LEVEL_FLOOR * level) for f in range(6))

@@ -48,10 +48,15 @@ PROBE_BLOCK = 4
 #: Relative probe differences are taken against the probe's RMS plus this share of its mean.
 RELATIVE_ERROR_FLOOR = 0.1
 
+#: ... and, for the split test, plus this share of the scene's GI level (the root cube's mean):
+#: dim faces are judged against the scene's light, where a 16-sample probe's noise stays small.
+SCENE_LEVEL_FLOOR = 0.3
+
 #: Default split tolerance: a node is baked when its ancestor's warped cube misses its (or a
 #: child's) probe on some face by more than this relative RMS. tests/bench/results/skipping.md
-#: chose it: the largest tolerance that kept the demo walk's SSIM within 0.005 of the full tree.
-SPLIT_TOLERANCE = 0.1
+#: chose it from its sweep: the demo walk's SSIM stays within 0.005 of the full tree's with
+#: about a third of the renders, and the courtyard's within 0.005 too.
+SPLIT_TOLERANCE = 0.2
 
 #: Default light-change tolerance: a baked node is re-rendered after a light change when its
 #: probes under the old and the new light state differ by more than this relative RMS.

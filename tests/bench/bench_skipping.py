@@ -23,7 +23,7 @@ from addon.core import octree as oct, warp
 from addon.core.octree import Octree
 from addon.core.settings import BakeSettings
 from addon.core.store import BAKED, Store
-from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE, SPLIT_TOLERANCE
+from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE, SCENE_LEVEL_FLOOR, SPLIT_TOLERANCE
 
 from common import WORK, demo_store, plot, table, write
 
@@ -35,7 +35,7 @@ WALKS = {
 }
 FRAMES = 10
 #: Split tolerances of the sweep (derived from the full tree and a probe of every node).
-SWEEP = (0.05, 0.08, 0.1, 0.15, 0.2, 0.3)
+SWEEP = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)
 
 
 def walk_cameras(points):
@@ -149,6 +149,7 @@ def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
     its probe, or one of its children's, by more than the tolerance."""
     from addon.core import skipping
     kept = {k for k in cubes if oct.key_level(k) <= keep_level}
+    level = float(np.mean(np.abs(cubes[1].gi)))  # the scene's GI level, as bake uses
     for level in range(keep_level + 1, tree.depth + 1):
         for k in sorted(k for k in cubes if oct.key_level(k) == level):
             parent = oct.parent_key(k)
@@ -159,8 +160,8 @@ def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
                 continue
             group = [k] + ([c for c in oct.children_keys(k) if c in probes]
                            if level < tree.depth else [])
-            if any(skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi, probes[g].depth)
-                   > tolerance for g in group):
+            if any(skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi,
+                                        probes[g].depth, level) > tolerance for g in group):
                 kept.add(k)
     return kept
 
@@ -255,7 +256,8 @@ def report(result) -> dict:
              f"denoised. Full: every node of levels 0..{result['depth']}. Adaptive: levels 0..1, "
              f"then a node only where its ancestor's warped cube misses its probe (16 px, 16 "
              f"samples), or one of its children's, on some face by more than "
-             f"{result['split_tolerance']:.0%}. SSIM/PSNR of the GI term "
+             f"{result['split_tolerance']:.0%} (relative RMS of 4 x 4 texel block means; the "
+             f"floor is {SCENE_LEVEL_FLOOR:.0%} of the root cube's mean GI). SSIM/PSNR of the GI term "
              "(composite in brackets) along a walk, 3 references + hole fill, against Cycles.", ""]
     header = ["scene", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
               "moved", "sky faces", "disk MB", "SSIM GI (composite)", "PSNR GI"]
