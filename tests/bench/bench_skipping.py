@@ -149,7 +149,7 @@ def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
     its probe, or one of its children's, by more than the tolerance."""
     from addon.core import skipping
     kept = {k for k in cubes if oct.key_level(k) <= keep_level}
-    level = float(np.mean(np.abs(cubes[1].gi)))  # the scene's GI level, as bake uses
+    scene_level = float(np.mean(np.abs(cubes[1].gi)))  # the root's mean GI, as bake uses
     for level in range(keep_level + 1, tree.depth + 1):
         for k in sorted(k for k in cubes if oct.key_level(k) == level):
             parent = oct.parent_key(k)
@@ -161,7 +161,8 @@ def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
             group = [k] + ([c for c in oct.children_keys(k) if c in probes]
                            if level < tree.depth else [])
             if any(skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi,
-                                        probes[g].depth, level) > tolerance for g in group):
+                                        probes[g].depth, scene_level) > tolerance
+                   for g in group):
                 kept.add(k)
     return kept
 
