@@ -40,7 +40,7 @@ demo: setup viewer
 	$(PY) -m farm bake $(DEMO)/demo.blend --out $(DEMO)/store $(DEMO_BAKE); \
 	rc=$$?; echo "demo bake took $$(( $$(date +%s) - start ))s; store: $(abspath $(DEMO))/store"; \
 	test $$rc -eq 0
-	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS)
+	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS) --split-tolerance 0.2
 
 test: setup viewer chromium
 	cd viewer && node --test test/
