@@ -66,6 +66,7 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
                     change_tolerance=task.get("change_tolerance"),
                     previous_light=(previous["light_key"], previous["lights"]) if previous
                     else None)
+                result = None
                 if task.get("preview"):
                     # Progressive refinement: a fast pass the viewer can use at once ...
                     first = bake.bake(scene, store, [task["key"]], preview_settings(settings),
@@ -73,13 +74,11 @@ def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limi
                     if first.baked:
                         conn.send(("partial", first.as_dict()))
                     elif not first.ok or first.skipped or first.carried_over:
-                        conn.send(("done", first.as_dict()))  # nothing more to do
-                        renders += 1
-                        continue
+                        result = first.as_dict()  # nothing more to render
                     skip = bake.Skipping()  # ... then the full one; the probes have spoken
-                summary = bake.bake(scene, store, [task["key"]], settings, task["light_key"],
-                                    skip=skip)
-                result = summary.as_dict()
+                if result is None:
+                    result = bake.bake(scene, store, [task["key"]], settings, task["light_key"],
+                                       skip=skip).as_dict()
             except Exception as err:  # reported to the supervisor, which retries or fails it
                 result = {"failed": 1, "errors": {str(task["key"]): f"{err}\n"
                                                   f"{traceback.format_exc(limit=3)}"}}

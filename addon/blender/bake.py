@@ -8,12 +8,13 @@ render workers. It changes the scene's render settings, camera and passes only i
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -68,10 +69,9 @@ class BakeSummary:
 
     def add(self, other: "BakeSummary") -> None:
         """Fold the summary of a later pass (a deeper level) into this one."""
-        for name in ("planned", "baked", "already", "skipped", "failed", "sanitised",
-                     "skipped_invalid", "skipped_not_needed", "moved", "carried_over",
-                     "background_faces", "probes", "probe_seconds", "seconds"):
-            setattr(self, name, getattr(self, name) + getattr(other, name))
+        for f in fields(self):
+            if f.type in ("int", "float"):  # the counts and times (annotations are strings)
+                setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
         self.cancelled |= other.cancelled
         self.node_seconds += other.node_seconds
         self.errors.update(other.errors)
@@ -88,6 +88,14 @@ class BakeSummary:
                 "failed": self.failed, "cancelled": self.cancelled,
                 "seconds": round(self.seconds, 3), "seconds_per_node": round(mean, 3),
                 "sanitised_values": self.sanitised, "errors": self.errors}
+
+
+def counts_text(result: dict) -> str:
+    """One line of a summary's node counts (as_dict's), for the CLI and the add-on's report."""
+    return (f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
+            f"{result['skipped']} ({result['skipped_invalid']} invalid, "
+            f"{result['skipped_not_needed']} not needed), moved {result['moved']}, "
+            f"failed {result['failed']}")
 
 
 # -- scene state ---------------------------------------------------------------------------
@@ -361,11 +369,6 @@ def ray_stats(scene, points, n_rays: int = VALIDITY_RAYS) -> tuple[np.ndarray, n
     return skipping.ray_stats(hit, back, dist)
 
 
-def backface_ratios(scene, points, n_rays: int = VALIDITY_RAYS) -> np.ndarray:
-    """Share of rays from each point that hit a back face, (n,) float64."""
-    return ray_stats(scene, points, n_rays)[0]
-
-
 def capture_point(scene, tree: oct.Octree, key: int):
     """Where to capture a node: (point, None) with the box centre when it is valid, else the
     nearest valid point of a grid inside the box; (None, reason) when no point is valid."""
@@ -457,7 +460,7 @@ class Skipping:
 
 def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light: str,
          progress: ProgressFn | None = None, should_cancel: Callable[[], bool] = lambda: False,
-         check_validity: bool = True, skip: Skipping = Skipping()) -> BakeSummary:
+         check_validity: bool = True, skip: Skipping | None = None) -> BakeSummary:
     """Bake ``keys`` (coarse to fine) for light key ``light`` into ``store``.
 
     Nodes already baked with the same settings and light key are not rendered again. A node
@@ -467,6 +470,7 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
     ``progress`` gets a dict per node (i, n, key, level, status, seconds, eta); ``should_cancel``
     is polled between faces.
     """
+    skip = skip or Skipping()  # a fresh one: its probe cache must not outlive the call
     keys = [int(k) for k in keys]
     summary = BakeSummary(planned=len(keys))
     started = time.perf_counter()
@@ -505,13 +509,20 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
             todo.append(k)
     if todo:
         probe = probe_settings(settings)
+
+        @functools.lru_cache(maxsize=16)  # siblings share their ancestor; all share the root
+        def reference(k: int) -> warp.RefCube:
+            m = store.read_map(k, light)
+            return warp.RefCube(store.node_centre(k), m.gi.astype(np.float32), m.depth)
+
         with render_setup(scene, settings) as (cam, outdir, layer):
             for k in todo:
                 t0 = time.perf_counter()
                 centre = store.node_centre(k)
                 try:
                     decision = _probe_decision(scene, store, k, centre, light, skip, probe,
-                                               (cam, outdir, layer), summary, should_cancel)
+                                               (cam, outdir, layer), summary, should_cancel,
+                                               reference)
                     if decision is not None:
                         _report(progress, summary, keys, k, decision, time.perf_counter() - t0,
                                 started)
@@ -575,9 +586,10 @@ def _render_probe(scene, rig, centre, probe, summary, should_cancel) -> CubeMaps
 
 
 def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Skipping, probe,
-                    rig, summary: BakeSummary, should_cancel) -> str | None:
+                    rig, summary: BakeSummary, should_cancel, reference) -> str | None:
     """Settle a node with probe cubes where ``skip`` allows: "carried over" (its maps for the
-    previous light key still hold), "not needed" (an ancestor predicts it), or None: render."""
+    previous light key still hold), "not needed" (an ancestor predicts it), or None: render.
+    ``reference(key)`` gives a baked node's RefCube (read once per bake)."""
     if skip.change_tolerance is not None and skip.previous_light is not None:
         old_key, old_state = skip.previous_light
         if old_key != light and store.is_baked(key, old_key):
@@ -600,8 +612,6 @@ def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Ski
                     None)
     if ancestor is None:
         return None
-    maps = store.read_map(ancestor, light)
-    reference = warp.RefCube(store.node_centre(ancestor), maps.gi.astype(np.float32), maps.depth)
     tree = store.tree
 
     def probe_at(k, point):
@@ -612,11 +622,11 @@ def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Ski
         skip.probes[k] = (np.array(point), maps)
         return maps
 
-    # The scene's GI level (the root's mean) sets the error floor; the reference's if no root.
-    root = store.read_map(1, light) if store.is_baked(1, light) else maps
-    level = float(np.mean(np.abs(root.gi.astype(np.float32))))
+    ref = reference(ancestor)
+    # The scene's GI level (the root's mean) sets the error floor; the ancestor's if no root.
+    level = float(np.mean(np.abs((reference(1) if store.is_baked(1, light) else ref).gi)))
     own = probe_at(key, centre)
-    error = skipping.split_error(reference, centre, own.gi, own.depth, level)
+    error = skipping.split_error(ref, centre, own.gi, own.depth, level)
     # Once this node is skipped the ancestor serves its children's space too: look at them.
     children = oct.children_keys(key) if oct.key_level(key) < tree.depth else []
     for child in children:
@@ -625,7 +635,7 @@ def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Ski
         point, _ = capture_point(scene, tree, child)
         if point is not None:
             seen = probe_at(child, point)
-            error = max(error, skipping.split_error(reference, point, seen.gi, seen.depth, level))
+            error = max(error, skipping.split_error(ref, point, seen.gi, seen.depth, level))
     if error > skip.split_tolerance:
         return None
     store.mark_skipped(key, "not-needed",

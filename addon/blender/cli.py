@@ -253,14 +253,10 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     if args.json:
         text = json.dumps(result, sort_keys=True)
     else:
-        text = (f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
-                f"{result['skipped']} ({result['skipped_invalid']} invalid, "
-                f"{result['skipped_not_needed']} not needed), failed {result['failed']} of "
-                f"{result['planned']} nodes in {result['total_seconds']:.1f}s "
-                f"({result['seconds_per_node']:.2f}s per baked node)\n"
-                f"moved capture points {result['moved']}, background faces "
-                f"{result['background_faces']}, probe renders {result['probes']} "
-                f"({result['probe_seconds']:.1f}s)"
+        text = (f"{bake.counts_text(result)} of {result['planned']} nodes in "
+                f"{result['total_seconds']:.1f}s ({result['seconds_per_node']:.2f}s per baked "
+                f"node)\nbackground faces {result['background_faces']}, probe renders "
+                f"{result['probes']} ({result['probe_seconds']:.1f}s)"
                 + (f"\nglossy pass left out: {result['glossy_skipped']}"
                    if result["glossy_skipped"] else "")
                 + f"\nstore: {result['store']}")

@@ -245,10 +245,7 @@ class GIMAP_OT_bake(bpy.types.Operator):
             wm.gimap_progress.text = "Failed"
             self.report({"ERROR"}, f"GI Tree bake failed (exit {job.proc.returncode}): {tail}")
             return {"CANCELLED"}
-        text = (f"GI Tree: baked {summary['baked']}, already baked {summary['already_baked']}, "
-                f"skipped {summary['skipped']} ({summary['skipped_invalid']} invalid, "
-                f"{summary['skipped_not_needed']} not needed), moved {summary['moved']}, "
-                f"failed {summary['failed']} in {seconds:.1f}s")
+        text = f"GI Tree: {bake.counts_text(summary)} in {seconds:.1f}s"
         wm.gimap_progress.text, wm.gimap_progress.fraction = text, 1.0
         self.report({"INFO"} if summary["failed"] == 0 else {"WARNING"}, text)
         return {"FINISHED"}

@@ -13,6 +13,9 @@ from . import operators
 
 _handle = None
 _cache = {"key": None, "batch": None, "time": 0.0}
+_report_cache = {"key": None, "report": None, "time": 0.0}
+#: The overlay's lines and the panel's store report are read from the store at most this often
+#: (a panel is drawn on every redraw).
 REFRESH_SECONDS = 2.0
 
 
@@ -32,6 +35,15 @@ def store_report(context) -> dict | None:
     """What the panel shows of the store: node counts by status, moved capture points, and
     the node at the 3D cursor (key, status, skip reason, capture point). None: no store yet."""
     out = operators.output_dir(context)
+    key = (str(out), tuple(context.scene.cursor.location), context.scene.gimap.overlay_level)
+    if _report_cache["key"] == key and time.monotonic() - _report_cache["time"] < REFRESH_SECONDS:
+        return _report_cache["report"]
+    report = _read_report(context, out)
+    _report_cache.update(key=key, report=report, time=time.monotonic())
+    return report
+
+
+def _read_report(context, out) -> dict | None:
     if not (out / INDEX_NAME).is_file():
         return None
     with Store(out) as store:

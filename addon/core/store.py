@@ -16,6 +16,7 @@ has a complete file.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import shutil
@@ -155,8 +156,9 @@ class Store:
     def meta(self) -> dict:
         return self._meta()
 
-    @property
+    @functools.cached_property
     def tree(self) -> oct.Octree:
+        """The store's octree; fixed for the store's life (create refuses another), so read once."""
         m = self._meta()
         return oct.Octree(tuple(m["bounds_min"]), tuple(m["bounds_max"]), int(m["depth"]))
 

@@ -106,20 +106,12 @@ def load_cubes(root, light):
 
 def warp_walk(tree, cubes, cams, frames):
     """Mean SSIM/PSNR of the viewer's method along the walk, with the leaf-ready tree."""
-    from bench_warp_quality import scores, warp_order
+    from bench_warp_quality import scores, viewer_references
     rows = []
     for i, (cam, frame) in enumerate(zip(cams, frames)):
-        path = [k for k in tree.leaf_path(cam.position) if k in cubes]
-        served = cubes[path[-1]]
-        parent = cubes[path[-2]] if len(path) > 1 else None
-        ahead_pos = cams[min(i + 1, len(cams) - 1)].position
-        ahead = [k for k in tree.leaf_path(ahead_pos) if k in cubes]
-        nxt = cubes[ahead[-1]] if ahead else None
-        cands = [served] + ([nxt] if nxt is not None and nxt is not served else [])
-        cands += [parent] if parent is not None else []
-        order = warp_order(cam, cands, tree.node_diagonal(path[-1]))
-        gi, _ = warp.warp(frame["positions"], [cands[j] for j in order], fill=True,
-                          fallback=parent)
+        ahead = cams[min(i + 1, len(cams) - 1)].position
+        _, ranked, parent = viewer_references(tree, cubes, cam, cam.position, ahead)
+        gi, _ = warp.warp(frame["positions"], ranked, fill=True, fallback=parent)
         rows.append(scores(np.asarray(gi, np.float64), frame))
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 

@@ -208,25 +208,18 @@ def main() -> dict:
         for lat in (*LATENCIES_MS, 0):
             rows = {m: [] for m in METHODS}
             for t, cam, frame in zip(times, cams, frames):
-                pos_then = at(max(t - lat / 1000, 0))[0]
-                path = [k for k in tree.leaf_path(pos_then) if k in cubes]
-                if not path:
+                then = max(t - lat / 1000, 0)
+                refs = viewer_references(tree, cubes, cam, at(then)[0], at(then + lookahead)[0])
+                if refs is None:
                     continue
-                served = cubes[path[-1]]
-                parent = cubes[path[-2]] if len(path) > 1 else None
-                ahead = [k for k in tree.leaf_path(at(max(t - lat / 1000, 0) + lookahead)[0])
-                         if k in cubes]
-                nxt = cubes[ahead[-1]] if ahead else None
-                candidates = [served] + ([nxt] if nxt is not None and nxt is not served else [])
-                candidates += [parent] if parent is not None else []
-                order = warp_order(cam, candidates, tree.node_diagonal(path[-1]))
+                served, ranked, parent = refs
                 positions = frame["positions"]
                 results = {
                     "copy": copy_lookup(served, cam, positions),
                     "3D image warping": forward_splat(served, cam),
                     "texture warp, 1 ref": warp.warp(positions, [served], fill=False)[0],
-                    "texture warp, 3 refs + fill": warp.warp(
-                        positions, [candidates[i] for i in order], fill=True, fallback=parent)[0],
+                    "texture warp, 3 refs + fill": warp.warp(positions, ranked, fill=True,
+                                                             fallback=parent)[0],
                 }
                 for m, gi in results.items():
                     rows[m].append(scores(np.asarray(gi, np.float64), frame))
@@ -235,6 +228,24 @@ def main() -> dict:
         result["depths"][depth] = per
         print(f"depth {depth}: {len(needed)} nodes baked in {seconds:.0f}s", flush=True)
     return report(result)
+
+
+def viewer_references(tree, cubes, cam, here, ahead):
+    """The references the viewer warps with, from the baked ``cubes`` (key -> RefCube): the
+    deepest on the path at ``here`` (served), its parent, and the deepest on the path at
+    ``ahead`` (the prefetched neighbour), ranked by equation 3. Returns (served, ranked refs,
+    parent or None), or None when nothing on the path is baked."""
+    path = [k for k in tree.leaf_path(here) if k in cubes]
+    if not path:
+        return None
+    served = cubes[path[-1]]
+    parent = cubes[path[-2]] if len(path) > 1 else None
+    ahead_path = [k for k in tree.leaf_path(ahead) if k in cubes]
+    nxt = cubes[ahead_path[-1]] if ahead_path else None
+    candidates = [served] + ([nxt] if nxt is not None and nxt is not served else [])
+    candidates += [parent] if parent is not None else []
+    order = warp_order(cam, candidates, tree.node_diagonal(path[-1]))
+    return served, [candidates[i] for i in order], parent
 
 
 def warp_order(cam, candidates, diagonal):

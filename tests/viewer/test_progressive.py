@@ -16,8 +16,10 @@ VIEWPORT = {"width": 240, "height": 160}
 @pytest.fixture(scope="module")
 def cold_farm(cornell_blend, tmp_path_factory):
     out = tmp_path_factory.mktemp("progressive") / "store"
-    run_farm("bake", cornell_blend, "--out", out, "--depth", "1", "--res", "16", "--samples", "8",
-             "--no-denoise", "--no-prebake", check=True)
+    # Full renders of 512 samples take seconds, the 8-sample previews a fraction of that: the
+    # viewer has time to show a preview even on a loaded machine.
+    run_farm("bake", cornell_blend, "--out", out, "--depth", "1", "--res", "16", "--samples",
+             "512", "--noise-threshold", "0", "--no-denoise", "--no-prebake", check=True)
     with FarmServer(out) as server:
         yield server
 
