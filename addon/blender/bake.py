@@ -16,15 +16,15 @@ import tempfile
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import bpy
 import numpy as np
 import OpenEXR
 
-from ..core import cube, octree as oct, planning, skipping, warp
+from ..core import cube, octree as oct, planning, render_task as rt, skipping, warp
 from ..core.exr import CubeMaps
-from ..core.settings import BakeSettings, probe_settings
+from ..core.settings import BakeSettings, preview_settings, probe_settings
 from ..core.store import GLTF_NAME, Store
 from ..core.atomic import atomic_path
 from ..core.tolerances import (CAPTURE_GRID_STEPS, CYCLES_BACKGROUND_DEPTH, INVALID_BACKFACE_RATIO,
@@ -433,6 +433,11 @@ def glossy_materials(scene) -> list[str]:
 
 
 # -- the runner ------------------------------------------------------------------------------
+#
+# run_task turns a RenderTask into RenderResults and never touches a store: it serves the
+# farm's workers as it is. bake() is the local door (CLI, add-on): it builds each task from the
+# store (render_task.task_for), runs it and hands the results to the store's one writer
+# (Store.apply_result), so both doors share every line that renders and decides.
 
 ProgressFn = Callable[[dict], None]
 
@@ -447,8 +452,8 @@ class Skipping:
         when its probes under both light states differ by at most this; None re-renders
     previous_light : (light key, light state) the node's current maps were baked for
     keep : keys never skipped as not needed (a visitor's hot leaves, the scene camera's path)
-    probes : probe cubes by node key, (capture point, CubeMaps), shared between the levels of
-        an adaptive bake: the children probed to decide a node are probed once
+    probes : probe cubes by (node key, light key), (capture point, CubeMaps), shared between
+        the levels of an adaptive bake: the children probed to decide a node are probed once
     """
 
     split_tolerance: float | None = None
@@ -456,6 +461,77 @@ class Skipping:
     previous_light: tuple[str, dict] | None = None
     keep: frozenset = frozenset()
     probes: dict = field(default_factory=dict)
+
+
+def effective_settings(scene, settings: BakeSettings) -> tuple[BakeSettings, str | None]:
+    """``settings`` without the glossy pass when no visible material is glossy (and why)."""
+    if settings.glossy and not glossy_materials(scene):
+        return (BakeSettings(**{**json.loads(settings.to_json()), "glossy": False}),
+                "no material on a visible mesh is glossy")
+    return settings, None
+
+
+#: Probe cubes a worker keeps between tasks (its adaptive decisions share children's probes).
+PROBE_CACHE_SIZE = 64
+
+
+def run_task(scene, task: rt.RenderTask, probes: dict | None = None,
+             should_cancel: Callable[[], bool] = lambda: False) -> Iterator[rt.RenderResult]:
+    """Render ``task`` on the loaded ``scene``; yields its results, the last one final.
+
+    The capture point is the task's, or chosen here (SKIPPED_INVALID when the box has no valid
+    point); probe decisions come next (CARRIED_OVER, NOT_NEEDED); else the node is rendered, a
+    PREVIEW result first when the task asks for one. A render error is a FAILED result;
+    Cancelled propagates. ``probes`` caches probe cubes between calls.
+    """
+    probes = {} if probes is None else probes
+    if len(probes) > PROBE_CACHE_SIZE:
+        probes.clear()
+    t0 = time.perf_counter()
+    settings, glossy_skipped = effective_settings(scene, BakeSettings.from_json(task.settings_json))
+    tree = task.octree()
+    box_centre = tree.node_centre(task.key)
+
+    def result(outcome, **kw):
+        return rt.RenderResult(task.key, task.light_key, outcome, glossy_skipped=glossy_skipped,
+                               seconds=time.perf_counter() - t0, **kw)
+
+    try:
+        apply_light_state(scene, task.lights)
+        if task.centre is None:
+            point, why = capture_point(scene, tree, task.key)
+            if point is None:
+                yield result(rt.SKIPPED_INVALID, reason=why)
+                return
+        else:
+            point = np.array(task.centre, dtype=np.float64)
+        centre = tuple(float(v) for v in point)
+        moved = bool(np.any(point != box_centre))
+        stats = BakeSummary()
+        with render_setup(scene, settings) as rig:
+            decision = _probe_decision(scene, task, point, rig, stats, should_cancel, probes)
+            if decision is not None:
+                outcome, measured, why = decision
+                yield result(outcome, centre=centre, moved=moved, measured=measured, reason=why,
+                             from_light=task.previous[0] if outcome == rt.CARRIED_OVER else None,
+                             probes=stats.probes, probe_seconds=stats.probe_seconds)
+                return
+            passes = ([(preview_settings(settings), rt.PREVIEW)] if task.preview else []) + \
+                [(settings, rt.FINAL)]
+            for pass_settings, quality in passes:
+                maps = render_node(scene, *rig, point, pass_settings, should_cancel)
+                data, report = rt.encode_maps(maps)
+                background = int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
+                yield result(rt.BAKED, quality=quality, centre=centre, moved=moved,
+                             settings_json=pass_settings.to_json(), maps=data,
+                             samples=pass_settings.samples, probes=stats.probes,
+                             probe_seconds=stats.probe_seconds, background_faces=background,
+                             sanitised=report.total)
+                stats = BakeSummary()  # the probes count once, with the first result
+    except Cancelled:
+        raise
+    except (RuntimeError, OSError, ValueError, KeyError) as err:
+        yield result(rt.FAILED, reason=f"{type(err).__name__}: {err}")
 
 
 def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light: str,
@@ -474,25 +550,10 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
     keys = [int(k) for k in keys]
     summary = BakeSummary(planned=len(keys))
     started = time.perf_counter()
-    tree = store.tree
-    glossy = glossy_materials(scene) if settings.glossy else []
-    if settings.glossy and not glossy:
-        summary.glossy_skipped = "no material on a visible mesh is glossy"
-        settings = BakeSettings(**{**json.loads(settings.to_json()), "glossy": False})
+    settings, summary.glossy_skipped = effective_settings(scene, settings)
     store.add_nodes(keys)
     store.put_settings(settings)
-    if check_validity:
-        for k in keys:
-            node = store.node(k)
-            if node.skip is not None or store.is_baked(k, light) or store.is_moved(node):
-                continue
-            point, why = capture_point(scene, tree, k)
-            if point is None:
-                store.mark_skipped(k, "invalid", why)
-            elif np.any(point != tree.node_centre(k)):
-                store.set_centre(k, point)
-                summary.moved += 1
-    todo = []
+    lights = store.light_state(light)
     for k in keys:
         node = store.node(k)
         if node.skip:
@@ -502,51 +563,56 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
             else:
                 summary.skipped_not_needed += 1
             _report(progress, summary, keys, k, "skipped", 0.0, started)
-        elif store.is_baked(k, light, settings.hash):
+            continue
+        if store.is_baked(k, light, settings.hash):
             summary.already += 1
             _report(progress, summary, keys, k, "already baked", 0.0, started)
-        else:
-            todo.append(k)
-    if todo:
-        probe = probe_settings(settings)
-
-        @functools.lru_cache(maxsize=16)  # siblings share their ancestor; all share the root
-        def reference(k: int) -> warp.RefCube:
-            m = store.read_map(k, light)
-            return warp.RefCube(store.node_centre(k), m.gi.astype(np.float32), m.depth)
-
-        with render_setup(scene, settings) as (cam, outdir, layer):
-            for k in todo:
-                t0 = time.perf_counter()
-                centre = store.node_centre(k)
-                try:
-                    decision = _probe_decision(scene, store, k, centre, light, skip, probe,
-                                               (cam, outdir, layer), summary, should_cancel,
-                                               reference)
-                    if decision is not None:
-                        _report(progress, summary, keys, k, decision, time.perf_counter() - t0,
-                                started)
-                        continue
-                    maps = render_node(scene, cam, outdir, layer, centre, settings,
-                                       should_cancel)
-                    seconds = time.perf_counter() - t0
-                    report = store.write_map(k, light, maps, settings, seconds)
-                except Cancelled:
-                    summary.cancelled = True
-                    break
-                except (RuntimeError, OSError, ValueError, KeyError) as err:
-                    summary.failed += 1
-                    summary.errors[str(k)] = str(err)
-                    store.set_status(k, light, "failed", error=str(err))
-                    _report(progress, summary, keys, k, "failed", time.perf_counter() - t0, started)
-                    continue
-                summary.baked += 1
-                summary.node_seconds.append(seconds)
-                summary.sanitised += report.total
-                summary.background_faces += int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
-                _report(progress, summary, keys, k, "baked", seconds, started)
+            continue
+        previous = skip.previous_light[0] if skip.previous_light else None
+        task = rt.task_for(store, k, light, settings, lights=lights, validate=check_validity,
+                           previous=previous, change_tolerance=skip.change_tolerance,
+                           split_tolerance=skip.split_tolerance, keep=skip.keep)
+        try:
+            for res in run_task(scene, task, skip.probes, should_cancel):
+                status = _apply(store, res, summary)
+                # A capture point chosen (not given) and not the box centre: it moved.
+                summary.moved += int(task.centre is None and res.moved)
+                _report(progress, summary, keys, k, status, res.seconds, started)
+        except Cancelled:
+            summary.cancelled = True
+            break
     summary.seconds = time.perf_counter() - started
     return summary
+
+
+def _apply(store: Store, res: rt.RenderResult, summary: BakeSummary) -> str:
+    """Store one result (the store's writer checks it) and count it; the progress status."""
+    try:
+        store.apply_result(res)
+    except (rt.InvalidResult, OSError, KeyError) as err:
+        res = rt.RenderResult(res.key, res.light_key, rt.FAILED, reason=str(err))
+        store.apply_result(res)
+    summary.probes += res.probes
+    summary.probe_seconds += res.probe_seconds
+    if res.outcome == rt.FAILED:
+        summary.failed += 1
+        summary.errors[str(res.key)] = res.reason
+        return "failed"
+    if res.outcome in (rt.SKIPPED_INVALID, rt.NOT_NEEDED):
+        summary.skipped += 1
+        if res.outcome == rt.SKIPPED_INVALID:
+            summary.skipped_invalid += 1
+        else:
+            summary.skipped_not_needed += 1
+        return "skipped" if res.outcome == rt.SKIPPED_INVALID else "not needed"
+    if res.outcome == rt.CARRIED_OVER:
+        summary.carried_over += 1
+        return "carried over"
+    summary.baked += 1
+    summary.node_seconds.append(res.seconds)
+    summary.sanitised += res.sanitised
+    summary.background_faces += res.background_faces
+    return "baked"
 
 
 def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, tolerance: float,
@@ -579,71 +645,71 @@ def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, toler
 
 def _render_probe(scene, rig, centre, probe, summary, should_cancel) -> CubeMaps:
     t0 = time.perf_counter()
-    maps = render_node(scene, *rig, centre, probe, should_cancel)
-    summary.probes += 1
-    summary.probe_seconds += time.perf_counter() - t0
+    try:
+        maps = render_node(scene, *rig, centre, probe, should_cancel)
+    finally:
+        summary.probes += 1
+        summary.probe_seconds += time.perf_counter() - t0
     return maps
 
 
-def _probe_decision(scene, store: Store, key: int, centre, light: str, skip: Skipping, probe,
-                    rig, summary: BakeSummary, should_cancel, reference) -> str | None:
-    """Settle a node with probe cubes where ``skip`` allows: "carried over" (its maps for the
-    previous light key still hold), "not needed" (an ancestor predicts it), or None: render.
-    ``reference(key)`` gives a baked node's RefCube (read once per bake)."""
-    if skip.change_tolerance is not None and skip.previous_light is not None:
-        old_key, old_state = skip.previous_light
-        if old_key != light and store.is_baked(key, old_key):
-            current = dynamic_light_state(scene)
-            apply_light_state(scene, old_state)
-            try:
-                before = _render_probe(scene, rig, centre, probe, summary, should_cancel)
-            finally:
-                apply_light_state(scene, current)
-            after = _render_probe(scene, rig, centre, probe, summary, should_cancel)
-            change = skipping.gi_difference(after.gi, before.gi)
-            if change <= skip.change_tolerance:
-                store.adopt_map(key, old_key, light, change)
-                summary.carried_over += 1
-                return "carried over"
-            return None
-    if skip.split_tolerance is None or key in skip.keep:
+def _probe_decision(scene, task: rt.RenderTask, centre, rig, summary: BakeSummary,
+                    should_cancel, probes: dict):
+    """Settle a node with probe cubes where the task allows: (CARRIED_OVER, difference, None)
+    when its maps for the previous light state still hold, (NOT_NEEDED, error, reason) when
+    its ancestor predicts it, or None: render it. Leaves Cycles configured for the task."""
+    settings, _ = effective_settings(scene, BakeSettings.from_json(task.settings_json))
+    probe = probe_settings(settings)
+    try:
+        return _decide(scene, task, centre, rig, summary, should_cancel, probes, probe)
+    finally:
+        configure(scene, settings)
+
+
+def _decide(scene, task, centre, rig, summary, should_cancel, probes, probe):
+    if task.previous is not None and task.change_tolerance is not None:
+        old_key, old_state = task.previous
+        apply_light_state(scene, old_state)
+        try:
+            before = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+        finally:
+            apply_light_state(scene, task.lights)
+        after = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+        change = skipping.gi_difference(after.gi, before.gi)
+        if change <= task.change_tolerance:
+            return rt.CARRIED_OVER, float(change), None
         return None
-    ancestor = next((a for a in reversed(oct.path_keys(key)[:-1]) if store.is_baked(a, light)),
-                    None)
-    if ancestor is None:
+    if task.split_tolerance is None or task.ancestor is None:
         return None
-    tree = store.tree
+    tree = task.octree()
 
     def probe_at(k, point):
-        cached = skip.probes.get(k)
+        cached = probes.get((k, task.light_key))
         if cached is not None and np.array_equal(cached[0], point):
             return cached[1]
         maps = _render_probe(scene, rig, point, probe, summary, should_cancel)
-        skip.probes[k] = (np.array(point), maps)
+        probes[(k, task.light_key)] = (np.array(point), maps)
         return maps
 
-    ref = reference(ancestor)
-    # The scene's GI level (the root's mean) sets the error floor; the ancestor's if no root.
-    level = float(np.mean(np.abs((reference(1) if store.is_baked(1, light) else ref).gi)))
-    own = probe_at(key, centre)
+    anc = rt.decode_maps(task.ancestor.exr)
+    ref = warp.RefCube(np.asarray(task.ancestor.centre), anc.gi.astype(np.float32), anc.depth)
+    level = task.gi_level if task.gi_level is not None else float(np.mean(np.abs(ref.gi)))
+    own = probe_at(task.key, centre)
     error = skipping.split_error(ref, centre, own.gi, own.depth, level)
     # Once this node is skipped the ancestor serves its children's space too: look at them.
-    children = oct.children_keys(key) if oct.key_level(key) < tree.depth else []
+    children = oct.children_keys(task.key) if task.level < tree.depth else []
     for child in children:
-        if error > skip.split_tolerance:
+        if error > task.split_tolerance:
             break
         point, _ = capture_point(scene, tree, child)
         if point is not None:
             seen = probe_at(child, point)
             error = max(error, skipping.split_error(ref, point, seen.gi, seen.depth, level))
-    if error > skip.split_tolerance:
+    if error > task.split_tolerance:
         return None
-    store.mark_skipped(key, "not-needed",
-                       f"node {ancestor} predicts its GI{' and its children' if children else ''}"
-                       f" within {error:.1%} (tolerance {skip.split_tolerance:.0%})")
-    summary.skipped += 1
-    summary.skipped_not_needed += 1
-    return "not needed"
+    why = (f"node {task.ancestor.key} predicts its GI{' and its children' if children else ''}"
+           f" within {error:.1%} (tolerance {task.split_tolerance:.0%})")
+    return rt.NOT_NEEDED, float(error), why
 
 
 def _report(progress, summary: BakeSummary, keys, key, status, seconds, started):

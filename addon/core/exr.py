@@ -10,6 +10,9 @@ the store needs in the add-on and the farm alike (DESIGN.md, "Store"). It never 
 
 from __future__ import annotations
 
+import io
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,22 +114,46 @@ def write_cube_exr(path, maps: CubeMaps, header: dict | None = None) -> Sanitise
     return report
 
 
-def read_cube_exr(path) -> CubeMaps:
-    """Read a node's maps; ValueError naming what is wrong for a file of another layout."""
-    path = Path(path)
+def cube_exr_bytes(maps: CubeMaps) -> tuple[bytes, Sanitised]:
+    """The map file of ``maps`` as bytes (what write_cube_exr writes), and what was sanitised."""
+    # The bindings write to a path only: a private temporary file it is.
+    fd, path = tempfile.mkstemp(suffix=".exr", prefix="gimap_maps_")
+    os.close(fd)
     try:
-        exr = OpenEXR.File(str(path), separate_channels=True)
+        report = write_cube_exr(path, maps)
+        with open(path, "rb") as fh:
+            return fh.read(), report
+    finally:
+        os.unlink(path)
+
+
+def read_cube_exr_bytes(data: bytes, name: str = "the maps") -> CubeMaps:
+    """read_cube_exr for the bytes of a map file (a render result, a task's reference)."""
+    return read_cube_exr(io.BytesIO(data), name)
+
+
+def read_cube_exr(path, name: str | None = None) -> CubeMaps:
+    """Read a node's maps; ValueError naming what is wrong for a file of another layout.
+
+    path : a file path, or a binary file object (then ``name`` names it in errors)
+    """
+    if not isinstance(path, io.IOBase):
+        path = Path(path)
+    where = name or f"the map {path}"
+    try:
+        exr = OpenEXR.File(path if isinstance(path, io.IOBase) else str(path),
+                           separate_channels=True)
     except Exception as err:  # the bindings raise bare RuntimeErrors for any unreadable file
-        raise ValueError(f"cannot read the map {path}: {err}") from None
+        raise ValueError(f"cannot read {where}: {err}") from None
     by_name = {p.name(): p for p in exr.parts}
     missing = [f for f in FACE_NAMES if f not in by_name]
     if missing:
-        raise ValueError(f"map {path} lacks the face parts {missing}")
+        raise ValueError(f"{where} lacks the face parts {missing}")
     gi, depth, glossy = [], [], []
     for name in FACE_NAMES:
         ch = by_name[name].channels
         if not all(c in ch for c in "RGBZ"):
-            raise ValueError(f"face {name} of {path} lacks one of the channels R, G, B, Z")
+            raise ValueError(f"face {name} of {where} lacks one of the channels R, G, B, Z")
         gi.append(np.stack([ch[c].pixels for c in "RGB"], axis=-1))
         depth.append(ch["Z"].pixels)
         if "glossy.R" in ch:

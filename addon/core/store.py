@@ -10,7 +10,10 @@ A node's status for a light key is derived, never stored twice: ``skipped-invali
 ``skipped-not-needed`` when the node is skipped (a property of the geometry, whatever the light),
 else the status of its map row (``queued``, ``baked``, ``failed``), else ``missing``.
 A map row says ``baked`` only after its file has been renamed into place, so every ``baked`` row
-has a complete file.
+has a complete file. Failed renders go to their own table (``failures``: attempts, the last
+error, when): a failure never touches a map row, so a node's good maps stay served whatever
+later renders of it do. :meth:`Store.apply_result` is the one writer of render results (the
+CLI's bake and the farm's writer thread both call it).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from . import octree as oct
 from .atomic import atomic_path
 from .exr import CubeMaps, Sanitised, read_cube_exr, write_cube_exr
 from .lightkey import canonical_light_state, is_light_key, light_key
+from . import render_task as rt
 from .settings import BakeSettings
 
 SCHEMA_VERSION = 1
@@ -68,6 +72,13 @@ CREATE TABLE IF NOT EXISTS maps (
     updated REAL NOT NULL,
     PRIMARY KEY (key, light_key));
 CREATE INDEX IF NOT EXISTS maps_by_light ON maps (light_key, status);
+CREATE TABLE IF NOT EXISTS failures (
+    key INTEGER NOT NULL,
+    light_key TEXT NOT NULL,
+    attempts INTEGER NOT NULL,
+    error TEXT NOT NULL,
+    updated REAL NOT NULL,
+    PRIMARY KEY (key, light_key));
 """
 
 
@@ -264,7 +275,9 @@ class Store:
             return SKIP_KINDS[node.skip]
         row = self.db.execute("SELECT status FROM maps WHERE key = ? AND light_key = ?",
                               (int(key), light)).fetchone()
-        return row[0] if row else MISSING
+        if row:
+            return row[0]
+        return FAILED if self.failure(key, light) else MISSING
 
     def map_info(self, key: int, light: str) -> dict | None:
         cur = self.db.execute("SELECT status, settings_hash, bake_seconds, error_estimate, error, "
@@ -285,13 +298,95 @@ class Store:
         return (self.root / map_relpath(light, key)).is_file()
 
     def set_status(self, key: int, light: str, status: str, error: str | None = None) -> None:
-        if status not in (QUEUED, FAILED):
+        """Mark a node queued (no maps yet: a baked row is never flipped) or failed (a
+        failure is recorded beside the maps, which stay: :meth:`record_failure`)."""
+        if status == FAILED:
+            self.record_failure(key, light, error or "render failed")
+            return
+        if status != QUEUED:
             raise ValueError("only queued and failed are set directly; baked comes with a map")
         self.db.execute(
             "INSERT INTO maps (key, light_key, status, error, updated) VALUES (?, ?, ?, ?, ?) "
-            "ON CONFLICT (key, light_key) DO UPDATE SET status = excluded.status, "
-            "error = excluded.error, updated = excluded.updated",
-            (int(key), light, status, error, time.time()))
+            "ON CONFLICT (key, light_key) DO NOTHING", (int(key), light, status, error, time.time()))
+
+    def record_failure(self, key: int, light: str, error: str) -> int:
+        """Count a failed render of (key, light); returns the attempts so far. Maps stay."""
+        self.db.execute(
+            "INSERT INTO failures VALUES (?, ?, 1, ?, ?) ON CONFLICT (key, light_key) DO UPDATE "
+            "SET attempts = attempts + 1, error = excluded.error, updated = excluded.updated",
+            (int(key), light, str(error)[-2000:], time.time()))
+        return self.failure(key, light)["attempts"]
+
+    def failure(self, key: int, light: str) -> dict | None:
+        row = self.db.execute("SELECT attempts, error, updated FROM failures WHERE key = ? AND "
+                              "light_key = ?", (int(key), light)).fetchone()
+        return dict(zip(("attempts", "error", "updated"), row)) if row else None
+
+    def failures(self) -> list[tuple[int, str, int, str]]:
+        """Every recorded failure: (key, light key, attempts, last error)."""
+        return [tuple(r) for r in self.db.execute(
+            "SELECT key, light_key, attempts, error FROM failures ORDER BY key, light_key")]
+
+    def clear_failure(self, key: int, light: str) -> None:
+        self.db.execute("DELETE FROM failures WHERE key = ? AND light_key = ?", (int(key), light))
+
+    def has_any_map(self, key: int) -> bool:
+        """True when the node has baked maps for some light key."""
+        return self.db.execute("SELECT 1 FROM maps WHERE key = ? AND status = 'baked' LIMIT 1",
+                               (int(key),)).fetchone() is not None
+
+    def map_bytes(self, key: int, light: str) -> bytes:
+        """The stored EXR of (key, light) as bytes (a task's reference cube)."""
+        if not self.is_baked(key, light):
+            raise KeyError(f"node {key} has no baked map for light key {light}")
+        return (self.root / map_relpath(light, key)).read_bytes()
+
+    def apply_result(self, result: "rt.RenderResult", settings: BakeSettings | None = None):
+        """Store one render result: the one writer of what renders produce.
+
+        BAKED maps are checked (:func:`render_task.decode_maps`: six parts, the store's face
+        size, finite values) before anything changes, then written atomically and recorded;
+        a moved capture point is recorded; skips mark the node; CARRIED_OVER links the maps of
+        ``from_light``; FAILED counts a failure and leaves every map as it is.
+        Returns the decoded CubeMaps for BAKED, else None; InvalidResult for bad maps.
+        """
+        key, light = int(result.key), result.light_key
+        if not is_light_key(light):
+            raise rt.InvalidResult(f"malformed light key {light!r}")
+        if result.outcome == rt.FAILED:
+            if self.node(key) is None:
+                self.add_nodes([key])
+            self.record_failure(key, light, result.reason or "render failed")
+            return None
+        maps = None
+        if result.outcome == rt.BAKED:
+            if result.maps is None or result.settings_json is None:
+                raise rt.InvalidResult("a baked result carries no maps or no settings")
+            maps = rt.decode_maps(result.maps, self.resolution)
+            settings = BakeSettings.from_json(result.settings_json)
+        if self.node(key) is None:
+            self.add_nodes([key])
+        if result.centre is not None and result.moved:
+            self.set_centre(key, result.centre)
+        if result.outcome == rt.SKIPPED_INVALID:
+            self.mark_skipped(key, "invalid", result.reason or "no valid capture point")
+        elif result.outcome == rt.NOT_NEEDED:
+            self.mark_skipped(key, "not-needed", result.reason or "an ancestor predicts it")
+        elif result.outcome == rt.CARRIED_OVER:
+            self.adopt_map(key, result.from_light, light, result.measured or 0.0)
+            self.clear_failure(key, light)
+        elif result.outcome == rt.BAKED:
+            path = self.root / map_relpath(light, key)
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(result.maps)
+            settings_hash = self.put_settings(settings)
+            self.db.execute(
+                "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, "
+                "bake_seconds, error_estimate, error, updated) VALUES (?, ?, 'baked', ?, ?, ?, "
+                "NULL, ?)", (key, light, settings_hash, float(result.seconds), result.measured,
+                             time.time()))
+            self.clear_failure(key, light)
+        return maps
 
     def write_map(self, key: int, light: str, maps: CubeMaps, settings: BakeSettings,
                   bake_seconds: float, error_estimate: float | None = None) -> Sanitised:
@@ -335,10 +430,12 @@ class Store:
     def counts(self, light: str) -> dict[str, int]:
         """Number of registered nodes per status for a light key."""
         rows = self.db.execute(
-            "SELECT CASE n.skip WHEN 'invalid' THEN ? WHEN 'not-needed' THEN ? "
-            "ELSE COALESCE(m.status, ?) END AS s, COUNT(*) FROM nodes n "
-            "LEFT JOIN maps m ON m.key = n.key AND m.light_key = ? GROUP BY s",
-            (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, MISSING, light))
+            "SELECT CASE WHEN n.skip = 'invalid' THEN ? WHEN n.skip = 'not-needed' THEN ? "
+            "WHEN m.status IS NOT NULL THEN m.status WHEN f.key IS NOT NULL THEN ? "
+            "ELSE ? END AS s, COUNT(*) FROM nodes n "
+            "LEFT JOIN maps m ON m.key = n.key AND m.light_key = ? "
+            "LEFT JOIN failures f ON f.key = n.key AND f.light_key = ? GROUP BY s",
+            (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, FAILED, MISSING, light, light))
         return dict(rows.fetchall())
 
     def node_centre(self, key: int) -> np.ndarray:

@@ -82,7 +82,7 @@ def test_a_failing_node_is_recorded_and_the_rest_bake(scene, store, monkeypatch)
     summary = bake.bake(scene, store, [1, 8, 9], TINY, light, check_validity=False)
     assert (summary.baked, summary.failed) == (2, 1) and not summary.ok
     assert store.status(8, light) == FAILED
-    assert "render crashed" in store.map_info(8, light)["error"]
+    assert "render crashed" in store.failure(8, light)["error"]
 
 
 def test_an_exception_escaping_the_runner_still_restores(scene, store, monkeypatch):

@@ -59,8 +59,14 @@ def test_round_trip_and_status(store):
     assert_array_equal(back.gi, maps().gi.astype(np.float16))
     assert_array_equal(back.depth, maps().depth)
     assert store.counts(light) == {BAKED: 1}
-    store.set_status(9, light, FAILED, error="boom")
-    assert store.map_info(9, light)["error"] == "boom"
+    store.set_status(9, light, FAILED, error="boom")  # a later render failed: the maps stay
+    assert store.status(9, light) == BAKED and store.is_baked(9, light, settings.hash)
+    assert store.failure(9, light) == {"attempts": 1, "error": "boom",
+                                       "updated": store.failure(9, light)["updated"]}
+    assert_array_equal(store.read_map(9, light).depth, maps().depth)
+    store.add_nodes([10])
+    store.record_failure(10, light, "again")
+    assert store.status(10, light) == FAILED and store.counts(light) == {BAKED: 1, FAILED: 1}
 
 
 def test_skipped_nodes_report_their_kind_for_every_light(store):

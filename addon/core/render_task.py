@@ -1,0 +1,188 @@
+"""The render contract: a task carries everything a render needs, a result everything the store needs.
+
+A render worker is a stateless renderer (DESIGN.md, "Farm request flow"): it never opens the
+store, never writes under ``maps/`` and never reads a path on the server's disk. The server (or
+the CLI, for a local bake) builds a :class:`RenderTask` from its store with :func:`task_for`,
+a runner turns it into :class:`RenderResult` objects (a preview first where asked, then the
+final one), and one writer, :meth:`addon.core.store.Store.apply_result`, checks each result and
+stores it. Both are plain data (ints, floats, strings, bytes, tuples), so they travel through a
+pipe to a spawned process or through Ray's object store unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import octree as oct
+from .exr import CubeMaps, Sanitised, cube_exr_bytes, read_cube_exr_bytes
+
+#: Outcomes of a result.
+BAKED = "baked"
+SKIPPED_INVALID = "skipped-invalid"
+NOT_NEEDED = "skipped-not-needed"
+CARRIED_OVER = "carried-over"
+FAILED = "failed"
+OUTCOMES = (BAKED, SKIPPED_INVALID, NOT_NEEDED, CARRIED_OVER, FAILED)
+#: Qualities of a baked result: a fast low-sample pass (progressive refinement) or the final one.
+PREVIEW, FINAL = "preview", "final"
+
+
+class InvalidResult(ValueError):
+    """A result the writer refuses (bad maps, wrong size, a missing part); nothing is stored."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A baked node's maps, as a probe decision warps them: its capture point and EXR bytes."""
+
+    key: int
+    centre: tuple
+    exr: bytes
+
+
+@dataclass(frozen=True)
+class RenderTask:
+    """One node to render for one light state.
+
+    tree : (bounds min, bounds max, depth) of the octree (:meth:`octree_of`), Blender world
+        space; ``centre`` the capture point recorded for the node, or None: the worker chooses
+        one (the box centre when valid, else a grid point inside the node's box)
+    lights : the dynamic light state to render under (light_key's canonical parameters)
+    previous : (light key, light state) of the node's newest maps for another light state, with
+        ``change_tolerance``: carry those maps over when probes under both states agree
+    ancestor, gi_level : for a split decision (``split_tolerance`` not None) the nearest baked
+        ancestor's maps and the scene's GI level (the root cube's mean |GI|), the error floor
+    preview : deliver a fast low-sample result first, then the final one
+    scene_hash : the content hash of the .blend to render: workers load the scene by hash
+    """
+
+    key: int
+    light_key: str
+    lights: dict
+    settings_json: str
+    tree: tuple
+    centre: tuple | None = None
+    scene_hash: str = ""
+    previous: tuple | None = None
+    change_tolerance: float | None = None
+    split_tolerance: float | None = None
+    ancestor: Reference | None = None
+    gi_level: float | None = None
+    preview: bool = False
+
+    @property
+    def level(self) -> int:
+        return oct.key_level(self.key)
+
+    def octree(self) -> oct.Octree:
+        lo, hi, depth = self.tree
+        return oct.Octree(tuple(lo), tuple(hi), int(depth))
+
+
+@dataclass
+class RenderResult:
+    """What a render produced for (key, light key).
+
+    outcome : one of OUTCOMES; ``reason`` says why for a skip or a failure
+    maps : the store's EXR format as bytes (BAKED only); ``settings_json`` the settings they were
+        rendered with, ``quality`` PREVIEW or FINAL
+    centre : the capture point used; ``moved`` when it is not the box centre
+    measured : the split error (NOT_NEEDED) or the light-change difference (CARRIED_OVER), from
+        ``from_light`` (CARRIED_OVER)
+    """
+
+    key: int
+    light_key: str
+    outcome: str
+    quality: str = FINAL
+    centre: tuple | None = None
+    moved: bool = False
+    reason: str | None = None
+    measured: float | None = None
+    from_light: str | None = None
+    settings_json: str | None = None
+    maps: bytes | None = None
+    seconds: float = 0.0
+    samples: int = 0
+    probes: int = 0
+    probe_seconds: float = 0.0
+    background_faces: int = 0
+    sanitised: int = 0
+    glossy_skipped: str | None = None
+    stats: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.outcome not in OUTCOMES:
+            raise ValueError(f"unknown outcome {self.outcome!r}")
+
+
+def task_for(store, key: int, light: str, settings, *, lights: dict | None = None,
+             scene_hash: str = "", validate: bool = True, previous: str | None = None,
+             change_tolerance: float | None = None, split_tolerance: float | None = None,
+             keep=frozenset(), preview: bool = False) -> RenderTask:
+    """The task for ``key`` under light key ``light``, from what ``store`` holds (read only).
+
+    The capture point is the recorded one when the node was moved or has maps, else chosen by
+    the worker (``validate``). ``previous`` names the light key of maps to test for carrying
+    over; ``split_tolerance`` (unless the key is in ``keep``) attaches the nearest baked
+    ancestor and the root's GI level for the split test.
+    """
+    tree = store.tree
+    node = store.node(key)
+    centre = None
+    if node is not None and (not validate or store.is_moved(node) or store.has_any_map(key)):
+        centre = tuple(float(v) for v in node.centre)
+    elif not validate:
+        centre = tuple(float(v) for v in tree.node_centre(key))
+    prev = None
+    if previous is not None and previous != light and store.is_baked(key, previous):
+        prev = (previous, store.light_state(previous))
+    ancestor = level = None
+    if split_tolerance is not None and key not in keep:
+        a = next((a for a in reversed(oct.path_keys(key)[:-1]) if store.is_baked(a, light)), None)
+        if a is not None:
+            ancestor = Reference(a, tuple(store.node_centre(a)), store.map_bytes(a, light))
+            root = store.map_bytes(1, light) if store.is_baked(1, light) else ancestor.exr
+            level = float(np.mean(np.abs(decode_maps(root).gi.astype(np.float32))))
+    return RenderTask(int(key), light, lights if lights is not None else store.light_state(light),
+                      settings.to_json(), tree_params(tree), centre,
+                      scene_hash, prev, change_tolerance if prev else None,
+                      split_tolerance if ancestor is not None else None, ancestor, level, preview)
+
+
+def tree_params(tree: oct.Octree) -> tuple:
+    """The octree as a task carries it: (bounds min, bounds max, depth)."""
+    return (tuple(map(float, tree.bounds_min)), tuple(map(float, tree.bounds_max)), tree.depth)
+
+
+# -- maps as bytes -----------------------------------------------------------------------------
+
+def encode_maps(maps: CubeMaps) -> tuple[bytes, Sanitised]:
+    """The store's multi-part EXR of ``maps`` as bytes (sanitised as the store writes them)."""
+    return cube_exr_bytes(maps)
+
+
+def decode_maps(data: bytes, resolution: int | None = None) -> CubeMaps:
+    """Read and check EXR bytes of a node's maps; InvalidResult naming what is wrong.
+
+    Checks: a readable EXR with the six face parts, channels R, G, B, Z in each, N x N faces
+    (``resolution`` when given), GI finite and non-negative, depth positive (or +inf).
+    """
+    try:
+        maps = read_cube_exr_bytes(data)
+    except ValueError as err:
+        raise InvalidResult(str(err)) from None
+    shapes = {maps.gi.shape[1:3], maps.depth.shape[1:]}
+    n = maps.depth.shape[-1]
+    if len(shapes) != 1 or maps.depth.shape[1] != n:
+        raise InvalidResult(f"the faces are not all N x N squares: {sorted(shapes)}")
+    if resolution is not None and n != resolution:
+        raise InvalidResult(f"the faces are {n} px, the store's are {resolution} px")
+    for name, values in (("GI", maps.gi), ("glossy GI", maps.glossy)):
+        if values is not None and not (np.all(np.isfinite(values)) and np.all(values >= 0)):
+            raise InvalidResult(f"the {name} holds non-finite or negative values")
+    if np.any(np.isnan(maps.depth)) or np.any(maps.depth <= 0):
+        raise InvalidResult("the depth holds NaN or non-positive values")
+    return maps
