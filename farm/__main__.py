@@ -59,7 +59,21 @@ def serve_main(argv) -> int:
                         f"by more than this (default {LIGHT_CHANGE_TOLERANCE}; 0 re-renders all)")
     p.add_argument("--no-progressive", dest="progressive", action="store_false",
                    help="deliver on-demand renders at full quality only (no fast preview first)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where renders run: spawned processes on this machine (default), or "
+                        "Ray actors on every machine of a Ray cluster")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster to join: auto or HOST:PORT (default: start Ray here)")
+    p.add_argument("--gpus-per-worker", type=float, default=0.0,
+                   help="GPUs Ray gives each worker (Cycles renders on it; default 0: CPU)")
+    p.add_argument("--log-level", default="info",
+                   choices=("debug", "info", "warning", "error"),
+                   help="farm log level (one line per render at info)")
     args = p.parse_args(argv)
+    if args.backend != "ray" and (args.ray_address or args.gpus_per_worker):
+        p.error("--ray-address and --gpus-per-worker need --backend ray")
+    if not 0 <= args.gpus_per_worker <= 64:
+        p.error("--gpus-per-worker must be 0..64")
     for name in ("split_tolerance", "light_change_tolerance"):
         value = getattr(args, name)
         if value is not None and not 0 <= value < 100:
@@ -68,9 +82,12 @@ def serve_main(argv) -> int:
         p.error("--workers must be 0..64")
     if not 0 < args.port < 65536:
         p.error("--port must be 1..65535")
+    import logging
     import uvicorn
     from addon.core.store import StoreError
-    from .app import Farm, create_app
+    from .app import Farm, asgi_app
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         farm = Farm(args.store, blend=args.blend, workers=args.workers,
                     heat_capacity=args.heat_capacity, task_timeout=args.task_timeout,
@@ -78,7 +95,8 @@ def serve_main(argv) -> int:
                     heat_flush_seconds=args.heat_flush_seconds,
                     split_tolerance=args.split_tolerance,
                     light_change_tolerance=args.light_change_tolerance,
-                    progressive=args.progressive)
+                    progressive=args.progressive, backend=args.backend,
+                    ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker)
     except StoreError as err:
         print(f"python -m farm serve: error: {err}", file=sys.stderr)
         return 2
@@ -86,12 +104,15 @@ def serve_main(argv) -> int:
         print(f"python -m farm serve: error: scene file {args.blend} does not exist",
               file=sys.stderr)
         return 2
-    rendering = f"{args.workers} render worker(s) on {farm.blend}" if farm.supervisor else \
-        "no render workers (no .blend)"
+    if args.workers and farm.blend is None:
+        print("python -m farm serve: warning: no .blend to render from (give --blend): "
+              "serving what is baked, rendering nothing", file=sys.stderr)
+    rendering = f"{args.workers} {args.backend} render worker(s) on {farm.blend}" \
+        if farm.rendering else "no render workers"
     print(f"GI Map Tree farm: store {Path(args.store).resolve()}, {rendering}\n"
           f"viewer: http://{args.host}:{args.port}/  API: http://{args.host}:{args.port}"
           f"/api/v1/docs", file=sys.stderr, flush=True)
-    uvicorn.run(create_app(farm), host=args.host, port=args.port, log_level="warning",
+    uvicorn.run(asgi_app(farm), host=args.host, port=args.port, log_level="warning",
                 timeout_graceful_shutdown=3)
     return 0
 

@@ -4,14 +4,18 @@ Routes are versioned under ``/api/v1`` and described by the OpenAPI document at
 ``/api/v1/openapi.json``. Positions are Blender world coordinates (Z up, metres); the manifest
 gives the matrix to three.js space. Every bad input is a 4xx with a JSON body naming the field;
 no request string ever becomes a path (node keys and light keys are validated first).
+Published maps (farm/published.py) are served at ``/maps/`` in front of the API.
+
+Concurrency: async routes only read in-memory state (farm/maptree.py says how); anything that
+touches the disk runs on a worker thread or the writer thread (farm/writer.py), the store's only
+writer. See farm/maptree.py for the locking rules.
 """
 
-from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import json
+import logging
 import math
 import threading
 import time
@@ -20,20 +24,27 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, PlainTextResponse, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from starlette.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.websockets import WebSocketDisconnect
 
 from addon.core import octree as oct
-from addon.core.settings import BakeSettings, preview_settings
+from addon.core import render_task as rt
+from addon.core.settings import BakeSettings
 from addon.core.store import GLTF_NAME, Store
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 from . import encoding as enc
+from . import published
+from .backends import LocalBackend, RayBackend, SceneFile
 from .maptree import Answer, MapTree
+from .metrics import metrics_text
 from .workers import Supervisor
+from .writer import Writer
+
+log = logging.getLogger("gimap.farm")
 
 API = "/api/v1"
 VIEWER_DIST = Path(__file__).resolve().parents[1] / "viewer" / "dist"
@@ -44,36 +55,72 @@ VERSION_PATTERN = r"^[0-9a-f]{1,32}$"
 #: Lights may move at most this many scene diagonals outside the bounds.
 LIGHT_REACH = 2.0
 MAX_ENERGY = 1e7
-ENCODED_CACHE = 512
+#: Event messages a WebSocket subscriber may fall behind by before events are dropped for it.
+EVENT_BACKLOG = 1024
 
 
-class LightUpdate(BaseModel):
-    """New parameters of one dynamic light; fields left out keep their values."""
+def light_update_model(tree) -> type[BaseModel]:
+    """The body of ``PUT /lights/{name}`` for this scene: new parameters of one dynamic light;
+    fields left out keep their values. The location's bounds (the scene's box, widened by
+    LIGHT_REACH diagonals) are in the schema, so a client knows them before it asks."""
+    lo, hi = tree.min, tree.min + tree.size
+    reach = LIGHT_REACH * max(float(math.dist(lo, hi)), 1e-9)
+    axes = tuple(Annotated[float, Field(allow_inf_nan=False, ge=float(a - reach),
+                                        le=float(b + reach))] for a, b in zip(lo, hi))
+    unit = Annotated[float, Field(allow_inf_nan=False, ge=0, le=1)]
+    angle = Annotated[float, Field(allow_inf_nan=False, ge=-100, le=100)]
+    from pydantic import create_model
+    return create_model(
+        "LightUpdate", __config__=ConfigDict(extra="forbid"),
+        location=(tuple[axes] | None, Field(None, description="Blender world position, metres")),
+        rotation=(tuple[angle, angle, angle] | None, Field(None, description="Euler XYZ, radians")),
+        color=(tuple[unit, unit, unit] | None, Field(None, description="linear RGB, 0..1")),
+        energy=(float | None, Field(None, ge=0, le=MAX_ENERGY, allow_inf_nan=False,
+                                    description="Watts (Blender units)")),
+        on=(bool | None, None))
 
-    model_config = ConfigDict(extra="forbid")
-    location: list[Annotated[float, Field(allow_inf_nan=False)]] | None = Field(
-        None, min_length=3, max_length=3, description="Blender world position, metres")
-    rotation: list[Annotated[float, Field(allow_inf_nan=False, ge=-100, le=100)]] | None = Field(
-        None, min_length=3, max_length=3, description="Euler XYZ, radians")
-    color: list[Annotated[float, Field(allow_inf_nan=False, ge=0, le=1)]] | None = Field(
-        None, min_length=3, max_length=3, description="linear RGB, 0..1")
-    energy: float | None = Field(None, ge=0, le=MAX_ENERGY, allow_inf_nan=False,
-                                 description="Watts (Blender units)")
-    on: bool | None = None
+
+class ErrorDetail(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorBody(BaseModel):
+    """Every 4xx answer: what was wrong, and where (``loc`` names the field)."""
+
+    detail: list[ErrorDetail]
+
+
+ERRORS = {status: {"model": ErrorBody, "description": what} for status, what in (
+    (400, "Bad request"), (404, "Not found"), (413, "Body too large"),
+    (422, "Validation error"))}
 
 
 class EventHub:
-    """Fan-out of JSON events to WebSocket subscribers; publish() is safe from any thread."""
+    """Fan-out of JSON events to WebSocket subscribers; publish() is safe from any thread.
+
+    A subscriber that falls EVENT_BACKLOG events behind loses the newer ones; each drop is
+    counted and logged (the viewer re-locates on its next move, so nothing stays lost)."""
 
     def __init__(self):
         self.loop: asyncio.AbstractEventLoop | None = None
         self.queues: set[asyncio.Queue] = set()
+        self.dropped = 0
 
     def publish(self, event: dict) -> None:
         if self.loop is None:
             return
         for q in list(self.queues):
-            self.loop.call_soon_threadsafe(q.put_nowait, event)
+            self.loop.call_soon_threadsafe(self._offer, q, event)
+
+    def _offer(self, q: asyncio.Queue, event: dict) -> None:
+        try:
+            q.put_nowait(event)
+        except asyncio.QueueFull:
+            self.dropped += 1
+            log.warning("dropped a %s event for a subscriber %d events behind (%d dropped in "
+                        "all)", event.get("type"), q.qsize(), self.dropped)
 
 
 class BodyLimit:
@@ -109,49 +156,73 @@ class _TooLarge(Exception):
 
 
 async def _too_large(send, limit):
-    body = json.dumps({"detail": [{"loc": ["body"], "msg": f"body over {limit} bytes"}]}).encode()
+    body = json.dumps({"detail": [{"loc": ["body"], "msg": f"body over {limit} bytes",
+                                   "type": "too_large"}]}).encode()
     await send({"type": "http.response.start", "status": 413,
                 "headers": [(b"content-type", b"application/json")]})
     await send({"type": "http.response.body", "body": body})
 
 
+
 class Farm:
-    """Everything the API serves from: the store, the map tree, the workers and the events."""
+    """Everything the API serves from: the map tree, the writer, the workers and the events.
+
+    backend : "local" (spawned processes) or "ray" (actors; ``ray_address`` None starts Ray on
+        this machine, "auto" or "HOST:PORT" joins a cluster; ``gpus_per_worker`` is each
+        actor's num_gpus)
+    """
 
     def __init__(self, store_root, blend=None, workers: int = 1, heat_capacity=None,
                  task_timeout: float = 300.0, max_renders: int = 50,
                  memory_limit_mb: float = 4096.0, heat_flush_seconds: float = 10.0,
                  split_tolerance: float | None = None,
                  light_change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
-                 progressive: bool = True):
-        self.store = Store(store_root)
-        self.maptree = MapTree(self.store, heat_capacity=heat_capacity)
+                 progressive: bool = True, backend: str = "local",
+                 ray_address: str | None = None, gpus_per_worker: float = 0):
+        self.root = Path(store_root)
+        with Store(self.root) as store:
+            self.meta = store.meta
+            self.resolution = store.resolution
+            self.maptree = MapTree(store, heat_capacity=heat_capacity)
         if split_tolerance is not None:  # else the store's (an adaptive bake sets it)
             self.maptree.split_tolerance = split_tolerance or None
         self.events = EventHub()
-        meta = self.store.meta
-        settings = meta.get("bake_settings") or {"resolution": self.store.resolution}
+        settings = self.meta.get("bake_settings") or {"resolution": self.resolution}
         self.settings = BakeSettings(**settings)
-        blend = blend or meta.get("blend_path")
+        blend = blend or self.meta.get("blend_path")
         self.blend = Path(blend) if blend and Path(blend).is_file() else None
+        self.writer = Writer(self.root, self.maptree, on_stored=self._on_stored)
+        self.backend_name = backend
+        self._backend_args = dict(max_renders=max_renders, memory_limit_mb=memory_limit_mb,
+                                  ray_address=ray_address, gpus_per_worker=gpus_per_worker)
         self.supervisor = None
-        if self.blend is not None and workers > 0:
-            self.supervisor = Supervisor(self.maptree, self.blend, workers,
-                                         self.settings.to_json(), task_timeout=task_timeout,
-                                         max_renders=max_renders, memory_limit_mb=memory_limit_mb,
-                                         on_ready=self._on_ready,
-                                         change_tolerance=light_change_tolerance or None,
-                                         progressive=progressive)
+        self.scene = None
+        self._supervisor_args = dict(n_workers=workers, settings_json=self.settings.to_json(),
+                                     task_timeout=task_timeout,
+                                     change_tolerance=light_change_tolerance or None,
+                                     progressive=progressive)
+        self.rendering = self.blend is not None and workers > 0
         self.heat_flush_seconds = heat_flush_seconds
         self._flusher = None
         self._stop = threading.Event()
-        self._encoded: collections.OrderedDict = collections.OrderedDict()
-        self._encoded_lock = threading.Lock()
         self.bytes_served = 0
         self.started = time.time()
 
+    def _make_backend(self):
+        self.scene = SceneFile.of(self.blend)
+        a = self._backend_args
+        if self.backend_name == "ray":
+            return RayBackend(self.scene, address=a["ray_address"],
+                              gpus_per_worker=a["gpus_per_worker"], max_renders=a["max_renders"],
+                              memory_limit_mb=a["memory_limit_mb"])
+        return LocalBackend(self.scene, max_renders=a["max_renders"],
+                            memory_limit_mb=a["memory_limit_mb"])
+
     def start(self) -> None:
-        if self.supervisor:
+        if self.rendering:
+            backend = self._make_backend()
+            self.supervisor = Supervisor(self.maptree, self.writer, backend, self.scene.hash,
+                                         **self._supervisor_args)
             self.supervisor.start()
         self._flusher = threading.Thread(target=self._flush_loop, daemon=True, name="gimap-heat")
         self._flusher.start()
@@ -160,59 +231,51 @@ class Farm:
         self._stop.set()
         if self.supervisor:
             self.supervisor.stop()
-        self.maptree.flush_heat()
-        self.store.close()
+        if self._flusher:
+            self._flusher.join(5)
+        self.flush_heat()
+        self.writer.close()
+
+    def flush_heat(self) -> int:
+        return self.writer.persist_heat(self.maptree.take_heat_updates()).result()
 
     def _flush_loop(self) -> None:
-        while not self._stop.wait(self.heat_flush_seconds):
-            self.maptree.flush_heat()
+        last = time.monotonic()
+        while not self._stop.wait(0.05):  # batched visits fold in 20 times a second
+            self.maptree.fold_visits()
+            if time.monotonic() - last >= self.heat_flush_seconds:
+                last = time.monotonic()
+                try:
+                    self.flush_heat()
+                except Exception:
+                    log.exception("could not write heat to the store")
 
-    def _on_ready(self, key: int, light: str) -> None:
-        version = self.maptree.version(key, light)
-        quality = "preview" if version == preview_settings(self.settings).hash else "final"
+    def _on_stored(self, result: rt.RenderResult, version: str | None) -> None:
+        if result.outcome not in (rt.BAKED, rt.CARRIED_OVER):
+            return
+        key, light = result.key, result.light_key
         self.events.publish({"type": "node_ready", "key": key, "level": oct.key_level(key),
-                             "light_key": light, "url": map_url(key, light, version=version),
-                             "quality": quality})
+                             "light_key": light, "url": map_url(key, light, version),
+                             "quality": result.quality})
 
-    def cached(self, key: int, light: str, encoding: str, version: str | None) -> bytes | None:
-        """Encoded maps already at hand: a hot leaf's (the heat table), else the LRU's."""
-        hot = self.maptree.heat_table.peek(key, light)
-        if hot is not None and hot.served.version == version and encoding in hot.encoded:
-            return hot.encoded[encoding]
-        ident = (key, light, encoding, version)
-        with self._encoded_lock:
-            data = self._encoded.get(ident)
-            if data is not None:
-                self._encoded.move_to_end(ident)
-        if data is not None and hot is not None and hot.served.version == version:
-            hot.encoded[encoding] = data
-        return data
-
-    def encoded(self, key: int, light: str, encoding: str, version: str | None) -> bytes:
-        """Encoded maps of (key, light) at ``version``, from a small LRU of immutable payloads."""
-        data = self.cached(key, light, encoding, version)
-        if data is not None:
-            return data
-        maps = self.maptree.read_map(key, light)
-        data = enc.encode(maps, encoding)
-        if self.maptree.version(key, light) != version:
-            return data  # replaced while we read (a preview's final maps): do not cache it
-        hot = self.maptree.heat_table.peek(key, light)
-        if hot is not None and hot.served.version == version:
-            hot.encoded[encoding] = data
-        with self._encoded_lock:
-            self._encoded[(key, light, encoding, version)] = data
-            while len(self._encoded) > ENCODED_CACHE:
-                self._encoded.popitem(last=False)
+    async def map_bytes(self, app_maps: published.PublishedMaps, key: int, light: str,
+                        encoding: str, version: str) -> bytes | None:
+        """The published bytes of (key, light) at ``version``; published now if they are not
+        yet (a store baked by the CLI); None when they went away meanwhile."""
+        name = published.relpath(light, key, version, encoding)
+        data = await app_maps.read(name)
+        if data is None:
+            stored = await asyncio.wrap_future(self.writer.publish(key, light))
+            if stored == version:
+                data = await app_maps.read(name)
         return data
 
 
-def map_url(key: int, light: str, encoding: str = enc.DEFAULT_ENCODING,
-            version: str | None = None) -> str:
-    """URL of a node's maps; ``version`` (the maps' settings hash) makes it immutable: a
-    preview and the full-quality maps that replace it have different URLs."""
-    url = f"{API}/nodes/{key}/maps?light={light}&encoding={encoding}"
-    return url + f"&v={version}" if version else url
+def map_url(key: int, light: str, version: str | None, encoding: str = enc.DEFAULT_ENCODING):
+    """URL of a node's maps: the published, immutable file when the version is known."""
+    if version:
+        return published.url(light, key, version, encoding)
+    return f"{API}/nodes/{key}/maps?light={light}&encoding={encoding}"
 
 
 def _answer_json(answer: Answer) -> dict:
@@ -220,70 +283,86 @@ def _answer_json(answer: Answer) -> dict:
     if answer.served is not None:
         served = {**asdict(answer.served), "url": map_url(answer.served.key,
                                                           answer.served.light_key,
-                                                          version=answer.served.version)}
+                                                          answer.served.version)}
     return {"leaf": answer.leaf, "light_key": answer.light_key, "served": served,
             "is_leaf": answer.is_leaf, "pending": answer.pending,
-            "from_heat_table": answer.from_heat_table}
+            "from_heat_table": answer.from_heat_table, "blocked": answer.blocked}
 
 
-def _bad(status: int, field: str, message: str):
-    raise HTTPException(status, detail=[{"loc": [field], "msg": message}])
+def _bad(status: int, field: str, message: str, kind: str = "value_error"):
+    raise HTTPException(status, detail=[{"loc": field.split("."), "msg": message,
+                                         "type": kind}])
 
 
 def create_app(farm: Farm) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app):
         farm.events.loop = asyncio.get_running_loop()
-        farm.start()
+        await asyncio.to_thread(farm.start)
         try:
             yield
         finally:
-            farm.stop()
+            await asyncio.to_thread(farm.stop)
 
     app = FastAPI(title="GI Map Tree farm", version="1", lifespan=lifespan,
-                  openapi_url=f"{API}/openapi.json", docs_url=f"{API}/docs", redoc_url=None)
+                  openapi_url=f"{API}/openapi.json", docs_url=f"{API}/docs", redoc_url=None,
+                  responses=ERRORS)
     app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     tree = farm.maptree.tree
+    lo, hi = tree.min, tree.min + tree.size
+    LightUpdate = light_update_model(tree)
 
-    @app.get(f"{API}/scene", tags=["viewer"], summary="Scene manifest")
+    def axis(i: int, name: str):
+        return Annotated[float, Query(allow_inf_nan=False, ge=float(lo[i]), le=float(hi[i]),
+                                      description=f"Blender world {name}, inside the bounds")]
+
+    @app.api_route(f"{API}/scene", methods=["GET", "HEAD"], tags=["viewer"],
+                   summary="Scene manifest")
     def scene():
-        meta = farm.store.meta
+        meta = farm.meta
         return {"scene": meta.get("scene"), "bounds": {"min": list(tree.bounds_min),
                                                        "max": list(tree.bounds_max)},
-                "depth": tree.depth, "resolution": farm.store.resolution,
+                "depth": tree.depth, "resolution": farm.resolution,
                 "three_matrix": meta.get("three_matrix"), "light_key": farm.maptree.light_key,
                 "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
                 "gltf_url": "/scene.glb",
                 "encodings": sorted(enc.ENCODINGS), "default_encoding": enc.DEFAULT_ENCODING,
-                "rendering": farm.supervisor is not None}
+                "rendering": farm.rendering, "backend": farm.backend_name}
 
     @app.get(f"{API}/locate", tags=["viewer"], summary="Node to use at a position")
-    async def locate(x: Annotated[float, Query(allow_inf_nan=False)],
-               y: Annotated[float, Query(allow_inf_nan=False)],
-               z: Annotated[float, Query(allow_inf_nan=False)],
-               light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None):
+    async def locate(x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
+                     light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None):
         try:
             answer = farm.maptree.locate((x, y, z), light)
         except ValueError as err:
             _bad(422, "query.x", str(err))
-        return _answer_json(answer)
+        if not answer.from_heat_table:
+            return _answer_json(answer)
+        hot = farm.maptree.heat_table.peek(answer.leaf, answer.light_key)
+        if hot is None or hot.answer is not answer:
+            return _answer_json(answer)
+        if hot.response is None:  # encoded once per hot leaf and light key
+            hot.response = json.dumps(_answer_json(answer)).encode()
+        return Response(hot.response, media_type="application/json")
 
     @app.get(f"{API}/nodes/{{key}}/maps", tags=["viewer"], summary="A node's encoded maps",
-             responses={200: {"content": {"image/png": {}, "image/x-exr": {}}}})
+             responses={200: {"content": {"image/png": {}, "image/x-exr": {}}},
+                        304: {"description": "Not modified"}})
     async def node_maps(request: Request, key: Annotated[int, PathParam(ge=1, le=MAX_KEY)],
-                  light: Annotated[str, Query(pattern=LIGHT_KEY_PATTERN)],
-                  encoding: Literal["rgbe8", "exr-half"] = enc.DEFAULT_ENCODING,
-                  v: Annotated[str | None, Query(pattern=VERSION_PATTERN)] = None):
+                        light: Annotated[str, Query(pattern=LIGHT_KEY_PATTERN)],
+                        encoding: Literal["rgbe8", "exr-half"] = enc.DEFAULT_ENCODING,
+                        v: Annotated[str | None, Query(pattern=VERSION_PATTERN)] = None):
         try:
             level = oct.key_level(key)
         except ValueError as err:
             _bad(422, "path.key", str(err))
         if level > tree.depth:
-            _bad(404, "path.key", f"node {key} is below the tree's depth {tree.depth}")
-        if not farm.maptree.has_maps(key, light):
-            _bad(404, "path.key", f"node {key} has no maps for light key {light}")
+            _bad(404, "path.key", f"node {key} is below the tree's depth {tree.depth}",
+                 "not_found")
         version = farm.maptree.version(key, light)
-        etag = f'"{light}-{key}-{encoding}-{version}"'
+        if not farm.maptree.has_maps(key, light) or version is None:
+            _bad(404, "path.key", f"node {key} has no maps for light key {light}", "not_found")
+        etag = f'"{light}-{key}-{version}-{published.EXTENSIONS[encoding]}"'
         # Immutable only under the versioned URL: a preview is replaced by the final maps.
         cache = "public, max-age=31536000, immutable" if v == version else "no-cache"
         centre = ",".join(f"{c:.9g}" for c in farm.maptree.centre(key))
@@ -291,70 +370,45 @@ def create_app(farm: Farm) -> FastAPI:
                    "Access-Control-Expose-Headers": "X-Gimap-Centre"}
         if request.headers.get("if-none-match") == etag:
             return Response(status_code=304, headers=headers)
-        data = farm.cached(key, light, encoding, version)
-        if data is None:  # read and encode off the event loop
-            data = await run_in_threadpool(farm.encoded, key, light, encoding, version)
+        data = await farm.map_bytes(app.state.published, key, light, encoding, version)
+        if data is None:
+            _bad(404, "path.key", f"node {key}'s maps were replaced; ask again", "not_found")
         farm.bytes_served += len(data)
         return Response(data, media_type=enc.ENCODINGS[encoding], headers=headers)
 
-    @app.get(f"{API}/lights", tags=["lights"], summary="Dynamic lights and the light key")
+    @app.api_route(f"{API}/lights", methods=["GET", "HEAD"], tags=["lights"],
+                   summary="Dynamic lights and the light key")
     def get_lights():
         return {"light_key": farm.maptree.light_key, "lights": farm.maptree.lights}
 
     @app.put(f"{API}/lights/{{name}}", tags=["lights"], summary="Change a dynamic light")
     def put_light(name: Annotated[str, PathParam(max_length=64)], update: LightUpdate):
-        lights = json.loads(json.dumps(farm.maptree.lights))
-        if name not in lights:
-            _bad(404, "path.name", f"no dynamic light named {name!r}")
-        if update.location is not None:
-            lo, hi = tree.min, tree.min + tree.size
-            reach = LIGHT_REACH * max(float(math.dist(lo, hi)), 1e-9)
-            if any(v < a - reach or v > b + reach for v, a, b in zip(update.location, lo, hi)):
-                _bad(422, "body.location", "location is too far outside the scene bounds")
-        lights[name].update(update.model_dump(exclude_none=True))
-        key = farm.maptree.set_lights(lights)
+        changes = {k: list(v) if isinstance(v, tuple) else v
+                   for k, v in update.model_dump(exclude_none=True).items()}
+        try:
+            key, lights = farm.maptree.update_light(name, changes)
+        except KeyError:
+            _bad(404, "path.name", f"no dynamic light named {name!r}", "not_found")
+        farm.writer.persist_light(farm.maptree.light_key, farm.maptree.lights).result(30)
         farm.events.publish({"type": "light_changed", "light_key": key, "lights": lights})
         return {"light_key": key, "lights": lights}
 
+    @app.get(f"{API}/failures", tags=["operator"], summary="Blocklisted nodes")
+    def failures():
+        """Nodes whose renders failed too often for a light key: never queued again for it."""
+        return {"blocked": [{"key": k, "light_key": lk, "attempts": n}
+                            for k, lk, n in farm.maptree.blocklist()]}
+
     @app.get(f"{API}/stats", tags=["operator"], summary="Prometheus metrics",
-             response_class=PlainTextResponse)
+             responses={200: {"content": {"text/plain": {}}}})
     def stats():
-        mt, ws = farm.maptree, (farm.supervisor.stats if farm.supervisor else None)
-        lines = []
-
-        def metric(name, kind, value, help_text):
-            lines.extend([f"# HELP gimap_{name} {help_text}", f"# TYPE gimap_{name} {kind}",
-                          f"gimap_{name} {value}"])
-
-        metric("locates_total", "counter", mt.counters["locates"],
-               "locate requests answered")
-        metric("heat_hits_total", "counter", mt.heat_table.hits, "heat table hits")
-        metric("heat_misses_total", "counter", mt.heat_table.misses, "heat table misses")
-        metric("heat_hit_rate", "gauge", f"{mt.heat_table.hit_rate:.6f}", "heat table hit rate")
-        metric("heat_table_size", "gauge", len(mt.heat_table), "leaves in the heat table")
-        metric("queue_depth", "gauge", len(mt.queue), "render tasks queued")
-        metric("tasks_dropped_total", "counter", mt.queue.dropped, "queued tasks dropped")
-        metric("renders_total", "counter", ws.renders if ws else 0, "nodes rendered")
-        metric("previews_total", "counter", ws.previews if ws else 0,
-               "fast low-sample renders delivered before the full-quality one")
-        metric("carried_over_total", "counter", ws.carried_over if ws else 0,
-               "maps carried over to a new light key without a render")
-        metric("not_needed_total", "counter", ws.not_needed if ws else 0,
-               "nodes found not needed (their ancestor predicts them)")
-        metric("probe_renders_total", "counter", ws.probes if ws else 0, "probe cubes rendered")
-        metric("render_seconds_total", "counter", f"{ws.render_seconds if ws else 0:.3f}",
-               "seconds spent rendering")
-        metric("render_failures_total", "counter", ws.failures if ws else 0, "tasks failed")
-        metric("worker_restarts_total", "counter", ws.restarts if ws else 0, "workers replaced")
-        metric("worker_recycles_total", "counter", ws.recycles if ws else 0, "workers recycled")
-        metric("light_changes_total", "counter", mt.counters["light_changes"], "light changes")
-        metric("bytes_served_total", "counter", farm.bytes_served, "map bytes sent")
-        return "\n".join(lines) + "\n"
+        body, media_type = metrics_text(farm)
+        return Response(body, media_type=media_type)
 
     @app.websocket(f"{API}/events")
     async def events(ws: WebSocket):
         await ws.accept()
-        q: asyncio.Queue = asyncio.Queue(maxsize=1024)
+        q: asyncio.Queue = asyncio.Queue(maxsize=EVENT_BACKLOG)
         farm.events.queues.add(q)
         try:
             await ws.send_json({"type": "hello", "light_key": farm.maptree.light_key})
@@ -365,15 +419,29 @@ def create_app(farm: Farm) -> FastAPI:
         finally:
             farm.events.queues.discard(q)
 
-    @app.get("/scene.glb", tags=["viewer"], summary="The scene as glTF binary")
+    @app.api_route("/scene.glb", methods=["GET", "HEAD"], tags=["viewer"],
+                   summary="The scene as glTF binary", response_class=FileResponse,
+                   responses={200: {"content": {"model/gltf-binary": {}}}})
     def gltf():
-        path = farm.store.root / GLTF_NAME
+        path = farm.root / GLTF_NAME
         if not path.is_file():
-            _bad(404, "path", "this store has no scene.glb")
+            _bad(404, "path", "this store has no scene.glb", "not_found")
         return FileResponse(path, media_type="model/gltf-binary")
 
     if (VIEWER_DIST / "index.html").is_file():
-        app.mount("/", StaticFiles(directory=VIEWER_DIST, html=True), name="viewer")
+        pages = {p.name for p in VIEWER_DIST.glob("*.html")}
+        if (VIEWER_DIST / "assets").is_dir():
+            app.mount("/assets", StaticFiles(directory=VIEWER_DIST / "assets"), name="assets")
+
+        @app.get("/", include_in_schema=False)
+        def index():
+            return FileResponse(VIEWER_DIST / "index.html")
+
+        @app.get("/{page}", include_in_schema=False)
+        def page(page: str):
+            if page not in pages:
+                _bad(404, "path", f"no page {page}", "not_found")
+            return FileResponse(VIEWER_DIST / page)
     else:
         @app.get("/", include_in_schema=False)
         def placeholder():
@@ -384,8 +452,26 @@ def create_app(farm: Farm) -> FastAPI:
 
     @app.exception_handler(HTTPException)
     async def http_error(request, exc: HTTPException):
-        detail = exc.detail if isinstance(exc.detail, list) else [{"loc": [], "msg": exc.detail}]
+        detail = exc.detail if isinstance(exc.detail, list) else \
+            [{"loc": [], "msg": str(exc.detail), "type": "http_error"}]
         return JSONResponse({"detail": detail}, status_code=exc.status_code,
                             headers=getattr(exc, "headers", None))
 
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request, exc: RequestValidationError):
+        # Pydantic's errors echo the input: a non-finite float (JSON's NaN, 1e400) would make
+        # the answer itself invalid JSON. Keep loc, msg and type; the input only when finite.
+        detail = [{"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")),
+                   "type": str(e.get("type", "value_error"))} for e in exc.errors()]
+        return JSONResponse({"detail": detail}, status_code=422)
+
+    app.state.published = published.PublishedMaps(
+        app, farm.root / published.FOLDER, centre_of=farm.maptree.centre,
+        on_served=lambda n: setattr(farm, "bytes_served", farm.bytes_served + n))
     return app
+
+
+def asgi_app(farm: Farm):
+    """The farm's ASGI application: published maps first, then the API and the viewer."""
+    app = create_app(farm)
+    return app.state.published

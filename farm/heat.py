@@ -4,6 +4,11 @@ Heat is a leaf's visit count. A lookup that hits bumps the leaf's heat and answe
 with a ready payload enters only when the table has room or it is hotter than the coldest entry,
 which it then replaces (Algorithm 1, lines 15-17). Keys are node keys (locational codes), which
 are collision-free, unlike the paper's equation 1.
+
+Cost: :meth:`HeatTable.peek` is one dict read and takes no lock (the request path's common case);
+the writing operations take the table's own lock and are O(log n): the coldest entry is the top
+of a min-heap of (heat, key) whose stale entries (a key's older heat, a removed key) are skipped
+when they surface and swept out when they outnumber the live ones.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 
-@dataclass
+@dataclass(frozen=True)
 class Entry:
     heat: int
     light_key: str
@@ -31,7 +36,10 @@ class HeatTable:
         if capacity < 0:
             raise ValueError("capacity must be >= 0")
         self.capacity = int(capacity)
+        # Entries are immutable and replaced whole, so a lock-free reader sees an old or a new
+        # entry, never half of one (a dict read is atomic under the GIL).
         self._entries: dict[int, Entry] = {}
+        self._heap: list[tuple[int, int]] = []
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
@@ -42,59 +50,84 @@ class HeatTable:
     def __contains__(self, key: int) -> bool:
         return key in self._entries
 
+    def heat_of(self, key: int) -> int | None:
+        entry = self._entries.get(key)
+        return entry.heat if entry is not None else None
+
+    def peek(self, key: int, light_key: str):
+        """The payload of ``key`` for ``light_key`` without counting a visit, or None. No lock."""
+        entry = self._entries.get(key)
+        return entry.payload if entry is not None and entry.light_key == light_key else None
+
     def lookup(self, key: int, light_key: str):
         """The payload of ``key`` for ``light_key`` (bumping its heat), or None (a miss)."""
+        payload = self.peek(key, light_key)
+        if payload is None:
+            with self._lock:
+                self.misses += 1
+            return None
+        self.bump(key)
+        return payload
+
+    def bump(self, key: int, visits: int = 1) -> None:
+        """Count ``visits`` more hits of ``key`` (batched visits fold in here)."""
         with self._lock:
             entry = self._entries.get(key)
-            if entry is None or entry.light_key != light_key:
-                self.misses += 1
-                return None
-            entry.heat += 1
-            self.hits += 1
-            return entry.payload
+            if entry is None:
+                return
+            self.hits += visits
+            self._set(key, Entry(entry.heat + visits, entry.light_key, entry.payload))
 
     def offer(self, key: int, heat: int, light_key: str, payload) -> bool:
         """Put a ready leaf in if there is room or it is hotter than the coldest; True if in."""
         with self._lock:
-            if key in self._entries:
-                self._entries[key] = Entry(max(heat, self._entries[key].heat), light_key, payload)
+            known = self._entries.get(key)
+            if known is not None:
+                self._set(key, Entry(max(heat, known.heat), light_key, payload))
                 return True
             if self.capacity == 0:
                 return False
             if len(self._entries) >= self.capacity:
-                coldest = min(self._entries, key=lambda k: (self._entries[k].heat, k))
+                coldest = self._coldest()
                 if self._entries[coldest].heat >= heat:
                     return False
                 del self._entries[coldest]
-            self._entries[key] = Entry(heat, light_key, payload)
+            self._set(key, Entry(heat, light_key, payload))
             return True
-
-    def peek(self, key: int, light_key: str):
-        """The payload of ``key`` for ``light_key`` without counting a visit, or None."""
-        with self._lock:
-            entry = self._entries.get(key)
-            return entry.payload if entry is not None and entry.light_key == light_key else None
 
     def drop(self, key: int) -> None:
         with self._lock:
             self._entries.pop(key, None)
 
     def invalidate(self, light_key: str) -> None:
-        """Drop payloads that belong to another light key (after a light change)."""
+        """Drop payloads that belong to another light key (after a light change); O(n), once
+        per light change, never on the request path."""
         with self._lock:
-            for k in [k for k, e in self._entries.items() if e.light_key != light_key]:
-                del self._entries[k]
-
-    def heats(self) -> dict[int, int]:
-        with self._lock:
-            return {k: e.heat for k, e in self._entries.items()}
-
-    def hottest(self, n: int) -> list[int]:
-        with self._lock:
-            return [k for k, _ in heapq.nlargest(n, self._entries.items(),
-                                                 key=lambda kv: kv[1].heat)]
+            self._entries = {k: e for k, e in self._entries.items() if e.light_key == light_key}
+            self._sweep()
 
     @property
     def hit_rate(self) -> float:
         total = self.hits + self.misses
         return self.hits / total if total else 0.0
+
+    # -- the heap (under the lock) -------------------------------------------------------------
+
+    def _set(self, key: int, entry: Entry) -> None:
+        self._entries[key] = entry
+        heapq.heappush(self._heap, (entry.heat, key))
+        if len(self._heap) > 2 * len(self._entries) + 64:
+            self._sweep()
+
+    def _coldest(self) -> int:
+        """The coldest live key (ties: the smallest key); pops stale heap entries on the way."""
+        while True:
+            heat, key = self._heap[0]
+            entry = self._entries.get(key)
+            if entry is not None and entry.heat == heat:
+                return key
+            heapq.heappop(self._heap)
+
+    def _sweep(self) -> None:
+        self._heap = [(e.heat, k) for k, e in self._entries.items()]
+        heapq.heapify(self._heap)

@@ -5,6 +5,19 @@ heat table first; else the deepest node on the root-to-leaf path that has maps f
 is served and the next missing node below it is queued; nothing on the path: the root is queued.
 After a light change, a node without fresh maps is served stale (its last maps, flagged) when
 that is deeper than the deepest fresh node, and is queued for a fresh render.
+
+Concurrency (the farm's whole model, held by tests/farm/test_concurrency.py):
+
+- Each module owns one lock and never calls another module while holding it: MapTree's
+  ``_lock``, the TaskQueue's condition, the HeatTable's lock. MapTree builds tasks under its
+  lock and puts them in the queue after releasing it; the queue asks :meth:`wanted` after
+  releasing its own. No lock is ever held across I/O.
+- The MapTree never touches the store after loading it: the writer thread (farm/writer.py) is
+  the store's only user, and tells the MapTree what it stored (:meth:`record_result`).
+- The common request, a hot leaf, takes no lock at all: the heat table's dict read, then an
+  append to a deque of visits (both atomic under the GIL), which :meth:`fold_visits` folds into
+  the heat counts in batches. Every other operation on the request path is O(depth) or
+  O(log n); light changes never walk the whole tree under the lock.
 """
 
 from __future__ import annotations
@@ -18,6 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from addon.core import octree as oct
+from addon.core import render_task as rt
+from addon.core.lightkey import light_key as light_key_of
 from addon.core.store import BAKED, Store
 
 from .heat import HeatTable
@@ -31,12 +46,18 @@ NEAR_NODE_SIZES = 1.5
 RECENT_POSITIONS = 256
 #: Cap on queued render tasks: past it, requests are still answered but queue nothing new.
 MAX_QUEUED = 10000
+#: Re-renders after a light change are queued in batches as the queue drains: it holds at most
+#: REFILL_HIGH of them, topped up when fewer than REFILL_LOW are left.
+REFILL_LOW, REFILL_HIGH = 16, 64
 #: In an adaptive store, a node whose subtree visitors entered this often is rendered on demand
 #: without the probe test: visitor heat calls for the split.
 HOT_SPLIT_HEAT = 200
+#: A (node, light key) whose renders failed this often is blocklisted: never queued again for
+#: that light state (a later light state, or a successful bake, clears it).
+BLOCK_AFTER_FAILURES = 3
 
 
-@dataclass
+@dataclass(frozen=True)
 class Served:
     key: int
     level: int
@@ -49,10 +70,10 @@ class Served:
 
 @dataclass
 class HotLeaf:
-    """A heat-table payload: the served record and the leaf's encoded maps by encoding."""
+    """A heat-table payload: the answer for the hot leaf, and its response once encoded."""
 
-    served: Served
-    encoded: dict = field(default_factory=dict)
+    answer: "Answer"
+    response: bytes | None = None
 
 
 @dataclass
@@ -63,58 +84,78 @@ class Answer:
     is_leaf: bool
     pending: list[int] = field(default_factory=list)
     from_heat_table: bool = False
+    #: Nodes on the path that are blocklisted (their renders kept failing).
+    blocked: list[int] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class MapVersion:
+    version: str | None
+    updated: float
 
 
 class MapTree:
     """Index of a store's maps plus the heat table and the render queue of the farm.
 
-    store : an open Store (used under this object's lock only)
+    store : an open Store, read once here; afterwards the farm's writer owns it
     heat_capacity : heat table size; default 1/5 of the leaf count (the paper's choice), at most
         ``max_heat_capacity``
     """
 
     def __init__(self, store: Store, heat_capacity: int | None = None,
                  max_heat_capacity: int = 65536, clock=time.monotonic):
-        self.store = store
         self.tree = store.tree
         self.clock = clock
-        self._lock = threading.RLock()
+        self._lock = threading.Lock()
         meta = store.meta
         self.light_key: str = meta.get("light_key") or store.put_light_state({})
         self.split_tolerance: float | None = meta.get("split_tolerance")
-        self.lights: dict = store.light_state(self.light_key)
         leaves = 8 ** self.tree.depth
         cap = leaves // 5 if heat_capacity is None else heat_capacity
         self.heat_table = HeatTable(min(cap, max_heat_capacity))
-        self.queue = TaskQueue()
-        self._maps: dict[int, dict[str, float]] = collections.defaultdict(dict)  # key -> lk -> t
-        self._versions: dict[tuple[int, str], str] = {}  # (key, lk) -> settings hash
-        self._skipped: dict[int, str] = {}
+        self.queue = TaskQueue(clock=clock)
+        self._maps: dict[int, dict[str, MapVersion]] = {}
         self._centres: dict[int, tuple] = {}
-        self.heat: collections.Counter = collections.Counter()
-        self._recent: collections.deque = collections.deque(maxlen=RECENT_POSITIONS)
+        self._skipped: dict[int, str] = {}
+        self._failures: collections.Counter = collections.Counter()  # (key, light) -> attempts
+        self.heat: collections.Counter = collections.Counter()  # leaf -> visits
+        self._subtree_heat: collections.Counter = collections.Counter()  # node -> leaf visits
+        self._recent_at = np.full(RECENT_POSITIONS, -np.inf)
+        self._recent_pos = np.zeros((RECENT_POSITIONS, 3))
+        self._recent_next = 0
+        self._visits: collections.deque = collections.deque()  # hot-leaf hits, folded later
         self._heat_dirty: set[int] = set()
+        self._refresh: list[int] = []  # nodes to re-render for the current light key, best first
+        self._refresh_for: str | None = None
         self.counters = collections.Counter()
-        self.reload()
+        self._load(store)
 
     # -- loading ---------------------------------------------------------------------------
 
-    def reload(self) -> None:
-        """Read nodes and baked maps from the store (at start, after a restart)."""
-        with self._lock:
-            self._maps.clear()
-            for node in self.store.nodes():
-                self._centres[node.key] = node.centre
-                if node.skip:
-                    self._skipped[node.key] = node.skip
-                if node.heat:
-                    self.heat[node.key] = node.heat
-            rows = self.store.db.execute(
-                "SELECT key, light_key, updated, settings_hash FROM maps WHERE status = ?",
-                (BAKED,))
-            for key, light, updated, version in rows:
-                self._maps[key][light] = updated
-                self._versions[(key, light)] = version
+    def _load(self, store: Store) -> None:
+        """Read nodes, baked maps, failures and light states from the store (at start)."""
+        self.light_states = {k: store.light_state(k) for (k,) in
+                             store.db.execute("SELECT light_key FROM light_states")}
+        self.lights: dict = self.light_states[self.light_key]
+        for node in store.nodes():
+            self._centres[node.key] = node.centre
+            if node.skip:
+                self._skipped[node.key] = node.skip
+            if node.heat:
+                self._add_heat(node.key, node.heat)
+        rows = store.db.execute(
+            "SELECT key, light_key, updated, settings_hash FROM maps WHERE status = ?", (BAKED,))
+        for key, light, updated, version in rows:
+            self._maps.setdefault(key, {})[light] = MapVersion(version, updated)
+        for key, light, attempts, _ in store.failures():
+            self._failures[(key, light)] = attempts
+
+    def _add_heat(self, leaf: int, visits: int) -> None:
+        self.heat[leaf] += visits
+        for k in oct.path_keys(leaf):
+            self._subtree_heat[k] += visits
+
+    # -- reading (callers need no lock: single dict reads) ----------------------------------
 
     def centre(self, key: int) -> tuple:
         c = self._centres.get(key)
@@ -125,59 +166,67 @@ class MapTree:
 
     def latest_light(self, key: int) -> str | None:
         """Light key of the newest maps of a node, whatever the light key (for stale serving)."""
-        maps = self._maps.get(key)
-        return max(maps, key=maps.get) if maps else None
-
-    def mark_ready(self, key: int, light: str) -> None:
-        """A worker finished maps for (key, light)."""
-        with self._lock:
-            self._maps[key][light] = time.time()
-            self._centres[key] = tuple(self.store.node_centre(key))  # it may have moved
-            info = self.store.map_info(key, light)
-            self._versions[(key, light)] = info["settings_hash"] if info else None
-            if self.heat_table.peek(key, light) is not None:
-                self.heat_table.drop(key)  # it held a preview's record and encoded maps
+        maps = self._maps.get(key)  # replaced whole on change: safe to iterate
+        return max(maps, key=lambda k: maps[k].updated) if maps else None
 
     def version(self, key: int, light: str) -> str | None:
-        return self._versions.get((key, light))
+        mv = self._maps.get(key, {}).get(light)
+        return mv.version if mv is not None else None
 
-    def mark_skipped_from_store(self, key: int) -> None:
-        """A worker found the node's capture point invalid and recorded it in the store."""
-        with self._lock:
-            node = self.store.node(key)
-            if node is not None and node.skip:
-                self._skipped[key] = node.skip
+    def blocked(self, key: int, light: str) -> bool:
+        return self._failures.get((key, light), 0) >= BLOCK_AFTER_FAILURES
 
-    def mark_failed(self, key: int, light: str, error: str) -> None:
+    def blocklist(self) -> list[tuple[int, str, int]]:
+        """Blocklisted (key, light key, failed attempts)."""
         with self._lock:
-            self.store.add_nodes([key])
-            self.store.set_status(key, light, "failed", error=error[-2000:])
+            return sorted((k, lk, n) for (k, lk), n in self._failures.items()
+                          if n >= BLOCK_AFTER_FAILURES)
 
-    def read_map(self, key: int, light: str):
-        with self._lock:
-            return self.store.read_map(key, light)
+    def subtree_heat(self, key: int) -> int:
+        """Visits of the leaves below (or at) a node: O(1), kept up to date per visit."""
+        return self._subtree_heat.get(key, 0)
 
-    def store_light_state(self, light: str) -> dict:
+    def light_state(self, light: str) -> dict:
+        return self.light_states[light]
+
+    # -- what the writer stored ------------------------------------------------------------
+
+    def record_result(self, result: rt.RenderResult, version: str | None = None) -> None:
+        """The writer stored ``result`` (BAKED and CARRIED_OVER with the maps' ``version``)."""
+        key, light = result.key, result.light_key
         with self._lock:
-            return self.store.light_state(light)
+            if result.centre is not None and result.outcome != rt.FAILED:
+                self._centres[key] = tuple(result.centre)
+            if result.outcome in (rt.BAKED, rt.CARRIED_OVER):
+                self._maps[key] = {**self._maps.get(key, {}),
+                                   light: MapVersion(version, time.time())}
+                self._failures.pop((key, light), None)
+            elif result.outcome == rt.SKIPPED_INVALID:
+                self._skipped[key] = "invalid"
+            elif result.outcome == rt.NOT_NEEDED:
+                self._skipped[key] = "not-needed"
+            elif result.outcome == rt.FAILED:
+                self._failures[(key, light)] += 1
+        if result.outcome != rt.FAILED:
+            self.heat_table.drop(key)  # it may hold a preview's answer
 
     # -- the request flow ------------------------------------------------------------------
 
     def locate(self, position, light: str | None = None) -> Answer:
         """Answer a viewer at ``position`` (Blender world space, (3,) finite) for ``light``."""
         light = light or self.light_key
-        p = np.asarray(position, dtype=np.float64).reshape(1, 3)
-        leaf = self.tree.locate_point_key(p[0])
+        p = np.asarray(position, dtype=np.float64).reshape(3)
+        leaf = self.tree.locate_point_key(p)
         if leaf == 0:
             raise ValueError("position is outside the scene bounds")
+        hot = self.heat_table.peek(leaf, light)
+        if hot is not None:  # the common case: no lock, the visit is folded in later
+            self._visits.append((self.clock(), p, leaf))
+            return hot.answer
+        tasks = []
         with self._lock:
-            self._recent.append((self.clock(), p[0].copy()))
-            self.heat[leaf] += 1
-            self._heat_dirty.add(leaf)
+            self._visit(self.clock(), p, leaf, 1)
             self.counters["locates"] += 1
-            if self.heat_table.lookup(leaf, light) is not None:  # it counts hits and misses
-                return Answer(leaf, light, self._served(leaf, light, True), True,
-                              from_heat_table=True)
             path = oct.path_keys(leaf)
             # A skipped-not-needed node's parent serves its whole subtree: the path ends there.
             cut = next((i for i, k in enumerate(path) if self._skipped.get(k) == "not-needed"),
@@ -185,11 +234,9 @@ class MapTree:
             path = path[:cut]
             fresh = next((k for k in reversed(path) if self.has_maps(k, light)), None)
             stale = next((k for k in reversed(path) if self._maps.get(k)), None)
-            pending = []
             if stale is not None and (fresh is None or oct.key_level(stale) > oct.key_level(fresh)):
                 served = self._served(stale, self.latest_light(stale), False)
-                pending.append(self._queue(stale, light, p[0], leaf,
-                                           previous=self.latest_light(stale)))
+                tasks.append(self._task(stale, light, p, leaf, previous=self.latest_light(stale)))
             elif fresh is not None:
                 served = self._served(fresh, light, True)
             else:
@@ -197,16 +244,49 @@ class MapTree:
             start = oct.key_level(served.key) + 1 if served else 0
             below = next((k for k in path[start:] if k not in self._skipped), None)
             if below is not None and not (served and not served.fresh):
-                pending.append(self._queue(below, light, p[0], leaf))
-            is_leaf = served is not None and served.key == leaf
-            if is_leaf and served.fresh:
-                # The entry holds the leaf's encoded maps once a viewer has fetched them.
-                self.heat_table.offer(leaf, self.heat[leaf], light, HotLeaf(served))
-            return Answer(leaf, light, served, is_leaf, [k for k in pending if k is not None])
+                tasks.append(self._task(below, light, p, leaf))
+            blocked = [k for k in path if self.blocked(k, light)]
+            heat = self.heat[leaf]
+        tasks = [t for t in tasks if t is not None]
+        for task in tasks:  # outside the map tree's lock: the queue has its own
+            self.queue.put(task)
+        is_leaf = served is not None and served.key == leaf
+        answer = Answer(leaf, light, served, is_leaf, [t.key for t in tasks], blocked=blocked)
+        if is_leaf and served.fresh:
+            hot_answer = Answer(leaf, light, served, True, from_heat_table=True)
+            self.heat_table.offer(leaf, heat, light, HotLeaf(hot_answer))
+        return answer
+
+    def _visit(self, now: float, p, leaf: int, visits: int) -> None:
+        """Count visits of a leaf from position ``p`` (under the lock)."""
+        i = self._recent_next
+        self._recent_at[i], self._recent_pos[i] = now, p
+        self._recent_next = (i + 1) % RECENT_POSITIONS
+        self._add_heat(leaf, visits)
+        self._heat_dirty.add(leaf)
+
+    def fold_visits(self) -> int:
+        """Fold the hot-leaf hits seen since the last call into heat counts and the heat
+        table; returns how many (the farm calls it a few times a second)."""
+        batch = []
+        while self._visits:
+            batch.append(self._visits.popleft())
+        if not batch:
+            return 0
+        per_leaf = collections.Counter(leaf for _, _, leaf in batch)
+        with self._lock:
+            for now, p, leaf in batch[-RECENT_POSITIONS:]:
+                self._visit(now, p, leaf, 0)
+            for leaf, n in per_leaf.items():
+                self._add_heat(leaf, n)
+            self.counters["locates"] += len(batch)
+        for leaf, n in per_leaf.items():  # outside the lock: the heat table has its own
+            self.heat_table.bump(leaf, n)
+        return len(batch)
 
     def _served(self, key: int, light: str, fresh: bool) -> Served:
         return Served(key, oct.key_level(key), self.centre(key), light, fresh,
-                      self._versions.get((key, light)))
+                      self.version(key, light))
 
     def priority(self, key: int, position, leaf: int) -> float:
         """Hotter leaves and nodes nearer the requesting camera first; coarse levels first."""
@@ -215,91 +295,128 @@ class MapTree:
         return (1.0 + math.log1p(self.heat[leaf])) / (1.0 + dist) + (oct.MAX_LEVEL
                                                                    - oct.key_level(key)) * 1e-3
 
-    def _queue(self, key: int, light: str, position, leaf: int,
-               previous: str | None = None) -> int | None:
-        if key in self._skipped or len(self.queue) >= MAX_QUEUED:
+    def _task(self, key: int, light: str, position, leaf: int,
+              previous: str | None = None) -> Task | None:
+        """The task for a node a visitor needs, or None when it must not be queued."""
+        if key in self._skipped or self.blocked(key, light) or len(self.queue) >= MAX_QUEUED:
             return None
         split = self.split_tolerance
         if split is not None and (previous is not None or self.subtree_heat(key) >= HOT_SPLIT_HEAT):
             split = None  # it had maps (it was needed), or visitors call for it
-        task = Task(key, light, self.priority(key, position, leaf), self.centre(key),
+        return Task(key, light, self.priority(key, position, leaf), self.centre(key),
                     previous_light=previous, split_tolerance=split,
                     preview=previous is None and not self._maps.get(key))
-        self.queue.put(task)
-        return key
-
-    def subtree_heat(self, key: int) -> int:
-        """Visits of the leaves below (or at) a node."""
-        level = oct.key_level(key)
-        shift = 3 * (self.tree.depth - level)
-        return sum(h for leaf, h in self.heat.items() if leaf >> shift == key)
 
     def wanted(self, task: Task) -> bool:
-        """Whether a queued task is still worth rendering: its light key is current and, for
-        work asked for by a position, someone stood near its node recently."""
-        if task.light_key != self.light_key:
+        """Whether a queued task is still worth rendering: its light key is current, it is not
+        blocklisted and, for work asked for by a position, someone stood near it recently."""
+        if task.light_key != self.light_key or self.blocked(task.key, task.light_key):
             return False
         if not task.anchored:
             return True
-        now = self.clock()
         diag = self.tree.node_diagonal(task.key) or 1.0
-        centre = np.asarray(task.centre)
         with self._lock:
-            return any(now - t <= NEAR_SECONDS
-                       and np.linalg.norm(p - centre) <= NEAR_NODE_SIZES * diag
-                       for t, p in self._recent)
+            recent = self.clock() - self._recent_at <= NEAR_SECONDS
+            near = np.linalg.norm(self._recent_pos - np.asarray(task.centre), axis=1) \
+                <= NEAR_NODE_SIZES * diag
+            return bool(np.any(recent & near))
 
     # -- lights ----------------------------------------------------------------------------
 
-    def set_lights(self, lights: dict) -> str:
-        """Switch to a new dynamic light state; returns its light key.
-
-        Queued work for the old key is dropped; every node that had maps for the old key is
-        queued for the new one, hottest first, so stale maps are replaced where they matter.
-        Each task carries the old key: the worker re-renders the node only when its probe
-        cubes under the two light states differ, and otherwise carries its maps over.
-        """
+    def update_light(self, name: str, changes: dict) -> tuple[str, dict]:
+        """Change one dynamic light (read, change and switch as one step, so concurrent
+        changes of different lights all land); returns (light key, light state)."""
         with self._lock:
-            old = self.light_key
-            light = self.store.put_light_state(lights)
-            if light == old:
-                return light
-            self.light_key, self.lights = light, lights
-            self.store.set_meta("light_key", light)
-            self.heat_table.invalidate(light)
-            self.queue.drop_where(lambda t: t.light_key != light)
-            subtree_heat = collections.Counter()
-            for leaf, h in self.heat.items():
-                for k in oct.path_keys(leaf):
-                    subtree_heat[k] += h
-            last_seen = self._recent[-1][1] if self._recent else None
-            for key in [k for k, m in self._maps.items() if old in m and light not in m]:
-                # Hottest first; among equally hot nodes, nearest the latest camera first.
-                near = 0.0
-                if last_seen is not None:
-                    diag = self.tree.node_diagonal(key) or 1.0
-                    near = 1.0 / (1.0 + np.linalg.norm(np.asarray(self.centre(key)) - last_seen)
-                                  / diag)
-                priority = (1.0 + math.log1p(subtree_heat[key]) + 0.5 * near
-                            + (oct.MAX_LEVEL - oct.key_level(key)) * 1e-3)
-                self.queue.put(Task(key, light, priority, self.centre(key), anchored=False,
-                                    previous_light=old))
-            self.counters["light_changes"] += 1
-            return light
+            if name not in self.lights:
+                raise KeyError(name)
+            lights = {k: dict(v) for k, v in self.lights.items()}
+            lights[name].update(changes)
+            changed = self._switch(lights)
+        if changed:
+            self._after_switch()
+        return self.light_key, lights
+
+    def set_lights(self, lights: dict) -> str:
+        """Switch to a new dynamic light state; returns its light key."""
+        with self._lock:
+            changed = self._switch(lights)
+        if changed:
+            self._after_switch()
+        return light_key_of(lights)
+
+    def _switch(self, lights: dict) -> bool:
+        key = light_key_of(lights)
+        if key == self.light_key:
+            return False
+        self.light_states.setdefault(key, lights)
+        self.light_key, self.lights = key, lights
+        self.counters["light_changes"] += 1
+        return True
+
+    def _after_switch(self) -> None:
+        """Drop what belongs to older light keys and start re-rendering (outside the lock)."""
+        light = self.light_key
+        self.heat_table.invalidate(light)
+        self.queue.drop_where(lambda t: t.light_key != light)
+        self.refill()
+
+    def refill(self) -> int:
+        """Top up the re-renders a light change calls for; returns how many were queued.
+
+        Every node that has maps for some earlier light key and none for the current one is
+        re-rendered, hottest and nearest the latest camera first, whatever sequence of light
+        changes led here. The ranking is computed once per light key, outside the lock; the
+        queue gets REFILL_HIGH of them at a time.
+        """
+        if self.queue.unanchored >= REFILL_LOW:
+            return 0
+        light = self.light_key
+        if self._refresh_for != light:
+            with self._lock:
+                maps = list(self._maps.items())
+                last = self._recent_pos[self._recent_next - 1].copy() \
+                    if np.isfinite(self._recent_at[self._recent_next - 1]) else None
+            order = self._rank_refresh(maps, light, last)
+            with self._lock:
+                if self.light_key != light:
+                    return 0  # changed again meanwhile: the next refill ranks for that one
+                self._refresh, self._refresh_for = order, light
+        tasks = []
+        with self._lock:
+            while self._refresh and len(tasks) < REFILL_HIGH - self.queue.unanchored:
+                key = self._refresh.pop()
+                if self.has_maps(key, light) or self.blocked(key, light) \
+                        or (key, light) in self.queue:
+                    continue
+                tasks.append(Task(key, light, self._refresh_priority(key), self.centre(key),
+                                  anchored=False, previous_light=self.latest_light(key)))
+        for task in tasks:
+            self.queue.put(task)
+        return len(tasks)
+
+    def _rank_refresh(self, maps, light: str, last_seen) -> list[int]:
+        """Keys with maps but none for ``light``, worst first (refill pops from the end)."""
+        keys = [k for k, m in maps if light not in m and k not in self._skipped]
+        if not keys:
+            return []
+        heat = np.array([self._subtree_heat.get(k, 0) for k in keys], dtype=np.float64)
+        levels = np.array([oct.key_level(k) for k in keys], dtype=np.float64)
+        score = 1.0 + np.log1p(heat) + (oct.MAX_LEVEL - levels) * 1e-3
+        if last_seen is not None:
+            centres = np.array([self.centre(k) for k in keys])
+            diag = np.array([self.tree.node_diagonal(k) or 1.0 for k in keys])
+            score += 0.5 / (1.0 + np.linalg.norm(centres - last_seen, axis=1) / diag)
+        return [keys[i] for i in np.argsort(score, kind="stable")]
+
+    def _refresh_priority(self, key: int) -> float:
+        return (1.0 + math.log1p(self.subtree_heat(key))
+                + (oct.MAX_LEVEL - oct.key_level(key)) * 1e-3)
 
     # -- heat persistence ------------------------------------------------------------------
 
-    def flush_heat(self) -> int:
-        """Write heat counts of leaves visited since the last flush to the store."""
+    def take_heat_updates(self) -> dict[int, int]:
+        """Heat of the leaves visited since the last call, for the writer to persist."""
+        self.fold_visits()
         with self._lock:
             dirty, self._heat_dirty = self._heat_dirty, set()
-            if not dirty:
-                return 0
-            self.store.add_nodes(sorted(k for k in dirty if k not in self._centres))
-            for k in dirty:
-                self._centres.setdefault(k, tuple(self.tree.node_centre(k)))
-            with self.store.transaction():
-                self.store.db.executemany("UPDATE nodes SET heat = ? WHERE key = ?",
-                                          [(self.heat[k], k) for k in dirty])
-            return len(dirty)
-
+            return {k: self.heat[k] for k in dirty}

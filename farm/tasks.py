@@ -1,8 +1,13 @@
 """Render tasks: the state machine of one (node, light key) render, and the priority queue.
 
 States: queued -> running -> done, or running -> queued again (retried after a worker died or
-hung, at most MAX_RETRIES times) -> failed. A task is identified by (node key, light key):
-asking again for a queued task merges into it (its priority can only rise).
+hung or the render failed, at most MAX_RETRIES times, each retry later than the one before) ->
+failed. A task is identified by (node key, light key): asking again for a queued task merges
+into it (its priority can only rise).
+
+The queue owns its condition variable and never calls out while holding it: ``take`` pops the
+best ready task under the lock and asks ``keep`` (the map tree, which takes its own lock) after
+releasing it. Every operation is O(log n) but ``drop_where`` (O(n), after a light change).
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ from dataclasses import dataclass, field
 
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 MAX_RETRIES = 2
+#: A retried task waits this long, doubled at each further retry (a flaky node backs off).
+RETRY_BACKOFF_SECONDS = 0.5
 
 _TRANSITIONS = {QUEUED: {RUNNING}, RUNNING: {DONE, QUEUED, FAILED}, DONE: set(), FAILED: set()}
 
@@ -45,6 +52,8 @@ class Task:
     #: the node has no maps at all), then the full-quality one.
     preview: bool = False
     created: float = field(default_factory=time.monotonic)
+    #: Not to be taken before this (time.monotonic): a retry's backoff.
+    ready_at: float = 0.0
 
     @property
     def ident(self) -> tuple[int, str]:
@@ -57,10 +66,14 @@ class Task:
         if error is not None:
             self.error = error
 
-    def retry_or_fail(self, error: str) -> str:
-        """After a failed attempt: back to queued while retries remain, else failed."""
+    def retry_or_fail(self, error: str, now: float | None = None) -> str:
+        """After a failed attempt: back to queued (later, backing off) while retries remain,
+        else failed."""
         self.attempts += 1
         self.move(QUEUED if self.attempts <= MAX_RETRIES else FAILED, error)
+        if self.state == QUEUED:
+            now = time.monotonic() if now is None else now
+            self.ready_at = now + RETRY_BACKOFF_SECONDS * 2 ** (self.attempts - 1)
         return self.state
 
 
@@ -71,24 +84,41 @@ class TaskQueue:
     someone still near it); unwanted tasks are dropped, not rendered.
     """
 
-    def __init__(self):
+    def __init__(self, clock=time.monotonic):
         self._heap: list = []
+        self._delayed: list = []  # (ready_at, n, ident): retries backing off
         self._tasks: dict[tuple[int, str], Task] = {}
         self._counter = itertools.count()
         self._cond = threading.Condition()
+        self._queued = 0
+        self._queued_unanchored = 0
+        self.clock = clock
         self.dropped = 0
 
     def __len__(self) -> int:
-        with self._cond:
-            return sum(1 for t in self._tasks.values() if t.state == QUEUED)
+        """Tasks waiting (queued, not running)."""
+        return self._queued
+
+    @property
+    def unanchored(self) -> int:
+        """Queued tasks that a light change asked for (the refill keeps this topped up)."""
+        return self._queued_unanchored
 
     def get_task(self, ident) -> Task | None:
         with self._cond:
             return self._tasks.get(ident)
 
+    def __contains__(self, ident) -> bool:
+        return ident in self._tasks  # a dict read: no lock needed
+
     def pending(self) -> list[Task]:
         with self._cond:
             return [t for t in self._tasks.values() if t.state in (QUEUED, RUNNING)]
+
+    def _count(self, task: Task, sign: int) -> None:
+        self._queued += sign
+        if not task.anchored:
+            self._queued_unanchored += sign
 
     def put(self, task: Task) -> Task:
         """Queue a task, or merge it into the queued/running task with the same identity."""
@@ -97,38 +127,71 @@ class TaskQueue:
             if known is not None and known.state in (QUEUED, RUNNING):
                 if known.state == QUEUED and task.priority > known.priority:
                     known.priority = task.priority
-                    heapq.heappush(self._heap, (-known.priority, next(self._counter), known.ident))
+                    if known.ready_at <= self.clock():
+                        heapq.heappush(self._heap,
+                                       (-known.priority, next(self._counter), known.ident))
                 return known
             self._tasks[task.ident] = task
-            heapq.heappush(self._heap, (-task.priority, next(self._counter), task.ident))
+            self._count(task, +1)
+            self._push(task)
             self._cond.notify()
             return task
 
-    def requeue(self, task: Task) -> None:
-        with self._cond:
+    def _push(self, task: Task) -> None:
+        if task.ready_at > self.clock():
+            heapq.heappush(self._delayed, (task.ready_at, next(self._counter), task.ident))
+        else:
             heapq.heappush(self._heap, (-task.priority, next(self._counter), task.ident))
+
+    def requeue(self, task: Task) -> None:
+        """A task moved back to queued (a retry) waits for its turn again."""
+        with self._cond:
+            if self._tasks.get(task.ident) is not task:
+                self._tasks[task.ident] = task
+            self._count(task, +1)
+            self._push(task)
             self._cond.notify()
+
+    def _pop_ready(self) -> Task | None:
+        """The best queued task that is ready, moved to running (under the lock)."""
+        now = self.clock()
+        while self._delayed and self._delayed[0][0] <= now:
+            _, _, ident = heapq.heappop(self._delayed)
+            task = self._tasks.get(ident)
+            if task is not None and task.state == QUEUED:
+                heapq.heappush(self._heap, (-task.priority, next(self._counter), ident))
+        while self._heap:
+            neg, _, ident = heapq.heappop(self._heap)
+            task = self._tasks.get(ident)
+            if task is None or task.state != QUEUED or -neg != task.priority \
+                    or task.ready_at > now:
+                continue  # a stale heap entry: merged, taken, dropped or delayed
+            task.move(RUNNING)
+            self._count(task, -1)
+            return task
+        return None
 
     def take(self, keep=lambda task: True, timeout: float | None = None) -> Task | None:
         """The best wanted queued task, moved to running; None after ``timeout`` seconds."""
-        deadline = None if timeout is None else time.monotonic() + timeout
-        with self._cond:
-            while True:
-                while self._heap:
-                    neg, _, ident = heapq.heappop(self._heap)
-                    task = self._tasks.get(ident)
-                    if task is None or task.state != QUEUED or -neg != task.priority:
-                        continue  # a stale heap entry: merged, taken or dropped already
-                    if not keep(task):
-                        del self._tasks[ident]
-                        self.dropped += 1
-                        continue
-                    task.move(RUNNING)
-                    return task
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
+        deadline = None if timeout is None else self.clock() + timeout
+        while True:
+            with self._cond:
+                task = self._pop_ready()
+                while task is None:
+                    remaining = None if deadline is None else deadline - self.clock()
+                    if remaining is not None and remaining <= 0:
+                        return None
+                    if self._delayed:
+                        wait = max(0.0, self._delayed[0][0] - self.clock())
+                        remaining = wait if remaining is None else min(remaining, wait)
+                    self._cond.wait(remaining)
+                    task = self._pop_ready()
+            if keep(task):  # outside the queue's lock: keep may take the map tree's
+                return task
+            with self._cond:
+                if self._tasks.get(task.ident) is task:
+                    del self._tasks[task.ident]
+                self.dropped += 1
 
     def finish(self, task: Task) -> None:
         """Forget a done or failed task (a later request may queue it anew)."""
@@ -137,10 +200,13 @@ class TaskQueue:
                 del self._tasks[task.ident]
 
     def drop_where(self, predicate) -> int:
-        """Drop queued tasks for which ``predicate(task)`` holds; returns how many."""
+        """Drop queued tasks for which ``predicate(task)`` holds; returns how many.
+
+        ``predicate`` must not take other locks (it runs under the queue's)."""
         with self._cond:
-            gone = [i for i, t in self._tasks.items() if t.state == QUEUED and predicate(t)]
-            for ident in gone:
-                del self._tasks[ident]
+            gone = [t for t in self._tasks.values() if t.state == QUEUED and predicate(t)]
+            for task in gone:
+                del self._tasks[task.ident]
+                self._count(task, -1)
             self.dropped += len(gone)
             return len(gone)

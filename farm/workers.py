@@ -1,95 +1,36 @@
-"""Render workers: spawned processes that import bpy, and the supervisor that keeps them going.
+"""The supervisor: worker slots that take tasks from the queue and keep their workers going.
 
-Each worker loads the .blend once (auto-execution off, persistent data on) and renders tasks
-through the foundation's bake runner, writing maps straight into the store (atomically). The
-task protocol over a pipe is small: the supervisor sends ``("render", task dict)`` or
-``("stop",)``; the worker answers ``("ready", pid)`` once, then ``("done", result dict)`` per task;
-a result with a ``recycle`` reason is its last: the worker exits after ``max_renders`` tasks or
-past its memory limit (one process rendering many times grows). A worker that dies or hangs past the task
-timeout is killed and replaced, and its task retried (tasks.MAX_RETRIES times, then failed with
-the error kept). Workers are started with the spawn method: bpy breaks after a fork.
+Each slot is a thread that owns one worker of the backend (farm/backends.py). Per task it builds
+a RenderTask from the map tree and the store's map files (read only; the ancestor's maps for a
+split test travel inside the task), lets the worker render it and hands every result to the
+writer (farm/writer.py), the store's only writer. A worker that dies or hangs past the task
+timeout is replaced and its task retried (tasks.MAX_RETRIES times, backing off), a failed
+render likewise; each failure is recorded, and a node that failed BLOCK_AFTER_FAILURES times is
+blocklisted. A worker that fails that many different tasks in a row is replaced and reported;
+workers recycle after ``max_renders`` renders or past their memory limit.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
+import logging
 import threading
 import time
-import traceback
 from dataclasses import dataclass
-from pathlib import Path
+from functools import lru_cache
 
+import numpy as np
+
+from addon.core import octree as oct
+from addon.core import render_task as rt
+from addon.core.exr import read_cube_exr
+from addon.core.store import map_relpath
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
+from .backends import WorkerLost
+from .maptree import BLOCK_AFTER_FAILURES
 from .tasks import DONE, FAILED, QUEUED, Task
 
-SPAWN = mp.get_context("spawn")
-
-
-def _rss_mb() -> float:
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
-
-
-def worker_main(blend: str, store_root: str, conn, max_renders: int, memory_limit_mb: float):
-    """Entry point of a worker process (spawned: nothing of the parent's bpy state exists)."""
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)  # Blender prints a line per saved render to stdout (C level)
-    os.close(devnull)
-    import bpy
-    from addon.blender import bake
-    from addon.core.settings import BakeSettings, preview_settings
-    from addon.core.store import Store
-
-    bpy.context.preferences.filepaths.use_scripts_auto_execute = False
-    bpy.ops.wm.open_mainfile(filepath=blend, use_scripts=False)
-    scene = bpy.context.scene
-    scene.render.use_persistent_data = True
-    renders = 0
-    with Store(store_root) as store:
-        conn.send(("ready", os.getpid()))
-        while True:
-            try:
-                msg = conn.recv()
-            except EOFError:
-                return
-            if msg[0] == "stop":
-                return
-            task = msg[1]
-            try:
-                bake.apply_light_state(scene, task["lights"])
-                settings = BakeSettings.from_json(task["settings"])
-                previous = task.get("previous")
-                skip = bake.Skipping(
-                    split_tolerance=task.get("split_tolerance"),
-                    change_tolerance=task.get("change_tolerance"),
-                    previous_light=(previous["light_key"], previous["lights"]) if previous
-                    else None)
-                result = None
-                if task.get("preview"):
-                    # Progressive refinement: a fast pass the viewer can use at once ...
-                    first = bake.bake(scene, store, [task["key"]], preview_settings(settings),
-                                      task["light_key"], skip=skip)
-                    if first.baked:
-                        conn.send(("partial", first.as_dict()))
-                    elif not first.ok or first.skipped or first.carried_over:
-                        result = first.as_dict()  # nothing more to render
-                    skip = bake.Skipping()  # ... then the full one; the probes have spoken
-                if result is None:
-                    result = bake.bake(scene, store, [task["key"]], settings, task["light_key"],
-                                       skip=skip).as_dict()
-            except Exception as err:  # reported to the supervisor, which retries or fails it
-                result = {"failed": 1, "errors": {str(task["key"]): f"{err}\n"
-                                                  f"{traceback.format_exc(limit=3)}"}}
-            renders += 1
-            if renders >= max_renders:
-                result["recycle"] = f"{renders} renders"
-            elif _rss_mb() > memory_limit_mb:
-                result["recycle"] = f"resident memory {_rss_mb():.0f} MB"
-            conn.send(("done", result))
-            if "recycle" in result:
-                return
+log = logging.getLogger("gimap.farm.workers")
 
 
 @dataclass
@@ -98,179 +39,215 @@ class WorkerStats:
     previews: int = 0
     carried_over: int = 0
     not_needed: int = 0
+    invalid: int = 0
     probes: int = 0
     failures: int = 0
     restarts: int = 0
     recycles: int = 0
+    replaced_for_failures: int = 0
     render_seconds: float = 0.0
+    busy: int = 0
 
 
 class Supervisor:
-    """Runs ``n_workers`` worker slots, each a thread that owns one worker process.
+    """Runs ``n_workers`` slots of ``backend``'s workers.
 
-    maptree : the farm's MapTree (queue, wanted(), mark_ready(), store)
+    maptree : the farm's MapTree (queue, wanted(), refill(), what has maps)
+    writer : the farm's Writer (results go there)
     settings_json : BakeSettings JSON the workers render with
-    on_ready : called with (key, light_key) when fresh maps are in the store
     """
 
-    def __init__(self, maptree, blend: Path, n_workers: int = 1, settings_json: str = "{}",
-                 task_timeout: float = 300.0, startup_timeout: float = 120.0,
-                 max_renders: int = 50, memory_limit_mb: float = 4096.0, on_ready=None,
+    def __init__(self, maptree, writer, backend, scene_hash: str, n_workers: int = 1,
+                 settings_json: str = "{}", task_timeout: float = 300.0,
                  change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
                  progressive: bool = True):
-        self.maptree = maptree
-        self.blend = str(Path(blend).resolve())
-        self.store_root = str(maptree.store.root.resolve())
+        self.maptree, self.writer, self.backend = maptree, writer, backend
+        self.scene_hash = scene_hash
         self.n_workers = n_workers
         self.settings_json = settings_json
         self.task_timeout = task_timeout
-        self.startup_timeout = startup_timeout
-        self.max_renders = max_renders
-        self.memory_limit_mb = memory_limit_mb
-        self.on_ready = on_ready or (lambda key, light: None)
         self.change_tolerance = change_tolerance
         self.progressive = progressive
         self.stats = WorkerStats()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._procs: dict[int, mp.Process] = {}
+        self._workers: dict[int, object] = {}
         self._lock = threading.Lock()
+        self._tree_params = rt.tree_params(maptree.tree)
+        self._root = writer.root
 
     # -- lifecycle -------------------------------------------------------------------------
 
     def start(self) -> None:
         for slot in range(self.n_workers):
-            t = threading.Thread(target=self._run_slot, args=(slot,), name=f"gimap-worker-{slot}",
+            t = threading.Thread(target=self._run_slot, args=(slot,), name=f"gimap-slot-{slot}",
                                  daemon=True)
             t.start()
             self._threads.append(t)
 
     def stop(self, timeout: float = 10.0) -> None:
         self._stop.set()
+        with self._lock:
+            workers = list(self._workers.values())
+        for w in workers:  # a slot waiting on a render is freed by its worker going
+            w.close()
         for t in self._threads:
             t.join(timeout)
+        self.backend.close()
+
+    def workers(self) -> list:
         with self._lock:
-            for proc in self._procs.values():
-                if proc.is_alive():
-                    proc.kill()
-                    proc.join(5)
+            return list(self._workers.values())
 
     def worker_pids(self) -> list[int]:
-        with self._lock:
-            return [p.pid for p in self._procs.values() if p.is_alive()]
-
-    def _spawn(self, slot: int):
-        parent, child = SPAWN.Pipe()
-        proc = SPAWN.Process(target=worker_main, name=f"gimap-render-{slot}", daemon=True,
-                             args=(self.blend, self.store_root, child, self.max_renders,
-                                   self.memory_limit_mb))
-        proc.start()
-        child.close()
-        if not parent.poll(self.startup_timeout):
-            proc.kill()
-            raise RuntimeError(f"worker did not start within {self.startup_timeout:.0f}s")
-        try:
-            msg = parent.recv()
-        except EOFError:
-            raise RuntimeError(f"worker exited while starting (code {proc.exitcode})") from None
-        if msg[0] != "ready":
-            raise RuntimeError(f"worker said {msg!r} instead of ready")
-        with self._lock:
-            self._procs[slot] = proc
-        return proc, parent
-
-    def _kill(self, slot: int, proc, conn) -> None:
-        if proc is not None and proc.is_alive():
-            proc.kill()
-        if proc is not None:
-            proc.join(5)
-        if conn is not None:
-            conn.close()
-        with self._lock:
-            self._procs.pop(slot, None)
+        return [w.pid for w in self.workers() if getattr(w, "pid", None)]
 
     # -- one slot --------------------------------------------------------------------------
 
+    def _start_worker(self, slot: int):
+        try:
+            worker = self.backend.start_worker(slot)
+        except WorkerLost as err:
+            self.stats.restarts += 1
+            log.error("slot %d: could not start a %s worker: %s (trying again in 2 s)", slot,
+                      self.backend.name, err)
+            self._stop.wait(2.0)
+            return None
+        with self._lock:
+            self._workers[slot] = worker
+        log.info("slot %d: %s worker ready, %s", slot, self.backend.name, worker.ident)
+        return worker
+
+    def _drop_worker(self, slot: int, worker) -> None:
+        worker.close()
+        with self._lock:
+            if self._workers.get(slot) is worker:
+                del self._workers[slot]
+
     def _run_slot(self, slot: int) -> None:
-        proc = conn = None
+        worker = None
+        failed_in_a_row = 0
         while not self._stop.is_set():
-            if proc is None or not proc.is_alive():
-                if proc is not None:  # it died between tasks
-                    self._kill(slot, proc, conn)
-                    self.stats.restarts += 1
-                try:
-                    proc, conn = self._spawn(slot)
-                except RuntimeError:
-                    proc = conn = None
-                    self.stats.restarts += 1
-                    self._stop.wait(2.0)
+            if worker is None:
+                worker = self._start_worker(slot)
+                failed_in_a_row = 0
+                if worker is None:
                     continue
+            self.maptree.refill()
             task = self.maptree.queue.take(keep=self.maptree.wanted, timeout=0.5)
             if task is None:
                 continue
-            outcome, detail = self._render(proc, conn, task)
-            if outcome == "done":
-                self._finish(task, detail)
-                if detail.get("recycle"):
-                    self.stats.recycles += 1
-                    self._kill(slot, proc, conn)
-                    proc = conn = None
-            else:  # the worker died or hung: replace it, retry the task elsewhere
-                self._kill(slot, proc, conn)
-                proc = conn = None
+            self.stats.busy += 1
+            try:
+                outcome = self._render(worker, task)
+            except WorkerLost as err:
+                if self._stop.is_set():
+                    return
+                log.warning("slot %d: %s lost on node %d: %s; replacing it", slot, worker.ident,
+                            task.key, err)
+                self._drop_worker(slot, worker)
+                worker = None
                 self.stats.restarts += 1
-                self._retry(task, detail)
-
-    def _render(self, proc, conn, task: Task):
-        payload = {"key": task.key, "light_key": task.light_key, "settings": self.settings_json,
-                   "preview": task.preview and self.progressive,
-                   "lights": self.maptree.store_light_state(task.light_key),
-                   "split_tolerance": task.split_tolerance,
-                   "change_tolerance": self.change_tolerance}
-        if task.previous_light and task.previous_light != task.light_key:
-            payload["previous"] = {"light_key": task.previous_light,
-                                   "lights": self.maptree.store_light_state(task.previous_light)}
-        started = time.perf_counter()
-        try:
-            conn.send(("render", payload))
-            while True:
-                if not conn.poll(self.task_timeout):
-                    return "lost", f"task timed out after {self.task_timeout:.0f}s"
-                kind, result = conn.recv()
-                if kind != "partial":
-                    break
-                # The preview is in the store: the viewer may use it while the full one renders.
-                self.stats.previews += 1
-                self.maptree.mark_ready(task.key, task.light_key)
-                self.on_ready(task.key, task.light_key)
-        except (EOFError, OSError, BrokenPipeError):
-            return "lost", f"worker died (exit code {proc.exitcode})"
-        self.stats.render_seconds += time.perf_counter() - started
-        return "done", result
-
-    def _finish(self, task: Task, result: dict) -> None:
-        queue, maptree = self.maptree.queue, self.maptree
-        if result.get("failed"):
-            error = next(iter(result.get("errors", {}).values()), "render failed")
-            self._retry(task, error)
-            return
-        task.move(DONE)
-        queue.finish(task)
-        self.stats.renders += result.get("baked", 0)
-        self.stats.carried_over += result.get("carried_over", 0)
-        self.stats.not_needed += result.get("skipped_not_needed", 0)
-        self.stats.probes += result.get("probes", 0)
-        if result.get("skipped"):
-            maptree.mark_skipped_from_store(task.key)
-            return
-        maptree.mark_ready(task.key, task.light_key)
-        self.on_ready(task.key, task.light_key)
-
-    def _retry(self, task: Task, error: str) -> None:
-        state = task.retry_or_fail(error)
-        if state == QUEUED:
-            self.maptree.queue.requeue(task)
-        elif state == FAILED:
-            self.stats.failures += 1
-            self.maptree.mark_failed(task.key, task.light_key, error)
+                self._failed(task, str(err))
+                continue
+            finally:
+                self.stats.busy -= 1
+            if outcome.outcome == rt.FAILED:
+                failed_in_a_row += 1
+                self._failed(task, outcome.reason or "render failed")
+                if failed_in_a_row >= BLOCK_AFTER_FAILURES:
+                    log.error("slot %d: %s failed %d tasks in a row; replacing it", slot,
+                              worker.ident, failed_in_a_row)
+                    self.stats.replaced_for_failures += 1
+                    self._drop_worker(slot, worker)
+                    worker = None
+                continue
+            failed_in_a_row = 0
+            task.move(DONE)
             self.maptree.queue.finish(task)
+            if worker.recycle:
+                log.info("slot %d: recycling %s after %s", slot, worker.ident, worker.recycle)
+                self.stats.recycles += 1
+                self._drop_worker(slot, worker)
+                worker = None
+
+    def _render(self, worker, task: Task) -> rt.RenderResult:
+        """Render ``task`` on ``worker``; every result goes to the writer; the last as stored."""
+        payload = self.task_payload(task)
+        started = time.perf_counter()
+        stored = None
+        for result in worker.render(payload, self.task_timeout):
+            stored = self.writer.store_result(result).result()
+            self._count(stored, worker)
+        if stored is None:
+            raise WorkerLost("the worker returned no result")
+        self.stats.render_seconds += time.perf_counter() - started
+        return stored
+
+    def _count(self, result: rt.RenderResult, worker) -> None:
+        s = self.stats
+        s.probes += result.probes
+        if result.outcome == rt.BAKED and result.quality == rt.PREVIEW:
+            s.previews += 1
+        elif result.outcome == rt.BAKED:
+            s.renders += 1
+        s.carried_over += result.outcome == rt.CARRIED_OVER
+        s.not_needed += result.outcome == rt.NOT_NEEDED
+        s.invalid += result.outcome == rt.SKIPPED_INVALID
+        level = logging.WARNING if result.outcome == rt.FAILED else logging.INFO
+        log.log(level, "node %d (level %d, light %s): %s%s in %.2fs on %s%s", result.key,
+                oct.key_level(result.key), result.light_key[:8], result.outcome,
+                f" ({result.quality})" if result.outcome == rt.BAKED else "", result.seconds,
+                worker.ident, f": {result.reason}" if result.reason else "")
+
+    def _failed(self, task: Task, error: str) -> None:
+        """A failed attempt: recorded (never over good maps), then retried or given up."""
+        self.writer.store_result(rt.RenderResult(task.key, task.light_key, rt.FAILED,
+                                                 reason=error)).result()
+        if self.maptree.blocked(task.key, task.light_key):  # earlier failures count too
+            task.attempts += 1
+            task.move(FAILED, error)
+        elif task.retry_or_fail(error) == QUEUED:
+            self.maptree.queue.requeue(task)
+            return
+        self.stats.failures += 1
+        log.error("node %d (light %s) failed after %d attempts: %s", task.key,
+                  task.light_key[:8], task.attempts, error.splitlines()[0] if error else "")
+        self.maptree.queue.finish(task)
+
+    # -- the task a worker gets ------------------------------------------------------------
+
+    def task_payload(self, task: Task) -> rt.RenderTask:
+        """Everything the render needs, from the map tree and the store's map files."""
+        mt = self.maptree
+        key, light = task.key, task.light_key
+        box_centre = tuple(mt.tree.node_centre(key))
+        recorded = mt.centre(key)
+        known = mt.latest_light(key) is not None or tuple(recorded) != box_centre
+        previous = None
+        if task.previous_light and task.previous_light != light and self.change_tolerance \
+                and mt.has_maps(key, task.previous_light):
+            previous = (task.previous_light, mt.light_state(task.previous_light))
+        ancestor = level = None
+        if task.split_tolerance is not None:
+            a = next((a for a in reversed(oct.path_keys(key)[:-1]) if mt.has_maps(a, light)),
+                     None)
+            if a is not None:
+                ancestor = rt.Reference(a, tuple(mt.centre(a)), self._map_bytes(a, light))
+                level = self._gi_level(1 if mt.has_maps(1, light) else a, light,
+                                       mt.version(1, light))
+        return rt.RenderTask(key, light, mt.light_state(light), self.settings_json,
+                             self._tree_params, tuple(recorded) if known else None,
+                             self.scene_hash, previous,
+                             self.change_tolerance if previous else None,
+                             task.split_tolerance if ancestor is not None else None, ancestor,
+                             level, task.preview and self.progressive)
+
+    def _map_bytes(self, key: int, light: str) -> bytes:
+        return (self._root / map_relpath(light, key)).read_bytes()
+
+    @lru_cache(maxsize=64)
+    def _gi_level(self, key: int, light: str, version) -> float:
+        """The scene's GI level (mean |GI| of the root's maps), the split test's error floor."""
+        maps = read_cube_exr(self._root / map_relpath(light, key))
+        return float(np.mean(np.abs(maps.gi.astype(np.float32))))

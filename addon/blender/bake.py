@@ -152,6 +152,35 @@ def _view_layer(scene):
     return bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
 
 
+#: Cycles device for face renders: "CPU", or "GPU" once select_device found one.
+RENDER_DEVICE = "CPU"
+#: Cycles' GPU backends, best first.
+_GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
+
+
+def select_device(wanted: str = "CPU") -> str:
+    """Render on the GPU when ``wanted`` is "GPU" and Cycles finds one (the devices this process
+    may see, e.g. Ray's CUDA_VISIBLE_DEVICES), else on the CPU; returns what was chosen."""
+    global RENDER_DEVICE
+    RENDER_DEVICE = "CPU"
+    if wanted != "GPU":
+        return RENDER_DEVICE
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    for backend in _GPU_BACKENDS:
+        try:
+            prefs.compute_device_type = backend
+        except TypeError:  # not built into this Cycles
+            continue
+        prefs.get_devices()
+        found = [d for d in prefs.devices if d.type == backend]
+        if found:
+            for d in prefs.devices:
+                d.use = d.type == backend
+            RENDER_DEVICE = "GPU"
+            return f"GPU ({backend}: {', '.join(d.name for d in found)})"
+    return RENDER_DEVICE
+
+
 #: The denoise compositor tree of the render_setup in progress, per scene name.
 _DENOISE_TREES: dict = {}
 
@@ -178,7 +207,7 @@ def render_setup(scene, settings: BakeSettings):
             cam_data.clip_end = max(1e3, 1e3 * diag)
             r, c = scene.render, scene.cycles
             r.engine = "CYCLES"
-            c.device = "CPU"
+            c.device = RENDER_DEVICE
             r.resolution_percentage = 100
             r.pixel_aspect_x = r.pixel_aspect_y = 1.0
             r.use_border = False

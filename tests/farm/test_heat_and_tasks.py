@@ -14,7 +14,7 @@ def test_heat_table_keeps_the_hottest_within_capacity():
     assert not table.offer(12, 1, "a", "p12")  # not hotter than the coldest (10, heat 1)
     assert table.offer(13, 3, "a", "p13")      # hotter: replaces 10
     assert 10 not in table and 13 in table and len(table) == 2
-    assert table.lookup(13, "a") == "p13" and table.heats()[13] == 4  # a hit bumps heat
+    assert table.lookup(13, "a") == "p13" and table.heat_of(13) == 4  # a hit bumps heat
     assert table.lookup(13, "b") is None  # another light key is a miss
     assert table.hits == 1 and table.misses == 1 and table.hit_rate == 0.5
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from addon.core import octree as oct
+from addon.core import render_task as rt
 from addon.core.exr import CubeMaps
 from addon.core.octree import Octree
 from addon.core.settings import BakeSettings
@@ -41,6 +42,12 @@ def bake(store, keys, light=None):
         store.write_map(k, light, synthetic(), BakeSettings(resolution=4), 0.1)
 
 
+def ready(mt, key, light):
+    """What the writer tells the map tree after storing maps."""
+    mt.record_result(rt.RenderResult(key, light, rt.BAKED, centre=mt.centre(key)),
+                     BakeSettings(resolution=4).hash)
+
+
 def test_cold_start_queues_the_root(store):
     mt = MapTree(store)
     answer = mt.locate(P)
@@ -60,7 +67,9 @@ def test_ready_leaf_goes_to_the_heat_table_and_hits_next_time(store):
     first, second = mt.locate(P), mt.locate(P)
     assert first.is_leaf and not first.from_heat_table
     assert second.from_heat_table and second.served.key == PATH[-1]
-    assert mt.heat[PATH[-1]] == 2
+    assert mt.heat[PATH[-1]] == 1  # the hit took no lock: its visit is folded in batches
+    assert mt.fold_visits() == 1 and mt.heat[PATH[-1]] == 2
+    assert mt.heat_table.heat_of(PATH[-1]) == 2 and mt.subtree_heat(1) == 2
 
 
 def test_skipped_nodes_are_passed_over(store):
@@ -100,13 +109,14 @@ def test_fresh_maps_replace_stale_ones(store):
     bake(store, PATH)
     mt = MapTree(store)
     new = mt.set_lights({"lamp": {"energy": 2.0}})
+    store.put_light_state(mt.light_state(new))  # (the farm's writer persists it)
     bake(store, [1], light=new)
-    mt.mark_ready(1, new)
+    ready(mt, 1, new)
     answer = mt.locate(P)
     assert not answer.served.fresh  # the stale leaf is deeper than the fresh root
     bake(store, PATH[1:], light=new)
     for k in PATH[1:]:
-        mt.mark_ready(k, new)
+        ready(mt, k, new)
     answer = mt.locate(P)
     assert answer.served.fresh and answer.served.key == PATH[-1]
 
@@ -130,10 +140,13 @@ def test_duplicate_requests_merge(store):
 
 
 def test_heat_persists_across_a_restart(store, tmp_path):
+    from farm.writer import Writer
     mt = MapTree(store)
     for _ in range(4):
         mt.locate(P)
-    assert mt.flush_heat() == 1
+    writer = Writer(tmp_path, mt)
+    assert writer.persist_heat(mt.take_heat_updates()).result() == 1
+    writer.close()
     with Store(tmp_path) as again:
         assert MapTree(again).heat[PATH[-1]] == 4
 
@@ -142,22 +155,34 @@ def test_default_heat_capacity_is_a_fifth_of_the_leaves(store):
     assert MapTree(store).heat_table.capacity == 64 // 5
 
 
-def test_hot_leaves_keep_their_encoded_maps_in_the_heat_table(store):
-    from farm.app import Farm
+def test_maps_are_published_once_and_served_immutable_under_their_version(store):
+    from starlette.testclient import TestClient
+    from farm import encoding as enc
+    from farm.app import Farm, asgi_app
     bake(store, PATH)
     store.close()
     farm = Farm(store.root, workers=0)
-    try:
-        light = farm.maptree.light_key
-        farm.maptree.locate(P)  # the leaf is ready: it enters the heat table
-        version = farm.maptree.version(PATH[-1], light)
-        data = farm.encoded(PATH[-1], light, "rgbe8", version)
-        hot = farm.maptree.heat_table.peek(PATH[-1], light)
-        assert hot.encoded["rgbe8"] == data
-        assert farm.cached(PATH[-1], light, "rgbe8", version) == data
-        assert farm.cached(PATH[-1], light, "rgbe8", "0ther") is None  # another version
-    finally:
-        farm.store.close()
+    with TestClient(asgi_app(farm)) as client:
+        answer = client.get("/api/v1/locate", params=dict(zip("xyz", P))).json()
+        url = answer["served"]["url"]
+        version = BakeSettings(resolution=4).hash
+        assert url == f"/maps/{answer['light_key']}/2/{PATH[-1]}-{version}.png"
+        # A store baked by the CLI: the API route publishes on first use, then /maps/ serves.
+        api = client.get(f"/api/v1/nodes/{PATH[-1]}/maps",
+                         params={"light": answer["light_key"], "v": version})
+        assert api.status_code == 200 and "immutable" in api.headers["cache-control"]
+        r = client.get(url)
+        assert r.status_code == 200 and r.content == api.content
+        assert r.headers["cache-control"] == "public, max-age=31536000, immutable"
+        assert client.get(url, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
+        assert (store.root / "published" / url[len("/maps/"):]).is_file()
+        assert enc.decode(r.content, "rgbe8").gi.shape == (6, 4, 4, 3)
+        assert client.get(url.replace(".png", ".exr")).content[:4] == b"\x76\x2f\x31\x01"
+        for bad in ("/maps/../store.sqlite", "/maps/" + "0" * 16 + "/1/64-abc.png",
+                    url.replace(f"-{version}", "-0ther")):
+            assert client.get(bad).status_code == 404, bad
+        hot = client.get("/api/v1/locate", params=dict(zip("xyz", P))).json()
+        assert hot["from_heat_table"] and hot["served"]["url"] == url
 
 
 def test_a_not_needed_node_ends_the_path_its_parent_serves_the_subtree(store):
@@ -179,7 +204,12 @@ def test_an_adaptive_store_probes_new_nodes_unless_visitors_call_for_them(store)
     assert task.key == PATH[1] and task.split_tolerance == 0.15
     task.move("done")
     mt.queue.finish(task)
-    mt.heat[PATH[-1]] += HOT_SPLIT_HEAT
+    for _ in range(HOT_SPLIT_HEAT):
+        mt.locate(P)
+    assert mt.subtree_heat(PATH[1]) == HOT_SPLIT_HEAT + 1
+    merged = mt.queue.take(timeout=0)  # asked for while it was still cold
+    merged.move("done")
+    mt.queue.finish(merged)
     mt.locate(P)
     assert mt.queue.take(timeout=0).split_tolerance is None
 

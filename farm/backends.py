@@ -1,0 +1,217 @@
+"""Where renders run: one interface, two backends (DESIGN.md, "Farm request flow").
+
+A backend starts workers for the supervisor's slots (farm/workers.py); a worker renders one
+RenderTask at a time and yields its RenderResults (a preview first where asked), or raises
+:class:`WorkerLost` when it died, hung past the timeout or could not start. Both backends give
+a worker the scene as bytes, by content hash, never as a path on the server's disk:
+
+- ``local`` (the embedded default): spawned processes (bpy breaks after a fork) and a pipe.
+- ``ray``: one Ray actor per slot, on any machine that joined the Ray cluster; the .blend goes
+  into Ray's object store once per hash (``ray.put``) and each actor fetches it from there.
+  ``gpus_per_worker`` is the actor's ``num_gpus``: Ray assigns the GPU (CUDA_VISIBLE_DEVICES)
+  and Cycles renders on it when it finds one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from addon.core import render_task as rt
+
+log = logging.getLogger("gimap.farm.backends")
+SPAWN = mp.get_context("spawn")
+BACKENDS = ("local", "ray")
+
+
+class WorkerLost(RuntimeError):
+    """The worker died, hung past its timeout or could not start; its task was not done."""
+
+
+@dataclass(frozen=True)
+class SceneFile:
+    """The scene workers render, by content: its hash names it in every task."""
+
+    path: Path
+    hash: str
+
+    @classmethod
+    def of(cls, path) -> "SceneFile":
+        path = Path(path).resolve()
+        digest = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+        return cls(path, digest.hexdigest())
+
+    def read(self) -> bytes:
+        data = self.path.read_bytes()
+        if hashlib.sha256(data).hexdigest() != self.hash:
+            raise WorkerLost(f"{self.path} changed since the farm started; restart the farm")
+        return data
+
+
+# -- local --------------------------------------------------------------------------------------
+
+class LocalWorker:
+    def __init__(self, slot: int, scene: SceneFile, max_renders: int, memory_limit_mb: float,
+                 startup_timeout: float):
+        from .render_worker import local_worker_main
+        self.recycle: str | None = None
+        self.conn, child = SPAWN.Pipe()
+        self.proc = SPAWN.Process(target=local_worker_main, name=f"gimap-render-{slot}",
+                                  daemon=True, args=(child, max_renders, memory_limit_mb))
+        self.proc.start()
+        child.close()
+        try:
+            self._expect("ready", startup_timeout)
+            self.conn.send(("scene", scene.hash, scene.read()))
+            self._expect("loaded", startup_timeout)
+        except WorkerLost:
+            self.close()
+            raise
+        self.ident = f"pid {self.proc.pid}"
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _expect(self, kind: str, timeout: float):
+        try:
+            if not self.conn.poll(timeout):
+                raise WorkerLost(f"worker did not say {kind} within {timeout:.0f}s")
+            msg = self.conn.recv()
+        except (EOFError, OSError):
+            raise WorkerLost(f"worker exited while starting (code {self.proc.exitcode})") from None
+        if msg[0] != kind:
+            raise WorkerLost(f"worker said {msg[0]!r} instead of {kind}")
+        return msg
+
+    def render(self, task: rt.RenderTask, timeout: float):
+        try:
+            self.conn.send(("render", task))
+            while True:
+                if not self.conn.poll(timeout):
+                    raise WorkerLost(f"task timed out after {timeout:.0f}s")
+                kind, value = self.conn.recv()
+                if kind == "done":
+                    self.recycle = value
+                    return
+                yield value
+        except (EOFError, OSError):
+            self.proc.join(1)
+            raise WorkerLost(f"worker died (exit code {self.proc.exitcode})") from None
+
+    def alive(self) -> bool:
+        return self.proc.is_alive()
+
+    def close(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(5)
+        self.conn.close()
+
+
+class LocalBackend:
+    name = "local"
+
+    def __init__(self, scene: SceneFile, max_renders: int = 50, memory_limit_mb: float = 4096.0,
+                 startup_timeout: float = 120.0):
+        self.scene, self.max_renders = scene, max_renders
+        self.memory_limit_mb, self.startup_timeout = memory_limit_mb, startup_timeout
+
+    def start_worker(self, slot: int) -> LocalWorker:
+        return LocalWorker(slot, self.scene, self.max_renders, self.memory_limit_mb,
+                           self.startup_timeout)
+
+    def close(self) -> None:
+        pass
+
+
+# -- ray ----------------------------------------------------------------------------------------
+
+class RayWorker:
+    def __init__(self, backend: "RayBackend", slot: int):
+        import ray
+        self._ray = ray
+        self.recycle: str | None = None
+        self.actor = backend.actor_class.options(name=None).remote(
+            backend.scene.hash, backend.scene_ref, backend.max_renders, backend.memory_limit_mb,
+            backend.gpus_per_worker > 0, backend.threads)
+        try:
+            info = ray.get(self.actor.ready.remote(), timeout=backend.startup_timeout)
+        except ray.exceptions.GetTimeoutError:
+            self.close()
+            raise WorkerLost(f"actor did not start within {backend.startup_timeout:.0f}s "
+                             "(is a node with the resources it asks for in the cluster?)") from None
+        except ray.exceptions.RayError as err:
+            self.close()
+            raise WorkerLost(f"actor failed to start: {_first_line(err)}") from None
+        self.node, self.pid, self.device = info["node"], info["pid"], info["device"]
+        self.ident = f"actor pid {self.pid} on node {self.node[:8]} ({self.device})"
+
+    def render(self, task: rt.RenderTask, timeout: float):
+        ray = self._ray
+        ref = self.actor.start.remote(task)
+        while True:
+            try:
+                kind, value = ray.get(ref, timeout=timeout)
+            except ray.exceptions.GetTimeoutError:
+                self.close()
+                raise WorkerLost(f"task timed out after {timeout:.0f}s") from None
+            except ray.exceptions.RayError as err:
+                raise WorkerLost(f"actor died: {_first_line(err)}") from None
+            if kind == "done":
+                self.recycle = value
+                return
+            yield value
+            ref = self.actor.next.remote()
+
+    def close(self) -> None:
+        try:
+            self._ray.kill(self.actor, no_restart=True)
+        except Exception:  # already gone with its node
+            pass
+
+
+def _first_line(err) -> str:
+    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+
+
+class RayBackend:
+    """Actors on a Ray cluster. ``address``: None starts Ray on this machine; "auto" or
+    "HOST:PORT" joins a running cluster (``ray start --head`` on the farm machine)."""
+
+    name = "ray"
+
+    def __init__(self, scene: SceneFile, address: str | None = None, gpus_per_worker: float = 0,
+                 cpus_per_worker: float = 1, max_renders: int = 50,
+                 memory_limit_mb: float = 4096.0, startup_timeout: float = 300.0,
+                 threads: int | None = None):
+        import ray
+        from .render_worker import RenderActor
+        self.scene, self.max_renders, self.memory_limit_mb = scene, max_renders, memory_limit_mb
+        self.gpus_per_worker, self.startup_timeout, self.threads = gpus_per_worker, \
+            startup_timeout, threads
+        self._started_ray = not ray.is_initialized()
+        if self._started_ray:
+            t0 = time.perf_counter()
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                     configure_logging=False)
+            log.info("Ray %s in %.1fs: %s", "joined" if address else "started",
+                     time.perf_counter() - t0, ray.cluster_resources())
+        self.scene_ref = ray.put(scene.read())  # once per hash; actors fetch it from the store
+        self.actor_class = ray.remote(num_cpus=cpus_per_worker, num_gpus=gpus_per_worker,
+                                      max_restarts=0)(RenderActor)
+
+    def start_worker(self, slot: int) -> RayWorker:
+        return RayWorker(self, slot)
+
+    def close(self) -> None:
+        import ray
+        if self._started_ray and ray.is_initialized():
+            ray.shutdown()

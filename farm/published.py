@@ -1,0 +1,124 @@
+"""Published maps: each node's encoded maps written once, immutable under a versioned name.
+
+The writer thread encodes a node's maps into every transport encoding as soon as they are
+stored, under ``published/`` in the store::
+
+    published/<light key>/<level>/<node key>-<version>.png   rgbe8 (farm/encoding.py)
+    published/<light key>/<level>/<node key>-<version>.exr   exr-half
+
+``version`` is the settings hash of the maps: a preview and the final maps that replace it have
+different names, and a name's bytes never change. The farm serves this folder at ``/maps/`` with
+:class:`PublishedMaps`, a small ASGI app (no routing, validation or thread hop for a file in its
+memory cache); any static file server or CDN can serve the same folder (``Cache-Control:
+immutable``), for instance nginx with ``location /maps/ { alias STORE/published/; }``.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import anyio
+
+from addon.core import octree as oct
+from addon.core.lightkey import is_light_key
+
+FOLDER = "published"
+PREFIX = "/maps/"
+EXTENSIONS = {"rgbe8": "png", "exr-half": "exr"}
+MEDIA_TYPES = {"png": b"image/png", "exr": b"image/x-exr"}
+CACHE_CONTROL = b"public, max-age=31536000, immutable"
+#: Encoded maps kept in memory (a 32 px node is about 13 KB in rgbe8).
+MEMORY_CACHE = 4096
+_NAME = re.compile(r"^([0-9a-f]{16})/([0-9]{1,2})/([0-9]{1,20})-([0-9a-f]{1,32})\.(png|exr)$")
+
+
+def relpath(light: str, key: int, version: str, encoding: str) -> str:
+    """Path of a published file inside ``published/`` (and of its URL under ``/maps/``)."""
+    if not is_light_key(light):
+        raise ValueError(f"malformed light key {light!r}")
+    if not re.fullmatch(r"[0-9a-f]{1,32}", version or ""):
+        raise ValueError(f"malformed version {version!r}")
+    return f"{light}/{oct.key_level(key)}/{int(key)}-{version}.{EXTENSIONS[encoding]}"
+
+
+def url(light: str, key: int, version: str, encoding: str = "rgbe8") -> str:
+    return PREFIX + relpath(light, key, version, encoding)
+
+
+def parse(path: str):
+    """(light key, key, version, extension) of a published name, or None for anything else."""
+    m = _NAME.match(path)
+    if m is None:
+        return None
+    light, level, key, version, ext = m.groups()
+    try:
+        if oct.key_level(int(key)) != int(level):
+            return None
+    except ValueError:
+        return None
+    return light, int(key), version, ext
+
+
+class PublishedMaps:
+    """ASGI middleware: ``GET|HEAD /maps/...`` from the published folder, the rest to ``app``.
+
+    Runs on the event loop and never blocks it: a file not in the memory cache is read on a
+    worker thread. Only this app fills the cache, from the event loop, so it needs no lock.
+    ``centre_of(key)`` gives the X-Gimap-Centre header (the capture point).
+    """
+
+    def __init__(self, app, root: Path, centre_of=None, on_served=None):
+        self.app, self.root = app, Path(root)
+        self.centre_of = centre_of
+        self.on_served = on_served or (lambda n: None)
+        self._cache: dict[str, bytes] = {}
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or not scope["path"].startswith(PREFIX):
+            return await self.app(scope, receive, send)
+        name = scope["path"][len(PREFIX):]
+        parsed = parse(name)
+        if scope["method"] not in ("GET", "HEAD"):
+            return await _plain(send, 405, b"only GET and HEAD", [(b"allow", b"GET, HEAD")])
+        data = None if parsed is None else await self.read(name)
+        if data is None:
+            return await _plain(send, 404, b'{"detail":[{"loc":["path"],"msg":"no such map"}]}',
+                                [(b"content-type", b"application/json")])
+        light, key, version, ext = parsed
+        etag = f'"{light}-{key}-{version}-{ext}"'.encode()
+        headers = [(b"cache-control", CACHE_CONTROL), (b"etag", etag),
+                   (b"access-control-expose-headers", b"X-Gimap-Centre")]
+        if self.centre_of is not None:
+            centre = ",".join(f"{c:.9g}" for c in self.centre_of(key))
+            headers.append((b"x-gimap-centre", centre.encode()))
+        for k, v in scope.get("headers") or ():
+            if k == b"if-none-match" and v == etag:
+                return await _plain(send, 304, b"", headers)
+        headers += [(b"content-type", MEDIA_TYPES[ext]),
+                    (b"content-length", str(len(data)).encode())]
+        await send({"type": "http.response.start", "status": 200, "headers": headers})
+        body = b"" if scope["method"] == "HEAD" else data
+        await send({"type": "http.response.body", "body": body})
+        self.on_served(len(body))
+
+    async def read(self, name: str) -> bytes | None:
+        """A published file's bytes (memory first), or None when there is none."""
+        data = self._cache.get(name)
+        if data is not None:
+            return data
+        path = self.root / name
+        try:
+            data = await anyio.to_thread.run_sync(path.read_bytes)
+        except OSError:
+            return None
+        if len(self._cache) >= MEMORY_CACHE:  # oldest first out (names never change)
+            del self._cache[next(iter(self._cache))]
+        self._cache[name] = data
+        return data
+
+
+async def _plain(send, status: int, body: bytes, headers):
+    await send({"type": "http.response.start", "status": status,
+                "headers": headers + [(b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})

@@ -1,0 +1,137 @@
+"""The store's one writer: a single thread that stores render results, light states and heat.
+
+Render workers only return results (addon.core.render_task); everything that changes the store
+goes through :class:`Writer`, one job at a time, in order, on its own thread (a one-thread
+executor), with its own SQLite connection. A job that stores maps also publishes their
+encodings (farm/published.py) and then tells the map tree and the viewers, so a ``node_ready``
+event always names files that exist.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+from addon.core import render_task as rt
+from addon.core.atomic import atomic_path
+from addon.core.exr import CubeMaps
+from addon.core.settings import BakeSettings
+from addon.core.store import Store
+
+from . import encoding as enc
+from . import published
+
+log = logging.getLogger("gimap.farm.writer")
+
+
+class Writer:
+    """Owns the store for writing. Methods submit a job and return its Future.
+
+    maptree : told what was stored (``record_result``)
+    on_stored : called with (result, version) after maps are stored and published
+    """
+
+    def __init__(self, store_root, maptree, on_stored=None):
+        self.root = Path(store_root)
+        self.maptree = maptree
+        self.on_stored = on_stored or (lambda result, version: None)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gimap-writer")
+        self.store: Store = self._pool.submit(Store, self.root).result()
+        self.refused = 0
+
+    def close(self) -> None:
+        self._pool.submit(self.store.close).result()
+        self._pool.shutdown(wait=True)
+
+    # -- jobs ------------------------------------------------------------------------------
+
+    def store_result(self, result: rt.RenderResult) -> Future:
+        """Store a result; the Future gives the result as stored (a refused one as FAILED)."""
+        return self._pool.submit(self._store_result, result)
+
+    def persist_light(self, light: str, state: dict) -> Future:
+        def job():
+            stored = self.store.put_light_state(state)
+            assert stored == light, "the light key is a function of the state"
+            self.store.set_meta("light_key", light)
+        return self._pool.submit(job)
+
+    def persist_heat(self, heat: dict[int, int]) -> Future:
+        def job():
+            if not heat:
+                return 0
+            self.store.add_nodes(sorted(heat))
+            with self.store.transaction():
+                self.store.db.executemany("UPDATE nodes SET heat = ? WHERE key = ?",
+                                          [(h, k) for k, h in heat.items()])
+            return len(heat)
+        return self._pool.submit(job)
+
+    def publish(self, key: int, light: str) -> Future:
+        """Publish (key, light)'s stored maps if their files are missing (a store baked by the
+        CLI); the Future gives the version, or None when the node has no maps."""
+        def job():
+            info = self.store.map_info(key, light)
+            if info is None or info["status"] != "baked":
+                return None
+            version = info["settings_hash"]
+            if not all((self._published_dir / published.relpath(light, key, version, e))
+                       .is_file() for e in published.EXTENSIONS):
+                self._publish(key, light, version, self.store.read_map(key, light))
+            return version
+        return self._pool.submit(job)
+
+    def call(self, fn, *args) -> Future:
+        """Run ``fn(store, *args)`` on the writer thread (for reads that must see its writes)."""
+        return self._pool.submit(fn, self.store, *args)
+
+    # -- on the writer thread --------------------------------------------------------------
+
+    @property
+    def _published_dir(self) -> Path:
+        return self.root / published.FOLDER
+
+    def _store_result(self, result: rt.RenderResult) -> rt.RenderResult:
+        try:
+            maps = self.store.apply_result(result)
+        except (rt.InvalidResult, KeyError, OSError) as err:
+            self.refused += 1
+            log.error("refused the result for node %d (light %s): %s", result.key,
+                      result.light_key, err)
+            result = rt.RenderResult(result.key, result.light_key, rt.FAILED,
+                                     reason=f"result refused: {err}", seconds=result.seconds)
+            self.store.apply_result(result)
+            maps = None
+        version = None
+        if result.outcome == rt.BAKED:
+            version = BakeSettings.from_json(result.settings_json).hash
+            self._publish(result.key, result.light_key, version, maps)
+        elif result.outcome == rt.CARRIED_OVER:
+            version = self.store.map_info(result.key, result.light_key)["settings_hash"]
+            self._carry_published(result.key, result.from_light, result.light_key, version)
+        self.maptree.record_result(result, version)
+        self.on_stored(result, version)
+        return result
+
+    def _publish(self, key: int, light: str, version: str, maps: CubeMaps) -> None:
+        for encoding in published.EXTENSIONS:
+            path = self._published_dir / published.relpath(light, key, version, encoding)
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(enc.encode(maps, encoding))
+
+    def _carry_published(self, key: int, old: str, new: str, version: str) -> None:
+        """The new light key's published files are the old one's (hard links, else copies)."""
+        for encoding in published.EXTENSIONS:
+            src = self._published_dir / published.relpath(old, key, version, encoding)
+            dst = self._published_dir / published.relpath(new, key, version, encoding)
+            if not src.is_file():
+                self._publish(key, new, version, self.store.read_map(key, new))
+                return
+            with atomic_path(dst) as tmp:
+                try:
+                    os.link(src, tmp)
+                except OSError:
+                    shutil.copyfile(src, tmp)
