@@ -97,10 +97,11 @@ def test_progressive_refinement_sends_a_preview_then_the_final_maps(farm):
         final = wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == leaf)
     assert final["quality"] == "final" and final["url"] != preview["url"]
     a, b = (httpx.get(farm.base + e["url"], timeout=10) for e in (preview, final))
-    assert "immutable" in b.headers["cache-control"]
-    # The preview's URL now answers with the final maps, and was never cacheable for good.
-    assert a.headers["cache-control"] == "no-cache" and a.content == b.content
-    assert locate(farm, other).json()["served"]["version"] in final["url"]
+    # Each version is its own immutable file: the preview's URL keeps the preview's bytes.
+    for r in (a, b):
+        assert r.status_code == 200 and "immutable" in r.headers["cache-control"]
+    assert a.content != b.content
+    assert locate(farm, other).json()["served"]["url"] == final["url"]
     assert metric(farm, "previews_total") >= 1
 
 
@@ -113,7 +114,7 @@ def test_maps_are_served_with_cache_headers_and_decode(farm):
     assert httpx.get(url, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
     maps = enc.decode(r.content, "rgbe8")
     assert maps.gi.shape == (6, 16, 16, 3) and np.all(np.isfinite(maps.depth))
-    exr = httpx.get(url.replace("rgbe8", "exr-half"), timeout=10)
+    exr = httpx.get(url.replace(".png", ".exr"), timeout=10)
     assert exr.status_code == 200 and exr.content[:4] == b"\x76\x2f\x31\x01"
 
 
@@ -249,16 +250,22 @@ def test_a_task_that_always_times_out_fails_after_two_retries(cornell_blend, tmp
         while metric(server, "render_failures_total") < 1 and time.time() < deadline:
             time.sleep(0.5)
         assert metric(server, "worker_restarts_total") >= 3  # three attempts, each killed
+        assert httpx.get(f"{server.base}{API}/failures").json()["blocked"][0]["key"] == 1
+        assert metric(server, "blocked_nodes") == 1
+        assert locate(server).json()["pending"] == []  # blocklisted: not queued again
     with Store(out) as store:
-        info = store.map_info(1, store.meta["light_key"])
-    assert info["status"] == "failed" and "timed out" in info["error"]
+        failure = store.failure(1, store.meta["light_key"])
+        assert store.status(1, store.meta["light_key"]) == "failed"
+    assert failure["attempts"] == 3 and "timed out" in failure["error"]
 
 
 def test_stats_are_prometheus_text(farm):
     text = httpx.get(f"{farm.base}{API}/stats").text
+    from prometheus_client.parser import text_string_to_metric_families
+    samples = {s.name for f in text_string_to_metric_families(text) for s in f.samples}
     for name in ("locates_total", "heat_hits_total", "heat_hit_rate", "queue_depth",
-                 "render_seconds_total", "worker_restarts_total"):
-        assert f"# TYPE gimap_{name}" in text
+                 "render_seconds_total", "worker_restarts_total", "blocked_nodes"):
+        assert f"gimap_{name}" in samples
 
 
 def test_schemathesis_finds_no_server_error(farm, tmp_path):
