@@ -46,7 +46,10 @@ test: setup viewer chromium
 	cd viewer && node --test test/
 	$(PY) -m pytest
 
-bench: setup
+# The load benchmark compares the farm with nginx, driven by wrk (both Debian's).
+bench: setup viewer chromium
+	@command -v wrk >/dev/null && command -v nginx >/dev/null || (apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq wrk nginx-light)
 	$(PY) tests/bench/run_all.py
 
 extension: setup

@@ -28,6 +28,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.websockets import WebSocketDisconnect
 
 from addon.core import octree as oct
@@ -65,19 +66,20 @@ def light_update_model(tree) -> type[BaseModel]:
     LIGHT_REACH diagonals) are in the schema, so a client knows them before it asks."""
     lo, hi = tree.min, tree.min + tree.size
     reach = LIGHT_REACH * max(float(math.dist(lo, hi)), 1e-9)
-    axes = tuple(Annotated[float, Field(allow_inf_nan=False, ge=float(a - reach),
+    # Strict: JSON types as the schema says them (no "1.0" for a number, no 0 for false).
+    axes = tuple(Annotated[float, Field(strict=True, allow_inf_nan=False, ge=float(a - reach),
                                         le=float(b + reach))] for a, b in zip(lo, hi))
-    unit = Annotated[float, Field(allow_inf_nan=False, ge=0, le=1)]
-    angle = Annotated[float, Field(allow_inf_nan=False, ge=-100, le=100)]
+    unit = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1)]
+    angle = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-100, le=100)]
     from pydantic import create_model
     return create_model(
         "LightUpdate", __config__=ConfigDict(extra="forbid"),
         location=(tuple[axes] | None, Field(None, description="Blender world position, metres")),
         rotation=(tuple[angle, angle, angle] | None, Field(None, description="Euler XYZ, radians")),
         color=(tuple[unit, unit, unit] | None, Field(None, description="linear RGB, 0..1")),
-        energy=(float | None, Field(None, ge=0, le=MAX_ENERGY, allow_inf_nan=False,
+        energy=(float | None, Field(None, strict=True, ge=0, le=MAX_ENERGY, allow_inf_nan=False,
                                     description="Watts (Blender units)")),
-        on=(bool | None, None))
+        on=(bool | None, Field(None, strict=True)))
 
 
 class ErrorDetail(BaseModel):
@@ -258,16 +260,22 @@ class Farm:
                              "light_key": light, "url": map_url(key, light, version),
                              "quality": result.quality})
 
+    async def publish(self, key: int, light: str, version: str | None = None) -> str | None:
+        """Publish (key, light)'s maps if they are not yet (a store baked by the CLI); their
+        version, or None when the node has no maps for the light key (or not ``version``)."""
+        if not self.maptree.has_maps(key, light) or \
+                (version is not None and self.maptree.version(key, light) != version):
+            return None  # nothing to publish: never a writer job for a stranger's URL
+        return await asyncio.wrap_future(self.writer.publish(key, light))
+
     async def map_bytes(self, app_maps: published.PublishedMaps, key: int, light: str,
                         encoding: str, version: str) -> bytes | None:
         """The published bytes of (key, light) at ``version``; published now if they are not
-        yet (a store baked by the CLI); None when they went away meanwhile."""
+        yet; None when they went away meanwhile."""
         name = published.relpath(light, key, version, encoding)
         data = await app_maps.read(name)
-        if data is None:
-            stored = await asyncio.wrap_future(self.writer.publish(key, light))
-            if stored == version:
-                data = await app_maps.read(name)
+        if data is None and await self.publish(key, light, version) == version:
+            data = await app_maps.read(name)
         return data
 
 
@@ -311,6 +319,7 @@ def create_app(farm: Farm) -> FastAPI:
     tree = farm.maptree.tree
     lo, hi = tree.min, tree.min + tree.size
     LightUpdate = light_update_model(tree)
+    light_names = sorted(farm.maptree.lights) or ["light"]
 
     def axis(i: int, name: str):
         return Annotated[float, Query(allow_inf_nan=False, ge=float(lo[i]), le=float(hi[i]),
@@ -354,8 +363,8 @@ def create_app(farm: Farm) -> FastAPI:
                         v: Annotated[str | None, Query(pattern=VERSION_PATTERN)] = None):
         try:
             level = oct.key_level(key)
-        except ValueError as err:
-            _bad(422, "path.key", str(err))
+        except ValueError as err:  # a well-formed integer that names no node
+            _bad(404, "path.key", str(err), "not_found")
         if level > tree.depth:
             _bad(404, "path.key", f"node {key} is below the tree's depth {tree.depth}",
                  "not_found")
@@ -382,7 +391,8 @@ def create_app(farm: Farm) -> FastAPI:
         return {"light_key": farm.maptree.light_key, "lights": farm.maptree.lights}
 
     @app.put(f"{API}/lights/{{name}}", tags=["lights"], summary="Change a dynamic light")
-    def put_light(name: Annotated[str, PathParam(max_length=64)], update: LightUpdate):
+    def put_light(name: Annotated[str, PathParam(max_length=64, examples=light_names)],
+                  update: LightUpdate):
         changes = {k: list(v) if isinstance(v, tuple) else v
                    for k, v in update.model_dump(exclude_none=True).items()}
         try:
@@ -398,6 +408,12 @@ def create_app(farm: Farm) -> FastAPI:
         """Nodes whose renders failed too often for a light key: never queued again for it."""
         return {"blocked": [{"key": k, "light_key": lk, "attempts": n}
                             for k, lk, n in farm.maptree.blocklist()]}
+
+    @app.get(f"{API}/workers", tags=["operator"], summary="Render workers")
+    def workers():
+        """The live render workers (slot, pid, Ray node, device) of the backend."""
+        return {"backend": farm.backend_name,
+                "workers": farm.supervisor.describe() if farm.supervisor else []}
 
     @app.get(f"{API}/stats", tags=["operator"], summary="Prometheus metrics",
              responses={200: {"content": {"text/plain": {}}}})
@@ -450,8 +466,8 @@ def create_app(farm: Farm) -> FastAPI:
                                 f'API: <a href="{API}/docs">{API}/docs</a>, '
                                 f'<a href="{API}/scene">{API}/scene</a>.</p>')
 
-    @app.exception_handler(HTTPException)
-    async def http_error(request, exc: HTTPException):
+    @app.exception_handler(StarletteHTTPException)  # FastAPI's, the router's and the parser's
+    async def http_error(request, exc: StarletteHTTPException):
         detail = exc.detail if isinstance(exc.detail, list) else \
             [{"loc": [], "msg": str(exc.detail), "type": "http_error"}]
         return JSONResponse({"detail": detail}, status_code=exc.status_code,
@@ -467,7 +483,8 @@ def create_app(farm: Farm) -> FastAPI:
 
     app.state.published = published.PublishedMaps(
         app, farm.root / published.FOLDER, centre_of=farm.maptree.centre,
-        on_served=lambda n: setattr(farm, "bytes_served", farm.bytes_served + n))
+        on_served=lambda n: setattr(farm, "bytes_served", farm.bytes_served + n),
+        publish=farm.publish)
     return app
 
 

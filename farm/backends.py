@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import multiprocessing as mp
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,6 +76,7 @@ class LocalWorker:
             self.close()
             raise
         self.ident = f"pid {self.proc.pid}"
+        self.node = socket.gethostname()
 
     @property
     def pid(self) -> int:

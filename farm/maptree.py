@@ -207,8 +207,15 @@ class MapTree:
                 self._skipped[key] = "not-needed"
             elif result.outcome == rt.FAILED:
                 self._failures[(key, light)] += 1
-        if result.outcome != rt.FAILED:
-            self.heat_table.drop(key)  # it may hold a preview's answer
+        if result.outcome == rt.FAILED:
+            return
+        if self.heat_table.peek(key, light) is not None and self.has_maps(key, light):
+            # A hot leaf's newer maps (a preview's final ones): it stays hot, with the new URL.
+            answer = Answer(key, light, self._served(key, light, True), True,
+                            from_heat_table=True)
+            self.heat_table.offer(key, self.heat[key], light, HotLeaf(answer))
+        else:
+            self.heat_table.drop(key)
 
     # -- the request flow ------------------------------------------------------------------
 

@@ -65,12 +65,15 @@ class PublishedMaps:
 
     Runs on the event loop and never blocks it: a file not in the memory cache is read on a
     worker thread. Only this app fills the cache, from the event loop, so it needs no lock.
-    ``centre_of(key)`` gives the X-Gimap-Centre header (the capture point).
+    ``centre_of(key)`` gives the X-Gimap-Centre header (the capture point); ``publish(key,
+    light, version)``, awaited when a file is missing, publishes a node's current maps (a store
+    baked by the CLI has none published yet) and says their version.
     """
 
-    def __init__(self, app, root: Path, centre_of=None, on_served=None):
+    def __init__(self, app, root: Path, centre_of=None, on_served=None, publish=None):
         self.app, self.root = app, Path(root)
         self.centre_of = centre_of
+        self.publish = publish
         self.on_served = on_served or (lambda n: None)
         self._cache: dict[str, bytes] = {}
 
@@ -82,6 +85,10 @@ class PublishedMaps:
         if scope["method"] not in ("GET", "HEAD"):
             return await _plain(send, 405, b"only GET and HEAD", [(b"allow", b"GET, HEAD")])
         data = None if parsed is None else await self.read(name)
+        if data is None and parsed is not None and self.publish is not None:
+            light, key, version, _ = parsed
+            if await self.publish(key, light, version) == version:
+                data = await self.read(name)
         if data is None:
             return await _plain(send, 404, b'{"detail":[{"loc":["path"],"msg":"no such map"}]}',
                                 [(b"content-type", b"application/json")])

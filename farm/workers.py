@@ -99,6 +99,14 @@ class Supervisor:
         with self._lock:
             return list(self._workers.values())
 
+    def describe(self) -> list[dict]:
+        """The live workers: slot, who (pid, Ray node), device."""
+        with self._lock:
+            items = sorted(self._workers.items())
+        return [{"slot": slot, "backend": self.backend.name, "worker": w.ident,
+                 "pid": getattr(w, "pid", None), "node": getattr(w, "node", None),
+                 "device": getattr(w, "device", "CPU")} for slot, w in items]
+
     def worker_pids(self) -> list[int]:
         return [w.pid for w in self.workers() if getattr(w, "pid", None)]
 
@@ -154,7 +162,7 @@ class Supervisor:
                 self.stats.busy -= 1
             if outcome.outcome == rt.FAILED:
                 failed_in_a_row += 1
-                self._failed(task, outcome.reason or "render failed")
+                self._failed(task, outcome.reason or "render failed", recorded=True)
                 if failed_in_a_row >= BLOCK_AFTER_FAILURES:
                     log.error("slot %d: %s failed %d tasks in a row; replacing it", slot,
                               worker.ident, failed_in_a_row)
@@ -200,10 +208,12 @@ class Supervisor:
                 f" ({result.quality})" if result.outcome == rt.BAKED else "", result.seconds,
                 worker.ident, f": {result.reason}" if result.reason else "")
 
-    def _failed(self, task: Task, error: str) -> None:
-        """A failed attempt: recorded (never over good maps), then retried or given up."""
-        self.writer.store_result(rt.RenderResult(task.key, task.light_key, rt.FAILED,
-                                                 reason=error)).result()
+    def _failed(self, task: Task, error: str, recorded: bool = False) -> None:
+        """A failed attempt: recorded (never over good maps; a FAILED result the writer has
+        stored already is ``recorded``), then retried or given up."""
+        if not recorded:
+            self.writer.store_result(rt.RenderResult(task.key, task.light_key, rt.FAILED,
+                                                     reason=error)).result()
         if self.maptree.blocked(task.key, task.light_key):  # earlier failures count too
             task.attempts += 1
             task.move(FAILED, error)

@@ -40,13 +40,14 @@ def free_port() -> int:
 class FarmServer:
     """``python -m farm serve`` on a free loopback port, as a subprocess (real server, workers)."""
 
-    def __init__(self, store, *extra, workers=1):
+    def __init__(self, store, *extra, workers=1, timeout=60):
         self.store, self.extra, self.workers = store, [str(e) for e in extra], workers
+        self.timeout = timeout
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.proc = None
 
-    def start(self, timeout=60):
+    def start(self, timeout=None):
         import httpx
         import time
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -55,7 +56,7 @@ class FarmServer:
             [sys.executable, "-m", "farm", "serve", "--store", str(self.store), "--port",
              str(self.port), "--workers", str(self.workers), *self.extra], cwd=ROOT, env=env,
             stdout=self.log, stderr=subprocess.STDOUT)
-        deadline = time.time() + timeout
+        deadline = time.time() + (timeout or self.timeout)
         while time.time() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"farm exited with {self.proc.returncode}")

@@ -1,57 +1,131 @@
-"""Farm latency: cached node responses under 50 concurrent clients, on-demand renders, and
-the time from a light change to the first fresh node.
+"""Farm under load against a static file server, on-demand renders, and a light change.
 
-A real server on loopback (`python -m farm serve`), real bpy workers, the demo scene. Request
-loops are bounded in count and time.
+Load: wrk (Debian's, 50 connections, 2 threads, 10 s each) against a real farm on loopback
+(`python -m farm serve`, workers off) and, in the same run, against nginx (Debian's
+nginx-light) serving the same published file from the store's folder: a hot leaf's maps
+(the published immutable URL and the API route), `locate` of a hot leaf (the heat table's
+lock-free path) and `locate` through the tree descent (heat table off). Then real bpy
+workers: on-demand node renders and the time from a light change to the first fresh node.
 """
 
 from __future__ import annotations
 
-import asyncio
 import json
+import os
+import re
 import shutil
+import signal
+import subprocess
 import time
 
 import httpx
-import numpy as np
 from websockets.sync.client import connect
 
 from common import WORK, demo_store, table, write
-from helpers import FarmServer, run_farm
+from helpers import FarmServer, free_port, run_farm
 
-CLIENTS = 50
-REQUESTS_PER_CLIENT = 40
 API = "/api/v1"
+CONNECTIONS, THREADS, SECONDS = 50, 2, 10
+_UNITS = {"us": 1e-3, "ms": 1.0, "s": 1e3}
 
 
-async def _client(base, position, n, latencies):
-    async with httpx.AsyncClient(base_url=base, timeout=30) as client:
-        for _ in range(n):
-            t0 = time.perf_counter()
-            r = await client.get(f"{API}/locate", params=dict(zip("xyz", position)))
-            served = r.json()["served"]
-            m = await client.get(served["url"])
-            assert m.status_code == 200
-            latencies.append((time.perf_counter() - t0) * 1e3)
+def wrk(url: str) -> dict:
+    """Requests per second, p50 and p99 latency (ms) of wrk against ``url``."""
+    out = subprocess.run(["wrk", f"-t{THREADS}", f"-c{CONNECTIONS}", f"-d{SECONDS}s",
+                          "--latency", url], capture_output=True, text=True, check=True).stdout
+    rate = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
+    lat = {int(q): float(v) * _UNITS[u] for q, v, u in
+           re.findall(r"^\s+(50|99)%\s+([\d.]+)(us|ms|s)\s*$", out, re.M)}
+    errors = re.search(r"Non-2xx or 3xx responses: (\d+)", out)
+    return {"requests_per_s": rate, "p50_ms": lat[50], "p99_ms": lat[99],
+            "non_2xx": int(errors.group(1)) if errors else 0}
 
 
-async def _load(base, positions):
-    latencies: list[float] = []
-    await asyncio.gather(*[_client(base, p, REQUESTS_PER_CLIENT, latencies) for p in positions])
-    return latencies
+class Nginx:
+    """nginx serving the store's published/ folder at /maps/, as an operator would."""
+
+    def __init__(self, store):
+        self.port = free_port()
+        self.dir = WORK / "nginx"
+        shutil.rmtree(self.dir, ignore_errors=True)
+        self.dir.mkdir(parents=True)
+        (self.dir / "nginx.conf").write_text(f"""
+worker_processes auto;
+daemon off;
+pid {self.dir}/nginx.pid;
+error_log {self.dir}/error.log;
+events {{ worker_connections 1024; }}
+http {{
+    include /etc/nginx/mime.types;
+    access_log off;
+    client_body_temp_path {self.dir}/body;
+    proxy_temp_path {self.dir}/proxy;
+    fastcgi_temp_path {self.dir}/fastcgi;
+    uwsgi_temp_path {self.dir}/uwsgi;
+    scgi_temp_path {self.dir}/scgi;
+    server {{
+        listen 127.0.0.1:{self.port};
+        location /maps/ {{
+            alias {os.path.abspath(store)}/published/;
+            add_header Cache-Control "public, max-age=31536000, immutable";
+        }}
+    }}
+}}
+""")
+
+    def __enter__(self):
+        self.proc = subprocess.Popen(["nginx", "-c", str(self.dir / "nginx.conf"),
+                                      "-p", str(self.dir)])
+        deadline = time.time() + 10
+        while time.time() < deadline:
+            try:
+                httpx.get(f"http://127.0.0.1:{self.port}/", timeout=1)
+                return self
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        raise RuntimeError("nginx did not start")
+
+    def __exit__(self, *exc):
+        self.proc.send_signal(signal.SIGQUIT)
+        self.proc.wait(10)
 
 
-def cached_latency(store) -> dict:
-    rng = np.random.default_rng(7)
-    positions = rng.uniform((0.5, 0.5, 1.0), (7.5, 4.5, 2.0), size=(CLIENTS, 3)).tolist()
-    with FarmServer(store, workers=0) as server:
-        asyncio.run(_load(server.base, positions[:5]))  # warm the caches
-        t0 = time.perf_counter()
-        lat = asyncio.run(_load(server.base, positions))
-        wall = time.perf_counter() - t0
-    lat = np.array(lat)
-    return {"clients": CLIENTS, "requests": int(lat.size), "p50_ms": float(np.percentile(lat, 50)),
-            "p99_ms": float(np.percentile(lat, 99)), "throughput_per_s": lat.size / wall}
+def baked_leaf_centre(store) -> dict:
+    """The centre of a baked leaf (the prebake's path to the scene camera has one)."""
+    from addon.core.store import BAKED, Store
+    with Store(store) as s:
+        light, tree = s.meta["light_key"], s.tree
+        leaf = next(n.key for n in s.nodes()
+                    if n.level == tree.depth and s.status(n.key, light) == BAKED)
+        return dict(zip("xyz", (float(v) for v in tree.node_centre(leaf))))
+
+
+def load(store) -> dict:
+    out = {}
+    pos = baked_leaf_centre(store)
+    with FarmServer(store, workers=0) as farm:
+        answer = httpx.get(f"{farm.base}{API}/locate", params=pos).json()
+        served = answer["served"]
+        assert answer["is_leaf"] and served["fresh"], answer
+        published = served["url"]
+        api = (f"{API}/nodes/{served['key']}/maps?light={served['light_key']}"
+               f"&encoding=rgbe8&v={served['version']}")
+        assert httpx.get(farm.base + api).status_code == 200  # published now (a CLI store)
+        assert httpx.get(farm.base + published).status_code == 200
+        hot = f"{API}/locate?x={pos['x']}&y={pos['y']}&z={pos['z']}"
+        assert httpx.get(farm.base + hot).json()["from_heat_table"]
+        size = len(httpx.get(farm.base + published).content)
+        out["farm: published map"] = wrk(farm.base + published)
+        out["farm: API map route"] = wrk(farm.base + api)
+        out["farm: locate, hot leaf"] = wrk(farm.base + hot)
+    with FarmServer(store, "--heat-capacity", "0", workers=0) as farm:
+        out["farm: locate, tree descent"] = wrk(farm.base + hot)
+    with Nginx(store) as nginx:
+        url = f"http://127.0.0.1:{nginx.port}{published}"
+        assert httpx.get(url).status_code == 200
+        out["nginx: the same file"] = wrk(url)
+    out["map_bytes"] = size
+    return out
 
 
 def wait_event(events, predicate, timeout=300):
@@ -95,17 +169,24 @@ def render_latency(blend) -> dict:
 
 
 def main() -> dict:
+    if not shutil.which("wrk") or not shutil.which("nginx"):
+        raise SystemExit("bench farm needs wrk and nginx (make bench installs them)")
     blend, store = demo_store()
-    result = {"cached": cached_latency(store), "render": render_latency(blend)}
-    c, r = result["cached"], result["render"]
-    lines = ["# Farm latency", "",
-             f"Real server on loopback, demo scene. Cached: {c['clients']} concurrent clients, "
-             f"{c['requests']} locate + map requests (rgbe8), workers off.", "",
+    result = {"load": load(store), "render": render_latency(blend)}
+    ld, r = result["load"], result["render"]
+    nginx = ld["nginx: the same file"]
+    rows = [[name, f"{m['requests_per_s']:.0f}", f"{m['requests_per_s'] / nginx['requests_per_s']:.2f}",
+             f"{m['p50_ms']:.2f}", f"{m['p99_ms']:.2f}", m["non_2xx"]]
+            for name, m in ld.items() if isinstance(m, dict)]
+    lines = ["# Farm under load", "",
+             f"wrk, {CONNECTIONS} connections, {THREADS} threads, {SECONDS} s per row, one run, "
+             f"on this 2-core machine (wrk shares the cores with the server it measures). Demo "
+             f"store, workers off; the map is a hot leaf's rgbe8 PNG ({ld['map_bytes']} bytes); "
+             "nginx serves the same file from the store's `published/` folder.", "",
+             *table(["target", "requests/s", "vs nginx", "p50 ms", "p99 ms", "non-2xx"], rows),
+             "", "Renders (real bpy worker, demo scene, cold store at 32 px, 16 samples):", "",
              *table(["measure", "value"], [
-                 ["cached request p50", f"{c['p50_ms']:.1f} ms"],
-                 ["cached request p99", f"{c['p99_ms']:.1f} ms"],
-                 ["throughput", f"{c['throughput_per_s']:.0f} requests/s"],
-                 ["on-demand node render (32 px, 16 samples), each level",
+                 ["on-demand node render, each level",
                   ", ".join(f"{t:.2f} s" for t in r["node_render_s"])],
                  ["light change to first fresh node", f"{r['light_change_to_first_fresh_node_s']:.2f} s"],
              ])]

@@ -6,8 +6,9 @@ to 7, every node baked. Two views of the same three methods:
 
 - batch: vectorised numpy over chunks of 2^20 positions (the farm's throughput for many
   viewers); positions per second.
-- per request: the farm's own Python path for one request at a time (MapTree-like dict lookups
-  on 200 000 positions); microseconds per lookup.
+- per request: the farm's own MapTree.locate and HeatTable, one request at a time on 200 000
+  positions (depths 3 to 6; depth 7's 2.4M-node store is left out); microseconds per lookup;
+  plus a heat-table offer at capacity and a light change with every node baked.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 from addon.core import octree as oct
 from addon.core.octree import Octree
 
-from common import plot, table, write
+from common import WORK, plot, table, write
 
 POSITIONS = int(os.environ.get("GIMAP_LOOKUP_POSITIONS", 64_000_000))
 CHUNK = 1 << 20
@@ -91,27 +92,54 @@ def batch(tree, hot, ready, pool):
     return {k: POSITIONS / v for k, v in times.items()}, hits / POSITIONS
 
 
-def per_request(tree, hot, rng):
-    """One request at a time, as the farm's MapTree answers: dict and set lookups in Python."""
+def farm_store(tree, root):
+    """A store with every node of ``tree`` baked (index rows only: locate reads no map)."""
+    from addon.core.settings import BakeSettings
+    from addon.core.store import Store
+    keys = [int(k) for level in range(tree.depth + 1) for k in tree.level_keys(level)]
+    store = Store.create(root, "lookup", tree, 4)
+    light = store.put_light_state({"lamp": {"energy": 1.0}})
+    store.set_meta("light_key", light)
+    settings = store.put_settings(BakeSettings(resolution=4))
+    store.add_nodes(keys)
+    with store.transaction():
+        store.db.executemany("INSERT INTO maps (key, light_key, status, settings_hash, updated)"
+                             " VALUES (?, ?, 'baked', ?, 1.0)", [(k, light, settings) for k in keys])
+    return store
+
+
+def per_request(tree, hot, rng, root):
+    """One request at a time through the farm's own MapTree.locate and HeatTable: the heat
+    table warmed on the hottest leaves, against the same MapTree without a heat table (tree
+    descent alone); then the cost of a heat-table offer at capacity and of a light change
+    with every node baked (the refill queues a bounded batch)."""
+    import shutil
+    from farm.maptree import MapTree
+    shutil.rmtree(root, ignore_errors=True)
+    store = farm_store(tree, root)
     p = positions(rng, SCALAR_POSITIONS)
-    leaves = tree.locate_keys(p).tolist()  # both paths start from the leaf key
-    baked = True  # every node is baked: the descent checks each level and serves the leaf
-    hot_table = {int(k): k for k in hot}
-    ready = set(int(k) for level in range(tree.depth + 1) for k in tree.level_keys(level))
+    out = {}
+    for name, capacity in (("tree descent", 0), ("heat table + descent", None)):
+        mt = MapTree(store, heat_capacity=capacity)
+        for leaf in hot.tolist():  # warm: the hottest leaves, fresh, enter the table
+            mt.locate(tree.node_centre(leaf))
+        t0 = time.perf_counter()
+        for q in p:
+            mt.locate(q)
+        out[name] = (time.perf_counter() - t0) / len(p) * 1e6
+        mt.fold_visits()
+    table = mt.heat_table
+    offers = [(int(k), 10 ** 6 + i) for i, k in enumerate(tree.level_keys(tree.depth)[:20000])]
     t0 = time.perf_counter()
-    for leaf in leaves:
-        for key in reversed(oct.path_keys(leaf)):
-            if key in ready:
-                break
-    t1 = time.perf_counter()
-    for leaf in leaves:
-        if hot_table.get(leaf) is None:
-            for key in reversed(oct.path_keys(leaf)):
-                if key in ready and baked:
-                    break
-    t2 = time.perf_counter()
-    return {"tree descent": (t1 - t0) / len(leaves) * 1e6,
-            "heat table + descent": (t2 - t1) / len(leaves) * 1e6}
+    for k, heat in offers:
+        table.offer(k, heat, mt.light_key, None)
+    out["heat table offer at capacity"] = (time.perf_counter() - t0) / len(offers) * 1e6
+    t0 = time.perf_counter()
+    mt.update_light("lamp", {"energy": 2.0})
+    out["light change, every node baked (ms)"] = (time.perf_counter() - t0) * 1e3
+    out["tasks queued by the light change"] = len(mt.queue)
+    store.close()
+    return out
 
 
 def main() -> dict:
@@ -123,7 +151,7 @@ def main() -> dict:
         ready = bitmap(np.concatenate([tree.level_keys(lv) for lv in range(depth + 1)]), depth)
         hot = heat_keys(tree, rng)
         rates, hit_rate = batch(tree, hot, ready, pool)
-        scalar = per_request(tree, hot, rng)
+        scalar = per_request(tree, hot, rng, WORK / "lookup_store") if depth <= 6 else {}
         result["depths"][depth] = {"positions_per_second": rates, "heat_hit_rate": hit_rate,
                                    "microseconds_per_request": scalar,
                                    "heat_table_size": int(len(hot))}
@@ -131,7 +159,11 @@ def main() -> dict:
                      f"{rates['direct key'] / 1e6:.1f}", f"{rates['tree descent'] / 1e6:.2f}",
                      f"{rates['heat table + descent'] / 1e6:.2f}",
                      f"{rates['heat table + descent'] / rates['tree descent']:.2f}",
-                     f"{scalar['tree descent']:.2f}", f"{scalar['heat table + descent']:.2f}"])
+                     *([f"{scalar['tree descent']:.2f}", f"{scalar['heat table + descent']:.2f}",
+                        f"{scalar['heat table offer at capacity']:.2f}",
+                        f"{scalar['light change, every node baked (ms)']:.0f} "
+                        f"({scalar['tasks queued by the light change']})"]
+                       if scalar else ["-", "-", "-", "-"])])
         print(f"depth {depth} done", flush=True)
 
     def draw(ax):
@@ -150,9 +182,13 @@ def main() -> dict:
              "table of 1/5 of the leaves warmed on the hottest; every node baked. Batch columns "
              "are millions of positions per second (vectorised, chunks of 2^20, membership by dense "
              "bitmaps, every method charged the same leaf-key computation); per-request "
-             "columns are microseconds for one lookup in the farm's Python path.", "",
+             "columns are microseconds for one `MapTree.locate` of the farm (with and without "
+             "its heat table), one `HeatTable.offer` into a full table, and the milliseconds "
+             "of a light change with every node baked (tasks it queued in brackets: the "
+             "refill's bounded batch).", "",
              *table(["depth", "heat table", "hit rate", "direct key M/s", "descent M/s",
-                     "heat+descent M/s", "heat/descent", "descent µs/req", "heat+descent µs/req"],
+                     "heat+descent M/s", "heat/descent", "descent µs/req", "heat+descent µs/req",
+                     "offer µs", "light change ms (queued)"],
                     rows), "", f"![lookup]({png})"]
     write("lookup", result, lines)
     return result

@@ -167,11 +167,11 @@ def test_maps_are_published_once_and_served_immutable_under_their_version(store)
         url = answer["served"]["url"]
         version = BakeSettings(resolution=4).hash
         assert url == f"/maps/{answer['light_key']}/2/{PATH[-1]}-{version}.png"
-        # A store baked by the CLI: the API route publishes on first use, then /maps/ serves.
+        # A store baked by the CLI: its maps are published on first use.
+        r = client.get(url)
         api = client.get(f"/api/v1/nodes/{PATH[-1]}/maps",
                          params={"light": answer["light_key"], "v": version})
         assert api.status_code == 200 and "immutable" in api.headers["cache-control"]
-        r = client.get(url)
         assert r.status_code == 200 and r.content == api.content
         assert r.headers["cache-control"] == "public, max-age=31536000, immutable"
         assert client.get(url, headers={"If-None-Match": r.headers["etag"]}).status_code == 304

@@ -189,7 +189,7 @@ BAD_REQUESTS = [
     ("get", "/locate", {"x": 0, "y": 0}, 422, "z"),
     ("get", "/locate", {"x": 0, "y": 0, "z": 1, "light": "../../etc/passwd"}, 422, "light"),
     ("get", "/nodes/0/maps", {"light": "0" * 16}, 422, "key"),
-    ("get", "/nodes/2/maps", {"light": "0" * 16}, 422, "key"),
+    ("get", "/nodes/2/maps", {"light": "0" * 16}, 404, "key"),  # no level tag: no such node
     ("get", "/nodes/abc/maps", {"light": "0" * 16}, 422, "key"),
     ("get", "/nodes/512/maps", {"light": "0" * 16}, 404, "key"),
     ("get", "/nodes/1/maps", {"light": "0" * 16}, 404, "key"),
@@ -273,7 +273,7 @@ def test_schemathesis_finds_no_server_error(farm, tmp_path):
     import sys
     proc = subprocess.run(
         [os.path.join(os.path.dirname(sys.executable), "schemathesis"), "run",
-         f"{farm.base}{API}/openapi.json", "--checks", "not_a_server_error", "-n", "40",
+         f"{farm.base}{API}/openapi.json", "--checks", "all", "-n", "40",
          "--generation-deterministic", "--request-timeout", "20"],
         capture_output=True, text=True, timeout=600, cwd=tmp_path)  # its cache stays out of the tree
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]

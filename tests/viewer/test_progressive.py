@@ -33,9 +33,9 @@ def test_the_viewer_moves_from_the_preview_to_the_final_maps(browser, cold_farm)
     page.goto(f"{cold_farm.base}/")
     page.wait_for_function(
         f"window.__gimap.client && window.__gimap.client.current && "
-        f"window.__gimap.client.current.url.includes('v={final.hash}')", timeout=120000)
+        f"window.__gimap.client.current.url.includes('-{final.hash}.')", timeout=120000)
     urls = json.loads(page.evaluate("JSON.stringify([...window.__gimap.client.cache.keys()])"))
     preview = preview_settings(final).hash
-    assert any(f"v={preview}" in u for u in urls), urls  # it showed a preview on the way
+    assert any(f"-{preview}." in u for u in urls), urls  # it showed a preview on the way
     assert not errors, errors
     page.close()

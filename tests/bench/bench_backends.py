@@ -1,0 +1,157 @@
+"""Render backends: node renders per second with 1 and 2 workers, local processes against Ray
+actors, in one run; Ray's per-task overhead; and the time from a render node joining a Ray
+cluster to its first render.
+
+The backends themselves (farm/backends.py), driven as the supervisor drives them: a thread per
+slot, each rendering RenderTasks built from the Cornell store (depth 1, 16 px, 16 samples; the
+nine nodes, twice), results checked by the store's writer. Worker start (bpy import, scene
+load) is timed apart from rendering.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+
+from addon.core import render_task as rt
+from addon.core.settings import BakeSettings
+from addon.core.store import Store
+from farm.backends import LocalBackend, RayBackend, SceneFile
+
+from common import WORK, table, write
+from helpers import run_farm
+
+ROUNDS = 2
+
+
+def cornell():
+    blend, store = WORK / "backends" / "cornell.blend", WORK / "backends" / "store"
+    shutil.rmtree(blend.parent, ignore_errors=True)
+    blend.parent.mkdir(parents=True)
+    run_farm("scene", "cornell", blend, check=True)
+    run_farm("bake", blend, "--out", store, "--depth", "1", "--res", "16", "--samples", "16",
+             "--no-denoise", "--no-prebake", check=True)
+    return blend, store
+
+
+def tasks(store, scene_hash):
+    with Store(store) as s:
+        settings = BakeSettings(**s.meta["bake_settings"])
+        light = s.meta["light_key"]
+        keys = [int(k) for level in (0, 1) for k in s.tree.level_keys(level)]
+        return [rt.task_for(s, k, light, settings, scene_hash=scene_hash, validate=False)
+                for k in keys] * ROUNDS
+
+
+def run(backend, n_workers: int, work: list) -> dict:
+    t0 = time.perf_counter()
+    workers = [None] * n_workers
+
+    def start(i):
+        workers[i] = backend.start_worker(i)
+
+    threads = [threading.Thread(target=start, args=(i,)) for i in range(n_workers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    started = time.perf_counter() - t0
+    todo, lock, done = list(work), threading.Lock(), []
+
+    def slot(worker):
+        while True:
+            with lock:
+                if not todo:
+                    return
+                task = todo.pop()
+            results = list(worker.render(task, timeout=600))
+            assert results[-1].outcome == rt.BAKED, results[-1].reason
+            done.append(results[-1])
+
+    t1 = time.perf_counter()
+    threads = [threading.Thread(target=slot, args=(w,)) for w in workers]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    seconds = time.perf_counter() - t1
+    for w in workers:
+        w.close()
+    return {"workers": n_workers, "start_s": started, "render_s": seconds,
+            "nodes_per_s": len(done) / seconds}
+
+
+def join_to_first_render(scene, work) -> float:
+    """Seconds from a render node joining a cluster (head without CPUs) to its first result."""
+    import ray
+    from ray.cluster_utils import Cluster
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    try:
+        backend = RayBackend(scene, address=cluster.address)
+        box = {}
+
+        def first():
+            worker = backend.start_worker(0)  # pending until a node with a CPU joins
+            box["result"] = list(worker.render(work[0], timeout=600))[-1]
+            box["t"] = time.perf_counter()
+            worker.close()
+
+        t = threading.Thread(target=first)
+        t.start()
+        time.sleep(1.0)
+        t0 = time.perf_counter()
+        cluster.add_node(num_cpus=1)
+        t.join(600)
+        assert box["result"].outcome == rt.BAKED
+        return box["t"] - t0
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
+def main() -> dict:
+    import ray
+    blend, store = cornell()
+    scene = SceneFile.of(blend)
+    work = tasks(store, scene.hash)
+    result = {"tasks": len(work), "runs": []}
+    local = LocalBackend(scene)
+    for n in (1, 2):
+        result["runs"].append({"backend": "local", **run(local, n, work)})
+    ray_backend = RayBackend(scene)  # Ray on this machine, 2 CPUs
+    for n in (1, 2):
+        result["runs"].append({"backend": "ray", **run(ray_backend, n, work)})
+    ray_backend.close()
+    by = {(r["backend"], r["workers"]): r for r in result["runs"]}
+    overhead = (1 / by[("ray", 1)]["nodes_per_s"] - 1 / by[("local", 1)]["nodes_per_s"])
+    result["ray_overhead_s_per_task"] = overhead
+    result["ray_over_local_1_worker"] = by[("local", 1)]["nodes_per_s"] / by[("ray", 1)]["nodes_per_s"]
+    result["join_to_first_render_s"] = join_to_first_render(scene, work)
+    assert not ray.is_initialized()
+    rows = [[r["backend"], r["workers"], f"{r['start_s']:.1f}", f"{r['render_s']:.1f}",
+             f"{r['nodes_per_s']:.2f}",
+             f"{r['nodes_per_s'] / by[(r['backend'], 1)]['nodes_per_s']:.2f}"]
+            for r in result["runs"]]
+    lines = ["# Render backends: local processes and Ray actors", "",
+             f"{len(work)} node renders (the Cornell box's 9 nodes x {ROUNDS}, 16 px faces, 16 "
+             "samples, no denoising) on this 2-core machine, one run, each backend driven as the "
+             "supervisor drives it (a thread per slot). Start = spawning the workers, importing "
+             "bpy and loading the scene from bytes; render = the tasks alone.", "",
+             *table(["backend", "workers", "start s", "render s", "nodes/s", "vs 1 worker"], rows),
+             "",
+             f"- Ray's overhead per task over local (1 worker): {overhead * 1e3:+.0f} ms "
+             f"(local/ray throughput {result['ray_over_local_1_worker']:.2f}).",
+             f"- A render node joining a running cluster to its first render (actor start, "
+             f"bpy import, the scene fetched from Ray's object store, one node rendered): "
+             f"{result['join_to_first_render_s']:.1f} s.",
+             "- Two workers on two cores do not double throughput: Cycles already renders each "
+             "face on every core, so a second worker mostly shares the same two cores; what it "
+             "adds is overlap of the per-face overheads (scene sync, EXR write and read, the "
+             "Python between faces). Each machine added to a Ray cluster adds its own cores."]
+    write("backends", result, lines)
+    return result
+
+
+if __name__ == "__main__":
+    main()
