@@ -399,7 +399,7 @@ def create_app(farm: Farm) -> FastAPI:
             key, lights = farm.maptree.update_light(name, changes)
         except KeyError:
             _bad(404, "path.name", f"no dynamic light named {name!r}", "not_found")
-        farm.writer.persist_light(farm.maptree.light_key, farm.maptree.lights).result(30)
+        farm.writer.persist_light(key, lights).result(30)
         farm.events.publish({"type": "light_changed", "light_key": key, "lights": lights})
         return {"light_key": key, "lights": lights}
 

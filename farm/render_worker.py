@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import atexit
 import os
+import re
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -90,6 +92,9 @@ def local_worker_main(conn, max_renders: int, memory_limit_mb: float) -> None:
     os.dup2(devnull, 1)  # Blender prints a line per saved render to stdout (C level)
     os.close(devnull)
     os.chdir(tempfile.gettempdir())  # nothing of the server's folders, not even the cwd
+    # Spawned from a process that had imported bpy (a test, a notebook), sys.path holds
+    # Blender's scripts/modules, whose bpy package shadows the bpy module: leave it out.
+    sys.path[:] = [p for p in sys.path if not re.search(r"[/\\]bpy[/\\][\d.]+[/\\]scripts", p)]
     core = WorkerCore(max_renders, memory_limit_mb)
     conn.send(("ready", os.getpid()))
     while True:

@@ -133,6 +133,16 @@ class Supervisor:
                 del self._workers[slot]
 
     def _run_slot(self, slot: int) -> None:
+        """One slot's loop; a bug in it is logged and the slot goes on (it never dies quietly)."""
+        while not self._stop.is_set():
+            try:
+                self._slot_loop(slot)
+            except Exception:
+                log.exception("slot %d: unexpected error; the slot starts again", slot)
+                self.stats.restarts += 1
+                self._stop.wait(1.0)
+
+    def _slot_loop(self, slot: int) -> None:
         worker = None
         failed_in_a_row = 0
         while not self._stop.is_set():
@@ -148,11 +158,16 @@ class Supervisor:
             self.stats.busy += 1
             try:
                 outcome = self._render(worker, task)
-            except WorkerLost as err:
+            except Exception as err:  # WorkerLost, or anything unforeseen: the same remedy
                 if self._stop.is_set():
                     return
-                log.warning("slot %d: %s lost on node %d: %s; replacing it", slot, worker.ident,
-                            task.key, err)
+                if isinstance(err, WorkerLost):
+                    log.warning("slot %d: %s lost on node %d: %s; replacing it", slot,
+                                worker.ident, task.key, err)
+                else:
+                    log.exception("slot %d: error rendering node %d on %s; replacing it",
+                                  slot, task.key, worker.ident)
+                    err = f"{type(err).__name__}: {err}"
                 self._drop_worker(slot, worker)
                 worker = None
                 self.stats.restarts += 1

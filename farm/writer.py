@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import sqlite3
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -53,10 +54,13 @@ class Writer:
         return self._pool.submit(self._store_result, result)
 
     def persist_light(self, light: str, state: dict) -> Future:
+        """Record a light state, and the map tree's current one as the store's (jobs of
+        concurrent changes may run in any order: the last one to run records the newest)."""
         def job():
-            stored = self.store.put_light_state(state)
-            assert stored == light, "the light key is a function of the state"
-            self.store.set_meta("light_key", light)
+            self.store.put_light_state(state)
+            current = self.maptree.light_key
+            self.store.put_light_state(self.maptree.light_state(current))
+            self.store.set_meta("light_key", current)
         return self._pool.submit(job)
 
     def persist_heat(self, heat: dict[int, int]) -> Future:
@@ -96,8 +100,10 @@ class Writer:
 
     def _store_result(self, result: rt.RenderResult) -> rt.RenderResult:
         try:
+            if result.light_key in self.maptree.light_states:  # its state is recorded first
+                self.store.put_light_state(self.maptree.light_state(result.light_key))
             maps = self.store.apply_result(result)
-        except (rt.InvalidResult, KeyError, OSError) as err:
+        except (rt.InvalidResult, KeyError, OSError, ValueError, sqlite3.Error) as err:
             self.refused += 1
             log.error("refused the result for node %d (light %s): %s", result.key,
                       result.light_key, err)

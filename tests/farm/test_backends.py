@@ -23,11 +23,14 @@ def test_a_local_worker_renders_tasks_while_the_store_and_blend_do_not_exist(
     shutil.copyfile(cornell_blend, blend)
     with Store(out) as store:
         settings = BakeSettings(**store.meta["bake_settings"])
+        baked = store.meta["light_key"]
         light = store.put_light_state({"ceiling_light": {"energy": 30.0}})
         scene = SceneFile.of(blend)
-        # A split test against the root (its maps travel in the task) and a plain render.
-        tasks = [rt.task_for(store, k, light, settings, scene_hash=scene.hash, **kw)
-                 for k, kw in ((9, {}), (10, {"split_tolerance": 1e-9}))]
+        # A render under a new light state, and a split test against the root (its maps
+        # travel in the task) that fails the tolerance: rendered.
+        tasks = [rt.task_for(store, 9, light, settings, scene_hash=scene.hash),
+                 rt.task_for(store, 10, baked, settings, scene_hash=scene.hash,
+                             split_tolerance=1e-9)]
     assert tasks[1].ancestor is not None and tasks[1].ancestor.key == 1
     worker = LocalBackend(scene, max_renders=10).start_worker(0)
     try:
@@ -43,5 +46,5 @@ def test_a_local_worker_renders_tasks_while_the_store_and_blend_do_not_exist(
     with Store(out) as store:
         for r in results:
             store.apply_result(r)
-            assert store.status(r.key, light) == BAKED
+            assert store.status(r.key, r.light_key) == BAKED
         assert store.read_map(9, light).gi.shape == (6, 16, 16, 3)

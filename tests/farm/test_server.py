@@ -225,6 +225,26 @@ def test_bad_light_changes_get_a_4xx_and_change_nothing(farm, name, body, status
     assert httpx.get(f"{farm.base}{API}/lights").json() == before
 
 
+@pytest.mark.parametrize("body, field", [
+    ('{"energy": NaN}', "energy"), ('{"energy": Infinity}', "energy"),
+    ('{"energy": -Infinity}', "energy"), ('{"energy": 1e400}', "energy"),
+    ('{"location": [0, NaN, 0]}', "location"), ('{"color": [1, 1, Infinity]}', "color"),
+    ('{"energy": "5"}', "energy"), ('{"on": 0}', "on"), ("{not json", "body"),
+])
+def test_non_finite_and_mistyped_json_gets_a_422_naming_the_field(farm, body, field):
+    """JSON's NaN and Infinity literals (and 1e400) parse to non-finite floats: the answer
+    names the field and is itself valid JSON (the old handler echoed the float and failed)."""
+    before = httpx.get(f"{farm.base}{API}/lights").json()
+    r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", content=body,
+                  headers={"content-type": "application/json"}, timeout=10)
+    assert r.status_code in (400, 422), r.text
+    detail = json.loads(r.text, parse_constant=lambda c: pytest.fail(f"{c} in the answer"))[
+        "detail"]  # strict JSON: no NaN or Infinity in the answer
+    assert all({"loc", "msg", "type"} <= set(d) for d in detail)
+    assert any(field in str(part) for d in detail for part in d["loc"]), detail
+    assert httpx.get(f"{farm.base}{API}/lights").json() == before
+
+
 def test_oversized_bodies_are_refused(farm):
     big = {"energy": 1.0, "pad": "x" * 20000}
     r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json=big, timeout=10)
