@@ -113,7 +113,7 @@ def serve_main(argv) -> int:
           f"viewer: http://{args.host}:{args.port}/  API: http://{args.host}:{args.port}"
           f"/api/v1/docs", file=sys.stderr, flush=True)
     uvicorn.run(asgi_app(farm), host=args.host, port=args.port, log_level="warning",
-                timeout_graceful_shutdown=3)
+                access_log=False, timeout_graceful_shutdown=3)
     return 0
 
 

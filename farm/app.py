@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 import threading
 import time
 from dataclasses import asdict
@@ -488,7 +489,62 @@ def create_app(farm: Farm) -> FastAPI:
     return app
 
 
+_NUMBER = re.compile(rb"^-?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]{1,3})?$")
+_LIGHT_KEY = re.compile(rb"^[0-9a-f]{16}$")
+
+
+class HotLocate:
+    """ASGI middleware: ``GET /api/v1/locate`` of a hot leaf answered before the framework.
+
+    Only a plain, valid query (x, y, z as decimal numbers inside the bounds, an optional light
+    key) whose leaf is in the heat table with its answer encoded is answered here, with the
+    very bytes the route would send; anything else (a miss, a bad value, an extra parameter)
+    goes to the FastAPI route, which validates and answers as documented.
+    """
+
+    def __init__(self, app, farm: "Farm"):
+        self.app, self.farm = app, farm
+        tree = farm.maptree.tree
+        self.lo, self.hi = tree.min, tree.min + tree.size
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope["path"] == f"{API}/locate" \
+                and scope["method"] == "GET":
+            body = self._hot(scope["query_string"])
+            if body is not None:
+                await send({"type": "http.response.start", "status": 200,
+                            "headers": [(b"content-type", b"application/json"),
+                                        (b"content-length", str(len(body)).encode())]})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
+
+    def _hot(self, query: bytes) -> bytes | None:
+        params = {}
+        for part in query.split(b"&"):
+            name, eq, value = part.partition(b"=")
+            if not eq or name in params:
+                return None
+            params[name] = value
+        light = params.pop(b"light", None)
+        if set(params) != {b"x", b"y", b"z"} or (light is not None and not
+                                                 _LIGHT_KEY.match(light)):
+            return None
+        p = []
+        for axis, name in enumerate((b"x", b"y", b"z")):
+            if not _NUMBER.match(params[name]):
+                return None
+            v = float(params[name])
+            if not (self.lo[axis] <= v <= self.hi[axis]):
+                return None
+            p.append(v)
+        hot = self.farm.maptree.locate_hot(p, light.decode() if light else None)
+        return hot.response if hot is not None else None
+
+
 def asgi_app(farm: Farm):
-    """The farm's ASGI application: published maps first, then the API and the viewer."""
+    """The farm's ASGI application: published maps and hot locates first, then the API and
+    the viewer."""
     app = create_app(farm)
+    app.state.published.app = HotLocate(app, farm)
     return app.state.published

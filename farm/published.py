@@ -76,6 +76,7 @@ class PublishedMaps:
         self.publish = publish
         self.on_served = on_served or (lambda n: None)
         self._cache: dict[str, bytes] = {}
+        self._centres: dict[int, tuple] = {}  # key -> (centre, its header value)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http" or not scope["path"].startswith(PREFIX):
@@ -97,8 +98,7 @@ class PublishedMaps:
         headers = [(b"cache-control", CACHE_CONTROL), (b"etag", etag),
                    (b"access-control-expose-headers", b"X-Gimap-Centre")]
         if self.centre_of is not None:
-            centre = ",".join(f"{c:.9g}" for c in self.centre_of(key))
-            headers.append((b"x-gimap-centre", centre.encode()))
+            headers.append((b"x-gimap-centre", self._centre_header(key)))
         for k, v in scope.get("headers") or ():
             if k == b"if-none-match" and v == etag:
                 return await _plain(send, 304, b"", headers)
@@ -108,6 +108,14 @@ class PublishedMaps:
         body = b"" if scope["method"] == "HEAD" else data
         await send({"type": "http.response.body", "body": body})
         self.on_served(len(body))
+
+    def _centre_header(self, key: int) -> bytes:
+        centre = self.centre_of(key)
+        known = self._centres.get(key)
+        if known is None or known[0] != centre:  # formatted once per capture point
+            known = (centre, ",".join(f"{c:.9g}" for c in centre).encode())
+            self._centres[key] = known
+        return known[1]
 
     async def read(self, name: str) -> bytes | None:
         """A published file's bytes (memory first), or None when there is none."""

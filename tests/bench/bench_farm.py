@@ -124,8 +124,51 @@ def load(store) -> dict:
         url = f"http://127.0.0.1:{nginx.port}{published}"
         assert httpx.get(url).status_code == 200
         out["nginx: the same file"] = wrk(url)
+    with BareUvicorn(size) as bare:
+        out["uvicorn: constant bytes (the ceiling)"] = wrk(bare.url)
     out["map_bytes"] = size
     return out
+
+
+class BareUvicorn:
+    """The same server stack as the farm (uvicorn, httptools, uvloop) answering constant
+    bytes of the map's size from a two-line ASGI app: what any Python ASGI server reaches on
+    this machine, the bound of the farm's own numbers."""
+
+    APP = """
+import sys, uvicorn
+body = b"x" * int(sys.argv[2])
+async def app(scope, receive, send):
+    if scope["type"] != "http":
+        return
+    await send({"type": "http.response.start", "status": 200,
+                "headers": [(b"content-type", b"image/png"),
+                            (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning",
+            access_log=False)
+"""
+
+    def __init__(self, size: int):
+        self.port, self.size = free_port(), size
+        self.url = f"http://127.0.0.1:{self.port}/"
+
+    def __enter__(self):
+        import sys
+        self.proc = subprocess.Popen([sys.executable, "-c", self.APP, str(self.port),
+                                      str(self.size)])
+        deadline = time.time() + 20
+        while time.time() < deadline:
+            try:
+                httpx.get(self.url, timeout=1)
+                return self
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        raise RuntimeError("uvicorn did not start")
+
+    def __exit__(self, *exc):
+        self.proc.terminate()
+        self.proc.wait(10)
 
 
 def wait_event(events, predicate, timeout=300):
@@ -182,7 +225,9 @@ def main() -> dict:
              f"wrk, {CONNECTIONS} connections, {THREADS} threads, {SECONDS} s per row, one run, "
              f"on this 2-core machine (wrk shares the cores with the server it measures). Demo "
              f"store, workers off; the map is a hot leaf's rgbe8 PNG ({ld['map_bytes']} bytes); "
-             "nginx serves the same file from the store's `published/` folder.", "",
+             "nginx serves the same file from the store's `published/` folder; the last row is "
+             "uvicorn answering constant bytes of the same size from a bare ASGI app, the "
+             "ceiling of the farm's server stack here.", "",
              *table(["target", "requests/s", "vs nginx", "p50 ms", "p99 ms", "non-2xx"], rows),
              "", "Renders (real bpy worker, demo scene, cold store at 32 px, 16 samples):", "",
              *table(["measure", "value"], [

@@ -183,6 +183,17 @@ def test_maps_are_published_once_and_served_immutable_under_their_version(store)
             assert client.get(bad).status_code == 404, bad
         hot = client.get("/api/v1/locate", params=dict(zip("xyz", P))).json()
         assert hot["from_heat_table"] and hot["served"]["url"] == url
+        # Now encoded: the fast path before the framework answers with the same bytes ...
+        farm.maptree.fold_visits()
+        before = farm.maptree.heat[PATH[-1]]
+        fast = client.get("/api/v1/locate", params=dict(zip("xyz", P)))
+        assert fast.json() == hot and fast.headers["content-type"] == "application/json"
+        farm.maptree.fold_visits()  # (or the farm's own folder did already)
+        assert farm.maptree.heat[PATH[-1]] == before + 1  # the visit counts, once
+        # ... and anything irregular goes to the route, which validates it.
+        for query in ({"x": "nan", "y": 0.5, "z": 0.5}, {"x": "0.5e", "y": 0.5, "z": 0.5},
+                      {**dict(zip("xyz", P)), "light": "zz"}, {"x": 9.0, "y": 0.5, "z": 0.5}):
+            assert client.get("/api/v1/locate", params=query).status_code == 422, query
 
 
 def test_a_not_needed_node_ends_the_path_its_parent_serves_the_subtree(store):
