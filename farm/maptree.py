@@ -415,16 +415,20 @@ class MapTree:
         return len(tasks)
 
     def _rank_refresh(self, maps, light: str, last_seen) -> list[int]:
-        """Keys with maps but none for ``light``, worst first (refill pops from the end)."""
+        """Keys with maps but none for ``light``, worst first (refill pops from the end).
+
+        Vectorised: a light change over a fully baked depth-6 tree (300k nodes) ranks in a
+        fraction of a second (tests/bench/bench_lookup.py measures it)."""
         keys = [k for k, m in maps if light not in m and k not in self._skipped]
         if not keys:
             return []
-        heat = np.array([self._subtree_heat.get(k, 0) for k in keys], dtype=np.float64)
-        levels = np.array([oct.key_level(k) for k in keys], dtype=np.float64)
+        heat = np.fromiter((self._subtree_heat.get(k, 0) for k in keys), np.float64, len(keys))
+        levels = (np.fromiter((k.bit_length() for k in keys), np.int64, len(keys)) - 1) // 3
         score = 1.0 + np.log1p(heat) + (oct.MAX_LEVEL - levels) * 1e-3
         if last_seen is not None:
-            centres = np.array([self.centre(k) for k in keys])
-            diag = np.array([self.tree.node_diagonal(k) or 1.0 for k in keys])
+            centres = np.array([self.centre(k) for k in keys], dtype=np.float64)
+            # Cells of one level are the root box halved per level: one diagonal per level.
+            diag = (float(np.linalg.norm(self.tree.size)) or 1.0) / np.exp2(levels)
             score += 0.5 / (1.0 + np.linalg.norm(centres - last_seen, axis=1) / diag)
         return [keys[i] for i in np.argsort(score, kind="stable")]
 

@@ -25,13 +25,19 @@ from helpers import run_farm
 ROUNDS = 2
 
 
-def cornell():
-    blend, store = WORK / "backends" / "cornell.blend", WORK / "backends" / "store"
-    shutil.rmtree(blend.parent, ignore_errors=True)
-    blend.parent.mkdir(parents=True)
-    run_farm("scene", "cornell", blend, check=True)
-    run_farm("bake", blend, "--out", store, "--depth", "1", "--res", "16", "--samples", "16",
-             "--no-denoise", "--no-prebake", check=True)
+#: (face px, samples): tiny renders, where per-task overheads show, and demo-sized ones.
+CONFIGS = ((16, 16), (32, 64))
+
+
+def cornell(res: int, samples: int):
+    folder = WORK / "backends"
+    blend, store = folder / "cornell.blend", folder / f"store_{res}_{samples}"
+    if not blend.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        run_farm("scene", "cornell", blend, check=True)
+    shutil.rmtree(store, ignore_errors=True)
+    run_farm("bake", blend, "--out", store, "--depth", "1", "--res", str(res), "--samples",
+             str(samples), "--no-denoise", "--no-prebake", check=True)
     return blend, store
 
 
@@ -112,43 +118,52 @@ def join_to_first_render(scene, work) -> float:
 
 def main() -> dict:
     import ray
-    blend, store = cornell()
-    scene = SceneFile.of(blend)
-    work = tasks(store, scene.hash)
-    result = {"tasks": len(work), "runs": []}
-    local = LocalBackend(scene)
-    for n in (1, 2):
-        result["runs"].append({"backend": "local", **run(local, n, work)})
-    ray_backend = RayBackend(scene)  # Ray on this machine, 2 CPUs
-    for n in (1, 2):
-        result["runs"].append({"backend": "ray", **run(ray_backend, n, work)})
-    ray_backend.close()
-    by = {(r["backend"], r["workers"]): r for r in result["runs"]}
-    overhead = (1 / by[("ray", 1)]["nodes_per_s"] - 1 / by[("local", 1)]["nodes_per_s"])
-    result["ray_overhead_s_per_task"] = overhead
-    result["ray_over_local_1_worker"] = by[("local", 1)]["nodes_per_s"] / by[("ray", 1)]["nodes_per_s"]
-    result["join_to_first_render_s"] = join_to_first_render(scene, work)
+    shutil.rmtree(WORK / "backends", ignore_errors=True)
+    result = {"configs": []}
+    rows, notes = [], []
+    for res, samples in CONFIGS:
+        blend, store = cornell(res, samples)
+        scene = SceneFile.of(blend)
+        work = tasks(store, scene.hash)
+        runs = []
+        local = LocalBackend(scene)
+        for n in (1, 2):
+            runs.append({"backend": "local", **run(local, n, work)})
+        ray_backend = RayBackend(scene)  # Ray on this machine, 2 CPUs
+        for n in (1, 2):
+            runs.append({"backend": "ray", **run(ray_backend, n, work)})
+        ray_backend.close()
+        by = {(r["backend"], r["workers"]): r for r in runs}
+        overhead = 1 / by[("ray", 1)]["nodes_per_s"] - 1 / by[("local", 1)]["nodes_per_s"]
+        ratio = by[("local", 1)]["nodes_per_s"] / by[("ray", 1)]["nodes_per_s"]
+        result["configs"].append({"resolution": res, "samples": samples, "tasks": len(work),
+                                  "runs": runs, "ray_overhead_s_per_task": overhead,
+                                  "local_over_ray_1_worker": ratio})
+        rows += [[f"{res} px, {samples} spp", r["backend"], r["workers"], f"{r['start_s']:.1f}",
+                  f"{r['render_s']:.1f}", f"{r['nodes_per_s']:.2f}",
+                  f"{r['nodes_per_s'] / by[(r['backend'], 1)]['nodes_per_s']:.2f}"]
+                 for r in runs]
+        notes.append(f"- {res} px, {samples} spp: Ray's overhead per task over local (1 worker) "
+                     f"{overhead * 1e3:+.0f} ms; local/ray throughput {ratio:.2f}.")
+        if (res, samples) == CONFIGS[0]:
+            result["join_to_first_render_s"] = join_to_first_render(scene, work)
     assert not ray.is_initialized()
-    rows = [[r["backend"], r["workers"], f"{r['start_s']:.1f}", f"{r['render_s']:.1f}",
-             f"{r['nodes_per_s']:.2f}",
-             f"{r['nodes_per_s'] / by[(r['backend'], 1)]['nodes_per_s']:.2f}"]
-            for r in result["runs"]]
     lines = ["# Render backends: local processes and Ray actors", "",
-             f"{len(work)} node renders (the Cornell box's 9 nodes x {ROUNDS}, 16 px faces, 16 "
-             "samples, no denoising) on this 2-core machine, one run, each backend driven as the "
-             "supervisor drives it (a thread per slot). Start = spawning the workers, importing "
-             "bpy and loading the scene from bytes; render = the tasks alone.", "",
-             *table(["backend", "workers", "start s", "render s", "nodes/s", "vs 1 worker"], rows),
-             "",
-             f"- Ray's overhead per task over local (1 worker): {overhead * 1e3:+.0f} ms "
-             f"(local/ray throughput {result['ray_over_local_1_worker']:.2f}).",
+             f"{result['configs'][0]['tasks']} node renders per row (the Cornell box's 9 nodes x "
+             f"{ROUNDS}, no denoising) on this 2-core machine, one run, each backend driven as "
+             "the supervisor drives it (a thread per slot). Start = spawning the workers, "
+             "importing bpy and loading the scene from bytes; render = the tasks alone.", "",
+             *table(["faces", "backend", "workers", "start s", "render s", "nodes/s",
+                     "vs 1 worker"], rows),
+             "", *notes,
              f"- A render node joining a running cluster to its first render (actor start, "
-             f"bpy import, the scene fetched from Ray's object store, one node rendered): "
-             f"{result['join_to_first_render_s']:.1f} s.",
+             f"bpy import, the scene fetched from Ray's object store, one node rendered, "
+             f"{CONFIGS[0][0]} px): {result['join_to_first_render_s']:.1f} s.",
              "- Two workers on two cores do not double throughput: Cycles already renders each "
              "face on every core, so a second worker mostly shares the same two cores; what it "
              "adds is overlap of the per-face overheads (scene sync, EXR write and read, the "
-             "Python between faces). Each machine added to a Ray cluster adds its own cores."]
+             "Python between faces), most visible with tiny renders. Each machine added to a "
+             "Ray cluster adds its own cores."]
     write("backends", result, lines)
     return result
 
