@@ -101,6 +101,20 @@ class FarmServer:
         self.stop()
 
 
+def wait_for(events, predicate, timeout=120):
+    """The first event on a farm's WebSocket ``events`` for which ``predicate`` holds."""
+    import time
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            event = json.loads(events.recv(timeout=max(0.1, deadline - time.time())))
+        except TimeoutError:
+            break
+        if predicate(event):
+            return event
+    raise AssertionError("the awaited event did not come")
+
+
 def room_with_pillar():
     """A closed 8 x 6 x 4 m room (inward faces) and a solid pillar in front of the origin."""
     import trimesh

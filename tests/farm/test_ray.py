@@ -5,7 +5,6 @@ First a farm that starts Ray on loopback by itself; then a two-node cluster on t
 completes on the other node, nothing is lost and no partial map is left.
 """
 
-import json
 import time
 
 import httpx
@@ -14,7 +13,7 @@ from websockets.sync.client import connect
 
 from addon.core.store import BAKED, Store
 
-from helpers import FarmServer, run_farm
+from helpers import FarmServer, run_farm, wait_for
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.blender
@@ -30,16 +29,8 @@ def bake_cold(blend, out, *extra):
 
 
 def next_ready(events, key, quality="final", timeout=240):
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            event = json.loads(events.recv(timeout=max(0.1, deadline - time.time())))
-        except TimeoutError:
-            break
-        if event["type"] == "node_ready" and event["key"] == key and \
-                event["quality"] == quality:
-            return event
-    raise AssertionError(f"no {quality} node_ready for node {key}")
+    return wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == key
+                    and e["quality"] == quality, timeout)
 
 
 def metric(server, name) -> float:

@@ -16,7 +16,7 @@ from websockets.sync.client import connect
 from addon.core.store import BAKED, Store
 from farm import encoding as enc
 
-from helpers import FarmServer, run_farm
+from helpers import FarmServer, run_farm, wait_for
 
 API = "/api/v1"
 POSITION = (-0.5, -0.5, 0.5)  # in front of the short block, away from the tall one
@@ -40,18 +40,6 @@ def locate(server, pos=POSITION, **params):
     x, y, z = pos
     return httpx.get(f"{server.base}{API}/locate", params={"x": x, "y": y, "z": z, **params},
                      timeout=10)
-
-
-def wait_for(events, predicate, timeout=120):
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            event = json.loads(events.recv(timeout=max(0.1, deadline - time.time())))
-        except TimeoutError:
-            break
-        if predicate(event):
-            return event
-    raise AssertionError("the awaited event did not come")
 
 
 def walk_to_leaf(server, events, light=None):
