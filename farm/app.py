@@ -298,6 +298,17 @@ def _answer_json(answer: Answer) -> dict:
             "from_heat_table": answer.from_heat_table, "blocked": answer.blocked}
 
 
+def locate_response(farm: Farm, answer: Answer) -> bytes:
+    """The JSON body of a locate answer; a hot leaf's is encoded once per answer."""
+    if answer.from_heat_table:
+        hot = farm.maptree.heat_table.peek(answer.leaf, answer.light_key)
+        if hot is not None and hot.answer is answer:
+            if hot.response is None:
+                hot.response = json.dumps(_answer_json(answer)).encode()
+            return hot.response
+    return json.dumps(_answer_json(answer)).encode()
+
+
 def _bad(status: int, field: str, message: str, kind: str = "value_error"):
     raise HTTPException(status, detail=[{"loc": field.split("."), "msg": message,
                                          "type": kind}])
@@ -346,14 +357,7 @@ def create_app(farm: Farm) -> FastAPI:
             answer = farm.maptree.locate((x, y, z), light)
         except ValueError as err:
             _bad(422, "query.x", str(err))
-        if not answer.from_heat_table:
-            return _answer_json(answer)
-        hot = farm.maptree.heat_table.peek(answer.leaf, answer.light_key)
-        if hot is None or hot.answer is not answer:
-            return _answer_json(answer)
-        if hot.response is None:  # encoded once per hot leaf and light key
-            hot.response = json.dumps(_answer_json(answer)).encode()
-        return Response(hot.response, media_type="application/json")
+        return Response(locate_response(farm, answer), media_type="application/json")
 
     @app.get(f"{API}/nodes/{{key}}/maps", tags=["viewer"], summary="A node's encoded maps",
              responses={200: {"content": {"image/png": {}, "image/x-exr": {}}},
@@ -493,13 +497,14 @@ _NUMBER = re.compile(rb"^-?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]{1,3})?$
 _LIGHT_KEY = re.compile(rb"^[0-9a-f]{16}$")
 
 
-class HotLocate:
-    """ASGI middleware: ``GET /api/v1/locate`` of a hot leaf answered before the framework.
+class FastLocate:
+    """ASGI middleware: ``GET /api/v1/locate`` answered before the framework.
 
     Only a plain, valid query (x, y, z as decimal numbers inside the bounds, an optional light
-    key) whose leaf is in the heat table with its answer encoded is answered here, with the
-    very bytes the route would send; anything else (a miss, a bad value, an extra parameter)
-    goes to the FastAPI route, which validates and answers as documented.
+    key) is answered here, by the same MapTree call and JSON as the route (a hot leaf's
+    answer encoded once); anything else (a bad value, an extra or repeated parameter) goes to
+    the FastAPI route, which validates and answers as documented. The framework's routing
+    and validation cost more than the answer itself (tests/bench/results/farm.md).
     """
 
     def __init__(self, app, farm: "Farm"):
@@ -510,7 +515,7 @@ class HotLocate:
     async def __call__(self, scope, receive, send):
         if scope["type"] == "http" and scope["path"] == f"{API}/locate" \
                 and scope["method"] == "GET":
-            body = self._hot(scope["query_string"])
+            body = self._answer(scope["query_string"])
             if body is not None:
                 await send({"type": "http.response.start", "status": 200,
                             "headers": [(b"content-type", b"application/json"),
@@ -519,7 +524,7 @@ class HotLocate:
                 return
         await self.app(scope, receive, send)
 
-    def _hot(self, query: bytes) -> bytes | None:
+    def _answer(self, query: bytes) -> bytes | None:
         params = {}
         for part in query.split(b"&"):
             name, eq, value = part.partition(b"=")
@@ -538,13 +543,19 @@ class HotLocate:
             if not (self.lo[axis] <= v <= self.hi[axis]):
                 return None
             p.append(v)
-        hot = self.farm.maptree.locate_hot(p, light.decode() if light else None)
-        return hot.response if hot is not None else None
+        light = light.decode() if light else None
+        hot = self.farm.maptree.locate_hot(p, light)
+        if hot is not None:
+            return hot.response
+        try:
+            return locate_response(self.farm, self.farm.maptree.locate(p, light))
+        except ValueError:
+            return None  # the route says why
 
 
 def asgi_app(farm: Farm):
     """The farm's ASGI application: published maps and hot locates first, then the API and
     the viewer."""
     app = create_app(farm)
-    app.state.published.app = HotLocate(app, farm)
+    app.state.published.app = FastLocate(app, farm)
     return app.state.published

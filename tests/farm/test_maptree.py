@@ -183,7 +183,7 @@ def test_maps_are_published_once_and_served_immutable_under_their_version(store)
             assert client.get(bad).status_code == 404, bad
         hot = client.get("/api/v1/locate", params=dict(zip("xyz", P))).json()
         assert hot["from_heat_table"] and hot["served"]["url"] == url
-        # Now encoded: the fast path before the framework answers with the same bytes ...
+        # Now encoded: the fast path before the framework answers with the same answer ...
         farm.maptree.fold_visits()
         before = farm.maptree.heat[PATH[-1]]
         fast = client.get("/api/v1/locate", params=dict(zip("xyz", P)))
