@@ -8,7 +8,6 @@ render workers. It changes the scene's render settings, camera and passes only i
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import math
 import shutil

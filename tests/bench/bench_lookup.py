@@ -18,7 +18,6 @@ import time
 
 import numpy as np
 
-from addon.core import octree as oct
 from addon.core.octree import Octree
 
 from common import WORK, plot, table, write

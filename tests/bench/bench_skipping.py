@@ -13,7 +13,6 @@ the adaptive tree is checked with probes, and the re-renders are counted per roo
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import time
 

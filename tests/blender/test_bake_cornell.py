@@ -10,7 +10,7 @@ import numpy as np
 import OpenEXR
 
 from addon.core import cube
-from addon.core.store import BAKED, SKIPPED_INVALID, Store, map_relpath
+from addon.core.store import BAKED, Store, map_relpath
 from farm.geometry import cube_depth, load_scene
 from farm.preview import write_preview
 
