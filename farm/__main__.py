@@ -66,6 +66,28 @@ def serve_main(argv) -> int:
                    help="Ray cluster to join: auto or HOST:PORT (default: start Ray here)")
     p.add_argument("--gpus-per-worker", type=float, default=0.0,
                    help="GPUs Ray gives each worker (Cycles renders on it; default 0: CPU)")
+    p.add_argument("--token", default=None,
+                   help="the operator's token for changing lights (default: $GIMAP_FARM_TOKEN;"
+                        " generated and printed when binding beyond loopback)")
+    p.add_argument("--allowed-hosts", default=None,
+                   help="comma-separated Host names to answer (default: the bind address and "
+                        "localhost; *.example.com wildcards allowed)")
+    p.add_argument("--allowed-origins", default="",
+                   help="comma-separated origins (https://site.example) whose pages may call "
+                        "the API and the WebSocket (default: only the farm's own)")
+    p.add_argument("--locate-rate", type=float, default=50.0,
+                   help="locate requests per second per client, bursts of 4x (0: no limit)")
+    p.add_argument("--write-rate", type=float, default=5.0,
+                   help="writes per second per client, bursts of 4x (0: no limit)")
+    p.add_argument("--header-timeout", type=float, default=10.0,
+                   help="seconds a client has to send a request's headers")
+    p.add_argument("--body-timeout", type=float, default=30.0,
+                   help="seconds a client has to send a request's body")
+    p.add_argument("--idle-timeout", type=float, default=5.0,
+                   help="seconds an idle keep-alive connection stays open")
+    p.add_argument("--max-light-states", type=int, default=32,
+                   help="light states kept with their maps; the least recently used beyond "
+                        "this are deleted (never the current or the baked one)")
     p.add_argument("--log-level", default="info",
                    choices=("debug", "info", "warning", "error"),
                    help="farm log level (one line per render at info)")
@@ -74,6 +96,14 @@ def serve_main(argv) -> int:
         p.error("--ray-address and --gpus-per-worker need --backend ray")
     if not 0 <= args.gpus_per_worker <= 64:
         p.error("--gpus-per-worker must be 0..64")
+    for name in ("locate_rate", "write_rate"):
+        if not 0 <= getattr(args, name) <= 1e6:
+            p.error(f"--{name.replace('_', '-')} must be 0..1000000")
+    for name in ("header_timeout", "body_timeout", "idle_timeout"):
+        if not 0 < getattr(args, name) <= 3600:
+            p.error(f"--{name.replace('_', '-')} must be above 0 and at most 3600")
+    if not 2 <= args.max_light_states <= 100000:
+        p.error("--max-light-states must be 2..100000")
     for name in ("split_tolerance", "light_change_tolerance"):
         value = getattr(args, name)
         if value is not None and not 0 <= value < 100:
@@ -83,9 +113,11 @@ def serve_main(argv) -> int:
     if not 0 < args.port < 65536:
         p.error("--port must be 1..65535")
     import logging
+    import os
     import uvicorn
     from addon.core.store import StoreError
     from .app import Farm, asgi_app
+    from . import security
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
@@ -96,7 +128,8 @@ def serve_main(argv) -> int:
                     split_tolerance=args.split_tolerance,
                     light_change_tolerance=args.light_change_tolerance,
                     progressive=args.progressive, backend=args.backend,
-                    ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker)
+                    ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
+                    max_light_states=args.max_light_states)
     except StoreError as err:
         print(f"python -m farm serve: error: {err}", file=sys.stderr)
         return 2
@@ -112,8 +145,22 @@ def serve_main(argv) -> int:
     print(f"GI Map Tree farm: store {Path(args.store).resolve()}, {rendering}\n"
           f"viewer: http://{args.host}:{args.port}/  API: http://{args.host}:{args.port}"
           f"/api/v1/docs", file=sys.stderr, flush=True)
-    uvicorn.run(asgi_app(farm), host=args.host, port=args.port, log_level="warning",
-                access_log=False, timeout_graceful_shutdown=3)
+    token = args.token or os.environ.get(security.TOKEN_ENV) or None
+    if token is None and not security.is_loopback(args.host):
+        token = security.new_token()
+        print(f"operator token (changing lights needs it; set --token or "
+              f"{security.TOKEN_ENV} to choose one): {token}", file=sys.stderr, flush=True)
+    hosts = [h.strip() for h in args.allowed_hosts.split(",")] if args.allowed_hosts else \
+        security.default_hosts(args.host)
+    origins = [o.strip().rstrip("/") for o in args.allowed_origins.split(",") if o.strip()]
+    policy = security.Policy(token, hosts, origins,
+                             security.RateLimit(args.locate_rate, 4 * args.locate_rate),
+                             security.RateLimit(args.write_rate, 4 * args.write_rate))
+    protocol = type("GuardedHttpTools", (security.GuardedHttpTools,),
+                    {"header_timeout": args.header_timeout, "body_timeout": args.body_timeout})
+    uvicorn.run(asgi_app(farm, policy), host=args.host, port=args.port, log_level="warning",
+                access_log=False, timeout_graceful_shutdown=3, http=protocol,
+                timeout_keep_alive=args.idle_timeout)
     return 0
 
 

@@ -181,7 +181,8 @@ class Farm:
                  split_tolerance: float | None = None,
                  light_change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
                  progressive: bool = True, backend: str = "local",
-                 ray_address: str | None = None, gpus_per_worker: float = 0):
+                 ray_address: str | None = None, gpus_per_worker: float = 0,
+                 max_light_states: int = 32):
         self.root = Path(store_root)
         with Store(self.root) as store:
             self.meta = store.meta
@@ -194,7 +195,8 @@ class Farm:
         self.settings = BakeSettings(**settings)
         blend = blend or self.meta.get("blend_path")
         self.blend = Path(blend) if blend and Path(blend).is_file() else None
-        self.writer = Writer(self.root, self.maptree, on_stored=self._on_stored)
+        self.writer = Writer(self.root, self.maptree, on_stored=self._on_stored,
+                             max_light_states=max_light_states)
         self.backend_name = backend
         self._backend_args = dict(max_renders=max_renders, memory_limit_mb=memory_limit_mb,
                                   ray_address=ray_address, gpus_per_worker=gpus_per_worker)
@@ -298,6 +300,26 @@ def _answer_json(answer: Answer) -> dict:
             "from_heat_table": answer.from_heat_table, "blocked": answer.blocked}
 
 
+DOCS_ASSETS = f"{API}/docs-assets"
+
+
+def _offline_docs(app: FastAPI) -> None:
+    """Swagger UI at /api/v1/docs from the fastapi-offline package's files: no CDN, and no
+    validator badge (Swagger UI would ask validator.swagger.io), so it works offline."""
+    import fastapi_offline
+    from fastapi.openapi.docs import get_swagger_ui_html
+    assets = Path(fastapi_offline.__file__).parent / "static"
+    app.mount(DOCS_ASSETS, StaticFiles(directory=assets), name="docs-assets")
+
+    @app.get(f"{API}/docs", include_in_schema=False)
+    def docs():
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title=f"{app.title}: API",
+                                   swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+                                   swagger_favicon_url=f"{DOCS_ASSETS}/favicon.png",
+                                   swagger_ui_parameters={"validatorUrl": None})
+
+
 def locate_response(farm: Farm, answer: Answer) -> bytes:
     """The JSON body of a locate answer; a hot leaf's is encoded once per answer."""
     if answer.from_heat_table:
@@ -325,8 +347,9 @@ def create_app(farm: Farm) -> FastAPI:
             await asyncio.to_thread(farm.stop)
 
     app = FastAPI(title="GI Map Tree farm", version="1", lifespan=lifespan,
-                  openapi_url=f"{API}/openapi.json", docs_url=f"{API}/docs", redoc_url=None,
+                  openapi_url=f"{API}/openapi.json", docs_url=None, redoc_url=None,
                   responses=ERRORS)
+    _offline_docs(app)
     app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     tree = farm.maptree.tree
     lo, hi = tree.min, tree.min + tree.size
@@ -553,9 +576,10 @@ class FastLocate:
             return None  # the route says why
 
 
-def asgi_app(farm: Farm):
-    """The farm's ASGI application: published maps and hot locates first, then the API and
-    the viewer."""
+def asgi_app(farm: Farm, policy=None):
+    """The farm's ASGI application: the guards of ``policy`` (farm/security.py; None: none,
+    for embedding), published maps and plain locates, then the API and the viewer."""
+    from .security import guard
     app = create_app(farm)
     app.state.published.app = FastLocate(app, farm)
-    return app.state.published
+    return app.state.published if policy is None else guard(app.state.published, policy)

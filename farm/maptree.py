@@ -364,6 +364,21 @@ class MapTree:
             self._after_switch()
         return light_key_of(lights)
 
+    def forget_light(self, light: str) -> None:
+        """Drop a light state and everything known of its maps (the writer deletes them)."""
+        with self._lock:
+            if light == self.light_key:
+                raise ValueError("the current light state cannot be forgotten")
+            self.light_states.pop(light, None)
+            for key in [k for k, m in self._maps.items() if light in m]:
+                rest = {lk: v for lk, v in self._maps[key].items() if lk != light}
+                if rest:
+                    self._maps[key] = rest
+                else:
+                    del self._maps[key]
+            for ident in [i for i in self._failures if i[1] == light]:
+                del self._failures[ident]
+
     def _switch(self, lights: dict) -> bool:
         key = light_key_of(lights)
         if key == self.light_key:

@@ -61,6 +61,11 @@ class FarmCollector:
         yield counter("worker_recycles_total", "workers recycled", ws.recycles if ws else 0)
         yield gauge("workers_busy", "workers rendering now", ws.busy if ws else 0)
         yield counter("light_changes_total", "light changes", mt.counters["light_changes"])
+        yield gauge("light_states", "light states known (capped by --max-light-states)",
+                    len(mt.light_states))
+        yield counter("light_states_deleted_total",
+                      "least recently used light states deleted with their maps",
+                      farm.writer.light_states_deleted)
         yield counter("bytes_served_total", "map bytes sent", farm.bytes_served)
         yield counter("events_dropped_total", "events dropped for subscribers too far behind",
                       farm.events.dropped)

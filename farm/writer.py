@@ -35,13 +35,28 @@ class Writer:
     on_stored : called with (result, version) after maps are stored and published
     """
 
-    def __init__(self, store_root, maptree, on_stored=None):
+    def __init__(self, store_root, maptree, on_stored=None, max_light_states: int = 32):
         self.root = Path(store_root)
         self.maptree = maptree
         self.on_stored = on_stored or (lambda result, version: None)
+        self.max_light_states = max_light_states
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gimap-writer")
         self.store: Store = self._pool.submit(Store, self.root).result()
+        self.baked_light = self._pool.submit(self._baked_light).result()
         self.refused = 0
+        self.light_states_deleted = 0
+
+    def _baked_light(self) -> str:
+        """The light key the store was baked for (kept whatever the cap): the CLI records it;
+        for an older store, the light key with the most maps."""
+        meta = self.store.meta
+        if meta.get("baked_light_key"):
+            return meta["baked_light_key"]
+        row = self.store.db.execute("SELECT light_key FROM maps WHERE status = 'baked' GROUP BY "
+                                    "light_key ORDER BY COUNT(*) DESC LIMIT 1").fetchone()
+        key = row[0] if row else self.maptree.light_key
+        self.store.set_meta("baked_light_key", key)
+        return key
 
     def close(self) -> None:
         self._pool.submit(self.store.close).result()
@@ -61,7 +76,21 @@ class Writer:
             current = self.maptree.light_key
             self.store.put_light_state(self.maptree.light_state(current))
             self.store.set_meta("light_key", current)
+            self.store.touch_light_state(current)
+            self._cap_light_states(current)
         return self._pool.submit(job)
+
+    def _cap_light_states(self, current: str) -> None:
+        """Delete the least recently used light states (and their maps) past the cap, never
+        the current one or the baked one."""
+        keys = self.store.light_keys_by_use()
+        excess = len(keys) - self.max_light_states
+        for key in [k for k in keys if k not in (current, self.baked_light)][:max(0, excess)]:
+            self.maptree.forget_light(key)  # first: nothing serves it any more
+            self.store.delete_light_state(key)
+            self.light_states_deleted += 1
+            log.info("deleted light state %s and its maps (more than %d light states)", key,
+                     self.max_light_states)
 
     def persist_heat(self, heat: dict[int, int]) -> Future:
         def job():
@@ -99,9 +128,13 @@ class Writer:
         return self.root / published.FOLDER
 
     def _store_result(self, result: rt.RenderResult) -> rt.RenderResult:
+        if result.light_key not in self.maptree.light_states:
+            log.info("dropped a result for node %d: its light state %s was deleted meanwhile",
+                     result.key, result.light_key)
+            return rt.RenderResult(result.key, result.light_key, rt.FAILED,
+                                   reason="its light state was deleted")
         try:
-            if result.light_key in self.maptree.light_states:  # its state is recorded first
-                self.store.put_light_state(self.maptree.light_state(result.light_key))
+            self.store.put_light_state(self.maptree.light_state(result.light_key))
             maps = self.store.apply_result(result)
         except (rt.InvalidResult, KeyError, OSError, ValueError, sqlite3.Error) as err:
             self.refused += 1

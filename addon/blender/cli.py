@@ -223,6 +223,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         state = bake.dynamic_light_state(scene)
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
+        store.set_meta("baked_light_key", light)  # kept by the farm's light-state cap
         store.set_meta("dynamic_lights", sorted(state))
         store.set_meta("static_lights", bake.static_lights(scene))
         store.set_meta("bake_settings", json.loads(settings.to_json()))

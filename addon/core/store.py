@@ -123,6 +123,13 @@ class Store:
             raise StoreError(f"cannot open the store index {index}: {err}") from None
         if not _create:
             self._check_version()
+        self._migrate()
+
+    def _migrate(self) -> None:
+        """Additive changes within schema version 1 (older stores gain them on open)."""
+        columns = {row[1] for row in self.db.execute("PRAGMA table_info(light_states)")}
+        if "used" not in columns:  # when a light state was last made current
+            self.db.execute("ALTER TABLE light_states ADD COLUMN used REAL")
 
     # -- creation and metadata -------------------------------------------------------------
 
@@ -204,9 +211,31 @@ class Store:
     def put_light_state(self, state: dict) -> str:
         """Record a light state; returns its key (the same for equal states)."""
         key = light_key(state)
-        self.db.execute("INSERT OR IGNORE INTO light_states VALUES (?, ?, ?)",
+        self.db.execute("INSERT OR IGNORE INTO light_states (light_key, state, created) "
+                        "VALUES (?, ?, ?)",
                         (key, canonical_light_state(state), time.time()))
         return key
+
+    def touch_light_state(self, key: str) -> None:
+        """Note that a light state was made current (the light-state cap keeps recent ones)."""
+        self.db.execute("UPDATE light_states SET used = ? WHERE light_key = ?",
+                        (time.time(), key))
+
+    def light_keys_by_use(self) -> list[str]:
+        """Every light key, least recently made current first."""
+        return [k for (k,) in self.db.execute(
+            "SELECT light_key FROM light_states ORDER BY COALESCE(used, created), created")]
+
+    def delete_light_state(self, key: str) -> None:
+        """Delete a light state with its maps (rows and files) and failure records."""
+        if not is_light_key(key):
+            raise ValueError(f"malformed light key {key!r}")
+        with self.transaction():
+            self.db.execute("DELETE FROM maps WHERE light_key = ?", (key,))
+            self.db.execute("DELETE FROM failures WHERE light_key = ?", (key,))
+            self.db.execute("DELETE FROM light_states WHERE light_key = ?", (key,))
+        for folder in ("maps", "published"):  # rows first: no row ever names a deleted file
+            shutil.rmtree(self.root / folder / key, ignore_errors=True)
 
     def light_state(self, key: str) -> dict:
         row = self.db.execute("SELECT state FROM light_states WHERE light_key = ?", (key,)).fetchone()

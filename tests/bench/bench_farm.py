@@ -103,7 +103,8 @@ def baked_leaf_centre(store) -> dict:
 def load(store) -> dict:
     out = {}
     pos = baked_leaf_centre(store)
-    with FarmServer(store, workers=0) as farm:
+    unlimited = ("--locate-rate", "0", "--write-rate", "0")  # one client: wrk
+    with FarmServer(store, *unlimited, workers=0) as farm:
         answer = httpx.get(f"{farm.base}{API}/locate", params=pos).json()
         served = answer["served"]
         assert answer["is_leaf"] and served["fresh"], answer
@@ -118,7 +119,7 @@ def load(store) -> dict:
         out["farm: published map"] = wrk(farm.base + published)
         out["farm: API map route"] = wrk(farm.base + api)
         out["farm: locate, hot leaf"] = wrk(farm.base + hot)
-    with FarmServer(store, "--heat-capacity", "0", workers=0) as farm:
+    with FarmServer(store, "--heat-capacity", "0", *unlimited, workers=0) as farm:
         out["farm: locate, tree descent"] = wrk(farm.base + hot)
     with Nginx(store) as nginx:
         url = f"http://127.0.0.1:{nginx.port}{published}"

@@ -51,7 +51,8 @@ def test_locates_light_changes_and_renders_at_once_all_get_answers(baked_copy):
                 slowest[0] = max(slowest[0], time.perf_counter() - t0)
                 i += 1
 
-    with FarmServer(baked_copy, "--task-timeout", "120") as farm:
+    with FarmServer(baked_copy, "--task-timeout", "120", "--locate-rate", "0",
+                    "--write-rate", "0") as farm:
         def locate(client, i):
             x, y, z = CORNER_POSITIONS[i % len(CORNER_POSITIONS)]
             return client.get(f"{farm.base}{API}/locate", params={"x": x, "y": y, "z": z},
@@ -107,7 +108,7 @@ def test_quick_light_changes_compose_every_baked_node_is_re_rendered(baked_copy)
 def test_concurrent_changes_of_different_fields_all_land(baked_copy):
     energies = [float(e) for e in range(1, 21)]
     colours = [[1.0, 0.04 * i, 0.5] for i in range(1, 21)]
-    with FarmServer(baked_copy, workers=0) as farm:
+    with FarmServer(baked_copy, "--write-rate", "0", workers=0) as farm:
         def send(field, values):
             with httpx.Client() as c:
                 for v in values:

@@ -32,7 +32,8 @@ def cold_store(cornell_blend, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def farm(cold_store):
-    with FarmServer(cold_store, "--heat-flush-seconds", "0.5", "--max-renders", "3") as server:
+    with FarmServer(cold_store, "--heat-flush-seconds", "0.5", "--max-renders", "3",
+                    "--locate-rate", "0", "--write-rate", "0") as server:  # fuzzed: no limits
         yield server
 
 

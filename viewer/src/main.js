@@ -134,9 +134,30 @@ async function main() {
   gui.add(state, 'navigation', ['orbit', 'walk']);
   gui.add(state, 'speed', 0.2, 10, 0.1).name('walk speed (m/s)');
   const pending = new Map();
+  // Light changes are shared by every visitor: the farm wants the operator's token for them.
+  // Asked for once, kept while the page is open (never stored); without it a visitor still
+  // changes the lights in this view (direct light at once; the GI stays the farm's).
+  const access = { token: null, localOnly: false };
+  window.__gimap.access = access;
   async function sendLight(name, update) {
-    const r = await fetch(`api/v1/lights/${encodeURIComponent(name)}`, {
-      method: 'PUT', headers: { 'content-type': 'application/json' }, body: JSON.stringify(update) });
+    if (access.localOnly) return;
+    const put = () => fetch(`api/v1/lights/${encodeURIComponent(name)}`, {
+      method: 'PUT', body: JSON.stringify(update),
+      headers: { 'content-type': 'application/json',
+                 ...(access.token ? { authorization: `Bearer ${access.token}` } : {}) } });
+    let r = await put();
+    if (r.status === 401) {
+      const given = window.prompt('Changing the lights for every visitor needs the operator\'s '
+                                  + 'token. Token (cancel: change them in this view only):');
+      if (given) {
+        access.token = given.trim();
+        r = await put();
+      } else {
+        access.localOnly = true;
+        return;
+      }
+      if (r.status === 401) access.token = null; // a wrong token: asked again next time
+    }
     if (!r.ok) console.warn('light update refused', await r.text());
   }
   function setLight(name, update) { // also what tests call

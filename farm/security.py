@@ -1,0 +1,240 @@
+"""Who may do what on the farm: roles, hosts and origins, rate limits, connection timeouts.
+
+- Roles. Visitors read: the scene, locate, maps, events, the viewer's files. Everything that
+  writes (``PUT /api/v1/lights/...``, any non-GET API call) needs the operator's token as
+  ``Authorization: Bearer TOKEN``, compared in constant time (hmac.compare_digest). A farm on
+  loopback without a token lets local writes through (one user at a desk); one bound beyond
+  loopback always has a token (``--token``, GIMAP_FARM_TOKEN, or generated and printed).
+  Light changes are shared by every visitor, hence the token; a visitor without it still
+  moves and recolours lights in their own view (direct light only; see the README).
+- Hosts and origins. A request whose ``Host`` is not an allowed host is refused with 400
+  (Starlette's TrustedHostMiddleware): a DNS-rebinding page cannot drive a farm on a visitor's
+  loopback. A browser request from another origin (its ``Origin`` header, or ``Sec-Fetch-Site:
+  cross-site`` without one) to the API or the WebSocket is refused with 403 unless its origin
+  is allowed; allowed origins get CORS answers and preflights (Starlette's CORSMiddleware).
+  Published maps (``/maps/``) stay readable from anywhere, like any static file.
+- Rate limits. Per client address, token buckets: ``locate`` and writes; past them a 429 with
+  Retry-After. (Behind a proxy every visitor has the proxy's address: raise the limits there.)
+- Timeouts. A connection must send its request headers within ``header_timeout`` seconds and
+  its body within ``body_timeout`` of them (:class:`GuardedHttpTools`); idle keep-alive
+  connections close after uvicorn's ``timeout_keep_alive``.
+"""
+
+from __future__ import annotations
+
+import hmac
+import ipaddress
+import json
+import logging
+import math
+import secrets
+import time
+from dataclasses import dataclass, field
+
+from starlette.middleware.cors import CORSMiddleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+log = logging.getLogger("gimap.farm.security")
+
+API = "/api/v1"
+TOKEN_ENV = "GIMAP_FARM_TOKEN"
+SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+#: Client buckets remembered (oldest forgotten first): bounded memory under many clients.
+MAX_CLIENTS = 10000
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", ""):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def default_hosts(bind: str) -> list[str]:
+    """The bind address and this machine's loopback names (with any port)."""
+    hosts = {"localhost", "127.0.0.1", "::1", "[::1]"}
+    if bind not in ("0.0.0.0", "::"):
+        hosts.add(bind)
+    else:  # bound to every address: the operator must name the public one
+        hosts.add("*")
+    return sorted(hosts)
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+@dataclass
+class Bucket:
+    tokens: float
+    stamp: float
+
+
+@dataclass
+class RateLimit:
+    """A token bucket per client: ``rate`` requests per second, bursts of ``burst``; rate 0
+    means no limit."""
+
+    rate: float
+    burst: float
+    clock: object = time.monotonic
+    _buckets: dict = field(default_factory=dict)
+
+    def retry_after(self, client: str) -> float:
+        """0 when the request may go (and is counted), else seconds to wait."""
+        if self.rate <= 0:
+            return 0.0
+        now = self.clock()
+        b = self._buckets.pop(client, None) or Bucket(self.burst, now)
+        b.tokens = min(self.burst, b.tokens + (now - b.stamp) * self.rate)
+        b.stamp = now
+        self._buckets[client] = b  # most recent last: the oldest is forgotten first
+        if len(self._buckets) > MAX_CLIENTS:
+            del self._buckets[next(iter(self._buckets))]
+        if b.tokens >= 1.0:
+            b.tokens -= 1.0
+            return 0.0
+        return (1.0 - b.tokens) / self.rate
+
+
+@dataclass
+class Policy:
+    """What the farm allows. ``token`` None: writes need none (loopback only)."""
+
+    token: str | None = None
+    allowed_hosts: list = field(default_factory=lambda: default_hosts("127.0.0.1"))
+    allowed_origins: list = field(default_factory=list)
+    locate_rate: RateLimit = field(default_factory=lambda: RateLimit(50.0, 200.0))
+    write_rate: RateLimit = field(default_factory=lambda: RateLimit(5.0, 20.0))
+
+
+class AccessGuard:
+    """ASGI middleware: cross-site refusals, the operator's token for writes, rate limits.
+
+    Runs on the event loop only (its buckets need no lock). Everything it refuses gets the
+    farm's error body (detail: loc, msg, type)."""
+
+    def __init__(self, app, policy: Policy):
+        self.app, self.policy = app, policy
+        self.origins = set(policy.allowed_origins)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] not in ("http", "websocket"):
+            return await self.app(scope, receive, send)
+        path = scope["path"]
+        headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope.get("headers", ())}
+        refusal = self._refusal(scope, path, headers)
+        if refusal is None:
+            return await self.app(scope, receive, send)
+        status, field_, message, kind, extra = refusal
+        if scope["type"] == "websocket":
+            # Refused before the handshake completes: the client sees an HTTP 403.
+            return await send({"type": "websocket.close", "code": 1008})
+        body = json.dumps({"detail": [{"loc": [field_], "msg": message, "type": kind}]}).encode()
+        await send({"type": "http.response.start", "status": status,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode()), *extra]})
+        await send({"type": "http.response.body", "body": body})
+
+    def _refusal(self, scope, path: str, headers: dict):
+        api = path.startswith(API)
+        if not api:
+            return None  # the viewer's files, published maps, scene.glb: anyone may read
+        origin = headers.get("origin")
+        cross_site = headers.get("sec-fetch-site") == "cross-site"
+        if (origin is not None and origin not in self.origins and origin != self._own(scope,
+                                                                                      headers)) \
+                or (origin is None and cross_site):
+            return (403, "header.origin", f"origin {origin or 'of a cross-site request'} is "
+                    "not allowed (--allowed-origins)", "forbidden_origin", [])
+        client = (scope.get("client") or ("?", 0))[0]
+        method = scope.get("method", "GET")
+        if scope["type"] == "http" and method not in SAFE_METHODS:
+            if self.policy.token is not None and not self._authorised(headers):
+                return (401, "header.authorization", "changing the farm needs the operator's "
+                        "token (Authorization: Bearer TOKEN)", "unauthorized",
+                        [(b"www-authenticate", b'Bearer realm="gimap"')])
+            wait = self.policy.write_rate.retry_after(client)
+        elif path == f"{API}/locate":
+            wait = self.policy.locate_rate.retry_after(client)
+        else:
+            wait = 0.0
+        if wait > 0:
+            return (429, "client", f"too many requests from {client}; retry in {wait:.1f} s",
+                    "rate_limited", [(b"retry-after", str(max(1, math.ceil(wait))).encode())])
+        return None
+
+    def _authorised(self, headers: dict) -> bool:
+        scheme, _, given = headers.get("authorization", "").partition(" ")
+        return scheme.lower() == "bearer" and hmac.compare_digest(
+            given.strip().encode(), self.policy.token.encode())
+
+    @staticmethod
+    def _own(scope, headers: dict) -> str | None:
+        """The farm's own origin as the browser names it (same-origin requests send it too)."""
+        host = headers.get("host")
+        if not host:
+            return None
+        scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme"), scope.get("scheme"))
+        return f"{scheme}://{host}"
+
+
+def guard(app, policy: Policy):
+    """The farm's app behind its guards, outermost first: hosts, access, CORS."""
+    inner = CORSMiddleware(app, allow_origins=list(policy.allowed_origins),
+                           allow_methods=["GET", "HEAD", "PUT"],
+                           allow_headers=["Authorization", "Content-Type"],
+                           expose_headers=["X-Gimap-Centre"], max_age=600)
+    inner = AccessGuard(inner, policy)
+    return TrustedHostMiddleware(inner, allowed_hosts=list(policy.allowed_hosts))
+
+
+class GuardedHttpTools(HttpToolsProtocol):
+    """uvicorn's httptools protocol with a deadline for a request's headers and for its body
+    (uvicorn has none: a client sending a byte a minute held a connection for good)."""
+
+    header_timeout = 10.0
+    body_timeout = 30.0
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._deadline = None
+        self._arm(self.header_timeout)
+
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        self._arm(self.header_timeout)
+
+    def on_headers_complete(self) -> None:
+        super().on_headers_complete()
+        if self.parser.should_upgrade():  # a WebSocket: its own protocol takes the transport
+            self._disarm()
+        else:
+            self._arm(self.body_timeout)
+
+    def on_message_complete(self) -> None:
+        super().on_message_complete()
+        self._disarm()
+
+    def connection_lost(self, exc) -> None:
+        self._disarm()
+        super().connection_lost(exc)
+
+    def _arm(self, seconds: float) -> None:
+        self._disarm()
+        self._deadline = self.loop.call_later(seconds, self._expire)
+
+    def _disarm(self) -> None:
+        if getattr(self, "_deadline", None) is not None:
+            self._deadline.cancel()
+            self._deadline = None
+
+    def _expire(self) -> None:
+        self._deadline = None
+        if not self.transport.is_closing():
+            log.warning("closed a connection from %s: request not received in time",
+                        self.client[0] if self.client else "?")
+            self.transport.close()

@@ -1,0 +1,165 @@
+"""Who may do what, against a real server on loopback: the operator's token, hosts and origins,
+rate limits, the light-state cap, slow clients, the API docs with no network."""
+
+import shutil
+import socket
+import time
+
+import httpx
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from addon.core.store import BAKED, Store
+
+from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer
+
+API = "/api/v1"
+TOKEN = "s3cret-operator-token"
+LIGHT = f"{API}/lights/ceiling_light"
+
+
+@pytest.fixture
+def store(cornell_store, tmp_path):
+    out = tmp_path / "store"
+    shutil.copytree(cornell_store[0], out)
+    return out
+
+
+@pytest.fixture
+def farm(store):
+    with FarmServer(store, "--token", TOKEN, "--allowed-origins", "https://site.example",
+                    "--locate-rate", "20", "--write-rate", "0", "--max-light-states", "3",
+                    "--header-timeout", "1", workers=0) as server:
+        yield server
+
+
+def lights(farm):
+    return httpx.get(f"{farm.base}{API}/lights").json()
+
+
+def test_writes_need_the_operator_token_and_a_refused_one_changes_nothing(farm):
+    before = lights(farm)
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": TOKEN}):
+        r = httpx.put(farm.base + LIGHT, json={"energy": 3.0}, headers=headers)
+        assert r.status_code == 401 and r.headers["www-authenticate"].startswith("Bearer")
+        assert r.json()["detail"][0]["loc"] == ["header.authorization"]
+        assert lights(farm) == before
+    ok = httpx.put(farm.base + LIGHT, json={"energy": 3.0},
+                   headers={"Authorization": f"Bearer {TOKEN}"})
+    assert ok.status_code == 200 and lights(farm)["lights"]["ceiling_light"]["energy"] == 3.0
+    # Visitors read without it.
+    for path in ("/scene", "/lights", "/stats", "/failures", "/workers"):
+        assert httpx.get(f"{farm.base}{API}{path}").status_code == 200, path
+
+
+def test_a_foreign_host_is_refused(farm):
+    assert httpx.get(f"{farm.base}{API}/scene", headers={"Host": "evil.example"}).status_code \
+        == 400
+    r = httpx.put(farm.base + LIGHT, json={"energy": 4.0},
+                  headers={"Host": "evil.example", "Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 400 and lights(farm)["lights"]["ceiling_light"]["energy"] != 4.0
+    assert httpx.get(f"{farm.base}{API}/scene", headers={"Host": "localhost"}).status_code == 200
+
+
+def test_cross_origin_pages_are_refused_unless_allowed(farm):
+    where = {"x": -0.5, "y": -0.5, "z": 0.5}
+    evil = httpx.get(f"{farm.base}{API}/locate", params=where,
+                     headers={"Origin": "https://evil.example"})
+    assert evil.status_code == 403 and evil.json()["detail"][0]["loc"] == ["header.origin"]
+    blind = httpx.get(f"{farm.base}{API}/locate", params=where,
+                      headers={"Sec-Fetch-Site": "cross-site"})  # an <img> on another site
+    assert blind.status_code == 403
+    own = httpx.get(f"{farm.base}{API}/locate", params=where, headers={"Origin": farm.base})
+    assert own.status_code == 200
+    friend = httpx.get(f"{farm.base}{API}/locate", params=where,
+                       headers={"Origin": "https://site.example"})
+    assert friend.status_code == 200
+    assert friend.headers["access-control-allow-origin"] == "https://site.example"
+    preflight = httpx.options(farm.base + LIGHT, headers={
+        "Origin": "https://site.example", "Access-Control-Request-Method": "PUT",
+        "Access-Control-Request-Headers": "authorization, content-type"})
+    assert preflight.status_code == 200
+    assert "PUT" in preflight.headers["access-control-allow-methods"]
+    assert "authorization" in preflight.headers["access-control-allow-headers"].lower()
+    ws = f"ws://127.0.0.1:{farm.port}{API}/events"
+    with pytest.raises(InvalidStatus):
+        connect(ws, origin="https://evil.example", open_timeout=10)
+    for origin in (farm.base, "https://site.example"):
+        with connect(ws, origin=origin, open_timeout=10) as events:
+            assert "hello" in events.recv(timeout=10)
+    # Published maps are static files: readable from anywhere.
+    answer = httpx.get(f"{farm.base}{API}/locate", params=where).json()
+    m = httpx.get(farm.base + answer["served"]["url"], headers={"Origin": "https://evil.example"})
+    assert m.status_code == 200
+
+
+def test_the_locate_rate_limit_answers_429_and_recovers(farm):
+    where = {"x": -0.5, "y": -0.5, "z": 0.5}
+    with httpx.Client() as client:
+        codes = [client.get(f"{farm.base}{API}/locate", params=where).status_code
+                 for _ in range(150)]
+        assert codes[0] == 200 and 429 in codes
+        limited = client.get(f"{farm.base}{API}/locate", params=where)
+        assert limited.status_code == 429 and int(limited.headers["retry-after"]) >= 1
+        time.sleep(int(limited.headers["retry-after"]) + 0.2)
+        assert client.get(f"{farm.base}{API}/locate", params=where).status_code == 200
+
+
+def test_light_states_are_capped_least_recently_used_first(farm, store):
+    with Store(store) as s:
+        baked = s.meta["light_key"]
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    keys = [httpx.put(farm.base + LIGHT, json={"energy": float(e)}, headers=auth)
+            .json()["light_key"] for e in (11, 12, 13, 14, 15)]
+    with Store(store) as s:
+        kept = set(s.light_keys_by_use())
+        current = s.meta["light_key"]
+        assert len(kept) == 3 and {baked, keys[-1]} <= kept and current == keys[-1]
+        assert s.status(1, baked) == BAKED and s.read_map(1, baked).gi.shape[0] == 6
+    for gone in keys[:3]:
+        assert not (store / "maps" / gone).exists() and not (store / "published" / gone).exists()
+    assert httpx.get(f"{farm.base}{API}/locate",
+                     params={"x": -0.5, "y": -0.5, "z": 0.5}).json()["served"] is not None
+
+
+def test_a_slow_client_is_cut_off(farm):
+    t0 = time.perf_counter()
+    with socket.create_connection(("127.0.0.1", farm.port), timeout=10) as s:
+        s.sendall(b"GET /api/v1/scene HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+        closed = False
+        for _ in range(20):  # a header line every 0.5 s, never the blank line that ends them
+            try:
+                s.sendall(b"X-Slow: 1\r\n")
+                if s.recv(1, socket.MSG_DONTWAIT) == b"":
+                    closed = True
+                    break
+            except BlockingIOError:
+                pass
+            except OSError:
+                closed = True
+                break
+            time.sleep(0.5)
+    assert closed and time.perf_counter() - t0 < 5  # --header-timeout 1
+    assert httpx.get(f"{farm.base}{API}/scene").status_code == 200
+
+
+def test_the_api_docs_load_with_no_network(farm):
+    from playwright.sync_api import sync_playwright
+    elsewhere = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        page = browser.new_page()
+
+        def only_the_farm(route):
+            if route.request.url.startswith(farm.base):
+                return route.continue_()
+            elsewhere.append(route.request.url)
+            return route.abort()
+
+        page.route("**/*", only_the_farm)
+        page.goto(f"{farm.base}{API}/docs")
+        page.get_by_text("/api/v1/locate", exact=True).first.wait_for(timeout=60000)
+        title = page.inner_text(".title")
+        browser.close()
+    assert "GI Map Tree farm" in title and not elsewhere, elsewhere
