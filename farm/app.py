@@ -24,8 +24,9 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Literal
 
-from fastapi import FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket
+from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
+from fastapi.security import HTTPBearer
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
@@ -96,8 +97,12 @@ class ErrorBody(BaseModel):
 
 
 ERRORS = {status: {"model": ErrorBody, "description": what} for status, what in (
-    (400, "Bad request"), (404, "Not found"), (413, "Body too large"),
-    (422, "Validation error"))}
+    (400, "Bad request (a Host that is not allowed among them)"), (404, "Not found"),
+    (403, "A page of an origin that is not allowed"), (413, "Body too large"),
+    (422, "Validation error"), (429, "Too many requests: see Retry-After"))}
+#: The operator's token (farm/security.py checks it; declared here for the API's users).
+OPERATOR = HTTPBearer(auto_error=False, scheme_name="operator token",
+                      description="the operator's token: `--token` or GIMAP_FARM_TOKEN")
 
 
 class EventHub:
@@ -336,7 +341,7 @@ def _bad(status: int, field: str, message: str, kind: str = "value_error"):
                                          "type": kind}])
 
 
-def create_app(farm: Farm) -> FastAPI:
+def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app):
         farm.events.loop = asyncio.get_running_loop()
@@ -418,9 +423,18 @@ def create_app(farm: Farm) -> FastAPI:
     def get_lights():
         return {"light_key": farm.maptree.light_key, "lights": farm.maptree.lights}
 
-    @app.put(f"{API}/lights/{{name}}", tags=["lights"], summary="Change a dynamic light")
+    # The token is declared where the farm has one (a loopback farm without one lets writes
+    # through); farm/security.py checks it either way.
+    secured = {"dependencies": [Depends(OPERATOR)],
+               "responses": {401: {"model": ErrorBody,
+                                   "description": "The operator's token is needed"}}} \
+        if token_required else {}
+
+    @app.put(f"{API}/lights/{{name}}", tags=["lights"], summary="Change a dynamic light",
+             **secured)
     def put_light(name: Annotated[str, PathParam(max_length=64, examples=light_names)],
                   update: LightUpdate):
+        """Shared by every visitor: the farm re-renders GI for the new light state."""
         changes = {k: list(v) if isinstance(v, tuple) else v
                    for k, v in update.model_dump(exclude_none=True).items()}
         try:
@@ -580,6 +594,8 @@ def asgi_app(farm: Farm, policy=None):
     """The farm's ASGI application: the guards of ``policy`` (farm/security.py; None: none,
     for embedding), published maps and plain locates, then the API and the viewer."""
     from .security import guard
-    app = create_app(farm)
+    app = create_app(farm, token_required=policy is not None and policy.token is not None)
     app.state.published.app = FastLocate(app, farm)
-    return app.state.published if policy is None else guard(app.state.published, policy)
+    if policy is None:
+        return app.state.published
+    return guard(app.state.published, policy, routes=app.routes)

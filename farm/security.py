@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 from starlette.middleware.cors import CORSMiddleware
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.routing import Match
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 log = logging.getLogger("gimap.farm.security")
@@ -117,9 +118,15 @@ class AccessGuard:
     Runs on the event loop only (its buckets need no lock). Everything it refuses gets the
     farm's error body (detail: loc, msg, type)."""
 
-    def __init__(self, app, policy: Policy):
+    def __init__(self, app, policy: Policy, routes=()):
         self.app, self.policy = app, policy
         self.origins = set(policy.allowed_origins)
+        self.routes = list(routes)
+
+    def _writes(self, scope) -> bool:
+        """Whether an unsafe request reaches a route that takes it (else the app answers
+        404 or 405 as for anyone)."""
+        return not self.routes or any(r.matches(scope)[0] == Match.FULL for r in self.routes)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] not in ("http", "websocket"):
@@ -152,7 +159,7 @@ class AccessGuard:
                     "not allowed (--allowed-origins)", "forbidden_origin", [])
         client = (scope.get("client") or ("?", 0))[0]
         method = scope.get("method", "GET")
-        if scope["type"] == "http" and method not in SAFE_METHODS:
+        if scope["type"] == "http" and method not in SAFE_METHODS and self._writes(scope):
             if self.policy.token is not None and not self._authorised(headers):
                 return (401, "header.authorization", "changing the farm needs the operator's "
                         "token (Authorization: Bearer TOKEN)", "unauthorized",
@@ -182,13 +189,14 @@ class AccessGuard:
         return f"{scheme}://{host}"
 
 
-def guard(app, policy: Policy):
-    """The farm's app behind its guards, outermost first: hosts, access, CORS."""
+def guard(app, policy: Policy, routes=()):
+    """The farm's app behind its guards, outermost first: hosts, access, CORS. ``routes``:
+    the API's, to tell a write from a method no route takes."""
     inner = CORSMiddleware(app, allow_origins=list(policy.allowed_origins),
                            allow_methods=["GET", "HEAD", "PUT"],
                            allow_headers=["Authorization", "Content-Type"],
                            expose_headers=["X-Gimap-Centre"], max_age=600)
-    inner = AccessGuard(inner, policy)
+    inner = AccessGuard(inner, policy, routes)
     return TrustedHostMiddleware(inner, allowed_hosts=list(policy.allowed_hosts))
 
 

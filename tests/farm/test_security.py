@@ -163,3 +163,21 @@ def test_the_api_docs_load_with_no_network(farm):
         title = page.inner_text(".title")
         browser.close()
     assert "GI Map Tree farm" in title and not elsewhere, elsewhere
+
+
+def test_schemathesis_finds_nothing_on_a_farm_with_a_token(store, tmp_path):
+    """All of schemathesis' checks, without the token: every write is refused as declared
+    (401), every undeclared method still a 405, and nothing else changes."""
+    import os
+    import subprocess
+    import sys
+    with FarmServer(store, "--token", TOKEN, "--locate-rate", "0", "--write-rate", "0",
+                    workers=0) as farm:
+        before = lights(farm)
+        proc = subprocess.run(
+            [os.path.join(os.path.dirname(sys.executable), "schemathesis"), "run",
+             f"{farm.base}{API}/openapi.json", "--checks", "all", "-n", "30",
+             "--generation-deterministic", "--request-timeout", "20"],
+            capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+        assert lights(farm) == before
