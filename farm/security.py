@@ -8,7 +8,7 @@
   Light changes are shared by every visitor, hence the token; a visitor without it still
   moves and recolours lights in their own view (direct light only; see the README).
 - Hosts and origins. A request whose ``Host`` is not an allowed host is refused with 400
-  (Starlette's TrustedHostMiddleware): a DNS-rebinding page cannot drive a farm on a visitor's
+  (exact names, ``*.example.com`` or ``*``): a DNS-rebinding page cannot drive a farm on a visitor's
   loopback. A browser request from another origin (its ``Origin`` header, or ``Sec-Fetch-Site:
   cross-site`` without one) to the API or the WebSocket is refused with 403 unless its origin
   is allowed; allowed origins get CORS answers and preflights (Starlette's CORSMiddleware).
@@ -32,7 +32,6 @@ import time
 from dataclasses import dataclass, field
 
 from starlette.middleware.cors import CORSMiddleware
-from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.routing import Match
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
@@ -112,60 +111,87 @@ class Policy:
     write_rate: RateLimit = field(default_factory=lambda: RateLimit(5.0, 20.0))
 
 
-class AccessGuard:
-    """ASGI middleware: cross-site refusals, the operator's token for writes, rate limits.
+class FarmGuard:
+    """ASGI middleware: allowed hosts, cross-site refusals, the operator's token for writes,
+    rate limits, and CORS for allowed origins (Starlette's CORSMiddleware, only for requests
+    that carry an Origin).
 
-    Runs on the event loop only (its buckets need no lock). Everything it refuses gets the
-    farm's error body (detail: loc, msg, type)."""
+    One pass over the headers per request and nothing more for the common case (a published
+    map or a locate from the farm's own page): it sits in front of every request. Runs on the
+    event loop only (its buckets need no lock). Everything it refuses gets the farm's error
+    body (detail: loc, msg, type); a refused WebSocket is closed before its handshake (the
+    client sees 403).
+    """
 
     def __init__(self, app, policy: Policy, routes=()):
         self.app, self.policy = app, policy
         self.origins = set(policy.allowed_origins)
         self.routes = list(routes)
+        self.any_host = "*" in policy.allowed_hosts
+        self.hosts = {h for h in policy.allowed_hosts if not h.startswith("*")}
+        self.suffixes = tuple(h[1:] for h in policy.allowed_hosts if h.startswith("*."))
+        self.cors = CORSMiddleware(app, allow_origins=list(policy.allowed_origins),
+                                   allow_methods=["GET", "HEAD", "PUT"],
+                                   allow_headers=["Authorization", "Content-Type"],
+                                   expose_headers=["X-Gimap-Centre"], max_age=600)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] not in ("http", "websocket"):
+            return await self.app(scope, receive, send)
+        host = origin = site = auth = None
+        for k, v in scope.get("headers", ()):
+            if k == b"host":
+                host = v
+            elif k == b"origin":
+                origin = v
+            elif k == b"sec-fetch-site":
+                site = v
+            elif k == b"authorization":
+                auth = v
+        if not self._host_allowed(host):
+            return await self._refuse(scope, send, 400, "header.host", "this host name is not "
+                                      "served here (--allowed-hosts)", "invalid_host", [])
+        if scope["path"].startswith(API):
+            refusal = self._refusal(scope, host, origin, site, auth)
+            if refusal is not None:
+                return await self._refuse(scope, send, *refusal)
+        if origin is not None and scope["type"] == "http":
+            return await self.cors(scope, receive, send)
+        await self.app(scope, receive, send)
+
+    def _host_allowed(self, header: bytes | None) -> bool:
+        if self.any_host:
+            return True
+        if not header:
+            return False
+        host = header.decode("latin-1").lower()
+        host = host[:host.index("]") + 1] if host.startswith("[") and "]" in host \
+            else host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+        return host in self.hosts or (bool(self.suffixes) and host.endswith(self.suffixes))
 
     def _writes(self, scope) -> bool:
         """Whether an unsafe request reaches a route that takes it (else the app answers
         404 or 405 as for anyone)."""
         return not self.routes or any(r.matches(scope)[0] == Match.FULL for r in self.routes)
 
-    async def __call__(self, scope, receive, send):
-        if scope["type"] not in ("http", "websocket"):
-            return await self.app(scope, receive, send)
-        path = scope["path"]
-        headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope.get("headers", ())}
-        refusal = self._refusal(scope, path, headers)
-        if refusal is None:
-            return await self.app(scope, receive, send)
-        status, field_, message, kind, extra = refusal
-        if scope["type"] == "websocket":
-            # Refused before the handshake completes: the client sees an HTTP 403.
-            return await send({"type": "websocket.close", "code": 1008})
-        body = json.dumps({"detail": [{"loc": [field_], "msg": message, "type": kind}]}).encode()
-        await send({"type": "http.response.start", "status": status,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(body)).encode()), *extra]})
-        await send({"type": "http.response.body", "body": body})
-
-    def _refusal(self, scope, path: str, headers: dict):
-        api = path.startswith(API)
-        if not api:
-            return None  # the viewer's files, published maps, scene.glb: anyone may read
-        origin = headers.get("origin")
-        cross_site = headers.get("sec-fetch-site") == "cross-site"
-        if (origin is not None and origin not in self.origins and origin != self._own(scope,
-                                                                                      headers)) \
-                or (origin is None and cross_site):
-            return (403, "header.origin", f"origin {origin or 'of a cross-site request'} is "
-                    "not allowed (--allowed-origins)", "forbidden_origin", [])
+    def _refusal(self, scope, host, origin, site, auth):
+        if origin is not None:
+            name = origin.decode("latin-1")
+            if name not in self.origins and name != self._own(scope, host):
+                return (403, "header.origin", f"origin {name} is not allowed "
+                        "(--allowed-origins)", "forbidden_origin", [])
+        elif site == b"cross-site":
+            return (403, "header.origin", "a cross-site request without an allowed origin",
+                    "forbidden_origin", [])
         client = (scope.get("client") or ("?", 0))[0]
-        method = scope.get("method", "GET")
-        if scope["type"] == "http" and method not in SAFE_METHODS and self._writes(scope):
-            if self.policy.token is not None and not self._authorised(headers):
+        if scope["type"] == "http" and scope["method"] not in SAFE_METHODS \
+                and self._writes(scope):
+            if self.policy.token is not None and not self._authorised(auth):
                 return (401, "header.authorization", "changing the farm needs the operator's "
                         "token (Authorization: Bearer TOKEN)", "unauthorized",
                         [(b"www-authenticate", b'Bearer realm="gimap"')])
             wait = self.policy.write_rate.retry_after(client)
-        elif path == f"{API}/locate":
+        elif scope["path"] == f"{API}/locate":
             wait = self.policy.locate_rate.retry_after(client)
         else:
             wait = 0.0
@@ -174,30 +200,34 @@ class AccessGuard:
                     "rate_limited", [(b"retry-after", str(max(1, math.ceil(wait))).encode())])
         return None
 
-    def _authorised(self, headers: dict) -> bool:
-        scheme, _, given = headers.get("authorization", "").partition(" ")
+    def _authorised(self, header: bytes | None) -> bool:
+        scheme, _, given = (header or b"").decode("latin-1").partition(" ")
         return scheme.lower() == "bearer" and hmac.compare_digest(
             given.strip().encode(), self.policy.token.encode())
 
     @staticmethod
-    def _own(scope, headers: dict) -> str | None:
+    def _own(scope, host: bytes | None) -> str | None:
         """The farm's own origin as the browser names it (same-origin requests send it too)."""
-        host = headers.get("host")
         if not host:
             return None
         scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme"), scope.get("scheme"))
-        return f"{scheme}://{host}"
+        return f"{scheme}://{host.decode('latin-1')}"
+
+    @staticmethod
+    async def _refuse(scope, send, status, field_, message, kind, extra):
+        if scope["type"] == "websocket":
+            return await send({"type": "websocket.close", "code": 1008})
+        body = json.dumps({"detail": [{"loc": [field_], "msg": message, "type": kind}]}).encode()
+        await send({"type": "http.response.start", "status": status,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode()), *extra]})
+        await send({"type": "http.response.body", "body": body})
 
 
 def guard(app, policy: Policy, routes=()):
-    """The farm's app behind its guards, outermost first: hosts, access, CORS. ``routes``:
-    the API's, to tell a write from a method no route takes."""
-    inner = CORSMiddleware(app, allow_origins=list(policy.allowed_origins),
-                           allow_methods=["GET", "HEAD", "PUT"],
-                           allow_headers=["Authorization", "Content-Type"],
-                           expose_headers=["X-Gimap-Centre"], max_age=600)
-    inner = AccessGuard(inner, policy, routes)
-    return TrustedHostMiddleware(inner, allowed_hosts=list(policy.allowed_hosts))
+    """The farm's app behind its guard. ``routes``: the API's, to tell a write from a method
+    no route takes."""
+    return FarmGuard(app, policy, routes)
 
 
 class GuardedHttpTools(HttpToolsProtocol):
