@@ -23,8 +23,8 @@ POSITION = {"x": -0.5, "y": -0.5, "z": 0.5}
 
 
 def bake_cold(blend, out, *extra):
-    run_farm("bake", blend, "--out", out, "--depth", "1", "--res", "16", "--no-denoise",
-             "--no-prebake", *extra, check=True)
+    run_farm("bake", blend, "--out", out, "--depth", "1", "--no-denoise", "--no-prebake",
+             *(extra if "--res" in extra else ("--res", "16", *extra)), check=True)
     return out
 
 
@@ -65,9 +65,10 @@ def two_node_cluster():
 def test_a_render_node_removed_mid_render_loses_nothing(cornell_blend, tmp_path,
                                                         two_node_cluster):
     cluster, nodes = two_node_cluster
-    # 512 samples: the final render takes seconds, long enough to pull its node away.
+    # 32 px at 512 samples: the final render takes seconds, long enough to pull its node away
+    # (the 8-sample preview comes first and says when it has started).
     out = bake_cold(cornell_blend, tmp_path / "store", "--samples", "512", "--noise-threshold",
-                    "0")
+                    "0", "--res", "32")
     with FarmServer(out, "--backend", "ray", "--ray-address", cluster.address,
                     timeout=180) as farm, \
             connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
@@ -89,5 +90,5 @@ def test_a_render_node_removed_mid_render_loses_nothing(cornell_blend, tmp_path,
     with Store(out) as store:
         light = store.meta["light_key"]
         assert store.status(1, light) == BAKED and store.failure(1, light) is None
-        assert store.read_map(1, light).gi.shape == (6, 16, 16, 3)
+        assert store.read_map(1, light).gi.shape == (6, 32, 32, 3)
     assert not list(out.rglob("*.tmp")), "a partial file was left"
