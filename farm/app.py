@@ -276,16 +276,6 @@ class Farm:
             return None  # nothing to publish: never a writer job for a stranger's URL
         return await asyncio.wrap_future(self.writer.publish(key, light))
 
-    async def map_bytes(self, app_maps: published.PublishedMaps, key: int, light: str,
-                        encoding: str, version: str) -> bytes | None:
-        """The published bytes of (key, light) at ``version``; published now if they are not
-        yet; None when they went away meanwhile."""
-        name = published.relpath(light, key, version, encoding)
-        data = await app_maps.read(name)
-        if data is None and await self.publish(key, light, version) == version:
-            data = await app_maps.read(name)
-        return data
-
 
 def map_url(key: int, light: str, version: str | None, encoding: str = enc.DEFAULT_ENCODING):
     """URL of a node's maps: the published, immutable file when the version is known."""
@@ -412,7 +402,8 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                    "Access-Control-Expose-Headers": "X-Gimap-Centre"}
         if request.headers.get("if-none-match") == etag:
             return Response(status_code=304, headers=headers)
-        data = await farm.map_bytes(app.state.published, key, light, encoding, version)
+        data = await app.state.published.fetch(
+            published.relpath(light, key, version, encoding), key, light, version)
         if data is None:
             _bad(404, "path.key", f"node {key}'s maps were replaced; ask again", "not_found")
         farm.bytes_served += len(data)

@@ -85,11 +85,8 @@ class PublishedMaps:
         parsed = parse(name)
         if scope["method"] not in ("GET", "HEAD"):
             return await _plain(send, 405, b"only GET and HEAD", [(b"allow", b"GET, HEAD")])
-        data = None if parsed is None else await self.read(name)
-        if data is None and parsed is not None and self.publish is not None:
-            light, key, version, _ = parsed
-            if await self.publish(key, light, version) == version:
-                data = await self.read(name)
+        data = None if parsed is None else await self.fetch(name, parsed[1], parsed[0],
+                                                              parsed[2])
         if data is None:
             return await _plain(send, 404, b'{"detail":[{"loc":["path"],"msg":"no such map"}]}',
                                 [(b"content-type", b"application/json")])
@@ -116,6 +113,15 @@ class PublishedMaps:
             known = (centre, ",".join(f"{c:.9g}" for c in centre).encode())
             self._centres[key] = known
         return known[1]
+
+    async def fetch(self, name: str, key: int, light: str, version: str) -> bytes | None:
+        """A published file's bytes, published first if it is the node's current version and
+        not on disk yet; None when there is no such file."""
+        data = await self.read(name)
+        if data is None and self.publish is not None \
+                and await self.publish(key, light, version) == version:
+            data = await self.read(name)
+        return data
 
     async def read(self, name: str) -> bytes | None:
         """A published file's bytes (memory first), or None when there is none."""

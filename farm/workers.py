@@ -18,11 +18,9 @@ import time
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numpy as np
-
 from addon.core import octree as oct
 from addon.core import render_task as rt
-from addon.core.exr import read_cube_exr
+from addon.core.settings import BakeSettings
 from addon.core.store import map_relpath
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
@@ -64,7 +62,6 @@ class Supervisor:
         self.maptree, self.writer, self.backend = maptree, writer, backend
         self.scene_hash = scene_hash
         self.n_workers = n_workers
-        self.settings_json = settings_json
         self.task_timeout = task_timeout
         self.change_tolerance = change_tolerance
         self.progressive = progressive
@@ -73,8 +70,8 @@ class Supervisor:
         self._threads: list[threading.Thread] = []
         self._workers: dict[int, object] = {}
         self._lock = threading.Lock()
-        self._tree_params = rt.tree_params(maptree.tree)
-        self._root = writer.root
+        self.settings = BakeSettings.from_json(settings_json)
+        self.source = MapTreeSource(maptree, writer.root)
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -244,35 +241,41 @@ class Supervisor:
 
     def task_payload(self, task: Task) -> rt.RenderTask:
         """Everything the render needs, from the map tree and the store's map files."""
-        mt = self.maptree
-        key, light = task.key, task.light_key
-        box_centre = tuple(mt.tree.node_centre(key))
-        recorded = mt.centre(key)
-        known = mt.latest_light(key) is not None or tuple(recorded) != box_centre
-        previous = None
-        if task.previous_light and task.previous_light != light and self.change_tolerance \
-                and mt.has_maps(key, task.previous_light):
-            previous = (task.previous_light, mt.light_state(task.previous_light))
-        ancestor = level = None
-        if task.split_tolerance is not None:
-            a = next((a for a in reversed(oct.path_keys(key)[:-1]) if mt.has_maps(a, light)),
-                     None)
-            if a is not None:
-                ancestor = rt.Reference(a, tuple(mt.centre(a)), self._map_bytes(a, light))
-                level = self._gi_level(1 if mt.has_maps(1, light) else a, light,
-                                       mt.version(1, light))
-        return rt.RenderTask(key, light, mt.light_state(light), self.settings_json,
-                             self._tree_params, tuple(recorded) if known else None,
-                             self.scene_hash, previous,
-                             self.change_tolerance if previous else None,
-                             task.split_tolerance if ancestor is not None else None, ancestor,
-                             level, task.preview and self.progressive)
+        return rt.task_for(self.source, task.key, task.light_key, self.settings,
+                           scene_hash=self.scene_hash, previous=task.previous_light,
+                           change_tolerance=self.change_tolerance,
+                           split_tolerance=task.split_tolerance,
+                           preview=task.preview and self.progressive)
 
-    def _map_bytes(self, key: int, light: str) -> bytes:
-        return (self._root / map_relpath(light, key)).read_bytes()
+
+class MapTreeSource:
+    """What render_task.task_for reads, from the farm's map tree and the store's map files
+    (read only, no SQLite: the writer thread owns the store)."""
+
+    def __init__(self, maptree, root):
+        self.maptree, self.tree, self.root = maptree, maptree.tree, root
+
+    def recorded_centre(self, key: int) -> tuple | None:
+        centre = tuple(self.maptree.centre(key))
+        moved = centre != tuple(self.tree.node_centre(key))
+        return centre if moved or self.maptree.latest_light(key) is not None else None
+
+    def has_maps(self, key: int, light: str) -> bool:
+        return self.maptree.has_maps(key, light)
+
+    def light_state(self, light: str) -> dict:
+        return self.maptree.light_state(light)
+
+    def centre(self, key: int) -> tuple:
+        return tuple(self.maptree.centre(key))
+
+    def map_bytes(self, key: int, light: str) -> bytes:
+        return (self.root / map_relpath(light, key)).read_bytes()
+
+    def gi_level(self, key: int, light: str) -> float:
+        return self._gi_level(key, light, self.maptree.version(key, light))
 
     @lru_cache(maxsize=64)
     def _gi_level(self, key: int, light: str, version) -> float:
-        """The scene's GI level (mean |GI| of the root's maps), the split test's error floor."""
-        maps = read_cube_exr(self._root / map_relpath(light, key))
-        return float(np.mean(np.abs(maps.gi.astype(np.float32))))
+        """Read once per version of the maps (the root's serves every split test)."""
+        return rt.gi_level(self.map_bytes(key, light))

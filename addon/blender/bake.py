@@ -582,6 +582,7 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
     store.add_nodes(keys)
     store.put_settings(settings)
     lights = store.light_state(light)
+    source = rt.StoreSource(store)
     for k in keys:
         node = store.node(k)
         if node.skip:
@@ -597,7 +598,7 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
             _report(progress, summary, keys, k, "already baked", 0.0, started)
             continue
         previous = skip.previous_light[0] if skip.previous_light else None
-        task = rt.task_for(store, k, light, settings, lights=lights, validate=check_validity,
+        task = rt.task_for(source, k, light, settings, lights=lights, validate=check_validity,
                            previous=previous, change_tolerance=skip.change_tolerance,
                            split_tolerance=skip.split_tolerance, keep=skip.keep)
         try:

@@ -2,7 +2,7 @@
 
 A render worker is a stateless renderer (DESIGN.md, "Farm request flow"): it never opens the
 store, never writes under ``maps/`` and never reads a path on the server's disk. The server (or
-the CLI, for a local bake) builds a :class:`RenderTask` from its store with :func:`task_for`,
+the CLI, for a local bake) builds a :class:`RenderTask` with :func:`task_for`,
 a runner turns it into :class:`RenderResult` objects (a preview first where asked, then the
 final one), and one writer, :meth:`addon.core.store.Store.apply_result`, checks each result and
 stores it. Both are plain data (ints, floats, strings, bytes, tuples), so they travel through a
@@ -118,38 +118,69 @@ class RenderResult:
             raise ValueError(f"unknown outcome {self.outcome!r}")
 
 
-def task_for(store, key: int, light: str, settings, *, lights: dict | None = None,
+def task_for(source, key: int, light: str, settings, *, lights: dict | None = None,
              scene_hash: str = "", validate: bool = True, previous: str | None = None,
              change_tolerance: float | None = None, split_tolerance: float | None = None,
              keep=frozenset(), preview: bool = False) -> RenderTask:
-    """The task for ``key`` under light key ``light``, from what ``store`` holds (read only).
+    """The task for ``key`` under light key ``light``, from what ``source`` knows (read only):
+    a :class:`StoreSource` for a local bake, the farm's map tree for its workers.
 
     The capture point is the recorded one when the node was moved or has maps, else chosen by
-    the worker (``validate``). ``previous`` names the light key of maps to test for carrying
-    over; ``split_tolerance`` (unless the key is in ``keep``) attaches the nearest baked
-    ancestor and the root's GI level for the split test.
+    the worker (``validate``; else the box centre). ``previous`` names the light key of maps
+    to test for carrying over; ``split_tolerance`` (unless the key is in ``keep``) attaches the
+    nearest baked ancestor and the root's GI level for the split test.
     """
-    tree = store.tree
-    node = store.node(key)
-    centre = None
-    if node is not None and (not validate or store.is_moved(node) or store.has_any_map(key)):
-        centre = tuple(float(v) for v in node.centre)
-    elif not validate:
+    tree = source.tree
+    centre = source.recorded_centre(key)
+    if centre is None and not validate:
         centre = tuple(float(v) for v in tree.node_centre(key))
     prev = None
-    if previous is not None and previous != light and store.is_baked(key, previous):
-        prev = (previous, store.light_state(previous))
+    if previous is not None and previous != light and source.has_maps(key, previous):
+        prev = (previous, source.light_state(previous))
     ancestor = level = None
     if split_tolerance is not None and key not in keep:
-        a = next((a for a in reversed(oct.path_keys(key)[:-1]) if store.is_baked(a, light)), None)
+        a = next((a for a in reversed(oct.path_keys(key)[:-1]) if source.has_maps(a, light)),
+                 None)
         if a is not None:
-            ancestor = Reference(a, tuple(store.node_centre(a)), store.map_bytes(a, light))
-            root = store.map_bytes(1, light) if store.is_baked(1, light) else ancestor.exr
-            level = float(np.mean(np.abs(decode_maps(root).gi.astype(np.float32))))
-    return RenderTask(int(key), light, lights if lights is not None else store.light_state(light),
-                      settings.to_json(), tree_params(tree), centre,
-                      scene_hash, prev, change_tolerance if prev else None,
+            ancestor = Reference(a, tuple(source.centre(a)), source.map_bytes(a, light))
+            level = source.gi_level(1 if source.has_maps(1, light) else a, light)
+    return RenderTask(int(key), light, lights if lights is not None else source.light_state(light),
+                      settings.to_json(), tree_params(tree), centre, scene_hash, prev,
+                      change_tolerance if prev else None,
                       split_tolerance if ancestor is not None else None, ancestor, level, preview)
+
+
+def gi_level(data: bytes) -> float:
+    """The mean |GI| of a node's maps (EXR bytes): the scene's GI level for the root's."""
+    return float(np.mean(np.abs(decode_maps(data).gi.astype(np.float32))))
+
+
+class StoreSource:
+    """What :func:`task_for` reads, from an open store (the CLI's and the add-on's bakes)."""
+
+    def __init__(self, store):
+        self.store, self.tree = store, store.tree
+
+    def recorded_centre(self, key: int) -> tuple | None:
+        node = self.store.node(key)
+        if node is not None and (self.store.is_moved(node) or self.store.has_any_map(key)):
+            return tuple(float(v) for v in node.centre)
+        return None
+
+    def has_maps(self, key: int, light: str) -> bool:
+        return self.store.is_baked(key, light)
+
+    def light_state(self, light: str) -> dict:
+        return self.store.light_state(light)
+
+    def centre(self, key: int) -> tuple:
+        return tuple(self.store.node_centre(key))
+
+    def map_bytes(self, key: int, light: str) -> bytes:
+        return self.store.map_bytes(key, light)
+
+    def gi_level(self, key: int, light: str) -> float:
+        return gi_level(self.map_bytes(key, light))
 
 
 def tree_params(tree: oct.Octree) -> tuple:

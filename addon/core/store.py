@@ -405,15 +405,9 @@ class Store:
             self.adopt_map(key, result.from_light, light, result.measured or 0.0)
             self.clear_failure(key, light)
         elif result.outcome == rt.BAKED:
-            path = self.root / map_relpath(light, key)
-            with atomic_path(path) as tmp:
+            with atomic_path(self.root / map_relpath(light, key)) as tmp:
                 tmp.write_bytes(result.maps)
-            settings_hash = self.put_settings(settings)
-            self.db.execute(
-                "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, "
-                "bake_seconds, error_estimate, error, updated) VALUES (?, ?, 'baked', ?, ?, ?, "
-                "NULL, ?)", (key, light, settings_hash, float(result.seconds), result.measured,
-                             time.time()))
+            self._record_baked(key, light, settings, result.seconds, result.measured)
             self.clear_failure(key, light)
         return maps
 
@@ -425,12 +419,17 @@ class Store:
         path = self.root / map_relpath(light, key)
         report = write_cube_exr(path, maps, header={"gimap_light_key": light,
                                                      "gimap_node_key": str(int(key))})
-        settings_hash = self.put_settings(settings)
+        self._record_baked(key, light, settings, bake_seconds, error_estimate)
+        return report
+
+    def _record_baked(self, key: int, light: str, settings: BakeSettings, seconds: float,
+                      error_estimate: float | None) -> None:
+        """The map row of maps now under their final name (after the rename, never before)."""
         self.db.execute(
             "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, bake_seconds, "
             "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, ?, ?, NULL, ?)",
-            (int(key), light, settings_hash, float(bake_seconds), error_estimate, time.time()))
-        return report
+            (int(key), light, self.put_settings(settings), float(seconds), error_estimate,
+             time.time()))
 
     def adopt_map(self, key: int, old_light: str, new_light: str, difference: float) -> None:
         """Carry a node's maps over to a new light key without a render (its GI did not change

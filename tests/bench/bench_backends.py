@@ -46,7 +46,7 @@ def tasks(store, scene_hash):
         settings = BakeSettings(**s.meta["bake_settings"])
         light = s.meta["light_key"]
         keys = [int(k) for level in (0, 1) for k in s.tree.level_keys(level)]
-        return [rt.task_for(s, k, light, settings, scene_hash=scene_hash, validate=False)
+        return [rt.task_for(rt.StoreSource(s), k, light, settings, scene_hash=scene_hash, validate=False)
                 for k in keys] * ROUNDS
 
 

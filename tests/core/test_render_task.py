@@ -41,7 +41,7 @@ def test_a_task_carries_no_path_and_travels_as_plain_data(store):
     light = store.put_light_state({"lamp": {"energy": 3.0}})
     data, _ = rt.encode_maps(maps())
     store.apply_result(baked(1, light, data))
-    task = rt.task_for(store, 9, light, SETTINGS, split_tolerance=0.2, scene_hash="ab" * 32)
+    task = rt.task_for(rt.StoreSource(store), 9, light, SETTINGS, split_tolerance=0.2, scene_hash="ab" * 32)
     assert task.centre is None  # never baked, never moved: the worker chooses
     assert task.ancestor.key == 1 and task.ancestor.exr == data
     assert task.gi_level == pytest.approx(1.0) and task.lights == {"lamp": {"energy": 3.0}}

@@ -28,8 +28,8 @@ def test_a_local_worker_renders_tasks_while_the_store_and_blend_do_not_exist(
         scene = SceneFile.of(blend)
         # A render under a new light state, and a split test against the root (its maps
         # travel in the task) that fails the tolerance: rendered.
-        tasks = [rt.task_for(store, 9, light, settings, scene_hash=scene.hash),
-                 rt.task_for(store, 10, baked, settings, scene_hash=scene.hash,
+        tasks = [rt.task_for(rt.StoreSource(store), 9, light, settings, scene_hash=scene.hash),
+                 rt.task_for(rt.StoreSource(store), 10, baked, settings, scene_hash=scene.hash,
                              split_tolerance=1e-9)]
     assert tasks[1].ancestor is not None and tasks[1].ancestor.key == 1
     worker = LocalBackend(scene, max_renders=10).start_worker(0)
