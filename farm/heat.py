@@ -63,11 +63,15 @@ class HeatTable:
         """The payload of ``key`` for ``light_key`` (bumping its heat), or None (a miss)."""
         payload = self.peek(key, light_key)
         if payload is None:
-            with self._lock:
-                self.misses += 1
+            self.miss()
             return None
         self.bump(key)
         return payload
+
+    def miss(self) -> None:
+        """Count a lookup that found nothing (the farm peeks, then counts)."""
+        with self._lock:
+            self.misses += 1
 
     def bump(self, key: int, visits: int = 1) -> None:
         """Count ``visits`` more hits of ``key`` (batched visits fold in here)."""

@@ -267,8 +267,9 @@ class MapTree:
                 tasks.append(self._task(below, light, p, leaf))
             blocked = [k for k in path if self.blocked(k, light)]
             heat = self.heat[leaf]
+        self.heat_table.miss()  # outside the map tree's lock: the heat table has its own
         tasks = [t for t in tasks if t is not None]
-        for task in tasks:  # outside the map tree's lock: the queue has its own
+        for task in tasks:  # the queue has its own too
             self.queue.put(task)
         is_leaf = served is not None and served.key == leaf
         answer = Answer(leaf, light, served, is_leaf, [t.key for t in tasks], blocked=blocked)

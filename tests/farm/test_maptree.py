@@ -70,6 +70,7 @@ def test_ready_leaf_goes_to_the_heat_table_and_hits_next_time(store):
     assert mt.heat[PATH[-1]] == 1  # the hit took no lock: its visit is folded in batches
     assert mt.fold_visits() == 1 and mt.heat[PATH[-1]] == 2
     assert mt.heat_table.heat_of(PATH[-1]) == 2 and mt.subtree_heat(1) == 2
+    assert (mt.heat_table.hits, mt.heat_table.misses) == (1, 1)
 
 
 def test_skipped_nodes_are_passed_over(store):
