@@ -15,6 +15,8 @@ def temporary_sibling(path: Path) -> Path:
 
 
 def _fsync(path: Path, directory: bool = False) -> None:
+    if directory and not hasattr(os, "O_DIRECTORY"):
+        return  # Windows: folders cannot be opened to fsync; its renames are durable (NTFS)
     fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
     try:
         os.fsync(fd)

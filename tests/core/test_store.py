@@ -155,3 +155,13 @@ def test_schema_constraints_hold(store):
 def test_bad_settings_name_the_setting(kwargs):
     with pytest.raises(SettingsError, match=next(iter(kwargs))):
         BakeSettings(**kwargs)
+
+
+def test_atomic_writes_work_where_folders_cannot_be_opened(tmp_path, monkeypatch):
+    """Windows has no os.O_DIRECTORY: the map is still written, atomically (issue 16)."""
+    import os
+    from addon.core.atomic import atomic_path
+    monkeypatch.delattr(os, "O_DIRECTORY")
+    with atomic_path(tmp_path / "m.exr") as tmp:
+        tmp.write_bytes(b"maps")
+    assert (tmp_path / "m.exr").read_bytes() == b"maps" and len(list(tmp_path.iterdir())) == 1
