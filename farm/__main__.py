@@ -18,7 +18,9 @@ commands:
   bake SCENE.blend --out DIR [options]   bake GI maps into a store (see: bake --help)
   scene {demo,cornell,courtyard} OUT.blend  build and save a generated scene
   serve --store DIR [--blend SCENE.blend] [--host H] [--port P] [--workers N]
-                                          start the farm (API, render workers, viewer)
+        [--backend local|ray] [--token T] ...
+                                          start the farm (API, render workers, viewer;
+                                          see: serve --help)
 """
 
 
@@ -136,6 +138,14 @@ def serve_main(argv) -> int:
     if args.blend and farm.blend is None:
         print(f"python -m farm serve: error: scene file {args.blend} does not exist",
               file=sys.stderr)
+        return 2
+    try:
+        farm.connect()
+    except Exception as err:  # Ray's errors are many kinds; each is one line here
+        print(f"python -m farm serve: error: cannot start the {args.backend} render backend: "
+              f"{str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__}",
+              file=sys.stderr)
+        farm.stop()
         return 2
     if args.workers and farm.blend is None:
         print("python -m farm serve: warning: no .blend to render from (give --blend): "

@@ -207,6 +207,7 @@ class Farm:
                                   ray_address=ray_address, gpus_per_worker=gpus_per_worker)
         self.supervisor = None
         self.scene = None
+        self._backend = None
         self._supervisor_args = dict(n_workers=workers, settings_json=self.settings.to_json(),
                                      task_timeout=task_timeout,
                                      change_tolerance=light_change_tolerance or None,
@@ -228,11 +229,17 @@ class Farm:
         return LocalBackend(self.scene, max_renders=a["max_renders"],
                             memory_limit_mb=a["memory_limit_mb"])
 
+    def connect(self) -> None:
+        """Prepare the render backend (start or join Ray): before serving, so that a cluster
+        that cannot be reached is one clear error, not a failed startup."""
+        if self.rendering and self._backend is None:
+            self._backend = self._make_backend()
+
     def start(self) -> None:
         if self.rendering:
-            backend = self._make_backend()
-            self.supervisor = Supervisor(self.maptree, self.writer, backend, self.scene.hash,
-                                         **self._supervisor_args)
+            self.connect()
+            self.supervisor = Supervisor(self.maptree, self.writer, self._backend,
+                                         self.scene.hash, **self._supervisor_args)
             self.supervisor.start()
         self._flusher = threading.Thread(target=self._flush_loop, daemon=True, name="gimap-heat")
         self._flusher.start()

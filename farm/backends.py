@@ -180,6 +180,17 @@ class RayWorker:
             pass
 
 
+def _reachable(address: str | None, timeout: float = 5.0) -> None:
+    """Refuse an address where no Ray cluster listens, at once: ray.init retries for ever."""
+    if address in (None, "auto") or address.startswith("ray://"):
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout).close()
+    except (OSError, ValueError) as err:
+        raise ConnectionError(f"no Ray cluster answers at {address} ({err})") from None
+
+
 def _first_line(err) -> str:
     return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
 
@@ -201,6 +212,7 @@ class RayBackend:
             startup_timeout, threads
         self._started_ray = not ray.is_initialized()
         if self._started_ray:
+            _reachable(address)
             t0 = time.perf_counter()
             ray.init(address=address, include_dashboard=False, log_to_driver=False,
                      configure_logging=False)

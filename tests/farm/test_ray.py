@@ -13,7 +13,7 @@ from websockets.sync.client import connect
 
 from addon.core.store import BAKED, Store
 
-from helpers import FarmServer, run_farm, wait_for
+from helpers import FarmServer, free_port, run_farm, wait_for
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.blender
@@ -92,3 +92,10 @@ def test_a_render_node_removed_mid_render_loses_nothing(cornell_blend, tmp_path,
         assert store.status(1, light) == BAKED and store.failure(1, light) is None
         assert store.read_map(1, light).gi.shape == (6, 32, 32, 3)
     assert not list(out.rglob("*.tmp")), "a partial file was left"
+
+
+def test_an_unreachable_cluster_is_one_clear_error(cornell_store):
+    proc = run_farm("serve", "--store", cornell_store[0], "--backend", "ray", "--ray-address",
+                    f"127.0.0.1:{free_port()}", timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "no Ray cluster answers at 127.0.0.1:" in proc.stderr.strip().splitlines()[-1]
