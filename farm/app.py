@@ -578,12 +578,9 @@ class FastLocate:
             if not (self.lo[axis] <= v <= self.hi[axis]):
                 return None
             p.append(v)
-        light = light.decode() if light else None
-        hot = self.farm.maptree.locate_hot(p, light)
-        if hot is not None:
-            return hot.response
         try:
-            return locate_response(self.farm, self.farm.maptree.locate(p, light))
+            answer = self.farm.maptree.locate(p, light.decode() if light else None)
+            return locate_response(self.farm, answer)
         except ValueError:
             return None  # the route says why
 

@@ -141,7 +141,7 @@ class RayWorker:
         import ray
         self._ray = ray
         self.recycle: str | None = None
-        self.actor = backend.actor_class.options(name=None).remote(
+        self.actor = backend.actor_class.remote(
             backend.scene.hash, backend.scene_ref, backend.max_renders, backend.memory_limit_mb,
             backend.gpus_per_worker > 0, backend.threads)
         try:

@@ -219,19 +219,6 @@ class MapTree:
 
     # -- the request flow ------------------------------------------------------------------
 
-    def locate_hot(self, position, light: str | None = None) -> HotLeaf | None:
-        """The heat table's entry for the leaf at ``position`` when its answer is encoded
-        (``response``; the visit is recorded), or None: the common case of :meth:`locate`
-        for a server's fast path, no lock taken."""
-        light = light or self.light_key
-        p = np.asarray(position, dtype=np.float64).reshape(3)
-        leaf = self.tree.locate_point_key(p)
-        hot = self.heat_table.peek(leaf, light) if leaf else None
-        if hot is None or hot.response is None:
-            return None
-        self._visits.append((self.clock(), p, leaf))  # folded in later (fold_visits)
-        return hot
-
     def locate(self, position, light: str | None = None) -> Answer:
         """Answer a viewer at ``position`` (Blender world space, (3,) finite) for ``light``."""
         light = light or self.light_key
