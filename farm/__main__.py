@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from addon.core.settings import DEVICE_CHOICES
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 USAGE = """usage: python -m farm COMMAND ...
@@ -68,6 +69,10 @@ def serve_main(argv) -> int:
                    help="Ray cluster to join: auto or HOST:PORT (default: start Ray here)")
     p.add_argument("--gpus-per-worker", type=float, default=0.0,
                    help="GPUs Ray gives each worker (Cycles renders on it; default 0: CPU)")
+    p.add_argument("--device", default="auto", choices=DEVICE_CHOICES,
+                   help="Cycles device of the render workers: auto (the best GPU a worker may "
+                        "see, else the CPU; with Ray, a worker sees a GPU only with "
+                        "--gpus-per-worker), cpu, or one GPU backend")
     p.add_argument("--token", default=None,
                    help="the operator's token for changing lights (default: $GIMAP_FARM_TOKEN;"
                         " generated and printed when binding beyond loopback)")
@@ -131,7 +136,7 @@ def serve_main(argv) -> int:
                     light_change_tolerance=args.light_change_tolerance,
                     progressive=args.progressive, backend=args.backend,
                     ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
-                    max_light_states=args.max_light_states)
+                    max_light_states=args.max_light_states, device=args.device)
     except StoreError as err:
         print(f"python -m farm serve: error: {err}", file=sys.stderr)
         return 2
@@ -147,9 +152,10 @@ def serve_main(argv) -> int:
               file=sys.stderr)
         farm.stop()
         return 2
-    if args.workers and farm.blend is None:
-        print("python -m farm serve: warning: no .blend to render from (give --blend): "
-              "serving what is baked, rendering nothing", file=sys.stderr)
+    if farm.not_rendering:
+        print(f"python -m farm serve: warning: NOT RENDERING: {farm.not_rendering}; missing "
+              "nodes and light changes get no new maps, only what is baked is served",
+              file=sys.stderr)
     rendering = f"{args.workers} {args.backend} render worker(s) on {farm.blend}" \
         if farm.rendering else "no render workers"
     print(f"GI Map Tree farm: store {Path(args.store).resolve()}, {rendering}\n"
@@ -180,11 +186,15 @@ def main(argv=None) -> int:
         print(USAGE, end="")
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
-    if command == "bake":
-        from addon.blender import cli
-        return cli.run(rest)
-    if command == "scene":
-        return scene_main(rest)
+    if command in ("bake", "scene"):
+        # Before bpy is imported: Blender's own temporary folder goes into a private one that
+        # leaves with this process (and is cleaned at the next start if the process is killed).
+        from addon.core import tempdirs
+        with tempdirs.private_tmpdir(command):
+            if command == "scene":
+                return scene_main(rest)
+            from addon.blender import cli
+            return cli.run(rest)
     if command == "serve":
         return serve_main(rest)
     print(f"python -m farm: unknown command {command!r}\n{USAGE}", file=sys.stderr, end="")

@@ -34,7 +34,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.websockets import WebSocketDisconnect
 
 from addon.core import octree as oct
-from addon.core import render_task as rt
+from addon.core import render_task as rt, tempdirs
 from addon.core.settings import BakeSettings
 from addon.core.store import GLTF_NAME, Store
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
@@ -187,7 +187,7 @@ class Farm:
                  light_change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
                  progressive: bool = True, backend: str = "local",
                  ray_address: str | None = None, gpus_per_worker: float = 0,
-                 max_light_states: int = 32):
+                 max_light_states: int = 32, device: str = "auto"):
         self.root = Path(store_root)
         with Store(self.root) as store:
             self.meta = store.meta
@@ -198,13 +198,21 @@ class Farm:
         self.events = EventHub()
         settings = self.meta.get("bake_settings") or {"resolution": self.resolution}
         self.settings = BakeSettings(**settings)
-        blend = blend or self.meta.get("blend_path")
+        recorded = self.meta.get("blend_path")
+        blend = blend or recorded
         self.blend = Path(blend) if blend and Path(blend).is_file() else None
+        #: Why this farm renders nothing (None when it renders): said loudly at start and by
+        #: /api/v1/workers.
+        self.not_rendering = (
+            "--workers 0" if workers <= 0 else None if self.blend is not None else
+            "the store records no scene file (give --blend)" if not recorded else
+            f"the scene file the store was baked from, {recorded}, is gone (give --blend)")
         self.writer = Writer(self.root, self.maptree, on_stored=self._on_stored,
                              max_light_states=max_light_states)
         self.backend_name = backend
         self._backend_args = dict(max_renders=max_renders, memory_limit_mb=memory_limit_mb,
-                                  ray_address=ray_address, gpus_per_worker=gpus_per_worker)
+                                  ray_address=ray_address, gpus_per_worker=gpus_per_worker,
+                                  device=device)
         self.supervisor = None
         self.scene = None
         self._backend = None
@@ -225,9 +233,9 @@ class Farm:
         if self.backend_name == "ray":
             return RayBackend(self.scene, address=a["ray_address"],
                               gpus_per_worker=a["gpus_per_worker"], max_renders=a["max_renders"],
-                              memory_limit_mb=a["memory_limit_mb"])
+                              memory_limit_mb=a["memory_limit_mb"], device=a["device"])
         return LocalBackend(self.scene, max_renders=a["max_renders"],
-                            memory_limit_mb=a["memory_limit_mb"])
+                            memory_limit_mb=a["memory_limit_mb"], device=a["device"])
 
     def connect(self) -> None:
         """Prepare the render backend (start or join Ray): before serving, so that a cluster
@@ -236,6 +244,7 @@ class Farm:
             self._backend = self._make_backend()
 
     def start(self) -> None:
+        tempdirs.clean_stale()  # what killed workers and bakes of earlier runs left behind
         if self.rendering:
             self.connect()
             self.supervisor = Supervisor(self.maptree, self.writer, self._backend,
@@ -254,6 +263,8 @@ class Farm:
         self.writer.close()
 
     def flush_heat(self) -> int:
+        """Write the heat of visited leaves and the queued marks of new tasks to the store."""
+        self.writer.mark_queued(self.maptree.take_queued_marks())
         return self.writer.persist_heat(self.maptree.take_heat_updates()).result()
 
     def _flush_loop(self) -> None:
@@ -373,7 +384,8 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                 "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
                 "gltf_url": "/scene.glb",
                 "encodings": sorted(enc.ENCODINGS), "default_encoding": enc.DEFAULT_ENCODING,
-                "rendering": farm.rendering, "backend": farm.backend_name}
+                "rendering": farm.rendering, "not_rendering": farm.not_rendering,
+                "backend": farm.backend_name}
 
     @app.get(f"{API}/locate", tags=["viewer"], summary="Node to use at a position")
     async def locate(x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
@@ -452,8 +464,9 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
     @app.get(f"{API}/workers", tags=["operator"], summary="Render workers")
     def workers():
         """The live render workers (slot, pid, Ray node, device) of the backend."""
-        return {"backend": farm.backend_name,
-                "workers": farm.supervisor.describe() if farm.supervisor else []}
+        sup = farm.supervisor
+        return {"backend": farm.backend_name, "workers": sup.describe() if sup else [],
+                "not_rendering": farm.not_rendering or (sup.cannot_start if sup else None)}
 
     @app.get(f"{API}/stats", tags=["operator"], summary="Prometheus metrics",
              responses={200: {"content": {"text/plain": {}}}})

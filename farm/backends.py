@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from addon.core import render_task as rt
+from addon.core import render_task as rt, tempdirs
 
 log = logging.getLogger("gimap.farm.backends")
 SPAWN = mp.get_context("spawn")
@@ -31,6 +31,10 @@ BACKENDS = ("local", "ray")
 
 class WorkerLost(RuntimeError):
     """The worker died, hung past its timeout or could not start; its task was not done."""
+
+
+class WorkerCannotStart(WorkerLost):
+    """The worker refused to start for a reason a retry cannot cure (no such render device)."""
 
 
 @dataclass(frozen=True)
@@ -60,22 +64,23 @@ class SceneFile:
 
 class LocalWorker:
     def __init__(self, slot: int, scene: SceneFile, max_renders: int, memory_limit_mb: float,
-                 startup_timeout: float):
+                 startup_timeout: float, device: str = "auto"):
         from .render_worker import local_worker_main
         self.recycle: str | None = None
         self.conn, child = SPAWN.Pipe()
         self.proc = SPAWN.Process(target=local_worker_main, name=f"gimap-render-{slot}",
-                                  daemon=True, args=(child, max_renders, memory_limit_mb))
+                                  daemon=True, args=(child, max_renders, memory_limit_mb, device))
         self.proc.start()
         child.close()
         try:
-            self._expect("ready", startup_timeout)
+            self._ready = self._expect("ready", startup_timeout)
             self.conn.send(("scene", scene.hash, scene.read()))
             self._expect("loaded", startup_timeout)
         except WorkerLost:
             self.close()
             raise
-        self.ident = f"pid {self.proc.pid}"
+        self.device = self._ready[2]
+        self.ident = f"pid {self.proc.pid} ({self.device})"
         self.node = socket.gethostname()
 
     @property
@@ -89,6 +94,8 @@ class LocalWorker:
             msg = self.conn.recv()
         except (EOFError, OSError):
             raise WorkerLost(f"worker exited while starting (code {self.proc.exitcode})") from None
+        if msg[0] == "error":
+            raise WorkerCannotStart(msg[1])
         if msg[0] != kind:
             raise WorkerLost(f"worker said {msg[0]!r} instead of {kind}")
         return msg
@@ -111,10 +118,20 @@ class LocalWorker:
     def alive(self) -> bool:
         return self.proc.is_alive()
 
-    def close(self) -> None:
+    def close(self, grace: float = 5.0) -> None:
+        """Ask the worker to stop (it removes its private folder), kill it when it does not
+        within ``grace`` seconds (its folder then goes through tempdirs.clean_stale)."""
+        if self.proc.is_alive():
+            try:
+                self.conn.send(("stop",))
+            except OSError:  # its end is closed: it is dying already
+                pass
+            self.proc.join(grace)
         if self.proc.is_alive():
             self.proc.kill()
-        self.proc.join(5)
+            self.proc.join(5)
+        if self.proc.exitcode != 0:  # killed (here or by anyone): its folder is still there
+            tempdirs.clean_stale()
         self.conn.close()
 
 
@@ -122,13 +139,13 @@ class LocalBackend:
     name = "local"
 
     def __init__(self, scene: SceneFile, max_renders: int = 50, memory_limit_mb: float = 4096.0,
-                 startup_timeout: float = 120.0):
-        self.scene, self.max_renders = scene, max_renders
+                 startup_timeout: float = 120.0, device: str = "auto"):
+        self.scene, self.max_renders, self.device = scene, max_renders, device
         self.memory_limit_mb, self.startup_timeout = memory_limit_mb, startup_timeout
 
     def start_worker(self, slot: int) -> LocalWorker:
         return LocalWorker(slot, self.scene, self.max_renders, self.memory_limit_mb,
-                           self.startup_timeout)
+                           self.startup_timeout, self.device)
 
     def close(self) -> None:
         pass
@@ -143,7 +160,7 @@ class RayWorker:
         self.recycle: str | None = None
         self.actor = backend.actor_class.remote(
             backend.scene.hash, backend.scene_ref, backend.max_renders, backend.memory_limit_mb,
-            backend.gpus_per_worker > 0, backend.threads)
+            backend.device, backend.threads)
         try:
             info = ray.get(self.actor.ready.remote(), timeout=backend.startup_timeout)
         except ray.exceptions.GetTimeoutError:
@@ -152,7 +169,9 @@ class RayWorker:
                              "(is a node with the resources it asks for in the cluster?)") from None
         except ray.exceptions.RayError as err:
             self.close()
-            raise WorkerLost(f"actor failed to start: {_first_line(err)}") from None
+            reason = _first_line(err)
+            kind = WorkerCannotStart if "DeviceError" in str(err) else WorkerLost
+            raise kind(f"actor failed to start: {reason}") from None
         self.node, self.pid, self.device = info["node"], info["pid"], info["device"]
         self.ident = f"actor pid {self.pid} on node {self.node[:8]} ({self.device})"
 
@@ -204,12 +223,15 @@ class RayBackend:
     def __init__(self, scene: SceneFile, address: str | None = None, gpus_per_worker: float = 0,
                  cpus_per_worker: float = 1, max_renders: int = 50,
                  memory_limit_mb: float = 4096.0, startup_timeout: float = 300.0,
-                 threads: int | None = None):
+                 threads: int | None = None, device: str = "auto"):
         import ray
         from .render_worker import RenderActor
         self.scene, self.max_renders, self.memory_limit_mb = scene, max_renders, memory_limit_mb
         self.gpus_per_worker, self.startup_timeout, self.threads = gpus_per_worker, \
             startup_timeout, threads
+        # An actor without a GPU of its own (num_gpus 0) must not take one that Ray gave to
+        # another: auto means the CPU there.
+        self.device = "cpu" if device == "auto" and not gpus_per_worker else device
         self._started_ray = not ray.is_initialized()
         if self._started_ray:
             _reachable(address)

@@ -124,6 +124,8 @@ class MapTree:
         self._recent_pos = np.zeros((RECENT_POSITIONS, 3))
         self._recent_next = 0
         self._visits: collections.deque = collections.deque()  # hot-leaf hits, folded later
+        #: (key, light) of queued nodes, for the store (take_queued_marks); appends are atomic
+        self._queued_marks: collections.deque = collections.deque(maxlen=100000)
         self._heat_dirty: set[int] = set()
         self._refresh: list[int] = []  # nodes to re-render for the current light key, best first
         self._refresh_for: str | None = None
@@ -258,6 +260,7 @@ class MapTree:
         tasks = [t for t in tasks if t is not None]
         for task in tasks:  # the queue has its own too
             self.queue.put(task)
+        self._queued_marks.extend((t.key, t.light_key) for t in tasks)
         is_leaf = served is not None and served.key == leaf
         answer = Answer(leaf, light, served, is_leaf, [t.key for t in tasks], blocked=blocked)
         if is_leaf and served.fresh:
@@ -415,6 +418,7 @@ class MapTree:
                                   anchored=False, previous_light=self.latest_light(key)))
         for task in tasks:
             self.queue.put(task)
+        self._queued_marks.extend((t.key, t.light_key) for t in tasks)
         return len(tasks)
 
     def _rank_refresh(self, maps, light: str, last_seen) -> list[int]:
@@ -440,6 +444,14 @@ class MapTree:
                 + (oct.MAX_LEVEL - oct.key_level(key)) * 1e-3)
 
     # -- heat persistence ------------------------------------------------------------------
+
+    def take_queued_marks(self) -> list[tuple[int, str]]:
+        """(key, light) of the nodes queued since the last call, for the writer to mark queued
+        in the store (the add-on's overlay shows them yellow)."""
+        marks = []
+        while self._queued_marks:
+            marks.append(self._queued_marks.popleft())
+        return marks
 
     def take_heat_updates(self) -> dict[int, int]:
         """Heat of the leaves visited since the last call, for the writer to persist."""

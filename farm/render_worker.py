@@ -16,11 +16,10 @@ import re
 import shutil
 import sys
 import tempfile
-from pathlib import Path
 
 import psutil
 
-from addon.core import render_task as rt
+from addon.core import render_task as rt, tempdirs
 
 
 class SceneMismatch(RuntimeError):
@@ -28,21 +27,22 @@ class SceneMismatch(RuntimeError):
 
 
 class WorkerCore:
-    """A loaded scene and the runner. ``gpu``: render with Cycles on the GPU this process was
-    given (CUDA_VISIBLE_DEVICES, as Ray sets it), when Cycles finds one; else the CPU."""
+    """A loaded scene and the runner. ``device``: addon.blender.device's choices (auto: the
+    best GPU this process may see, as Ray's CUDA_VISIBLE_DEVICES allows, else the CPU);
+    DeviceError when the one asked for is not there."""
 
     def __init__(self, max_renders: int = 50, memory_limit_mb: float = 4096.0,
-                 gpu: bool = False, threads: int | None = None):
+                 device: str = "auto", threads: int | None = None):
         import bpy
-        from addon.blender import bake
-        self.bpy, self.bake = bpy, bake
+        from addon.blender import device as devices, runner
+        self.bpy, self.runner = bpy, runner
         self.max_renders, self.memory_limit_mb = max_renders, memory_limit_mb
         self.threads = threads
         self.renders = 0
         self.scene_hash: str | None = None
         self.probes: dict = {}
-        self.device = bake.select_device("GPU" if gpu else "CPU")
-        self._dir = Path(tempfile.mkdtemp(prefix="gimap_worker_"))
+        self.device = devices.select(device)
+        self._dir = tempdirs.new("scene")
         atexit.register(shutil.rmtree, self._dir, ignore_errors=True)
         bpy.context.preferences.filepaths.use_scripts_auto_execute = False
 
@@ -65,7 +65,7 @@ class WorkerCore:
             if task.scene_hash != self.scene_hash:
                 raise SceneMismatch(f"task for scene {task.scene_hash[:12]}, this worker holds "
                                     f"{(self.scene_hash or 'none')[:12]}")
-            yield from self.bake.run_task(self.bpy.context.scene, task, self.probes)
+            yield from self.runner.run_task(self.bpy.context.scene, task, self.probes)
         except SceneMismatch as err:
             yield rt.RenderResult(task.key, task.light_key, rt.FAILED, reason=str(err))
         finally:
@@ -80,23 +80,37 @@ class WorkerCore:
         return None
 
 
-def local_worker_main(conn, max_renders: int, memory_limit_mb: float) -> None:
+def local_worker_main(conn, max_renders: int, memory_limit_mb: float,
+                      device: str = "auto") -> None:
     """Entry point of a local backend's worker process (spawned: no bpy state of the parent).
 
-    Protocol over the pipe: it says ``("ready", pid)``; then ``("scene", hash, bytes)`` ->
+    Protocol over the pipe: it says ``("ready", pid, device)``; then ``("scene", hash, bytes)`` ->
     ``("loaded", hash)``; ``("render", RenderTask)`` -> ``("result", RenderResult)`` per result
     and ``("done", recycle reason or None)``; ``("stop",)`` ends it. After a recycle reason it
-    exits.
+    exits. ``("error", message)`` instead of ready: it cannot start (the device asked for is
+    not there). Its TMPDIR is a private folder (Blender's own temporary folder inside), removed
+    when it ends; one left by a killed worker goes when the farm replaces it or starts again.
     """
+    with tempdirs.private_tmpdir("worker"):
+        _local_worker(conn, max_renders, memory_limit_mb, device)
+
+
+def _local_worker(conn, max_renders: int, memory_limit_mb: float, device: str) -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)  # Blender prints a line per saved render to stdout (C level)
     os.close(devnull)
-    os.chdir(tempfile.gettempdir())  # nothing of the server's folders, not even the cwd
+    # Nothing of the server's folders, not even the cwd (the folder above the private one:
+    # Windows cannot remove a process's cwd).
+    os.chdir(os.environ.get("GIMAP_SYSTEM_TMPDIR") or tempfile.gettempdir())
     # Spawned from a process that had imported bpy (a test, a notebook), sys.path holds
     # Blender's scripts/modules, whose bpy package shadows the bpy module: leave it out.
     sys.path[:] = [p for p in sys.path if not re.search(r"[/\\]bpy[/\\][\d.]+[/\\]scripts", p)]
-    core = WorkerCore(max_renders, memory_limit_mb)
-    conn.send(("ready", os.getpid()))
+    try:
+        core = WorkerCore(max_renders, memory_limit_mb, device)
+    except Exception as err:  # DeviceError; or bpy that does not import
+        conn.send(("error", f"{type(err).__name__}: {err}"))
+        return
+    conn.send(("ready", os.getpid(), core.device))
     while True:
         try:
             msg = conn.recv()
@@ -125,8 +139,12 @@ class RenderActor:
     """
 
     def __init__(self, scene_hash: str, blend: bytes, max_renders: int, memory_limit_mb: float,
-                 gpu: bool = False, threads: int | None = None):
-        self.core = WorkerCore(max_renders, memory_limit_mb, gpu=gpu, threads=threads)
+                 device: str = "auto", threads: int | None = None):
+        # Before bpy is imported: Blender's temporary folder goes into this private one.
+        self._tmp = tempdirs.private_tmpdir("actor")
+        self._tmp.__enter__()
+        atexit.register(self._tmp.__exit__, None, None, None)
+        self.core = WorkerCore(max_renders, memory_limit_mb, device=device, threads=threads)
         self.core.load(scene_hash, blend)
         self._results = None
 

@@ -24,7 +24,7 @@ from addon.core.settings import BakeSettings
 from addon.core.store import map_relpath
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
-from .backends import WorkerLost
+from .backends import WorkerCannotStart, WorkerLost
 from .maptree import BLOCK_AFTER_FAILURES
 from .tasks import DONE, FAILED, QUEUED, Task
 
@@ -66,6 +66,8 @@ class Supervisor:
         self.change_tolerance = change_tolerance
         self.progressive = progressive
         self.stats = WorkerStats()
+        #: Why no worker can start (the device asked for is missing), once a start said so.
+        self.cannot_start: str | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._workers: dict[int, object] = {}
@@ -112,6 +114,13 @@ class Supervisor:
     def _start_worker(self, slot: int):
         try:
             worker = self.backend.start_worker(slot)
+        except WorkerCannotStart as err:
+            self.stats.restarts += 1
+            self.cannot_start = str(err)
+            log.error("slot %d: NOT RENDERING: a %s worker cannot start: %s", slot,
+                      self.backend.name, err)
+            self._stop.wait(60.0)  # no use retrying at once; the operator must change something
+            return None
         except WorkerLost as err:
             self.stats.restarts += 1
             log.error("slot %d: could not start a %s worker: %s (trying again in 2 s)", slot,

@@ -103,6 +103,13 @@ class Writer:
             return len(heat)
         return self._pool.submit(job)
 
+    def mark_queued(self, marks: list[tuple[int, str]]) -> Future:
+        """Mark nodes queued in the store (never over maps: a baked row stays baked)."""
+        def job():
+            self.store.mark_queued(marks)
+            return len(marks)
+        return self._pool.submit(job)
+
     def publish(self, key: int, light: str) -> Future:
         """Publish (key, light)'s stored maps if their files are missing (a store baked by the
         CLI); the Future gives the version, or None when the node has no maps."""

@@ -20,9 +20,10 @@ def load_vectors(name: str):
     return json.loads((VECTORS / f"{name}.json").read_text())
 
 
-def run_farm(*args, timeout=600, check=False) -> subprocess.CompletedProcess:
-    """Run ``python -m farm ARGS`` in a fresh interpreter (bpy breaks after a fork)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+def run_farm(*args, timeout=600, check=False, env=None) -> subprocess.CompletedProcess:
+    """Run ``python -m farm ARGS`` in a fresh interpreter (bpy breaks after a fork); ``env``
+    adds to the environment."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
     proc = subprocess.run([sys.executable, "-m", "farm", *map(str, args)], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=timeout)
     if check and proc.returncode != 0:
@@ -40,8 +41,9 @@ def free_port() -> int:
 class FarmServer:
     """``python -m farm serve`` on a free loopback port, as a subprocess (real server, workers)."""
 
-    def __init__(self, store, *extra, workers=1, timeout=60):
+    def __init__(self, store, *extra, workers=1, timeout=60, env=None):
         self.store, self.extra, self.workers = store, [str(e) for e in extra], workers
+        self.env = env or {}
         self.timeout = timeout
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
@@ -50,7 +52,7 @@ class FarmServer:
     def start(self, timeout=None):
         import httpx
         import time
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        env = {**os.environ, "PYTHONPATH": str(ROOT), **self.env}
         self.log = open(Path(self.store) / f"serve_{self.port}.log", "a")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "farm", "serve", "--store", str(self.store), "--port",
@@ -129,7 +131,7 @@ def textured_cube(mesh, centre, n, seed=0):
     """A reference cube with ray-cast depth and a GI that differs per texel (random)."""
     import numpy as np
     from addon.core import warp
-    from farm.geometry import cube_depth
+    from support.geometry import cube_depth
     rng = np.random.default_rng(seed)
     gi = rng.uniform(0.1, 2.0, size=(6, n, n, 3)).astype(np.float32)
     return warp.RefCube(np.asarray(centre, float), gi, cube_depth(mesh, centre, n))

@@ -7,6 +7,10 @@
 Progress goes to stderr, the summary to stdout (a JSON object with --json). Exit codes: 0 when
 every planned node is baked or rightly skipped, 1 when a node failed or the bake was interrupted,
 2 for bad input (one line on stderr, nothing written).
+
+Stopping: SIGTERM, Ctrl-C, or with ``--stop-on-stdin`` a line ``stop`` (or the end of stdin) stop
+the bake between faces; finished nodes stay valid and the next run resumes. The stdin door works
+on every platform (Windows has no SIGTERM to catch: the add-on's Cancel uses it).
 """
 
 from __future__ import annotations
@@ -17,12 +21,13 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
-from ..core import octree as oct, planning
+from ..core import octree as oct, planning, tempdirs
 from ..core.octree import Octree
-from ..core.settings import BakeSettings, SettingsError, check_depth
+from ..core.settings import DEVICE_CHOICES, BakeSettings, SettingsError, check_depth
 from ..core.store import Store, StoreError
 from ..core.tolerances import SPLIT_TOLERANCE
 
@@ -92,6 +97,12 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
                         f"{SPLIT_TOLERANCE}); with --adaptive")
     p.add_argument("--nodes", type=_key_list, default=None, metavar="KEY,KEY",
                    help="bake exactly these node keys (and nothing else)")
+    p.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                   help="Cycles device: auto (the best GPU found, else the CPU; default), cpu, "
+                        "or one GPU backend (an error when it is not there)")
+    p.add_argument("--stop-on-stdin", action="store_true",
+                   help="stop between faces when stdin says 'stop' or ends (how the add-on "
+                        "cancels, on every platform)")
     p.add_argument("--progress", choices=("text", "json"), default="text",
                    help="progress lines on stderr: text for people, json for programs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -158,6 +169,10 @@ def run(argv: list[str], blend_required: bool = True) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         args = build_parser(blend_required).parse_args(argv)  # --help prints here
+        if args.stop_on_stdin:
+            threading.Thread(target=_watch_stdin, daemon=True, name="gimap-stdin").start()
+        tempdirs.clean_stale()  # what killed bakes left (`python -m farm bake` runs in a
+        # private TMPDIR of its own, see farm/__main__.py)
         with quiet_stdout():
             code, summary = _run(args)
         print(summary, flush=True)
@@ -174,6 +189,15 @@ def run(argv: list[str], blend_required: bool = True) -> int:
 
 
 _terminated = False
+
+
+def _watch_stdin():
+    """--stop-on-stdin: a line 'stop', or stdin's end (the parent went away), stops the bake."""
+    global _terminated
+    for line in sys.stdin:
+        if line.strip() == "stop":
+            break
+    _terminated = True
 
 
 def _terminate(signum, frame):
@@ -202,11 +226,15 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     signal.signal(signal.SIGTERM, _terminate)
     if args.blend is not None:
         _open_blend(Path(args.blend))
-    from . import bake
+    from . import device, export, lights, runner, scene_query
+    try:
+        used_device = device.select(args.device)
+    except device.DeviceError as err:
+        raise InputError(str(err)) from None
     scene = bpy.context.scene
     bounds_name = None if args.bounds == "auto" else args.bounds
     try:
-        lo, hi = bake.scene_bounds(scene, bounds_name)
+        lo, hi = scene_query.scene_bounds(scene, bounds_name)
     except KeyError:
         raise InputError(f"no object named {args.bounds!r} for --bounds") from None
     except ValueError as err:
@@ -220,14 +248,17 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         raise InputError(str(err)) from None
     started = time.perf_counter()
     with store:
-        state = bake.dynamic_light_state(scene)
+        state = lights.dynamic_light_state(scene)
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
         store.set_meta("baked_light_key", light)  # kept by the farm's light-state cap
         store.set_meta("dynamic_lights", sorted(state))
-        store.set_meta("static_lights", bake.static_lights(scene))
+        store.set_meta("static_lights", lights.static_lights(scene))
         store.set_meta("bake_settings", json.loads(settings.to_json()))
+        # The farm renders missing nodes from this file: the artist's own (the add-on bakes the
+        # saved file itself, never a temporary copy).
         store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
+        store.set_meta("device", used_device)
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
         if args.nodes is not None:
             bad = [k for k in args.nodes if oct.key_level(k) > depth]
@@ -238,29 +269,30 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
             keys = [] if args.no_prebake else planning.plan_prebake(tree, args.levels, starts)
         print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"
               f"{', camera path' if starts else ''}), {settings.resolution}px faces, "
-              f"{settings.samples} samples, light key {light}", file=sys.stderr)
+              f"{settings.samples} samples, light key {light}, device {used_device}", file=sys.stderr)
         progress = _progress_json if args.progress == "json" else _progress_line
         if args.adaptive:
             store.set_meta("split_tolerance", args.split_tolerance)
-            summary = bake.bake_adaptive(scene, store, settings, light, args.split_tolerance,
+            summary = runner.bake_adaptive(scene, store, settings, light, args.split_tolerance,
                                          keep=keys, progress=progress,
                                          should_cancel=lambda: _terminated)
         else:
-            summary = bake.bake(scene, store, keys, settings, light, progress=progress,
+            summary = runner.bake(scene, store, keys, settings, light, progress=progress,
                                 should_cancel=lambda: _terminated)
-        bake.export_gltf(args.out)
+        export.export_gltf(args.out)
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
+              "device": used_device,
               "total_seconds": round(time.perf_counter() - started, 3)}
     if args.json:
         text = json.dumps(result, sort_keys=True)
     else:
-        text = (f"{bake.counts_text(result)} of {result['planned']} nodes in "
+        text = (f"{runner.counts_text(result)} of {result['planned']} nodes in "
                 f"{result['total_seconds']:.1f}s ({result['seconds_per_node']:.2f}s per baked "
                 f"node)\nbackground faces {result['background_faces']}, probe renders "
                 f"{result['probes']} ({result['probe_seconds']:.1f}s)"
                 + (f"\nglossy pass left out: {result['glossy_skipped']}"
                    if result["glossy_skipped"] else "")
-                + f"\nstore: {result['store']}")
+                + f"\ndevice: {used_device}\nstore: {result['store']}")
     return (EXIT_OK if summary.ok else EXIT_FAILED), text
 
 

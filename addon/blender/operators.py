@@ -1,12 +1,17 @@
 """Operators of the GI Tree panel.
 
-Baking runs in a background process of the same Blender (``blender -b COPY.blend -c gimap bake
+Baking runs in a background process of the same Blender (``blender -b FILE.blend -c gimap bake
 ...``, the CLI), watched by a timer-driven modal operator. We chose a process over rendering one
 face per modal step because Blender stays fully responsive (a face can take seconds), the
-artist's scene is never touched (the process bakes a saved copy), a crash in Cycles cannot take
-the artist's session down, and the bake is exactly what the CLI would do. Progress comes back
-as JSON lines on the process's stderr; Esc or Cancel sends SIGTERM, which the CLI turns into a
-clean stop (temporary files removed, finished nodes valid).
+artist's scene is never touched (the process reads the saved file), a crash in Cycles cannot
+take the artist's session down, and the bake is exactly what the CLI would do.
+
+The process bakes the artist's own saved file (the operator offers to save unsaved changes
+first), and the store records that file: the farm renders missing nodes from it later. Progress
+comes back as JSON lines on the process's stderr; Esc or Cancel writes ``stop`` to its stdin
+(``--stop-on-stdin``, the same on every platform; Windows has no SIGTERM to catch), and the CLI
+stops between faces (temporary files removed, finished nodes valid). Only a process that does
+not stop within 30 s is killed.
 """
 
 from __future__ import annotations
@@ -17,7 +22,6 @@ import queue
 import shutil
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import webbrowser
@@ -29,7 +33,7 @@ from bpy.props import BoolProperty, StringProperty
 from ..core import overlay as core_overlay, planning
 from ..core.octree import Octree
 from ..core.store import GLTF_NAME, INDEX_NAME
-from . import bake, preferences
+from . import export, lights, preferences, render, runner, scene_query
 
 PROGRESS_PREFIX = "GIMAP_PROGRESS "
 
@@ -42,7 +46,7 @@ def scene_tree(context) -> Octree:
     """The octree the panel's settings describe (ValueError/KeyError for bad bounds)."""
     g = context.scene.gimap
     name = g.bounds_object.name if g.bounds_source == "OBJECT" and g.bounds_object else None
-    lo, hi = bake.scene_bounds(context.scene, name)
+    lo, hi = scene_query.scene_bounds(context.scene, name)
     return Octree(lo, hi, g.max_depth)
 
 
@@ -60,7 +64,9 @@ def bake_command(blend: Path, out: Path, args: list[str], context=None) -> tuple
     """
     prefs = preferences.get(context)
     binary = (prefs.blender_binary if prefs and prefs.blender_binary else bpy.app.binary_path)
-    common = ["--out", str(out), *args, "--progress", "json", "--json"]
+    device = prefs.device if prefs else "auto"
+    common = ["--out", str(out), *args, "--device", device, "--progress", "json", "--json",
+              "--stop-on-stdin"]
     env = dict(os.environ)
     if binary and "python" not in Path(binary).name.lower():
         return [binary, "-b", str(blend), "--python-exit-code", "1", "-c", "gimap", "bake",
@@ -77,8 +83,8 @@ class BakeJob:
     """A running background bake: the process, and its progress lines read by a thread."""
 
     def __init__(self, command, env):
-        self.proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(command, env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue = queue.Queue()
         self.stderr_tail: list[str] = []
         self.started = time.perf_counter()
@@ -107,8 +113,14 @@ class BakeJob:
             return None
 
     def stop(self, timeout=30.0):
+        """Ask the bake to stop between faces (a line on its stdin); kill it only if it does
+        not within ``timeout`` seconds."""
         if self.proc.poll() is None:
-            self.proc.terminate()
+            try:
+                self.proc.stdin.write("stop\n")
+                self.proc.stdin.close()
+            except OSError:  # it is exiting already
+                pass
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -137,10 +149,10 @@ class GIMAP_OT_bake(bpy.types.Operator):
             return False
         if context.scene is None:
             return False
-        g = context.scene.gimap
-        if g.output_dir.startswith("//") and not bpy.data.filepath:
-            cls.poll_message_set("Save the file first, or choose an absolute output folder")
+        if not bpy.data.filepath:
+            cls.poll_message_set("Save the file first: the bake and the farm read the saved file")
             return False
+        g = context.scene.gimap
         if g.bounds_source == "OBJECT" and g.bounds_object is None:
             cls.poll_message_set("Choose the box object for the bounds")
             return False
@@ -158,10 +170,14 @@ class GIMAP_OT_bake(bpy.types.Operator):
             args += ["--nodes", str(key >> 3 * (g.max_depth - level))]
         return args
 
-    def execute(self, context):
-        return self.invoke(context, None)
-
     def invoke(self, context, event):
+        if bpy.data.is_dirty and event is not None and not bpy.app.background:
+            return context.window_manager.invoke_confirm(
+                self, event, title="Save and Bake", confirm_text="Save and Bake",
+                message="The bake and the farm read the saved file: save the changes first?")
+        return self.execute(context)
+
+    def execute(self, context):
         global _job, _cancel_requested
         try:
             args = self.args(context)
@@ -169,11 +185,11 @@ class GIMAP_OT_bake(bpy.types.Operator):
         except (ValueError, KeyError) as err:
             self.report({"ERROR"}, f"Cannot bake: {err}")
             return {"CANCELLED"}
-        self._tmpdir = Path(tempfile.mkdtemp(prefix="gimap_bake_"))
-        name = Path(bpy.data.filepath).name if bpy.data.filepath else "untitled.blend"
-        blend = self._tmpdir / name
-        # A copy: the artist's file, its path and its unsaved state stay as they are.
-        bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True, check_existing=False)
+        if bpy.data.is_dirty:  # confirmed in invoke (a script calling the operator: its call)
+            bpy.ops.wm.save_mainfile()
+        # The artist's own file, never a temporary copy: the store records it and the farm
+        # renders missing nodes from it.
+        blend = Path(bpy.data.filepath).resolve()
         command, env = bake_command(blend, output_dir(context), args, context)
         _job, _cancel_requested = BakeJob(command, env), False
         wm = context.window_manager
@@ -233,7 +249,6 @@ class GIMAP_OT_bake(bpy.types.Operator):
             if context.workspace:
                 context.workspace.status_text_set(None)
         wm.gimap_progress.running = False
-        shutil.rmtree(self._tmpdir, ignore_errors=True)
         seconds = time.perf_counter() - job.started
         if cancelled:
             wm.gimap_progress.text = "Cancelled; finished nodes are kept"
@@ -245,7 +260,7 @@ class GIMAP_OT_bake(bpy.types.Operator):
             wm.gimap_progress.text = "Failed"
             self.report({"ERROR"}, f"GI Tree bake failed (exit {job.proc.returncode}): {tail}")
             return {"CANCELLED"}
-        text = f"GI Tree: {bake.counts_text(summary)} in {seconds:.1f}s"
+        text = f"GI Tree: {runner.counts_text(summary)} in {seconds:.1f}s"
         wm.gimap_progress.text, wm.gimap_progress.fraction = text, 1.0
         self.report({"INFO"} if summary["failed"] == 0 else {"WARNING"}, text)
         return {"FINISHED"}
@@ -280,7 +295,7 @@ class GIMAP_OT_calibrate(bpy.types.Operator):
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
         g = context.scene.gimap
-        g.seconds_per_face = bake.calibrate(context.scene, g.bake_settings(),
+        g.seconds_per_face = render.calibrate(context.scene, g.bake_settings(),
                                             tree.node_centre(1))
         est = core_overlay.estimate_bake(len(planned_nodes(context)), g.seconds_per_face,
                                          g.resolution)
@@ -323,7 +338,7 @@ class GIMAP_OT_export_bundle(bpy.types.Operator):
         out = output_dir(context)
         try:
             out.mkdir(parents=True, exist_ok=True)
-            path = bake.export_gltf(out)
+            path = export.export_gltf(out)
         except OSError as err:
             self.report({"ERROR"}, f"Cannot write {out}: {err.strerror}")
             return {"CANCELLED"}
@@ -345,7 +360,7 @@ class GIMAP_OT_toggle_dynamic(bpy.types.Operator):
         if obj is None or obj.type != "LIGHT":
             self.report({"ERROR"}, f"No light named {self.light!r}")
             return {"CANCELLED"}
-        obj[bake.DYNAMIC_PROP] = not obj.get(bake.DYNAMIC_PROP, False)
+        obj[lights.DYNAMIC_PROP] = not obj.get(lights.DYNAMIC_PROP, False)
         return {"FINISHED"}
 
 

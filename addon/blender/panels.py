@@ -3,7 +3,8 @@
 import bpy
 
 from ..core import overlay as core_overlay
-from . import bake, operators, overlay, preferences
+from . import operators, overlay, preferences
+from .lights import DYNAMIC_PROP
 
 
 class GIMAP_PanelMixin:
@@ -121,7 +122,7 @@ class GIMAP_PT_lights(GIMAP_PanelMixin, bpy.types.Panel):
         if not lights:
             self.layout.label(text="No lights in the scene")
         for obj in lights:
-            dynamic = bool(obj.get(bake.DYNAMIC_PROP, False))
+            dynamic = bool(obj.get(DYNAMIC_PROP, False))
             row = self.layout.row()
             row.label(text=obj.name, icon="LIGHT")
             op = row.operator("gimap.toggle_dynamic", text="Dynamic" if dynamic else "Static",

@@ -1,7 +1,14 @@
-"""Add-on preferences: farm URL, default output folder, workers, Blender binary."""
+"""Add-on preferences: farm URL, the render device of bakes, the Blender binary for bakes."""
 
 import bpy
-from bpy.props import IntProperty, StringProperty
+from bpy.props import EnumProperty, StringProperty
+
+from ..core.settings import DEVICE_CHOICES
+
+_DEVICE_ITEMS = [("auto", "Auto", "The best GPU Cycles finds, else the CPU"),
+                 ("cpu", "CPU", "Always the CPU")] + \
+    [(d, d.upper() if d != "oneapi" else "oneAPI", f"Cycles' {d} backend (an error if missing)")
+     for d in DEVICE_CHOICES if d not in ("auto", "cpu")]
 
 
 def package_name() -> str:
@@ -14,17 +21,15 @@ class GIMAP_AP_preferences(bpy.types.AddonPreferences):
 
     farm_url: StringProperty(name="Farm URL", default="http://127.0.0.1:8000",
                              description="Where `python -m farm serve` answers")
-    default_output: StringProperty(name="Default Output", default="//gimap_store",
-                                   subtype="DIR_PATH")
-    workers: IntProperty(name="Farm Workers", default=1, min=0, max=64,
-                         description="Render workers the farm starts")
+    device: EnumProperty(name="Render Device", items=_DEVICE_ITEMS, default="auto",
+                         description="Cycles device of background bakes (--device)")
     blender_binary: StringProperty(name="Blender Binary", default="", subtype="FILE_PATH",
                                    description="Blender used for background bakes "
                                                "(empty: this Blender)")
 
     def draw(self, context):
         col = self.layout.column()
-        for name in ("farm_url", "default_output", "workers", "blender_binary"):
+        for name in ("farm_url", "device", "blender_binary"):
             col.prop(self, name)
 
 

@@ -1,7 +1,7 @@
 """Scene generators: the demo apartment and a Cornell box for tests, built with bmesh and saved.
 
 Walls are solid boxes (outward normals), so capture points inside a wall see back faces and are
-rightly skipped. The dynamic light carries the custom property bake.DYNAMIC_PROP.
+rightly skipped. The dynamic light carries the custom property lights.DYNAMIC_PROP.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 import bpy  # first: bmesh and mathutils exist only once bpy is imported
 import bmesh
 
-from .bake import DYNAMIC_PROP
+from .lights import DYNAMIC_PROP
 
 
 def reset() -> None:

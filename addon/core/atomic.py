@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 import uuid
 from pathlib import Path
 
@@ -17,11 +18,25 @@ def temporary_sibling(path: Path) -> Path:
 def _fsync(path: Path, directory: bool = False) -> None:
     if directory and not hasattr(os, "O_DIRECTORY"):
         return  # Windows: folders cannot be opened to fsync; its renames are durable (NTFS)
-    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
+    # A file is opened for writing: Windows flushes (FlushFileBuffers) only a writable handle.
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY if directory else os.O_RDWR)
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _replace(tmp: Path, path: Path, tries: int = 20) -> None:
+    """os.replace; on Windows a reader holding ``path`` open refuses it for a moment
+    (PermissionError), so it is tried again for up to a second there."""
+    for attempt in range(tries):
+        try:
+            os.replace(tmp, path)
+            return
+        except PermissionError:
+            if os.name != "nt" or attempt == tries - 1:
+                raise
+            time.sleep(0.05)
 
 
 @contextlib.contextmanager
@@ -37,7 +52,7 @@ def atomic_path(path):
     try:
         yield tmp
         _fsync(tmp)
-        os.replace(tmp, path)
+        _replace(tmp, path)
         _fsync(path.parent, directory=True)
     finally:
         with contextlib.suppress(FileNotFoundError):

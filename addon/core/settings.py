@@ -12,6 +12,8 @@ from .tolerances import MAX_LEVEL, PROBE_BLOCK
 MAX_RESOLUTION = 4096
 MAX_SAMPLES = 1 << 16
 MAX_BOUNCES = 1024
+#: Cycles devices for bakes and workers (--device): auto is the best GPU found, else the CPU.
+DEVICE_CHOICES = ("auto", "cpu", "optix", "cuda", "hip", "oneapi", "metal")
 
 
 class SettingsError(ValueError):

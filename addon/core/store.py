@@ -290,8 +290,14 @@ class Store:
                                "ORDER BY level, key")
         return [NodeRecord(r[0], r[1], (r[2], r[3], r[4]), r[5], r[6], r[7]) for r in rows]
 
-    def add_heat(self, key: int, amount: int = 1) -> None:
-        self.db.execute("UPDATE nodes SET heat = heat + ? WHERE key = ?", (int(amount), int(key)))
+    def set_heat(self, heat: dict[int, int]) -> None:
+        """Set the heat (visit counts) of nodes, adding the nodes not yet in the index."""
+        if not heat:
+            return
+        self.add_nodes(sorted(heat))
+        with self.transaction():
+            self.db.executemany("UPDATE nodes SET heat = ? WHERE key = ?",
+                                [(int(h), int(k)) for k, h in heat.items()])
 
     # -- maps ------------------------------------------------------------------------------
 
@@ -304,7 +310,7 @@ class Store:
             return SKIP_KINDS[node.skip]
         row = self.db.execute("SELECT status FROM maps WHERE key = ? AND light_key = ?",
                               (int(key), light)).fetchone()
-        if row:
+        if row and not (row[0] == QUEUED and self.failure(key, light)):
             return row[0]
         return FAILED if self.failure(key, light) else MISSING
 
@@ -337,6 +343,19 @@ class Store:
         self.db.execute(
             "INSERT INTO maps (key, light_key, status, error, updated) VALUES (?, ?, ?, ?, ?) "
             "ON CONFLICT (key, light_key) DO NOTHING", (int(key), light, status, error, time.time()))
+
+    def mark_queued(self, marks) -> None:
+        """Mark (key, light) pairs queued for rendering; nodes with maps keep their status."""
+        known = set(self.light_keys_by_use())  # a light state deleted meanwhile: no mark
+        marks = [(int(k), light) for k, light in marks if light in known]
+        if not marks:
+            return
+        self.add_nodes(sorted({k for k, _ in marks}))
+        now = time.time()
+        with self.transaction():
+            self.db.executemany(
+                "INSERT INTO maps (key, light_key, status, updated) VALUES (?, ?, ?, ?) "
+                "ON CONFLICT (key, light_key) DO NOTHING", [(k, lk, QUEUED, now) for k, lk in marks])
 
     def record_failure(self, key: int, light: str, error: str) -> int:
         """Count a failed render of (key, light); returns the attempts so far. Maps stay."""

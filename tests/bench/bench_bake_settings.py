@@ -22,7 +22,7 @@ from skimage.metrics import structural_similarity
 
 from addon.core.octree import Octree
 from addon.core.settings import BakeSettings
-from farm.preview import tonemap
+from support.preview import tonemap
 
 from common import demo_store, plot, table, write
 
@@ -36,12 +36,12 @@ KNEE, MIN_SSIM = 1.5, 0.95
 
 
 def render(scene, settings, centre, seed=0):
-    from addon.blender import bake
+    from addon.blender import render
     scene.cycles.seed = seed
-    with bake.render_setup(scene, settings) as (cam, outdir, layer):
-        bake.render_face(scene, cam, outdir, layer, centre, 0, settings)  # BVH and kernels
+    with render.render_setup(scene, settings) as (cam, outdir, layer):
+        render.render_face(scene, cam, outdir, layer, centre, 0, settings)  # BVH and kernels
         t0 = time.perf_counter()
-        maps = bake.render_node(scene, cam, outdir, layer, centre, settings)
+        maps = render.render_node(scene, cam, outdir, layer, centre, settings)
         return maps.gi.astype(np.float64), time.perf_counter() - t0
 
 
@@ -59,11 +59,11 @@ def errors(gi, ref):
 
 def main() -> dict:
     import bpy
-    from addon.blender import bake
+    from addon.blender import render, scene_query
     blend, _ = demo_store()
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
-    lo, hi = bake.scene_bounds(scene)
+    lo, hi = scene_query.scene_bounds(scene)
     tree = Octree(lo, hi, 1)
     centre = tree.node_centre(int(tree.level_keys(1)[0]))  # the (0, 0, 0) child: living room
     global REF_VARIANCE

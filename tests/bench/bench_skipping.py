@@ -72,22 +72,22 @@ def open_scene(blend):
 
 
 def bake_tree(blend, root, adaptive: bool):
-    from addon.blender import bake
+    from addon.blender import lights, runner, scene_query
     from addon.core.planning import plan_prebake
     scene = open_scene(blend)
-    lo, hi = bake.scene_bounds(scene)
+    lo, hi = scene_query.scene_bounds(scene)
     tree = Octree(lo, hi, DEPTH)
     shutil.rmtree(root, ignore_errors=True)
     with Store.create(root, blend.stem, tree, BAKE.resolution) as store:
-        state = bake.dynamic_light_state(scene)
+        state = lights.dynamic_light_state(scene)
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
         t0 = time.perf_counter()
         if adaptive:
-            summary = bake.bake_adaptive(scene, store, BAKE, light, SPLIT_TOLERANCE,
+            summary = runner.bake_adaptive(scene, store, BAKE, light, SPLIT_TOLERANCE,
                                          keep=plan_prebake(tree, 1))
         else:
-            summary = bake.bake(scene, store, plan_prebake(tree, DEPTH), BAKE, light)
+            summary = runner.bake(scene, store, plan_prebake(tree, DEPTH), BAKE, light)
         seconds = time.perf_counter() - t0
     return tree, light, summary, seconds
 
@@ -117,16 +117,16 @@ def warp_walk(tree, cubes, cams, frames):
 
 def probe_every_node(blend, root, light):
     """A probe cube at every baked node's capture point: {key: CubeMaps}, seconds per probe."""
-    from addon.blender import bake
+    from addon.blender import render
     from addon.core.settings import probe_settings
     scene = open_scene(blend)
     probes = {}
     with Store(root) as store:
         keys = [n.key for n in store.nodes() if store.is_baked(n.key, light)]
-        with bake.render_setup(scene, BAKE) as rig:
+        with render.render_setup(scene, BAKE) as rig:
             t0 = time.perf_counter()
             for k in keys:
-                probes[k] = bake.render_node(scene, *rig, store.node_centre(k),
+                probes[k] = render.render_node(scene, *rig, store.node_centre(k),
                                              probe_settings(BAKE))
             seconds = (time.perf_counter() - t0) / max(len(keys), 1)
         invalid = {n.key for n in store.nodes() if n.skip == "invalid"}
@@ -173,24 +173,24 @@ def demo_room(tree, key):
 
 def light_move(blend, root, light):
     """Move and dim the bedroom's lamp; probe every baked node; count re-renders per room."""
-    from addon.blender import bake
+    from addon.blender import lights, runner
     scene = open_scene(blend)
     with Store(root) as store:
         old_state = store.light_state(light)
         new_state = json.loads(json.dumps(old_state))
         new_state["bedside_lamp"]["location"][1] += 0.5
         new_state["bedside_lamp"]["energy"] *= 0.5
-        bake.apply_light_state(scene, new_state)
-        new = store.put_light_state(bake.dynamic_light_state(scene))
+        lights.apply_light_state(scene, new_state)
+        new = store.put_light_state(lights.dynamic_light_state(scene))
         keys = sorted((n.key for n in store.nodes() if store.is_baked(n.key, light)),
                       key=lambda k: (oct.key_level(k), k))
-        skip = bake.Skipping(change_tolerance=LIGHT_CHANGE_TOLERANCE,
+        skip = runner.Skipping(change_tolerance=LIGHT_CHANGE_TOLERANCE,
                              previous_light=(light, old_state))
         t0 = time.perf_counter()
         rerendered, carried = {}, {}
         tree = store.tree
         for k in keys:  # one at a time, to tell re-rendered from carried over per node
-            s = bake.bake(scene, store, [k], BAKE, new, check_validity=False, skip=skip)
+            s = runner.bake(scene, store, [k], BAKE, new, check_validity=False, skip=skip)
             room = demo_room(tree, k)
             target = carried if s.carried_over else rerendered
             target[room] = target.get(room, 0) + 1

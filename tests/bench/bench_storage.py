@@ -32,10 +32,10 @@ def bytes_per_node() -> float:
 
 def main() -> dict:
     import bpy
-    from addon.blender import bake
+    from addon.blender import scene_query
     blend, _ = demo_store()
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
-    lo, hi = bake.scene_bounds(bpy.context.scene)
+    lo, hi = scene_query.scene_bounds(bpy.context.scene)
     per_node = bytes_per_node()
     times, at = walk()
     t = np.arange(0.0, times[-1], 1.0 / REQUESTS_PER_SECOND)

@@ -32,7 +32,7 @@ from addon.core import cube, octree as oct, warp
 from addon.core.octree import Octree
 from addon.core.settings import BakeSettings
 from addon.core.store import Store
-from farm.preview import tonemap
+from support.preview import tonemap
 
 from common import WORK, demo_store, plot, table, write
 
@@ -68,7 +68,7 @@ def render_ground_truth(scene, cams):
     import bpy
     import OpenEXR
     from mathutils import Matrix
-    from addon.blender import bake
+    from addon.blender import render
     vl = bpy.context.view_layer
     for attr in ("use_pass_diffuse_indirect", "use_pass_diffuse_direct", "use_pass_diffuse_color",
                  "use_pass_z", "use_pass_normal"):
@@ -80,7 +80,7 @@ def render_ground_truth(scene, cams):
     scene.cycles.adaptive_threshold, scene.cycles.max_bounces = 0.005, 8
     im = r.image_settings
     im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
-    scene.compositing_node_group = bake._denoise_tree(scene, vl)
+    scene.compositing_node_group = render._denoise_tree(scene, vl)
     data = bpy.data.cameras.new("gt")
     data.sensor_fit, data.angle, data.clip_start = "HORIZONTAL", FOV, 0.01
     obj = bpy.data.objects.new("gt", data)
@@ -107,12 +107,12 @@ def render_ground_truth(scene, cams):
 
 
 def bake_nodes(scene, tree: Octree, keys, root: Path):
-    from addon.blender import bake
+    from addon.blender import lights, runner
     shutil.rmtree(root, ignore_errors=True)
     with Store.create(root, "demo", tree, BAKE.resolution) as store:
-        light = store.put_light_state(bake.dynamic_light_state(scene))
+        light = store.put_light_state(lights.dynamic_light_state(scene))
         t0 = time.perf_counter()
-        summary = bake.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)), BAKE,
+        summary = runner.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)), BAKE,
                             light)
         seconds = time.perf_counter() - t0
         cubes = {}
@@ -179,8 +179,8 @@ def main() -> dict:
     blend, _ = demo_store()
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
-    from addon.blender import bake
-    lo, hi = bake.scene_bounds(scene)
+    from addon.blender import scene_query
+    lo, hi = scene_query.scene_bounds(scene)
     times, at = walk()
     cams = []
     for t in times:

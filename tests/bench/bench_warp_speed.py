@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from addon.core import warp
-from farm.geometry import cube_depth, view_positions
+from support.geometry import cube_depth, view_positions
 
 from common import best_of, table, write
 from helpers import room_with_pillar

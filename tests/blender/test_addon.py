@@ -1,9 +1,11 @@
 """The add-on in-process (bpy module): properties, polls, the bake operator against the CLI,
-cancel, calibration, and the panels drawn into a recording layout (saved as a PNG)."""
+cancel, calibration, and the panels drawn into a recording layout."""
 
 import json
+import shutil
 import threading
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -20,7 +22,11 @@ from helpers import TINY_BAKE, run_farm  # noqa: E402
 
 @pytest.fixture
 def scene(cornell_blend, tmp_path):
-    bpy.ops.wm.open_mainfile(filepath=str(cornell_blend), use_scripts=False)
+    # The artist's own file, in this test's folder: the bake saves it when it has changes.
+    artist = tmp_path / "artist" / "cornell.blend"
+    artist.parent.mkdir()
+    shutil.copy(cornell_blend, artist)
+    bpy.ops.wm.open_mainfile(filepath=str(artist), use_scripts=False)
     addon.register()
     sc = bpy.context.scene
     g = sc.gimap
@@ -46,6 +52,12 @@ def test_property_defaults_and_limits(scene):
 
 
 def test_bake_poll(scene):
+    assert operators.GIMAP_OT_bake.poll(bpy.context)
+    saved = bpy.data.filepath
+    bpy.ops.wm.read_homefile(use_empty=True)  # an unsaved file: nothing for the farm to read
+    assert not operators.GIMAP_OT_bake.poll(bpy.context)
+    bpy.ops.wm.open_mainfile(filepath=saved, use_scripts=False)
+    scene = bpy.context.scene
     assert operators.GIMAP_OT_bake.poll(bpy.context)
     scene.gimap.bounds_source = "OBJECT"
     assert not operators.GIMAP_OT_bake.poll(bpy.context)
@@ -77,6 +89,25 @@ def test_operator_writes_the_same_store_as_the_cli(scene, cornell_blend, tmp_pat
                 ma, mb = a.read_map(key, la), b.read_map(key, lb)
                 np.testing.assert_array_equal(ma.depth, mb.depth)
                 np.testing.assert_allclose(ma.gi.astype(float), mb.gi.astype(float), atol=1e-2)
+
+
+def test_the_store_records_the_artists_own_file_saved_first(scene, tmp_path):
+    """A store baked from the add-on renders on demand: it names the artist's saved file (with
+    the changes made before baking saved into it), never a temporary copy (issue 16)."""
+    artist = Path(bpy.data.filepath)
+    scene.objects["tall_block"].location.x += 0.01  # an unsaved change
+    moved_x = scene.objects["tall_block"].location.x
+    assert bpy.data.is_dirty
+    assert bpy.ops.gimap.bake() == {"FINISHED"}
+    assert Path(bpy.data.filepath) == artist  # saved in place, not as a copy
+    with Store(tmp_path / "store") as store:
+        assert Path(store.meta["blend_path"]) == artist.resolve()
+    from farm.app import Farm
+    farm = Farm(tmp_path / "store", workers=1)
+    assert farm.rendering and farm.blend == artist.resolve() and farm.not_rendering is None
+    # The file the farm will render from holds the change the artist made before baking.
+    bpy.ops.wm.open_mainfile(filepath=str(artist), use_scripts=False)
+    assert bpy.context.scene.objects["tall_block"].location.x == pytest.approx(moved_x)
 
 
 def test_selected_node_bakes_only_the_node_at_the_cursor(scene, tmp_path):
@@ -196,7 +227,7 @@ class RecordingLayout:
         self.rows.append(("  " * self.depth) + f"[{factor:.0%}] {text}")
 
 
-def test_panels_draw_and_their_layout_is_saved(scene, artifacts):
+def test_panels_draw_what_the_artist_needs(scene):
     from addon.blender import panels
     rows = []
     for cls in panels.classes:
@@ -206,13 +237,6 @@ def test_panels_draw_and_their_layout_is_saved(scene, artifacts):
     for expected in ("Depth: 1", "<Bake>", "<Selected Node>", "ceiling_light", "<Open Viewer>",
                      "<Export Viewer Bundle>", "nodes to prebake"):
         assert expected in text, text
-    import cv2
-    img = np.full((22 * len(rows) + 20, 520, 3), 40, np.uint8)
-    for i, line in enumerate(rows):
-        cv2.putText(img, line, (10, 25 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                    (230, 230, 230) if not line.startswith("==") else (120, 200, 255), 1,
-                    cv2.LINE_AA)
-    cv2.imwrite(str(artifacts / "panel_layout.png"), img)
 
 
 def test_the_tree_panel_reports_skipped_and_moved_nodes_with_their_reasons(scene, tmp_path):

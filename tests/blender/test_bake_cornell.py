@@ -11,8 +11,8 @@ import OpenEXR
 
 from addon.core import cube
 from addon.core.store import BAKED, Store, map_relpath
-from farm.geometry import cube_depth, load_scene
-from farm.preview import write_preview
+from support.geometry import cube_depth, load_scene
+from support.preview import write_preview
 
 from helpers import ROOT, TINY_BAKE, run_farm
 

@@ -4,7 +4,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender import bake  # noqa: E402
+from addon.blender import lights, render, runner, scene_query  # noqa: E402
 from addon.core.octree import Octree  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
 from addon.core.store import BAKED, FAILED, MISSING, Store, map_relpath  # noqa: E402
@@ -30,12 +30,12 @@ def scene(cornell_blend):
 
 def snapshot(scene):
     vl = bpy.context.view_layer
-    return {f"{type(o).__name__}.{a}": getattr(o, a) for o, a in bake._settings_targets(scene, vl)}
+    return {f"{type(o).__name__}.{a}": getattr(o, a) for o, a in render._settings_targets(scene, vl)}
 
 
 @pytest.fixture
 def store(scene, tmp_path):
-    lo, hi = bake.scene_bounds(scene)
+    lo, hi = scene_query.scene_bounds(scene)
     with Store.create(tmp_path / "store", "cornell", Octree(lo, hi, 1), TINY.resolution) as s:
         yield s
 
@@ -43,8 +43,8 @@ def store(scene, tmp_path):
 def test_settings_are_restored_and_nothing_is_left_behind(scene, store):
     before = snapshot(scene)
     objects, cameras, groups = len(bpy.data.objects), len(bpy.data.cameras), len(bpy.data.node_groups)
-    light = store.put_light_state(bake.dynamic_light_state(scene))
-    summary = bake.bake(scene, store, [1], TINY, light)
+    light = store.put_light_state(lights.dynamic_light_state(scene))
+    summary = runner.bake(scene, store, [1], TINY, light)
     assert summary.baked == 1 and summary.ok
     assert snapshot(scene) == before
     assert scene.camera.name == "Camera"
@@ -61,7 +61,7 @@ def test_cancel_between_faces_keeps_finished_nodes(scene, store):
         polls["n"] += 1
         return polls["n"] > 8  # node 1 has 6 faces; stop after two faces of the next
 
-    summary = bake.bake(scene, store, [1, 8, 9], TINY, light, should_cancel=cancel_in_the_second_node,
+    summary = runner.bake(scene, store, [1, 8, 9], TINY, light, should_cancel=cancel_in_the_second_node,
                         check_validity=False)
     assert summary.cancelled and not summary.ok and summary.baked == 1
     assert store.status(1, light) == BAKED and store.status(8, light) == MISSING
@@ -71,15 +71,15 @@ def test_cancel_between_faces_keeps_finished_nodes(scene, store):
 
 def test_a_failing_node_is_recorded_and_the_rest_bake(scene, store, monkeypatch):
     light = store.put_light_state({})
-    real = bake.render_node
+    real = render.render_node
 
     def flaky(scene_, cam, outdir, layer, centre, settings, should_cancel):
         if tuple(centre) == tuple(store.tree.node_centre(8)):
             raise RuntimeError("render crashed")
         return real(scene_, cam, outdir, layer, centre, settings, should_cancel)
 
-    monkeypatch.setattr(bake, "render_node", flaky)
-    summary = bake.bake(scene, store, [1, 8, 9], TINY, light, check_validity=False)
+    monkeypatch.setattr(runner, "render_node", flaky)
+    summary = runner.bake(scene, store, [1, 8, 9], TINY, light, check_validity=False)
     assert (summary.baked, summary.failed) == (2, 1) and not summary.ok
     assert store.status(8, light) == FAILED
     assert "render crashed" in store.failure(8, light)["error"]
@@ -91,9 +91,9 @@ def test_an_exception_escaping_the_runner_still_restores(scene, store, monkeypat
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(bake, "render_node", interrupted)
+    monkeypatch.setattr(runner, "render_node", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        bake.bake(scene, store, [1], TINY, store.put_light_state({}), check_validity=False)
+        runner.bake(scene, store, [1], TINY, store.put_light_state({}), check_validity=False)
     assert snapshot(scene) == before
 
 
@@ -102,8 +102,8 @@ def test_denoising_reduces_noise_of_the_gi_pass(scene, store):
     clean = BakeSettings(resolution=16, samples=4, denoise=True, noise_threshold=0)
     results = {}
     for name, settings in (("noisy", noisy), ("clean", clean)):
-        with bake.render_setup(scene, settings) as (cam, outdir, layer):
-            results[name] = bake.render_node(scene, cam, outdir, layer, (0.0, 0.0, 1.0), settings)
+        with render.render_setup(scene, settings) as (cam, outdir, layer):
+            results[name] = render.render_node(scene, cam, outdir, layer, (0.0, 0.0, 1.0), settings)
     import numpy as np
     # The -Y face sees the flat, evenly lit front wall: its pixel-to-pixel variation is noise.
     def roughness(maps):
@@ -113,7 +113,7 @@ def test_denoising_reduces_noise_of_the_gi_pass(scene, store):
 
 
 def test_dynamic_light_state_reads_marked_lights(scene):
-    state = bake.dynamic_light_state(scene)
+    state = lights.dynamic_light_state(scene)
     assert list(state) == ["ceiling_light"]
     light = state["ceiling_light"]
     assert light["type"] == "AREA" and light["energy"] == 60.0 and light["on"] is True

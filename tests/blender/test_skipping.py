@@ -6,7 +6,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon.blender import bake, scenes  # noqa: E402
+from addon.blender import lights, materials, render, runner, scene_query, scenes  # noqa: E402
 from addon.core import octree as oct  # noqa: E402
 from addon.core.octree import Octree  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
@@ -22,7 +22,7 @@ def cornell(cornell_blend):
 
 
 def open_store(scene, tmp_path, depth, settings=TINY):
-    lo, hi = bake.scene_bounds(scene)
+    lo, hi = scene_query.scene_bounds(scene)
     return Store.create(tmp_path / "store", "test", Octree(lo, hi, depth), settings.resolution)
 
 
@@ -31,8 +31,8 @@ def test_a_node_wholly_inside_a_block_is_skipped_invalid(cornell, tmp_path):
         key = int(store.tree.locate_keys(np.array([[0.55, 0.55, 0.6]]), level=3)[0])
         lo, hi = store.tree.node_box(key)
         assert np.all(lo > (0.2, 0.2, 0.0)) and np.all(hi < (0.9, 0.9, 1.2))  # inside the block
-        light = store.put_light_state(bake.dynamic_light_state(cornell))
-        summary = bake.bake(cornell, store, [key], TINY, light)
+        light = store.put_light_state(lights.dynamic_light_state(cornell))
+        summary = runner.bake(cornell, store, [key], TINY, light)
         assert (summary.skipped_invalid, summary.baked, summary.moved) == (1, 0, 0)
         assert store.status(key, light) == SKIPPED_INVALID
         assert "inside geometry" in store.node(key).skip_reason
@@ -62,7 +62,7 @@ def test_a_face_that_sees_only_sky_is_stored_without_path_tracing(tmp_path):
     with open_store(scene, tmp_path, 1) as store:
         light = store.put_light_state({})
         key = int(store.tree.locate_keys(np.array([[5.0, 5.0, 3.0]]), level=1)[0])
-        summary = bake.bake(scene, store, [key], TINY, light)
+        summary = runner.bake(scene, store, [key], TINY, light)
         assert summary.baked == 1 and summary.background_faces == 1
         maps = store.read_map(key, light)
         centre = store.node_centre(key)
@@ -72,8 +72,8 @@ def test_a_face_that_sees_only_sky_is_stored_without_path_tracing(tmp_path):
         # What Cycles gives for that face anyway (before denoising, which adds specks of 1e-4):
         # the GI pass is 0 where nothing is hit.
         raw = BakeSettings(resolution=8, samples=4, denoise=False)
-        with bake.render_setup(scene, raw) as (cam, outdir, layer):
-            gi, depth, _ = bake.render_face(scene, cam, outdir, layer, centre, sky, raw)
+        with render.render_setup(scene, raw) as (cam, outdir, layer):
+            gi, depth, _ = render.render_face(scene, cam, outdir, layer, centre, sky, raw)
         assert np.isinf(depth).all() and not gi.any()
 
 
@@ -83,25 +83,25 @@ def test_the_glossy_pass_is_left_out_when_no_material_is_glossy(tmp_path, glossy
     settings = BakeSettings(resolution=8, samples=4, glossy=True)
     with open_store(scene, tmp_path, 0, settings) as store:
         light = store.put_light_state({})
-        summary = bake.bake(scene, store, [1], settings, light)
+        summary = runner.bake(scene, store, [1], settings, light)
         maps = store.read_map(1, light)
     assert (summary.glossy_skipped is None) == glossy
     assert (maps.glossy is not None) == glossy
 
 
 def test_the_cornell_box_materials_count_as_glossy(cornell):
-    assert "white" in bake.glossy_materials(cornell)  # Principled with its specular layer on
+    assert "white" in materials.glossy_materials(cornell)  # Principled with its specular layer on
 
 
 @pytest.mark.parametrize("tolerance, expected", [(float("inf"), SKIPPED_NOT_NEEDED), (0.0, BAKED)])
 def test_children_the_parent_predicts_are_not_needed(cornell, tmp_path, tolerance, expected):
     with open_store(cornell, tmp_path, 1) as store:
-        light = store.put_light_state(bake.dynamic_light_state(cornell))
-        bake.bake(cornell, store, [1], TINY, light)
+        light = store.put_light_state(lights.dynamic_light_state(cornell))
+        runner.bake(cornell, store, [1], TINY, light)
         children = [k for k in oct.children_keys(1) if k != 11]  # 11: its centre is moved
         keep = children[0]
-        skip = bake.Skipping(split_tolerance=tolerance, keep=frozenset({keep}))
-        summary = bake.bake(cornell, store, children, TINY, light, skip=skip)
+        skip = runner.Skipping(split_tolerance=tolerance, keep=frozenset({keep}))
+        summary = runner.bake(cornell, store, children, TINY, light, skip=skip)
         assert summary.probes == len(children) - 1  # the kept node needs no probe
         for k in children:
             assert store.status(k, light) == (BAKED if k == keep else expected)
@@ -115,22 +115,22 @@ def test_a_light_change_that_does_not_reach_a_node_carries_its_maps_over(cornell
     outside = bpy.data.objects.new("outside", bpy.data.lights.new("outside", "POINT"))
     outside.location = (4.0, 0.0, 1.0)
     outside.data.energy = 500.0
-    outside[bake.DYNAMIC_PROP] = True
+    outside[lights.DYNAMIC_PROP] = True
     cornell.collection.objects.link(outside)
     with open_store(cornell, tmp_path, 0) as store:
-        old_state = bake.dynamic_light_state(cornell)
+        old_state = lights.dynamic_light_state(cornell)
         old = store.put_light_state(old_state)
-        bake.bake(cornell, store, [1], TINY, old)
+        runner.bake(cornell, store, [1], TINY, old)
 
         def change(update):
             state = {k: dict(v) for k, v in old_state.items()}
             for name, params in update.items():
                 state[name].update(params)
-            bake.apply_light_state(cornell, state)
-            new = store.put_light_state(bake.dynamic_light_state(cornell))
-            skip = bake.Skipping(change_tolerance=0.05, previous_light=(old, old_state))
-            summary = bake.bake(cornell, store, [1], TINY, new, skip=skip)
-            bake.apply_light_state(cornell, old_state)
+            lights.apply_light_state(cornell, state)
+            new = store.put_light_state(lights.dynamic_light_state(cornell))
+            skip = runner.Skipping(change_tolerance=0.05, previous_light=(old, old_state))
+            summary = runner.bake(cornell, store, [1], TINY, new, skip=skip)
+            lights.apply_light_state(cornell, old_state)
             return new, summary
 
         new, summary = change({"outside": {"location": [5.0, 1.0, 1.5]}})

@@ -95,7 +95,7 @@ def test_opening_a_folder_without_a_store_is_a_clear_error(tmp_path):
 def test_reopen_sees_the_same_rows_and_heat(tmp_path):
     with Store.create(tmp_path, "a", TREE, 4) as s:
         s.add_nodes([1, 8])
-        s.add_heat(8, 5)
+        s.set_heat({8: 5})
     with Store(tmp_path) as s:
         assert s.node(8).heat == 5 and s.node(1).heat == 0
 
@@ -165,3 +165,15 @@ def test_atomic_writes_work_where_folders_cannot_be_opened(tmp_path, monkeypatch
     with atomic_path(tmp_path / "m.exr") as tmp:
         tmp.write_bytes(b"maps")
     assert (tmp_path / "m.exr").read_bytes() == b"maps" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_the_recorded_three_matrix_is_the_shared_vector():
+    """The store's Blender-to-three.js matrix (served as three_matrix) is tests/vectors/space.json,
+    which the viewer's Space is tested against: one matrix on both sides."""
+    from addon.core.store import BLENDER_TO_THREE
+    from helpers import load_vectors
+    v = load_vectors("space")
+    assert [list(r) for r in BLENDER_TO_THREE] == v["three_matrix"]
+    m = np.array(BLENDER_TO_THREE)
+    for case in v["points"]:
+        assert_array_equal(m @ np.array([*case["blender"], 1.0]), [*case["three"], 1.0])

@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from addon.core import cube, warp
 from addon.core.similarity import rank_references
-from farm.geometry import first_hits, view_positions
+from support.geometry import first_hits, view_positions
 
 from helpers import room_with_pillar, textured_cube
 

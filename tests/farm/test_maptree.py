@@ -152,6 +152,29 @@ def test_heat_persists_across_a_restart(store, tmp_path):
         assert MapTree(again).heat[PATH[-1]] == 4
 
 
+def test_queued_nodes_are_marked_queued_in_the_store_for_the_overlay(store, tmp_path):
+    """The add-on's overlay shows queued nodes yellow: the farm's writer marks what it queues,
+    and a mark never covers maps (issue 16: the status used to be never written)."""
+    from farm.writer import Writer
+    from addon.core.store import BAKED, MISSING, QUEUED
+    bake(store, [1])
+    mt = MapTree(store)
+    light = store.meta["light_key"]
+    answer = mt.locate(P)
+    assert answer.pending == [PATH[1]]
+    marks = mt.take_queued_marks()
+    assert marks == [(PATH[1], light)] and mt.take_queued_marks() == []
+    writer = Writer(tmp_path, mt)
+    writer.mark_queued(marks + [(1, light), (PATH[2], "0" * 16)]).result()
+    writer.close()
+    with Store(tmp_path) as again:
+        assert again.status(PATH[1], light) == QUEUED
+        assert again.status(1, light) == BAKED  # maps keep their status
+        assert again.status(PATH[2], light) == MISSING  # an unknown light key marks nothing
+        again.record_failure(PATH[1], light, "render crashed")
+        assert again.status(PATH[1], light) == "failed"
+
+
 def test_default_heat_capacity_is_a_fifth_of_the_leaves(store):
     assert MapTree(store).heat_table.capacity == 64 // 5
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from addon.core import warp
-from farm.geometry import view_positions
+from support.geometry import view_positions
 
 from helpers import room_with_pillar, textured_cube
 
@@ -61,7 +61,7 @@ def test_shader_matches_the_numpy_reference_warp(page, fill, artifacts):
         holes = (used == warp.HOLE) == (expected_used == warp.HOLE)
         assert holes.mean() >= 0.99
     import cv2
-    from farm.preview import tonemap
+    from support.preview import tonemap
     row = np.concatenate([tonemap(expected_gi), tonemap(out[..., :3])], axis=1)
     cv2.imwrite(str(artifacts / f"warp_shader_vs_numpy_fill{int(fill)}.png"),
                 cv2.resize(row[..., ::-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))

@@ -1,7 +1,7 @@
 """Scene geometry outside Blender (trimesh): scene.glb in Blender space, ray-cast views and cubes.
 
-Used for the target views of the reference warp (tests, benchmarks) and for probe validity
-checks in the farm, where bpy is not imported.
+Used by the tests and benchmarks for the target views of the reference warp and for depth cubes
+of analytic scenes; the farm itself never needs geometry (its workers ask Blender).
 """
 
 from __future__ import annotations

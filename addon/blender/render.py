@@ -1,0 +1,271 @@
+"""Face renders with Cycles: the scene set up for cube faces, and put back as it was.
+
+The runner changes the scene's render settings, camera and passes only inside
+:func:`render_setup`, which restores every value it touched when rendering ends or fails.
+Inside it, :func:`render_node` renders the six faces of one capture point, skipping faces that
+see nothing (:func:`face_sees_nothing`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Callable
+
+import bpy
+import numpy as np
+import OpenEXR
+
+from ..core import cube
+from ..core.exr import CubeMaps
+from ..core.settings import BakeSettings
+from ..core.tolerances import CYCLES_BACKGROUND_DEPTH
+from ..core import tempdirs
+from . import device
+from .scene_query import scene_diagonal, view_layer_of
+
+
+class Cancelled(Exception):
+    """Raised inside the runner when the caller asked to stop; finished nodes stay valid."""
+
+
+
+# -- scene state ---------------------------------------------------------------------------
+
+def _settings_targets(scene, view_layer):
+    """(owner, attribute) pairs the runner may change, in the order they are restored."""
+    r, c, im = scene.render, scene.cycles, scene.render.image_settings
+    pairs = [(scene, "camera"), (r, "engine"), (r, "resolution_x"), (r, "resolution_y"),
+             (r, "resolution_percentage"), (r, "pixel_aspect_x"), (r, "pixel_aspect_y"),
+             (r, "use_border"), (r, "use_persistent_data"), (r, "filepath"),
+             (r, "use_single_layer"), (r, "use_motion_blur"), (r, "use_multiview"),
+             (r, "use_compositing"), (im, "media_type"), (im, "file_format"), (im, "color_depth"),
+             (im, "exr_codec"), (c, "device"), (c, "samples"), (c, "use_adaptive_sampling"),
+             (c, "adaptive_threshold"), (c, "max_bounces"), (c, "use_denoising"),
+             (c, "filter_width"), (scene, "compositing_node_group"),
+             (view_layer, "use_pass_diffuse_indirect"), (view_layer, "use_pass_glossy_indirect"),
+             (view_layer, "use_pass_z"), (view_layer, "use_pass_normal")]
+    return [(o, a) for o, a in pairs if hasattr(o, a)]
+
+
+@contextlib.contextmanager
+def saved_state(scene, view_layer):
+    """Restore every setting in _settings_targets on exit, whatever happened."""
+    saved = [(o, a, getattr(o, a)) for o, a in _settings_targets(scene, view_layer)]
+    try:
+        yield
+    finally:
+        # media_type must come back before file_format (Blender 5.0 checks the pair).
+        for owner, attr, value in saved:
+            with contextlib.suppress(AttributeError, TypeError, ValueError, ReferenceError):
+                if getattr(owner, attr) != value:
+                    setattr(owner, attr, value)
+
+
+def _denoise_tree(scene, view_layer):
+    """Compositor tree: OpenImageDenoise on the Diffuse Indirect pass (with normals) to the output.
+
+    Cycles' own denoiser only touches the Combined pass; the GI pass needs its own Denoise node.
+    """
+    tree = bpy.data.node_groups.new("gimap_denoise", "CompositorNodeTree")
+    layers = tree.nodes.new("CompositorNodeRLayers")
+    layers.scene = scene
+    layers.layer = view_layer.name
+    denoise = tree.nodes.new("CompositorNodeDenoise")
+    out = tree.nodes.new("NodeGroupOutput")
+    tree.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    tree.links.new(layers.outputs["Diffuse Indirect"], denoise.inputs["Image"])
+    tree.links.new(layers.outputs["Normal"], denoise.inputs["Normal"])
+    tree.links.new(denoise.outputs[0], out.inputs[0])
+    return tree
+
+
+#: The denoise compositor tree of the render_setup in progress, per scene name.
+_DENOISE_TREES: dict = {}
+
+
+@contextlib.contextmanager
+def render_setup(scene, settings: BakeSettings):
+    """Configure Cycles for face renders; yield (camera object, output folder, view layer name).
+
+    :func:`configure` switches between settings inside it (full renders and probe cubes).
+    """
+    view_layer = view_layer_of(scene)
+    tmpdir = tempdirs.new("faces")
+    cam_data = bpy.data.cameras.new("gimap_face_camera")
+    cam = bpy.data.objects.new("gimap_face_camera", cam_data)
+    tree = None
+    with saved_state(scene, view_layer):
+        try:
+            scene.collection.objects.link(cam)
+            cam_data.type = "PERSP"
+            cam_data.sensor_fit = "HORIZONTAL"
+            cam_data.angle = math.pi / 2
+            diag = scene_diagonal(scene)
+            cam_data.clip_start = max(1e-6, 1e-6 * diag)
+            cam_data.clip_end = max(1e3, 1e3 * diag)
+            r, c = scene.render, scene.cycles
+            r.engine = "CYCLES"
+            c.device = device.RENDER_DEVICE
+            r.resolution_percentage = 100
+            r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+            r.use_border = False
+            r.use_persistent_data = True
+            r.use_single_layer = True
+            r.use_motion_blur = False
+            r.use_multiview = False
+            im = r.image_settings
+            im.media_type = "MULTI_LAYER_IMAGE"
+            im.file_format = "OPEN_EXR_MULTILAYER"
+            im.color_depth = "32"
+            im.exr_codec = "NONE"
+            c.use_denoising = False
+            c.filter_width = 1.0
+            view_layer.use_pass_diffuse_indirect = True
+            view_layer.use_pass_z = True
+            # Made whatever the settings: probe cubes are always denoised. The render layer node
+            # has a Normal socket only while the pass is on.
+            view_layer.use_pass_normal = True
+            tree = _denoise_tree(scene, view_layer)
+            _DENOISE_TREES[scene.name] = tree
+            configure(scene, settings)
+            scene.camera = cam
+            r.filepath = str(tmpdir / "face.exr")
+            yield cam, tmpdir, view_layer.name
+        finally:
+            _DENOISE_TREES.pop(scene.name, None)
+            scene.camera = None
+            bpy.data.objects.remove(cam)
+            bpy.data.cameras.remove(cam_data)
+            if tree is not None:
+                bpy.data.node_groups.remove(tree)
+            shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def configure(scene, settings: BakeSettings) -> None:
+    """Set what differs between renders (resolution, sampling, passes, denoising); only inside
+    render_setup, which restores all of it."""
+    view_layer = view_layer_of(scene)
+    r, c = scene.render, scene.cycles
+    r.resolution_x = r.resolution_y = settings.resolution
+    c.samples = settings.samples
+    c.use_adaptive_sampling = settings.noise_threshold > 0
+    if settings.noise_threshold > 0:
+        c.adaptive_threshold = settings.noise_threshold
+    c.max_bounces = settings.max_bounces
+    view_layer.use_pass_glossy_indirect = settings.glossy
+    view_layer.use_pass_normal = settings.denoise
+    if settings.denoise:
+        scene.compositing_node_group = _DENOISE_TREES[scene.name]
+        r.use_compositing = True
+    else:
+        scene.compositing_node_group = None
+
+
+# -- one node --------------------------------------------------------------------------------
+
+def _read_face(path: Path, layer: str, settings: BakeSettings):
+    exr = OpenEXR.File(str(path), separate_channels=True)
+    channels = {}
+    for part in exr.parts:
+        channels.update({name: ch.pixels for name, ch in part.channels.items()})
+    prefix = "Composite.Combined." if settings.denoise else f"{layer}.Diffuse Indirect."
+    gi = np.stack([channels[prefix + c] for c in "RGB"], axis=-1)
+    depth = channels[f"{layer}.Depth.Z"].astype(np.float32)
+    depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
+    glossy = None
+    if settings.glossy:
+        glossy = np.stack([channels[f"{layer}.Glossy Indirect.{c}"] for c in "RGB"], axis=-1)
+    return gi, depth, glossy
+
+
+def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
+                settings: BakeSettings):
+    """Render one face at ``centre``; returns (gi (N, N, 3), depth (N, N), glossy or None)."""
+    from mathutils import Matrix
+    m = np.eye(4)
+    m[:3, :3] = cube.camera_rotation(face)
+    m[:3, 3] = centre
+    cam.matrix_world = Matrix(m.tolist())
+    bpy.ops.render.render(write_still=True, scene=scene.name)
+    return _read_face(outdir / "face.exr", layer, settings)
+
+
+def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSettings,
+                should_cancel: Callable[[], bool] = lambda: False,
+                skip_background: bool = True) -> CubeMaps:
+    """Render the six faces at ``centre`` with the camera that render_setup made.
+
+    A face that sees nothing (:func:`face_sees_nothing`) is stored as background (GI 0, depth
+    +inf) without path tracing: the Diffuse Indirect pass is 0 wherever a camera ray hits
+    nothing.
+    """
+    configure(scene, settings)
+    n = settings.resolution
+    gi, depth, glossy = [], [], []
+    for face in range(6):
+        if should_cancel():
+            raise Cancelled()
+        if skip_background and face_sees_nothing(scene, cam, outdir, layer, centre, face,
+                                                 settings):
+            g, d = np.zeros((n, n, 3), np.float32), np.full((n, n), np.inf, np.float32)
+            gl = np.zeros((n, n, 3), np.float32) if settings.glossy else None
+        else:
+            g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
+        gi.append(g)
+        depth.append(d)
+        glossy.append(gl)
+    return CubeMaps(np.stack(gi), np.stack(depth), np.stack(glossy) if settings.glossy else None)
+
+
+#: The grid of rays tried before a depth render: this many per side, at most.
+COARSE_RAYS_PER_SIDE = 4
+
+
+def depth_check_settings(settings: BakeSettings) -> BakeSettings:
+    """One sample per pixel, no bounce, no denoising: a render that costs a camera ray per pixel."""
+    return BakeSettings(resolution=settings.resolution, samples=1, noise_threshold=0.0,
+                        max_bounces=0, denoise=False, glossy=False)
+
+
+def face_sees_nothing(scene, cam, outdir: Path, layer: str, centre, face: int,
+                      settings: BakeSettings) -> bool:
+    """True when no camera ray of the face at ``centre`` hits the scene.
+
+    A coarse grid of ray casts first, so that a face that sees anything (nearly every face
+    indoors) costs a ray or two; when none of them hits, a depth render at the face's resolution
+    with one sample and no bounce decides (Cycles traces the N x N camera rays in its own
+    threads: as fast as the N^2 Python ray casts it replaced at 32 px, 2 times faster at 64 px,
+    4.7 times at 128 px; tests/bench/results/sky_faces.md). Geometry
+    thinner than a pixel can fall between samples; a full render would cover it with a fraction
+    of a pixel's samples at most. Leaves Cycles configured for ``settings``.
+    """
+    from mathutils import Vector
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    origin = Vector(tuple(float(v) for v in centre))
+    n = settings.resolution
+    step = max(1, n // COARSE_RAYS_PER_SIDE)
+    coarse = cube.pixel_directions(face, n)[step // 2::step, step // 2::step].reshape(-1, 3)
+    for v in coarse:
+        if scene.ray_cast(depsgraph, origin, Vector(tuple(v)))[0]:
+            return False
+    check = depth_check_settings(settings)
+    configure(scene, check)
+    try:
+        _, depth, _ = render_face(scene, cam, outdir, layer, centre, face, check)
+    finally:
+        configure(scene, settings)
+    return bool(np.all(np.isinf(depth)))
+
+
+def calibrate(scene, settings: BakeSettings, centre) -> float:
+    """Seconds one face takes at these settings (the second of two renders: the first also
+    builds the scene's BVH, which persistent data keeps for the rest of a bake)."""
+    with render_setup(scene, settings) as (cam, outdir, layer):
+        render_face(scene, cam, outdir, layer, centre, 0, settings)
+        t0 = time.perf_counter()
+        render_face(scene, cam, outdir, layer, centre, 1, settings)
+        return time.perf_counter() - t0

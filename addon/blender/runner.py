@@ -1,0 +1,363 @@
+"""The bake runner: render tasks in, render results out; and the local bake over a store.
+
+One runner serves every door: :func:`run_task` turns a RenderTask into RenderResults and never
+touches a store (the farm's workers call it as it is); :func:`bake` and :func:`bake_adaptive` are
+the local door (the CLI and the add-on's operator, through the CLI): they build each task from
+the store (render_task.task_for), run it and hand the results to the store's one writer
+(Store.apply_result), so both doors share every line that renders and decides.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from ..core import octree as oct, render_task as rt, skipping, warp
+from ..core.exr import CubeMaps
+from ..core.settings import BakeSettings, preview_settings, probe_settings
+from ..core.store import Store
+from .lights import apply_light_state
+from .materials import effective_settings
+from .render import Cancelled, configure, render_node, render_setup
+from .scene_query import capture_point
+
+
+@dataclass
+class BakeSummary:
+    planned: int = 0
+    baked: int = 0
+    already: int = 0
+    skipped: int = 0
+    failed: int = 0
+    cancelled: bool = False
+    seconds: float = 0.0
+    node_seconds: list = field(default_factory=list)
+    errors: dict = field(default_factory=dict)
+    sanitised: int = 0
+    #: skipped, by kind: inside geometry / predicted by an ancestor (splits that do not pay)
+    skipped_invalid: int = 0
+    skipped_not_needed: int = 0
+    #: capture points moved off geometry; maps carried over to a new light key without a render
+    moved: int = 0
+    carried_over: int = 0
+    #: faces stored as background without path tracing; probe cubes rendered and their time
+    background_faces: int = 0
+    probes: int = 0
+    probe_seconds: float = 0.0
+    #: why the glossy pass was left out although asked for (None: it was not)
+    glossy_skipped: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.cancelled
+
+    def add(self, other: "BakeSummary") -> None:
+        """Fold the summary of a later pass (a deeper level) into this one."""
+        for f in fields(self):
+            if f.type in ("int", "float"):  # the counts and times (annotations are strings)
+                setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+        self.cancelled |= other.cancelled
+        self.node_seconds += other.node_seconds
+        self.errors.update(other.errors)
+        self.glossy_skipped = self.glossy_skipped or other.glossy_skipped
+
+    def as_dict(self) -> dict:
+        mean = sum(self.node_seconds) / len(self.node_seconds) if self.node_seconds else 0.0
+        return {"planned": self.planned, "baked": self.baked, "already_baked": self.already,
+                "skipped": self.skipped, "skipped_invalid": self.skipped_invalid,
+                "skipped_not_needed": self.skipped_not_needed, "moved": self.moved,
+                "carried_over": self.carried_over, "background_faces": self.background_faces,
+                "probes": self.probes, "probe_seconds": round(self.probe_seconds, 3),
+                "glossy_skipped": self.glossy_skipped,
+                "failed": self.failed, "cancelled": self.cancelled,
+                "seconds": round(self.seconds, 3), "seconds_per_node": round(mean, 3),
+                "sanitised_values": self.sanitised, "errors": self.errors}
+
+
+def counts_text(result: dict) -> str:
+    """One line of a summary's node counts (as_dict's), for the CLI and the add-on's report."""
+    return (f"baked {result['baked']}, already baked {result['already_baked']}, skipped "
+            f"{result['skipped']} ({result['skipped_invalid']} invalid, "
+            f"{result['skipped_not_needed']} not needed), moved {result['moved']}, "
+            f"failed {result['failed']}")
+
+
+
+ProgressFn = Callable[[dict], None]
+
+
+@dataclass(frozen=True)
+class Skipping:
+    """What the runner may skip beyond invalid capture points.
+
+    split_tolerance : bake a node only when its nearest baked ancestor, warped, misses the
+        node's probe cube by more than this (skipping.gi_difference); None bakes every node
+    change_tolerance : with ``previous_light``, carry a node's maps over from that light key
+        when its probes under both light states differ by at most this; None re-renders
+    previous_light : (light key, light state) the node's current maps were baked for
+    keep : keys never skipped as not needed (a visitor's hot leaves, the scene camera's path)
+    probes : probe cubes by (node key, light key), (capture point, CubeMaps), shared between
+        the levels of an adaptive bake: the children probed to decide a node are probed once
+    """
+
+    split_tolerance: float | None = None
+    change_tolerance: float | None = None
+    previous_light: tuple[str, dict] | None = None
+    keep: frozenset = frozenset()
+    probes: dict = field(default_factory=dict)
+
+
+#: Probe cubes a worker keeps between tasks (its adaptive decisions share children's probes).
+PROBE_CACHE_SIZE = 64
+
+
+def run_task(scene, task: rt.RenderTask, probes: dict | None = None,
+             should_cancel: Callable[[], bool] = lambda: False) -> Iterator[rt.RenderResult]:
+    """Render ``task`` on the loaded ``scene``; yields its results, the last one final.
+
+    The capture point is the task's, or chosen here (SKIPPED_INVALID when the box has no valid
+    point); probe decisions come next (CARRIED_OVER, NOT_NEEDED); else the node is rendered, a
+    PREVIEW result first when the task asks for one. A render error is a FAILED result;
+    Cancelled propagates. ``probes`` caches probe cubes between calls.
+    """
+    probes = {} if probes is None else probes
+    if len(probes) > PROBE_CACHE_SIZE:
+        probes.clear()
+    t0 = time.perf_counter()
+    settings, glossy_skipped = effective_settings(scene, BakeSettings.from_json(task.settings_json))
+    tree = task.octree()
+    box_centre = tree.node_centre(task.key)
+
+    def result(outcome, **kw):
+        return rt.RenderResult(task.key, task.light_key, outcome, glossy_skipped=glossy_skipped,
+                               seconds=time.perf_counter() - t0, **kw)
+
+    try:
+        apply_light_state(scene, task.lights)
+        if task.centre is None:
+            point, why = capture_point(scene, tree, task.key)
+            if point is None:
+                yield result(rt.SKIPPED_INVALID, reason=why)
+                return
+        else:
+            point = np.array(task.centre, dtype=np.float64)
+        centre = tuple(float(v) for v in point)
+        moved = bool(np.any(point != box_centre))
+        stats = BakeSummary()
+        with render_setup(scene, settings) as rig:
+            decision = _probe_decision(scene, task, point, rig, stats, should_cancel, probes)
+            if decision is not None:
+                outcome, measured, why = decision
+                yield result(outcome, centre=centre, moved=moved, measured=measured, reason=why,
+                             from_light=task.previous[0] if outcome == rt.CARRIED_OVER else None,
+                             probes=stats.probes, probe_seconds=stats.probe_seconds)
+                return
+            passes = ([(preview_settings(settings), rt.PREVIEW)] if task.preview else []) + \
+                [(settings, rt.FINAL)]
+            for pass_settings, quality in passes:
+                maps = render_node(scene, *rig, point, pass_settings, should_cancel)
+                data, report = rt.encode_maps(maps)
+                background = int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
+                yield result(rt.BAKED, quality=quality, centre=centre, moved=moved,
+                             settings_json=pass_settings.to_json(), maps=data,
+                             samples=pass_settings.samples, probes=stats.probes,
+                             probe_seconds=stats.probe_seconds, background_faces=background,
+                             sanitised=report.total)
+                stats = BakeSummary()  # the probes count once, with the first result
+    except Cancelled:
+        raise
+    except (RuntimeError, OSError, ValueError, KeyError) as err:
+        yield result(rt.FAILED, reason=f"{type(err).__name__}: {err}")
+
+
+def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light: str,
+         progress: ProgressFn | None = None, should_cancel: Callable[[], bool] = lambda: False,
+         check_validity: bool = True, skip: Skipping | None = None) -> BakeSummary:
+    """Bake ``keys`` (coarse to fine) for light key ``light`` into ``store``.
+
+    Nodes already baked with the same settings and light key are not rendered again. A node
+    whose centre is inside or too close to geometry is captured at the nearest valid point of
+    its box (recorded in the store), or marked skipped-invalid when it has none. ``skip`` adds
+    the probe decisions (splits that do not pay, light changes that do not matter).
+    ``progress`` gets a dict per node (i, n, key, level, status, seconds, eta); ``should_cancel``
+    is polled between faces.
+    """
+    skip = skip or Skipping()  # a fresh one: its probe cache must not outlive the call
+    keys = [int(k) for k in keys]
+    summary = BakeSummary(planned=len(keys))
+    started = time.perf_counter()
+    settings, summary.glossy_skipped = effective_settings(scene, settings)
+    store.add_nodes(keys)
+    store.put_settings(settings)
+    lights = store.light_state(light)
+    source = rt.StoreSource(store)
+    for k in keys:
+        node = store.node(k)
+        if node.skip:
+            summary.skipped += 1
+            if node.skip == "invalid":
+                summary.skipped_invalid += 1
+            else:
+                summary.skipped_not_needed += 1
+            _report(progress, summary, keys, k, "skipped", 0.0, started)
+            continue
+        if store.is_baked(k, light, settings.hash):
+            summary.already += 1
+            _report(progress, summary, keys, k, "already baked", 0.0, started)
+            continue
+        previous = skip.previous_light[0] if skip.previous_light else None
+        task = rt.task_for(source, k, light, settings, lights=lights, validate=check_validity,
+                           previous=previous, change_tolerance=skip.change_tolerance,
+                           split_tolerance=skip.split_tolerance, keep=skip.keep)
+        try:
+            for res in run_task(scene, task, skip.probes, should_cancel):
+                status = _apply(store, res, summary)
+                # A capture point chosen (not given) and not the box centre: it moved.
+                summary.moved += int(task.centre is None and res.moved)
+                _report(progress, summary, keys, k, status, res.seconds, started)
+        except Cancelled:
+            summary.cancelled = True
+            break
+    summary.seconds = time.perf_counter() - started
+    return summary
+
+
+def _apply(store: Store, res: rt.RenderResult, summary: BakeSummary) -> str:
+    """Store one result (the store's writer checks it) and count it; the progress status."""
+    try:
+        store.apply_result(res)
+    except (rt.InvalidResult, OSError, KeyError) as err:
+        res = rt.RenderResult(res.key, res.light_key, rt.FAILED, reason=str(err))
+        store.apply_result(res)
+    summary.probes += res.probes
+    summary.probe_seconds += res.probe_seconds
+    if res.outcome == rt.FAILED:
+        summary.failed += 1
+        summary.errors[str(res.key)] = res.reason
+        return "failed"
+    if res.outcome in (rt.SKIPPED_INVALID, rt.NOT_NEEDED):
+        summary.skipped += 1
+        if res.outcome == rt.SKIPPED_INVALID:
+            summary.skipped_invalid += 1
+        else:
+            summary.skipped_not_needed += 1
+        return "skipped" if res.outcome == rt.SKIPPED_INVALID else "not needed"
+    if res.outcome == rt.CARRIED_OVER:
+        summary.carried_over += 1
+        return "carried over"
+    summary.baked += 1
+    summary.node_seconds.append(res.seconds)
+    summary.sanitised += res.sanitised
+    summary.background_faces += res.background_faces
+    return "baked"
+
+
+def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, tolerance: float,
+                  keep=(), progress: ProgressFn | None = None,
+                  should_cancel: Callable[[], bool] = lambda: False) -> BakeSummary:
+    """Bake the tree top-down, splitting a node only where it pays.
+
+    Level by level, the children of every node that was baked (or skipped-invalid: its space
+    is its parent's, but its children may stand in open air) are probed; a child whose nearest
+    baked ancestor predicts its probe within ``tolerance`` is skipped-not-needed, and its
+    subtree is never visited. Nodes in ``keep`` (prebake levels, the scene camera's path) are
+    baked whatever their probe says.
+    """
+    tree = store.tree
+    skip = Skipping(split_tolerance=tolerance, keep=frozenset(int(k) for k in keep))
+    summary = BakeSummary()
+    level_keys = [1]
+    for level in range(tree.depth + 1):
+        part = bake(scene, store, level_keys, settings, light, progress, should_cancel, skip=skip)
+        summary.add(part)
+        if part.cancelled:
+            break
+        open_nodes = [k for k in level_keys
+                      if store.node(k).skip == "invalid" or store.is_baked(k, light)]
+        level_keys = [c for k in open_nodes for c in oct.children_keys(k)]
+        if not level_keys or level == tree.depth:
+            break
+    return summary
+
+
+def _render_probe(scene, rig, centre, probe, summary, should_cancel) -> CubeMaps:
+    t0 = time.perf_counter()
+    try:
+        maps = render_node(scene, *rig, centre, probe, should_cancel)
+    finally:
+        summary.probes += 1
+        summary.probe_seconds += time.perf_counter() - t0
+    return maps
+
+
+def _probe_decision(scene, task: rt.RenderTask, centre, rig, summary: BakeSummary,
+                    should_cancel, probes: dict):
+    """Settle a node with probe cubes where the task allows: (CARRIED_OVER, difference, None)
+    when its maps for the previous light state still hold, (NOT_NEEDED, error, reason) when
+    its ancestor predicts it, or None: render it. Leaves Cycles configured for the task."""
+    settings, _ = effective_settings(scene, BakeSettings.from_json(task.settings_json))
+    probe = probe_settings(settings)
+    try:
+        return _decide(scene, task, centre, rig, summary, should_cancel, probes, probe)
+    finally:
+        configure(scene, settings)
+
+
+def _decide(scene, task, centre, rig, summary, should_cancel, probes, probe):
+    if task.previous is not None and task.change_tolerance is not None:
+        old_key, old_state = task.previous
+        apply_light_state(scene, old_state)
+        try:
+            before = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+        finally:
+            apply_light_state(scene, task.lights)
+        after = _render_probe(scene, rig, centre, probe, summary, should_cancel)
+        change = skipping.gi_difference(after.gi, before.gi)
+        if change <= task.change_tolerance:
+            return rt.CARRIED_OVER, float(change), None
+        return None
+    if task.split_tolerance is None or task.ancestor is None:
+        return None
+    tree = task.octree()
+
+    def probe_at(k, point):
+        cached = probes.get((k, task.light_key))
+        if cached is not None and np.array_equal(cached[0], point):
+            return cached[1]
+        maps = _render_probe(scene, rig, point, probe, summary, should_cancel)
+        probes[(k, task.light_key)] = (np.array(point), maps)
+        return maps
+
+    anc = rt.decode_maps(task.ancestor.exr)
+    ref = warp.RefCube(np.asarray(task.ancestor.centre), anc.gi.astype(np.float32), anc.depth)
+    level = task.gi_level if task.gi_level is not None else float(np.mean(np.abs(ref.gi)))
+    own = probe_at(task.key, centre)
+    error = skipping.split_error(ref, centre, own.gi, own.depth, level)
+    # Once this node is skipped the ancestor serves its children's space too: look at them.
+    children = oct.children_keys(task.key) if task.level < tree.depth else []
+    for child in children:
+        if error > task.split_tolerance:
+            break
+        point, _ = capture_point(scene, tree, child)
+        if point is not None:
+            seen = probe_at(child, point)
+            error = max(error, skipping.split_error(ref, point, seen.gi, seen.depth, level))
+    if error > task.split_tolerance:
+        return None
+    why = (f"node {task.ancestor.key} predicts its GI{' and its children' if children else ''}"
+           f" within {error:.1%} (tolerance {task.split_tolerance:.0%})")
+    return rt.NOT_NEEDED, float(error), why
+
+
+def _report(progress, summary: BakeSummary, keys, key, status, seconds, started):
+    if progress is None:
+        return
+    done = summary.baked + summary.already + summary.skipped + summary.failed
+    mean = (sum(summary.node_seconds) / len(summary.node_seconds)) if summary.node_seconds else 0.0
+    progress({"i": done, "n": len(keys), "key": key, "level": oct.key_level(key),
+              "status": status, "seconds": seconds, "eta": mean * (len(keys) - done),
+              "elapsed": time.perf_counter() - started})
+

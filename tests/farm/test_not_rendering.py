@@ -1,0 +1,49 @@
+"""A farm that cannot render says so, loudly and why, and still serves what is baked (issue 16)."""
+
+import shutil
+import time
+
+import httpx
+
+from addon.core.store import Store
+
+from helpers import FarmServer
+
+API = "/api/v1"
+
+
+def copy(cornell_store, tmp_path):
+    out = tmp_path / "store"
+    shutil.copytree(cornell_store[0], out)
+    return out
+
+
+def test_a_store_whose_scene_file_is_gone_says_why_it_renders_nothing(cornell_store, tmp_path):
+    store = copy(cornell_store, tmp_path)
+    with Store(store) as s:
+        s.set_meta("blend_path", str(tmp_path / "deleted.blend"))
+    with FarmServer(store) as server:
+        workers = httpx.get(server.base + f"{API}/workers").json()
+        scene = httpx.get(server.base + f"{API}/scene").json()
+        served = httpx.get(server.base + f"{API}/locate", params={"x": 0, "y": 0, "z": 1}).json()
+    log = (store / f"serve_{server.port}.log").read_text()
+    assert "NOT RENDERING: the scene file the store was baked from" in log, log
+    assert str(tmp_path / "deleted.blend") in log and "give --blend" in log
+    assert workers["workers"] == [] and "deleted.blend" in workers["not_rendering"]
+    assert scene["rendering"] is False and served["served"] is not None
+
+
+def test_workers_asked_for_a_missing_device_say_so(cornell_store, tmp_path):
+    from addon.core.settings import DEVICE_CHOICES
+    store = copy(cornell_store, tmp_path)
+    # No GPU backend of Cycles' is usable on a machine without a GPU; on one with a GPU, the
+    # test picks Apple's Metal (or AMD's HIP), which no Linux CI machine with an NVIDIA card has.
+    missing = "metal" if "metal" in DEVICE_CHOICES else "hip"
+    with FarmServer(store, "--device", missing, timeout=120) as server:
+        deadline, why = time.time() + 120, None
+        while time.time() < deadline and not why:
+            why = httpx.get(server.base + f"{API}/workers").json()["not_rendering"]
+            time.sleep(0.3)
+    assert why and f"no {missing.upper()} device here" in why, why
+    log = (store / f"serve_{server.port}.log").read_text()
+    assert "NOT RENDERING: a local worker cannot start" in log and "Traceback" not in log
