@@ -41,3 +41,41 @@ def test_layout_is_faces_stacked_vertically():
 def test_unknown_encoding():
     with pytest.raises(ValueError, match="unknown encoding"):
         enc.encode(sample_maps(), "jpeg")
+
+
+def _vector_maps(cases):
+    """Six 1 px faces from six vector cases (docs/transport.md's cases)."""
+    from addon.core.exr import CubeMaps
+    gi = np.array([c["gi"] for c in cases], np.float32).reshape(6, 1, 1, 3)
+    z = np.array([np.inf if c["depth"] is None else c["depth"] for c in cases], np.float32)
+    return CubeMaps(gi, z.reshape(6, 1, 1))
+
+
+def test_rgbe8_reproduces_the_shared_vectors():
+    """tests/vectors/rgbe8.json: the bytes the encoder writes and the values the decoder gives
+    back (the JS decoder meets the same file, viewer/test/encoding.test.js)."""
+    import cv2
+    from helpers import load_vectors
+    cases = load_vectors("rgbe8")["cases"]
+    names = {c["name"] for c in cases}
+    assert {"black", "very bright", "background", "smallest depth", "largest depth"} <= names
+    for start in range(0, len(cases), 6):
+        chunk = cases[start:start + 6]
+        chunk += [cases[0]] * (6 - len(chunk))
+        png = enc.encode(_vector_maps(chunk), "rgbe8")
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
+        assert image.shape == (6, 3, 3)  # 3N wide, 6N high
+        decoded = enc.decode(png, "rgbe8")
+        for face, case in enumerate(chunk):
+            row = image[face]
+            assert row[0].tolist() == case["mantissa"], case["name"]
+            assert row[1].tolist() == [case["exponent"], 0, 0], case["name"]
+            assert row[2].tolist() == case["depth_bytes"], case["name"]
+            assert case["depth_code"] == (row[2][0] << 16) | (row[2][1] << 8) | row[2][2]
+            np.testing.assert_allclose(decoded.gi[face, 0, 0].astype(np.float64),
+                                       case["decoded_gi"], rtol=1e-3, atol=1e-7)  # half floats
+            if case["decoded_depth"] is None:
+                assert np.isinf(decoded.depth[face, 0, 0]) and decoded.depth[face, 0, 0] > 0
+            else:
+                np.testing.assert_allclose(decoded.depth[face, 0, 0], case["decoded_depth"],
+                                           rtol=1e-6)

@@ -1,31 +1,45 @@
 """The viewer's warp shader in real headless Chromium against the numpy reference warp.
 
 The shader chunk (viewer/src/shaders/gi_warp.glsl.js) runs as a full-screen pass over the same
-world positions the numpy warp gets, into a float render target that is read back.
+world positions the numpy warp gets, into a float render target that is read back. The cubes
+reach the page as the farm sends them (rgbe8 PNGs, +inf background) and are decoded there by the
+viewer's own decoder; the numpy warp gets the same maps decoded in Python.
 """
+
+import base64
 
 import numpy as np
 import pytest
 
 from addon.core import warp
+from addon.core.exr import CubeMaps
+from farm import encoding as enc
 from support.geometry import view_positions
 
 from helpers import room_with_pillar, textured_cube
 
 
-def run_shader(page, positions, refs, fallback, fill):
+def wire(ref) -> warp.RefCube:
+    """The cube as the farm sends it (rgbe8, +inf background) and as a decoder gets it back."""
+    maps = enc.decode(enc.encode(CubeMaps(ref.gi, ref.depth), "rgbe8"), "rgbe8")
+    return warp.RefCube(ref.centre, maps.gi.astype(np.float32), maps.depth)
+
+
+def pack(ref):
+    """The rgbe8 PNG of a cube, for the page to decode with the viewer's own decoder."""
+    png = enc.encode(CubeMaps(ref.gi, ref.depth), "rgbe8")
+    return {"centre": ref.centre.tolist(), "png": base64.b64encode(png).decode()}
+
+
+def run_shader(page, positions, refs, fallback, fill, blend=None):
     h, w = positions.shape[:2]
     valid = np.all(np.isfinite(positions), axis=-1)
     pos = np.concatenate([np.nan_to_num(positions), valid[..., None]], axis=-1).astype(np.float32)
-
-    def pack(ref):
-        rgba = np.concatenate([ref.gi, ref.depth[..., None]], axis=-1).astype(np.float32)
-        data = rgba.reshape(-1)  # faces stacked: (6, N, N, 4) is (6N, N, 4) row-major
-        return {"centre": ref.centre.tolist(), "n": ref.resolution,
-                "data": np.where(np.isinf(data), 3.0e38, data).tolist()}
-
     spec = {"width": w, "height": h, "positions": pos.reshape(-1).tolist(), "fill": fill,
             "refs": [pack(r) for r in refs], "fallback": pack(fallback) if fallback else None}
+    if blend:
+        spec["blend"] = {"refs": [pack(r) for r in blend["refs"]], "fallback": None,
+                         "fade": blend["fade"]}
     out = np.array(page.evaluate("spec => window.runWarp(spec)", spec), np.float32)
     return out.reshape(h, w, 4)
 
@@ -45,6 +59,9 @@ def test_shader_matches_the_numpy_reference_warp(page, fill, artifacts):
     refs = [textured_cube(mesh, (0.0, 0.0, 0.0), 32, seed=1),
             textured_cube(mesh, (0.0, -1.5, 0.3), 32, seed=2)]
     fallback = textured_cube(mesh, (-1.0, 1.0, 0.5), 16, seed=3) if fill else None
+    assert np.isinf(refs[0].depth).sum() == 0  # a closed room; the background case is below
+    refs = [wire(r) for r in refs]  # the numpy reference warps what the viewer decodes
+    fallback = wire(fallback) if fallback else None
     cam = warp.Camera(np.array([0.0, -1.2, 0.0]), warp.look_at_rotation((1, 0.35, 0.1)),
                       np.radians(75), 96, 64)
     positions = view_positions(mesh, cam)
@@ -64,4 +81,63 @@ def test_shader_matches_the_numpy_reference_warp(page, fill, artifacts):
     from support.preview import tonemap
     row = np.concatenate([tonemap(expected_gi), tonemap(out[..., :3])], axis=1)
     cv2.imwrite(str(artifacts / f"warp_shader_vs_numpy_fill{int(fill)}.png"),
+                cv2.resize(row[..., ::-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))
+
+
+def open_room():
+    """A floor and two walls, open above and on two sides: cube texels that see the sky."""
+    import trimesh
+    floor = trimesh.creation.box(extents=(8, 8, 0.1))
+    floor.apply_translation((0, 0, -1.05))
+    wall = trimesh.creation.box(extents=(0.1, 8, 3))
+    wall.apply_translation((2.0, 0, 0.4))
+    back = trimesh.creation.box(extents=(8, 0.1, 3))
+    back.apply_translation((0, 3.0, 0.4))
+    return trimesh.util.concatenate([floor, wall, back])
+
+
+def test_background_texels_arrive_as_inf_and_are_never_accepted(page):
+    """+inf depth as the farm sends it: sky texels reject every surface point (holes without
+    fill), and the shader agrees with numpy on the decoded maps."""
+    mesh = open_room()
+    ref = wire(textured_cube(mesh, (0.0, 0.0, 0.0), 16, seed=4))
+    assert np.isinf(ref.depth).mean() > 0.2  # much of the cube sees the sky
+    cam = warp.Camera(np.array([0.0, -1.0, 0.2]), warp.look_at_rotation((0.6, 1.0, -0.3)),
+                      np.radians(80), 64, 48)
+    positions = view_positions(mesh, cam)
+    expected_gi, expected_used = warp.warp(positions, [ref], fill=False)
+    out = run_shader(page, positions, [ref], None, False)
+    used = np.rint(out[..., 3]).astype(int)
+    assert (used == expected_used).mean() >= 0.99
+    seen = np.all(np.isfinite(positions), axis=-1)
+    assert (used[~seen] == warp.BACKGROUND).all() and (used[seen] >= -1).all()
+    assert np.isfinite(out[..., :3]).all()
+
+
+def test_a_cross_fade_never_darkens_where_one_set_has_a_hole(page, artifacts):
+    """Fading from set B (another cube) to set A: where both accept, the GI is mixed; where one
+    has a hole, the other's GI is used whole (it used to be mixed with the hole's 0)."""
+    mesh = room_with_pillar()
+    a = wire(textured_cube(mesh, (0.0, 0.0, 0.0), 32, seed=1))
+    b = wire(textured_cube(mesh, (0.0, -1.5, 0.3), 32, seed=2))
+    cam = warp.Camera(np.array([0.0, -1.2, 0.0]), warp.look_at_rotation((1, 0.35, 0.1)),
+                      np.radians(75), 96, 64)
+    positions = view_positions(mesh, cam)
+    gi_a, used_a = warp.warp(positions, [a], fill=False)
+    gi_b, used_b = warp.warp(positions, [b], fill=False)
+    fade = 0.3
+    out = run_shader(page, positions, [a], None, False, blend={"refs": [b], "fade": fade})
+    ok_a, ok_b = used_a >= 0, used_b >= 0
+    only_b, only_a, both = ok_b & ~ok_a, ok_a & ~ok_b, ok_a & ok_b
+    assert only_b.sum() > 20 and both.sum() > 0.3 * both.size  # the case has both kinds
+    rel = lambda x, y: np.abs(x - y) / np.maximum(np.abs(y), 1e-6)  # noqa: E731
+    mixed = (1 - fade) * gi_b + fade * gi_a
+    close = lambda m, exp: np.mean(rel(out[..., :3], exp)[m] <= 0.01)  # noqa: E731
+    assert close(both, mixed) >= 0.98
+    assert close(only_b, gi_b) >= 0.98 and close(only_a, gi_a) >= 0.98
+    assert (out[..., :3][only_b] > 0.05).all()  # never the hole's black
+    import cv2
+    from support.preview import tonemap
+    row = np.concatenate([tonemap(gi_b), tonemap(out[..., :3]), tonemap(gi_a)], axis=1)
+    cv2.imwrite(str(artifacts / "cross_fade_B_blend_A.png"),
                 cv2.resize(row[..., ::-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))

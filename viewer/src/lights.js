@@ -6,17 +6,18 @@
 import * as THREE from 'three';
 import { RectAreaLightUniformsLib } from 'three/addons/lights/RectAreaLightUniformsLib.js';
 
-// Blender world -> three.js world: (x, y, z)_three = (x, z, -y)_blender.
-const BASIS = new THREE.Matrix4().set(1, 0, 0, 0, 0, 0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1);
+// Blender world -> three.js world as a THREE.Matrix4: the store's matrix (manifest.three_matrix,
+// a core/space.js Space).
+export const basisOf = (space) => new THREE.Matrix4().set(...space.elements());
 
 // World matrix in three.js space of a Blender light. Only the world is converted (B M): a light's
 // own axes mean the same in both (it shines down local -Z, local +Y is up), so there is no
 // change of basis on the right.
-export function blenderMatrix(params) {
+export function blenderMatrix(params, basis) {
   const m = new THREE.Matrix4().makeRotationFromEuler(
     new THREE.Euler(...params.rotation, 'XYZ'));
   m.setPosition(...params.location);
-  return BASIS.clone().multiply(m);
+  return basis.clone().multiply(m);
 }
 
 function area(params) {
@@ -34,7 +35,7 @@ export function intensityOf(params) {
   }
 }
 
-export function makeLight(params) {
+export function makeLight(params, basis) {
   const color = new THREE.Color(...params.color);
   let light;
   if (params.type === 'SUN') {
@@ -57,6 +58,7 @@ export function makeLight(params) {
   }
   if (light.shadow) light.shadow.bias = -0.0005;
   light.userData.blender = { ...params };
+  light.userData.basis = basis;
   applyParams(light, params);
   return light;
 }
@@ -64,7 +66,7 @@ export function makeLight(params) {
 // Set a three.js light from (partial) Blender parameters: location, rotation, color, energy, on.
 export function applyParams(light, params) {
   const p = Object.assign(light.userData.blender, params);
-  const m = blenderMatrix(p);
+  const m = blenderMatrix(p, light.userData.basis);
   const pos = new THREE.Vector3().setFromMatrixPosition(m);
   // Blender lights shine down their local -Z; so do three.js area lights; directional and
   // spot lights aim at a target placed along that axis.

@@ -5,10 +5,9 @@ import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-import { blenderToThree, threeToBlender } from './core/cube.js';
 import { GIClient } from './gi/client.js';
 import { assignSet, setUniforms } from './gi/cubes.js';
-import { applyParams, makeLight } from './lights.js';
+import { applyParams, basisOf, makeLight } from './lights.js';
 import { functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
 
 const VIEWS = { final: 0, 'GI only': 1, 'reference used': 2, holes: 3 };
@@ -19,7 +18,8 @@ const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'w
 window.__gimap = { state };
 
 const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), uGiFade: { value: 1 },
-                     uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiCamera: { value: new THREE.Vector3() } };
+                     uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiCamera: { value: new THREE.Vector3() },
+                     uGiToBlender: { value: new THREE.Matrix4() } }; // the manifest's, inverted
 
 // Extend the glTF's standard materials at their chunk anchors, so users' materials keep working.
 function patchMaterial(material) {
@@ -37,18 +37,19 @@ in vec3 vGiWorld;
 uniform float uGiFade;
 uniform int uGiMode, uGiView;
 uniform vec3 uGiCamera;
+uniform mat4 uGiToBlender;
 ${setDecl('A')}${setDecl('B')}${functions}`)
       .replace('#include <lights_fragment_end>', `#include <lights_fragment_end>
-vec3 giP = vec3(vGiWorld.x, -vGiWorld.z, vGiWorld.y); // three.js -> Blender world
+vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 if (uGiMode == 2 && uGiCountA > 0) {
   giA = ${setCall('A', 'giP', 'true')};
   if (uGiFade < 1.0 && uGiCountB > 0) {
     vec4 giB = ${setCall('B', 'giP', 'true')};
-    giA.rgb = mix(giB.rgb, giA.rgb, uGiFade);
+    giA = giBlend(giB, giA, uGiFade);
   }
 } else if (uGiMode == 1 && uGiCountA > 0) {
-  giA = vec4(giCopy(uGiRef0A, vec3(uGiCamera.x, -uGiCamera.z, uGiCamera.y), uGiN0A, giP), 0.0);
+  giA = vec4(giCopy(uGiRef0A, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, uGiN0A, giP), 0.0);
 }
 reflectedLight.indirectDiffuse += material.diffuseColor * giA.rgb;`)
       .replace('#include <opaque_fragment>', `#include <opaque_fragment>
@@ -64,6 +65,10 @@ else if (uGiView == 3 && giA.a < -0.5) gl_FragColor.rgb = vec3(1.0, 0.0, 0.0);`)
 
 async function main() {
   const manifest = await (await fetch('api/v1/scene')).json();
+  const client = new GIClient(manifest); // its Space is the one Blender <-> three.js conversion
+  const { space } = client;
+  const basis = basisOf(space);
+  giUniforms.uGiToBlender.value.set(...space.inverseElements());
   const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
   renderer.setSize(window.innerWidth, window.innerHeight);
@@ -87,7 +92,7 @@ async function main() {
   });
   gltfLights.forEach((l) => l.parent.remove(l));
   for (const [name, params] of Object.entries({ ...manifest.static_lights, ...manifest.lights })) {
-    const light = makeLight(params);
+    const light = makeLight(params, basis);
     scene.add(light);
     if (light.target) scene.add(light.target);
     state.lights[name] = light;
@@ -102,7 +107,7 @@ async function main() {
     const exported = start.aspect || camera.aspect;
     state.hfov = 2 * Math.atan(Math.tan(THREE.MathUtils.degToRad(start.fov) / 2) * exported);
   } else {
-    const c = blenderToThree(manifest.bounds.min.map((v, a) => 0.5 * (v + manifest.bounds.max[a])));
+    const c = space.toThree(manifest.bounds.min.map((v, a) => 0.5 * (v + manifest.bounds.max[a])));
     camera.position.set(...c);
   }
   const fitFov = () => {
@@ -122,7 +127,6 @@ async function main() {
   window.addEventListener('keydown', (e) => keys.add(e.code));
   window.addEventListener('keyup', (e) => keys.delete(e.code));
 
-  const client = new GIClient(manifest);
   client.connect();
   window.__gimap.client = client;
 
@@ -190,8 +194,8 @@ async function main() {
     helper.visible = state.nodeBoxes && Boolean(key);
     if (!helper.visible) return;
     const { lo, hi } = client.tree.nodeBox(key);
-    helper.box.makeEmpty().expandByPoint(new THREE.Vector3(...blenderToThree(lo)))
-      .expandByPoint(new THREE.Vector3(...blenderToThree(hi)));
+    helper.box.makeEmpty().expandByPoint(new THREE.Vector3(...space.toThree(lo)))
+      .expandByPoint(new THREE.Vector3(...space.toThree(hi)));
   }
 
   const statsEl = document.getElementById('stats');
@@ -226,8 +230,8 @@ async function main() {
     lastPos.copy(camera.position);
     client.update(camera.position.toArray(), velocity.toArray(), dt);
     camera.getWorldDirection(forward);
-    const camB = threeToBlender(camera.position.toArray());
-    const fwdB = threeToBlender(forward.toArray());
+    const camB = space.toBlender(camera.position.toArray());
+    const fwdB = space.toBlender(forward.toArray()).map((v, a) => v - space.toBlender([0, 0, 0])[a]);
     const a = client.references(camB, fwdB, 'current');
     assignSet(giUniforms, 'A', a.refs, a.fallback);
     const b = client.references(camB, fwdB, 'previous');

@@ -2,23 +2,36 @@
 // world positions and returns the float result, to compare with the numpy reference warp.
 import * as THREE from 'three';
 
+import { decodePng } from './gi/client.js';
 import { assignSet, cubeTexture, setUniforms } from './gi/cubes.js';
 import { functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
 
 const renderer = new THREE.WebGLRenderer({ antialias: false });
 
+// A reference as the farm sends it: {centre, png: base64 of the rgbe8 PNG}, decoded by the
+// viewer's own decoder (+inf background included).
+async function load(r) {
+  const bytes = Uint8Array.from(atob(r.png), (c) => c.charCodeAt(0));
+  const { n, data } = await decodePng(new Blob([bytes], { type: 'image/png' }));
+  return { centre: r.centre, n, texture: cubeTexture(n, data) };
+}
+
 // spec: {width, height, positions: flat xyzw (w = 1 where a surface is seen), fill,
-//        refs: [{centre, n, data: flat rgba}], fallback: same or null}
-window.runWarp = (spec) => {
+//        refs: [reference], fallback: reference or null,
+//        blend: optional {refs, fallback, fade}: a second set faded out as in the viewer}
+window.runWarp = async (spec) => {
   const { width, height } = spec;
   const positions = new THREE.DataTexture(new Float32Array(spec.positions), width, height,
                                           THREE.RGBAFormat, THREE.FloatType);
   positions.minFilter = positions.magFilter = THREE.NearestFilter;
   positions.needsUpdate = true;
-  const uniforms = { uPositions: { value: positions }, ...setUniforms('A') };
-  const load = (r) => ({ centre: r.centre, n: r.n,
-                         texture: cubeTexture(r.n, new Float32Array(r.data)) });
-  assignSet(uniforms, 'A', spec.refs.map(load), spec.fallback ? load(spec.fallback) : null);
+  const uniforms = { uPositions: { value: positions }, uFade: { value: spec.blend ? spec.blend.fade : 1 },
+                     ...setUniforms('A'), ...setUniforms('B') };
+  const set = async (s, refs, fallback) => assignSet(uniforms, s, await Promise.all(refs.map(load)),
+                                                     fallback ? await load(fallback) : null);
+  await set('A', spec.refs, spec.fallback);
+  await set('B', spec.blend ? spec.blend.refs : [], spec.blend ? spec.blend.fallback : null);
+  const fill = spec.fill ? 'true' : 'false';
   const material = new THREE.RawShaderMaterial({
     glslVersion: THREE.GLSL3,
     uniforms,
@@ -30,13 +43,15 @@ window.runWarp = (spec) => {
       precision highp int;
       precision highp sampler2D;
       uniform sampler2D uPositions;
-      ${setDecl('A')}
+      uniform float uFade;
+      ${setDecl('A')}${setDecl('B')}
       ${functions}
       out vec4 outColor;
       void main() {
         vec4 p = texelFetch(uPositions, ivec2(gl_FragCoord.xy), 0);
-        outColor = p.w > 0.5 ? ${setCall('A', 'p.xyz', spec.fill ? 'true' : 'false')}
-                             : vec4(0.0, 0.0, 0.0, -2.0);
+        if (p.w < 0.5) { outColor = vec4(0.0, 0.0, 0.0, -2.0); return; }
+        outColor = ${setCall('A', 'p.xyz', fill)};
+        if (uGiCountB > 0) outColor = giBlend(${setCall('B', 'p.xyz', fill)}, outColor, uFade);
       }`,
   });
   const target = new THREE.WebGLRenderTarget(width, height, { type: THREE.FloatType,

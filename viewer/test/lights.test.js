@@ -3,7 +3,14 @@ import assert from 'node:assert/strict';
 import { test } from 'node:test';
 import * as THREE from 'three';
 
-import { blenderMatrix } from '../src/lights.js';
+import { readFileSync } from 'node:fs';
+
+import { Space } from '../src/core/space.js';
+import { basisOf, blenderMatrix as withBasis } from '../src/lights.js';
+
+const vectors = JSON.parse(readFileSync(new URL('../../tests/vectors/space.json', import.meta.url)));
+const BASIS = basisOf(new Space(vectors.three_matrix)); // the store's matrix
+const blenderMatrix = (params) => withBasis(params, BASIS);
 
 const shine = (params) => new THREE.Vector3(0, 0, -1).transformDirection(blenderMatrix(params))
   .toArray().map((v) => Math.round(v * 1e6) / 1e6 + 0);

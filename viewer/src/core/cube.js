@@ -34,7 +34,3 @@ export function directionToTexel(d, n) {
   const y = dot(d, u) / fwd;
   return { face, row: (1 - y) * 0.5 * n, col: (x + 1) * 0.5 * n, depth: fwd };
 }
-
-// Blender world <-> three.js: (x, y, z)_three = (x, z, -y)_blender.
-export const threeToBlender = (p) => [p[0], -p[2], p[1]];
-export const blenderToThree = (p) => [p[0], p[2], -p[1]];

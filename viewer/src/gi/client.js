@@ -1,14 +1,21 @@
 // The GI client: asks the farm for the node to use, keeps a swap chain of node buffers
 // (current, standby), prefetches the node it is heading to, upgrades on node-ready events with
 // a cross-fade, and keeps stale maps after a light change until fresh ones arrive.
-import { threeToBlender } from '../core/cube.js';
+//
+// Requests: at most one locate in flight per purpose. The current node's locates run one after
+// another (asks made meanwhile collapse into one, for the latest position), and an answer is
+// shown only if it is newer than what is shown (a sequence number), so a late answer can never
+// swap the view back. A prefetch goes out once per target node while that node stays the
+// target. Positions come in three.js space and are turned into Blender's by the manifest's
+// matrix (the one the store records).
 import { decodeRgbe8 } from '../core/encoding.js';
 import { Octree, parentKey } from '../core/octree.js';
 import { rankReferences } from '../core/similarity.js';
+import { Space } from '../core/space.js';
 import { cubeTexture } from './cubes.js';
 
-// A leaf is kept while the camera stays within this share of a node size outside its box:
-// float32 noise on a boundary never flips nodes (hysteresis).
+// A leaf is kept while the camera stays within this share of the leaf's size along each axis
+// outside its box: float32 noise on a boundary never flips nodes (hysteresis).
 export const HYSTERESIS = 0.02;
 // Ask again (and prefetch) when the camera is this near a face of its leaf's box.
 export const NEAR_BOUNDARY = 0.15;
@@ -17,7 +24,8 @@ export const LOOKAHEAD_S = 0.6;
 export const FADE_S = 0.35;
 const CACHE_NODES = 24;
 
-async function decodePng(blob) {
+// The farm's rgbe8 PNG (a Blob) as {n, data: Float32Array RGBA}, GI in rgb, depth in a.
+export async function decodePng(blob) {
   const bitmap = await createImageBitmap(blob, { colorSpaceConversion: 'none',
                                                 premultiplyAlpha: 'none' });
   const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
@@ -30,6 +38,7 @@ async function decodePng(blob) {
 export class GIClient {
   constructor(manifest, base = '') {
     this.base = base;
+    this.space = new Space(manifest.three_matrix);
     this.tree = new Octree(manifest.bounds.min, manifest.bounds.max, manifest.depth);
     this.lightKey = manifest.light_key;
     this.cache = new Map(); // map URL (key, light key, version) -> {key, lightKey, centre, n, texture}
@@ -40,7 +49,13 @@ export class GIClient {
     this.leaf = 0;
     this.served = null;     // the farm's last answer for our leaf
     this.stats = { bytes: 0, latencyMs: 0, requests: 0, fresh: true, events: 0 };
-    this.inflight = new Map();
+    this.inflight = new Map();  // map URL -> its download in flight
+    this.locating = null;       // the current node's locate loop, while it runs
+    this.wanted = null;         // the latest position asked for while it runs
+    this.asked = 0;             // sequence of the current node's locates
+    this.shown = 0;             // sequence of the answer shown
+    this.prefetching = null;    // target leaf of the prefetch in flight
+    this.prefetched = new Set(); // target leaves asked for since the leaf last changed
     this.readyAt = new Map();  // node key -> when its node-ready event arrived (ms)
     this.upgrades = [];        // {key, ms}: node-ready event to the first frame using the node
     this.listeners = new Set();
@@ -81,8 +96,8 @@ export class GIClient {
   leafFor(p) {
     if (this.leaf) {
       const { lo, hi } = this.tree.nodeBox(this.leaf);
-      const margin = HYSTERESIS * Math.max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
-      if (p.every((v, a) => v >= lo[a] - margin && v <= hi[a] + margin)) return this.leaf;
+      const margin = (a) => HYSTERESIS * (hi[a] - lo[a]); // flat bounds: thin margins in z
+      if (p.every((v, a) => v >= lo[a] - margin(a) && v <= hi[a] + margin(a))) return this.leaf;
     }
     return this.tree.locateKey(p);
   }
@@ -95,19 +110,21 @@ export class GIClient {
   // Called every frame with the camera position and velocity in three.js space.
   update(cameraThree, velocityThree, dt) {
     if (this.fade < 1) this.fade = Math.min(1, this.fade + dt / FADE_S);
-    const p = threeToBlender(cameraThree);
+    const p = this.space.toBlender(cameraThree);
     const leaf = this.leafFor(p);
     if (!leaf) return;
+    this.position = p;
     if (leaf !== this.leaf) {
       this.leaf = leaf;
+      this.prefetched.clear();
       this.relocate(p);
     } else if (this.nearBoundary(p)) {
-      const v = threeToBlender(velocityThree);
+      const o = this.space.toBlender([0, 0, 0]); // a velocity is a direction: no translation
+      const v = this.space.toBlender(velocityThree).map((x, a) => x - o[a]);
       const ahead = p.map((x, a) => x + v[a] * LOOKAHEAD_S);
       const next = this.tree.locateKey(ahead);
       if (next && next !== leaf) this.prefetch(ahead, next);
     }
-    this.position = p;
   }
 
   async locate(p) {
@@ -152,24 +169,61 @@ export class GIClient {
     }
   }
 
-  async relocate(p = this.position) {
-    if (!p) return;
-    const answer = await this.locate(p);
-    this.served = answer;
-    if (!answer.served) { this.emit(); return; }
+  // Ask for the current node at p (default: the last position). While a locate is in flight
+  // the ask is remembered (the latest position wins) and made when it returns.
+  relocate(p = this.position) {
+    if (!p) return Promise.resolve();
+    this.wanted = p;
+    if (!this.locating) {
+      this.locating = this.locateLoop().finally(() => { this.locating = null; });
+    }
+    return this.locating;
+  }
+
+  async locateLoop() {
+    while (this.wanted) {
+      const p = this.wanted;
+      this.wanted = null;
+      const seq = ++this.asked;
+      let answer;
+      try {
+        answer = await this.locate(p);
+      } catch (err) { console.warn(err); continue; }
+      this.apply(seq, answer);
+    }
+  }
+
+  // Show an answer unless a newer one is shown already; its maps download meanwhile.
+  async apply(seq, answer) {
+    if (seq < this.shown) return false;
+    if (!answer.served) { this.shown = seq; this.served = answer; this.emit(); return true; }
     const buf = await this.buffer(answer.served);
+    if (seq < this.shown) return false; // a newer answer was shown while these maps came
+    this.shown = seq;
+    this.served = answer;
     this.stats.fresh = answer.served.fresh;
     this.swapTo(buf);
     this.loadParent(answer.served);
+    return true;
   }
 
+  // Prefetch the node at p (in target leaf ``leaf``): one in flight, once per target.
   async prefetch(p, leaf) {
-    if (this.standby && this.standby.leaf === leaf) return;
-    const answer = await this.locate(p);
-    if (answer.served) {
-      const buf = await this.buffer(answer.served);
-      buf.leaf = leaf;
-      this.standby = buf;
+    if (this.prefetching !== null || this.prefetched.has(leaf)
+        || (this.standby && this.standby.leaf === leaf)) return;
+    this.prefetching = leaf;
+    this.prefetched.add(leaf);
+    try {
+      const answer = await this.locate(p);
+      if (answer.served) {
+        const buf = await this.buffer(answer.served);
+        buf.leaf = leaf;
+        this.standby = buf;
+      }
+    } catch (err) {
+      console.warn(err);
+    } finally {
+      this.prefetching = null;
     }
   }
 

@@ -118,6 +118,15 @@ vec4 giWarp(vec3 P, int count, bool fill,
   return vec4(0.0, 0.0, 0.0, -1.0);
 }
 
+// Cross-fade of two warps (the set faded out, the set faded in, fade 0..1), per texel: mixed
+// only where both accept; where one has a hole (code -1, GI 0) the other is used whole, so a
+// hole never darkens the picture. The code is the incoming set's where it has one.
+vec4 giBlend(vec4 older, vec4 newer, float fade) {
+  bool oldOk = older.a > -0.5, newOk = newer.a > -0.5;
+  if (oldOk && newOk) return vec4(mix(older.rgb, newer.rgb, fade), newer.a);
+  return newOk ? newer : (oldOk ? older : newer);
+}
+
 // Cube lookup without parallax (the paper's "copy" baseline): the GI seen along the view ray.
 vec3 giCopy(sampler2D cube, vec3 cameraPos, float n, vec3 P) {
   int face; float row; float col; float z;

@@ -1,0 +1,48 @@
+// The viewer's rgbe8 decoder against the shared vectors (tests/vectors/rgbe8.json), which the
+// Python encoder reproduces byte for byte (tests/farm/test_encoding.py).
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { test } from 'node:test';
+
+import { decodeRgbe8, DEPTH_MAX, DEPTH_MIN } from '../src/core/encoding.js';
+
+const { cases } = JSON.parse(readFileSync(new URL('../../tests/vectors/rgbe8.json', import.meta.url)));
+
+// The PNG's pixels as the browser gives them (RGBA, 3N x 6N) for six 1 px faces.
+function image(six) {
+  const rgba = new Uint8ClampedArray(3 * 6 * 4);
+  six.forEach((c, face) => {
+    const row = face * 3 * 4;
+    rgba.set([...c.mantissa, 255], row);
+    rgba.set([c.exponent, 0, 0, 255], row + 4);
+    rgba.set([...c.depth_bytes, 255], row + 8);
+  });
+  return rgba;
+}
+
+test('every vector decodes to its values, +inf background included', () => {
+  assert.ok(cases.length >= 10);
+  for (let start = 0; start < cases.length; start += 6) {
+    const six = cases.slice(start, start + 6);
+    while (six.length < 6) six.push(cases[0]);
+    const { n, data } = decodeRgbe8(image(six), 3, 6);
+    assert.equal(n, 1);
+    six.forEach((c, face) => {
+      const o = face * 4;
+      c.decoded_gi.forEach((v, i) => {
+        assert.ok(Math.abs(data[o + i] - v) <= 1e-6 * Math.abs(v), `${c.name} gi[${i}]: ${data[o + i]} != ${v}`);
+      });
+      if (c.decoded_depth === null) assert.equal(data[o + 3], Infinity, c.name);
+      else assert.ok(Math.abs(data[o + 3] - c.decoded_depth) <= 1e-6 * c.decoded_depth, c.name);
+    });
+  }
+});
+
+test('the depth range is the one the vectors use', () => {
+  assert.equal(DEPTH_MIN, 1e-4);
+  assert.equal(DEPTH_MAX, 1e5);
+  const smallest = cases.find((c) => c.name === 'smallest depth');
+  const largest = cases.find((c) => c.name === 'largest depth');
+  assert.equal(smallest.depth_code, 0);
+  assert.equal(largest.depth_code, 2 ** 24 - 2);
+});
