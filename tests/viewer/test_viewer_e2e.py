@@ -64,13 +64,41 @@ def test_gi_arrives_and_lights_the_ceiling_direct_light_does_not_reach(viewer, a
     assert stats["bytes"] > 0 and stats["fresh"]
 
 
-def test_debug_views_render(viewer, artifacts):
+def look_at_the_red_wall(page):
+    """Camera inside the box looking at the red wall (Blender x = -1; three.js x = -1)."""
+    page.evaluate("""(() => { const g = window.__gimap;
+        g.camera.position.set(0.6, 1.0, 0.0); g.controls.target.set(-1.0, 1.0, 0.0);
+        g.controls.update(); })()""")
+    settle(page)
+
+
+def test_debug_views_show_what_they_say(viewer, artifacts):
+    look_at_the_red_wall(viewer)
+    final = shot(viewer, artifacts / "viewer_red_wall_final.png").astype(float)
+    views = {}
     for view in ("GI only", "reference used", "holes"):
         viewer.evaluate(f"window.__gimap.setView({view!r})")
         settle(viewer, 3)
-        img = shot(viewer, artifacts / f"viewer_{view.replace(' ', '_')}.png")
-        assert img.mean() > 10, view
+        views[view] = shot(viewer, artifacts / f"viewer_{view.replace(' ', '_')}.png").astype(float)
     viewer.evaluate("window.__gimap.setView('final')")
+    h, w = final.shape[:2]
+    wall = (slice(int(0.2 * h), int(0.55 * h)), slice(int(0.3 * w), int(0.65 * w)))  # BGR
+    red = lambda img: img[wall][..., 2].mean() / max(img[wall][..., 1].mean(), 1.0)  # noqa: E731
+    # Final: albedo x (direct + GI) on a red wall is red (AgX desaturates it to a pink). GI
+    # only: the light arriving there, without the wall's albedo: about neutral.
+    assert red(final) > 1.3 and red(views["GI only"]) < 1.12, (red(final), red(views["GI only"]))
+    assert red(final) > red(views["GI only"]) + 0.25
+    assert views["GI only"][wall].mean() > 10  # and it is there
+    # Reference used: a handful of flat colours, one per reference (or fill, fallback, hole).
+    q = (views["reference used"] // 32).astype(int)
+    codes, counts = np.unique(q.reshape(-1, 3), axis=0, return_counts=True)
+    big = counts >= 0.01 * q.shape[0] * q.shape[1]
+    assert big.sum() <= 6 and counts[big].sum() >= 0.95 * counts.sum(), codes[big]
+    # Holes: the final picture, with red only where the warp found nothing.
+    changed = np.abs(views["holes"] - final).max(axis=-1) > 12
+    hole = views["holes"][changed]
+    assert changed.mean() < 0.2 and (hole.size == 0 or (
+        (hole[:, 2] > 150) & (hole[:, 1] < 90) & (hole[:, 0] < 90)).mean() > 0.9)
 
 
 def test_moving_the_light_in_the_panel_reaches_the_farm_and_changes_the_image(viewer, viewer_farm,

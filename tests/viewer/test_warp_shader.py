@@ -31,12 +31,13 @@ def pack(ref):
     return {"centre": ref.centre.tolist(), "png": base64.b64encode(png).decode()}
 
 
-def run_shader(page, positions, refs, fallback, fill, blend=None):
+def run_shader(page, positions, refs, fallback, fill, blend=None, view=0):
     h, w = positions.shape[:2]
     valid = np.all(np.isfinite(positions), axis=-1)
     pos = np.concatenate([np.nan_to_num(positions), valid[..., None]], axis=-1).astype(np.float32)
     spec = {"width": w, "height": h, "positions": pos.reshape(-1).tolist(), "fill": fill,
-            "refs": [pack(r) for r in refs], "fallback": pack(fallback) if fallback else None}
+            "refs": [pack(r) for r in refs], "fallback": pack(fallback) if fallback else None,
+            "view": view}
     if blend:
         spec["blend"] = {"refs": [pack(r) for r in blend["refs"]], "fallback": None,
                          "fade": blend["fade"]}
@@ -141,3 +142,35 @@ def test_a_cross_fade_never_darkens_where_one_set_has_a_hole(page, artifacts):
     row = np.concatenate([tonemap(gi_b), tonemap(out[..., :3]), tonemap(gi_a)], axis=1)
     cv2.imwrite(str(artifacts / "cross_fade_B_blend_A.png"),
                 cv2.resize(row[..., ::-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))
+
+
+USED_COLOURS = {0: (1, 0, 0), 1: (0, 1, 0), 2: (0, 0, 1), 3: (1, 1, 0), 4: (0.2, 0.2, 1),
+                -1: (1, 0, 1)}
+
+
+@pytest.mark.parametrize("view,n_refs,fill", [("holes", 1, False), ("reference used", 2, False),
+                                               ("reference used", 1, True)])
+def test_debug_views_show_exactly_what_the_warp_did(page, view, n_refs, fill):
+    """On a constructed case whose codes numpy knows: "reference used" paints each pixel the
+    colour of the reference (or fill, fallback, hole) it used; "holes" paints red exactly the
+    hole pixels and leaves the rest as the final colour (grey here)."""
+    mesh = room_with_pillar()
+    refs = [wire(textured_cube(mesh, (0.0, 0.0, 0.0), 16, seed=1)),
+            wire(textured_cube(mesh, (0.0, -1.5, 0.3), 16, seed=2))][:n_refs]
+    fallback = wire(textured_cube(mesh, (-1.0, 1.0, 0.5), 8, seed=3)) if fill else None
+    cam = warp.Camera(np.array([0.0, -1.2, 0.0]), warp.look_at_rotation((1, 0.35, 0.1)),
+                      np.radians(75), 96, 64)
+    positions = view_positions(mesh, cam)
+    _, used = warp.warp(positions, refs, fill=fill, fallback=fallback)
+    out = run_shader(page, positions, refs, fallback, fill, view={"reference used": 2, "holes": 3}[view])
+    seen = used != warp.BACKGROUND
+    if view == "holes":
+        expected = np.where((used == warp.HOLE)[..., None], (1.0, 0.0, 0.0), (0.5, 0.5, 0.5))
+        assert (used == warp.HOLE).sum() > 50
+    else:
+        expected = np.zeros(used.shape + (3,))
+        for code, colour in USED_COLOURS.items():
+            expected[used == code] = colour
+        assert len(np.unique(used[seen])) >= 2  # more than one kind on screen
+    match = np.all(np.abs(out[..., :3] - expected) < 1e-3, axis=-1)
+    assert match[seen].mean() >= 0.99, f"{view}: {match[seen].mean():.4f} of pixels right"

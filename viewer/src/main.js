@@ -8,9 +8,8 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { GIClient } from './gi/client.js';
 import { assignSet, setUniforms } from './gi/cubes.js';
 import { applyParams, basisOf, makeLight } from './lights.js';
-import { functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
+import { functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 
-const VIEWS = { final: 0, 'GI only': 1, 'reference used': 2, holes: 3 };
 const MODES = { off: 0, copy: 1, warp: 2 };
 
 const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'warp', nodeBoxes: false,
@@ -53,11 +52,7 @@ if (uGiMode == 2 && uGiCountA > 0) {
 }
 reflectedLight.indirectDiffuse += material.diffuseColor * giA.rgb;`)
       .replace('#include <opaque_fragment>', `#include <opaque_fragment>
-if (uGiView == 1) gl_FragColor.rgb = giA.rgb;
-else if (uGiView == 2) gl_FragColor.rgb = giA.a < -0.5 ? vec3(1.0, 0.0, 1.0)
-  : giA.a > 3.5 ? vec3(0.2, 0.2, 1.0) : giA.a > 2.5 ? vec3(1.0, 1.0, 0.0)
-  : vec3(giA.a == 0.0 ? 1.0 : 0.0, giA.a == 1.0 ? 1.0 : 0.0, giA.a == 2.0 ? 1.0 : 0.0);
-else if (uGiView == 3 && giA.a < -0.5) gl_FragColor.rgb = vec3(1.0, 0.0, 0.0);`);
+if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb);`);
   };
   material.customProgramCacheKey = () => 'gimap-gi-v2';
   material.needsUpdate = true;

@@ -18,7 +18,8 @@ async function load(r) {
 
 // spec: {width, height, positions: flat xyzw (w = 1 where a surface is seen), fill,
 //        refs: [reference], fallback: reference or null,
-//        blend: optional {refs, fallback, fade}: a second set faded out as in the viewer}
+//        blend: optional {refs, fallback, fade}: a second set faded out as in the viewer,
+//        view: optional debug view (VIEWS) drawn over a grey 0.5 "final" colour}
 window.runWarp = async (spec) => {
   const { width, height } = spec;
   const positions = new THREE.DataTexture(new Float32Array(spec.positions), width, height,
@@ -26,6 +27,7 @@ window.runWarp = async (spec) => {
   positions.minFilter = positions.magFilter = THREE.NearestFilter;
   positions.needsUpdate = true;
   const uniforms = { uPositions: { value: positions }, uFade: { value: spec.blend ? spec.blend.fade : 1 },
+                     uView: { value: spec.view || 0 },
                      ...setUniforms('A'), ...setUniforms('B') };
   const set = async (s, refs, fallback) => assignSet(uniforms, s, await Promise.all(refs.map(load)),
                                                      fallback ? await load(fallback) : null);
@@ -44,6 +46,7 @@ window.runWarp = async (spec) => {
       precision highp sampler2D;
       uniform sampler2D uPositions;
       uniform float uFade;
+      uniform int uView;
       ${setDecl('A')}${setDecl('B')}
       ${functions}
       out vec4 outColor;
@@ -52,6 +55,7 @@ window.runWarp = async (spec) => {
         if (p.w < 0.5) { outColor = vec4(0.0, 0.0, 0.0, -2.0); return; }
         outColor = ${setCall('A', 'p.xyz', fill)};
         if (uGiCountB > 0) outColor = giBlend(${setCall('B', 'p.xyz', fill)}, outColor, uFade);
+        if (uView != 0) outColor = vec4(giDebugView(uView, outColor, vec3(0.5)), outColor.a);
       }`,
   });
   const target = new THREE.WebGLRenderTarget(width, height, { type: THREE.FloatType,

@@ -13,6 +13,11 @@ export const HOLE_FILL_RADIUS = 2;
 
 // Codes of the per-pixel "used" output, as in warp.py.
 export const CODES = { FILLED: 3, FALLBACK: 4, HOLE: -1, BACKGROUND: -2 };
+// Debug views (the viewer's "view" menu) and the colours of "reference used".
+export const VIEWS = { final: 0, 'GI only': 1, 'reference used': 2, holes: 3 };
+export const USED_COLOURS = { 0: [1, 0, 0], 1: [0, 1, 0], 2: [0, 0, 1], 3: [1, 1, 0],
+                              4: [0.2, 0.2, 1], [-1]: [1, 0, 1] };
+const c3 = (v) => `vec3(${v.map(f).join(', ')})`;
 
 const f = (x) => x.toFixed(6);
 
@@ -125,6 +130,22 @@ vec4 giBlend(vec4 older, vec4 newer, float fade) {
   bool oldOk = older.a > -0.5, newOk = newer.a > -0.5;
   if (oldOk && newOk) return vec4(mix(older.rgb, newer.rgb, fade), newer.a);
   return newOk ? newer : (oldOk ? older : newer);
+}
+
+// What a debug view shows for a fragment whose final colour is color and whose warp gave
+// gi (rgb, code): GI only (the GI term, no albedo); the reference used (one colour per
+// code: rank 0 red, 1 green, 2 blue, filled yellow, fallback blue-grey, hole magenta); holes
+// (red where the warp found nothing, else the final colour).
+vec3 giDebugView(int view, vec4 gi, vec3 color) {
+  if (view == 1) return gi.rgb;
+  if (view == 2) {
+    int code = int(floor(gi.a + 0.5));
+    return code == -1 ? ${c3(USED_COLOURS[-1])} : code == 4 ? ${c3(USED_COLOURS[4])}
+      : code == 3 ? ${c3(USED_COLOURS[3])} : code == 2 ? ${c3(USED_COLOURS[2])}
+      : code == 1 ? ${c3(USED_COLOURS[1])} : ${c3(USED_COLOURS[0])};
+  }
+  if (view == 3 && gi.a < -0.5) return vec3(1.0, 0.0, 0.0);
+  return color;
 }
 
 // Cube lookup without parallax (the paper's "copy" baseline): the GI seen along the view ray.
