@@ -1,5 +1,7 @@
 """Viewer: frame time with GI warping against GI off (same browser run, ratio) at 1280 x 720,
-and the time from a node-ready event to the first frame that uses the node.
+the time from a node-ready event to the first frame that uses the node, and the time to the
+first lit frame and to the first GI frame on the demo and on the classroom (a real scene:
+"Japanese Classroom" by NovaZeeke, CC-BY 3.0, see ../shared/scenes/README.md).
 
 Headless Chromium with WebGL2 on SwiftShader (CPU), so absolute frame times are far slower than
 on a GPU; the ratio is the figure to read.
@@ -9,6 +11,10 @@ from __future__ import annotations
 
 import shutil
 import statistics
+import time
+from pathlib import Path
+
+import httpx
 
 from playwright.sync_api import sync_playwright
 
@@ -16,6 +22,31 @@ from common import WORK, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
 
 ROUNDS, FRAMES = 4, 5
+CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
+#: A small prebake (the root and the camera's path): the first map is what is measured.
+FIRST_BAKE = ("--depth", "2", "--levels", "0", "--res", "16", "--samples", "8", "--no-denoise")
+
+
+def first_frames(name: str, blend: Path) -> dict:
+    """Milliseconds from navigation to each step of the first GI frame, in a fresh browser."""
+    store = WORK / f"first_{name}"
+    if not (store / "store.sqlite").is_file():
+        run_farm("bake", blend, "--out", store, *FIRST_BAKE, check=True)
+    with FarmServer(store, timeout=120) as server, sync_playwright() as p:
+        # A visitor meets a running farm: its worker has loaded the scene (on two cores, a
+        # worker loading it beside the browser slows both).
+        deadline = time.time() + 300
+        while time.time() < deadline and not httpx.get(f"{server.base}/api/v1/workers").json()["workers"]:
+            time.sleep(0.5)
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        page = browser.new_page(viewport={"width": 1280, "height": 720})
+        page.goto(f"{server.base}/")
+        page.wait_for_function("window.__gimap.timing && window.__gimap.timing.firstGi",
+                               timeout=300000)
+        timing = page.evaluate("window.__gimap.timing")
+        browser.close()
+    timing["glb_bytes"] = (store / "scene.glb").stat().st_size
+    return timing
 
 
 def main() -> dict:
@@ -42,9 +73,16 @@ def main() -> dict:
                 page.evaluate("window.__gimap.timeFrames(1)")
                 times[mode].append(page.evaluate(f"window.__gimap.timeFrames({FRAMES})"))
         browser.close()
+    firsts = {"demo": first_frames("demo", _demo_blend())}
+    if CLASSROOM.is_file():
+        firsts["classroom"] = first_frames("classroom", CLASSROOM)
     warp, off = statistics.median(times["warp"]), statistics.median(times["off"])
     result = {"frame_ms": {"warp": warp, "off": off}, "ratio": warp / off,
-              "rounds": times, "upgrades": upgrades}
+              "rounds": times, "upgrades": upgrades, "first_frames": firsts}
+    size = lambda b: f"{b / 2 ** 20:.1f} MiB" if b >= 2 ** 20 else f"{b / 1024:.0f} KiB"  # noqa: E731
+    first_rows = [[name, size(t['glb_bytes']), f"{t['manifest']:.0f}",
+                   f"{t['gltf']:.0f}", f"{t['firstFrame']:.0f}", f"{t['firstAnswer']:.0f}",
+                   f"{t['firstMap']:.0f}", f"{t['firstGi']:.0f}"] for name, t in firsts.items()]
     lines = ["# Viewer", "",
              "Headless Chromium, WebGL2 on SwiftShader (CPU rendering), 1280 x 720, the Cornell "
              f"box; median of {ROUNDS} alternating rounds of {FRAMES} frames.", "",
@@ -54,10 +92,31 @@ def main() -> dict:
                  ["ratio warp / off", f"{warp / off:.2f}"],
                  ["node-ready event to upgraded frame",
                   ", ".join(f"node {u['key']}: {u['ms']:.0f} ms" for u in upgrades) or "none seen"],
-             ])]
+             ]), "",
+             "## Time to the first frame", "",
+             "A fresh browser at 1280 x 720, milliseconds from navigation start: the manifest, "
+             "scene.glb fetched and parsed, the first lit frame (direct light, shaders "
+             "compiled), the first frame with GI (the first map fetched and decoded). Stores "
+             "with a small prebake (root and camera path, 16 px). The classroom is \"Japanese "
+             "Classroom\" by NovaZeeke (CC-BY 3.0).", "",
+             *table(["scene", "scene.glb", "manifest ms", "glb parsed ms", "first lit frame ms",
+                     "first locate answered ms", "first map decoded ms", "first GI frame ms"],
+                    first_rows), "",
+             "The viewer asks for the camera's node before its first frame and waits up to "
+             "1.5 s for the maps, so the first lit frame has GI and its shaders are compiled "
+             "once. Before that change the first frame had no GI and the frame that first bound "
+             "the cube textures re-compiled the fragment shader on SwiftShader (the first GI "
+             "frame came at 8.8 s on the demo and 11.3 s on the classroom)."]
     write("viewer", result, lines)
     return result
 
 
 if __name__ == "__main__":
     main()
+
+
+def _demo_blend() -> Path:
+    blend = WORK / "demo.blend"
+    if not blend.is_file():
+        run_farm("scene", "demo", blend, check=True)
+    return blend

@@ -116,8 +116,9 @@ def test_background_texels_arrive_as_inf_and_are_never_accepted(page):
 
 
 def test_a_cross_fade_never_darkens_where_one_set_has_a_hole(page, artifacts):
-    """Fading from set B (another cube) to set A: where both accept, the GI is mixed; where one
-    has a hole, the other's GI is used whole (it used to be mixed with the hole's 0)."""
+    """Fading from set B (another cube; faded out with its best reference alone, no fill) to set
+    A: where both accept, the GI is mixed; where one has a hole, the other's GI is used whole (it
+    used to be mixed with the hole's 0)."""
     mesh = room_with_pillar()
     a = wire(textured_cube(mesh, (0.0, 0.0, 0.0), 32, seed=1))
     b = wire(textured_cube(mesh, (0.0, -1.5, 0.3), 32, seed=2))

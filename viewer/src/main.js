@@ -8,13 +8,18 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { GIClient } from './gi/client.js';
 import { assignSet, setUniforms } from './gi/cubes.js';
 import { applyParams, basisOf, makeLight } from './lights.js';
-import { functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
+import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 
 const MODES = { off: 0, copy: 1, warp: 2 };
+// How long the first frame waits for the first GI map (then it renders without).
+const FIRST_MAP_WAIT_MS = 1500;
 
 const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'warp', nodeBoxes: false,
                 speed: 2.0, navigation: 'orbit', fps: 0, lights: {} };
-window.__gimap = { state };
+// Milliseconds since navigation start at each step to the first GI frame (the viewer benchmark).
+const timing = {};
+const mark = (name) => { if (!(name in timing)) timing[name] = performance.now(); };
+window.__gimap = { state, timing };
 
 const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), uGiFade: { value: 1 },
                      uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiCamera: { value: new THREE.Vector3() },
@@ -44,8 +49,7 @@ vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 if (uGiMode == 2 && uGiCountA > 0) {
   giA = ${setCall('A', 'giP', 'true')};
   if (uGiFade < 1.0 && uGiCountB > 0) {
-    vec4 giB = ${setCall('B', 'giP', 'true')};
-    giA = giBlend(giB, giA, uGiFade);
+    giA = giBlend(${fadingCall('B', 'giP')}, giA, uGiFade);
   }
 } else if (uGiMode == 1 && uGiCountA > 0) {
   giA = vec4(giCopy(uGiRef0A, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, uGiN0A, giP), 0.0);
@@ -60,6 +64,7 @@ if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb)
 
 async function main() {
   const manifest = await (await fetch('api/v1/scene')).json();
+  mark('manifest');
   const client = new GIClient(manifest); // its Space is the one Blender <-> three.js conversion
   const { space } = client;
   const basis = basisOf(space);
@@ -69,12 +74,19 @@ async function main() {
   renderer.setSize(window.innerWidth, window.innerHeight);
   renderer.shadowMap.enabled = true;
   renderer.shadowMap.type = THREE.PCFSoftShadowMap;
+  // The geometry is static and lights move only when told: shadow maps are rendered once and
+  // again after a light change, not every frame (most of a frame's cost without a GPU).
+  renderer.shadowMap.autoUpdate = false;
+  renderer.shadowMap.needsUpdate = true;
   renderer.toneMapping = THREE.AgXToneMapping; // Blender's default view transform
   document.body.appendChild(renderer.domElement);
 
   const scene = new THREE.Scene();
   scene.background = new THREE.Color(0x000000);
   const gltf = await new GLTFLoader().loadAsync(manifest.gltf_url.replace(/^\//, ''));
+  mark('gltf');
+  const glb = performance.getEntriesByType('resource').find((e) => e.name.endsWith('.glb'));
+  timing.gltfBytes = glb ? glb.encodedBodySize : null;
   scene.add(gltf.scene);
   // Lights come from the manifest (Blender units, dynamic ones editable), not from the glTF.
   const gltfLights = [];
@@ -161,6 +173,7 @@ async function main() {
   }
   function setLight(name, update) { // also what tests call
     applyParams(state.lights[name], update);
+    renderer.shadowMap.needsUpdate = true;
     clearTimeout(pending.get(name));
     pending.set(name, setTimeout(() => sendLight(name, update), 150));
   }
@@ -237,6 +250,8 @@ async function main() {
     showBox(boxes.leaf, client.leaf);
     renderer.render(scene, camera);
     state.frames++;
+    mark('firstFrame'); // the first lit frame (direct light; its shaders compiled)
+    if (client.current && !('firstGi' in timing)) { mark('firstGi'); Object.assign(timing, client.marks); }
     client.frameShown(performance.now());
     state.giReady = Boolean(client.current);
     fpsFrames++;
@@ -269,6 +284,12 @@ async function main() {
   state.ready = true;
   window.__gimap.camera = camera;
   window.__gimap.controls = controls;
+  // Ask for the camera's node before the first frame and give its maps a moment (locate and
+  // map are a few hundred ms on a local farm): the first frame then has GI, and its shaders are
+  // compiled once, with the cube textures they will keep (a CPU renderer compiles them again
+  // when the samplers' textures change).
+  client.update(camera.position.toArray(), [0, 0, 0], 0);
+  await Promise.race([client.firstShown, new Promise((resolve) => { setTimeout(resolve, FIRST_MAP_WAIT_MS); })]);
   frame();
 }
 

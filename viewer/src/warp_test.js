@@ -4,7 +4,7 @@ import * as THREE from 'three';
 
 import { decodePng } from './gi/client.js';
 import { assignSet, cubeTexture, setUniforms } from './gi/cubes.js';
-import { functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
+import { fadingCall, functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
 
 const renderer = new THREE.WebGLRenderer({ antialias: false });
 
@@ -54,7 +54,7 @@ window.runWarp = async (spec) => {
         vec4 p = texelFetch(uPositions, ivec2(gl_FragCoord.xy), 0);
         if (p.w < 0.5) { outColor = vec4(0.0, 0.0, 0.0, -2.0); return; }
         outColor = ${setCall('A', 'p.xyz', fill)};
-        if (uGiCountB > 0) outColor = giBlend(${setCall('B', 'p.xyz', fill)}, outColor, uFade);
+        if (uGiCountB > 0) outColor = giBlend(${fadingCall('B', 'p.xyz')}, outColor, uFade);
         if (uView != 0) outColor = vec4(giDebugView(uView, outColor, vec3(0.5)), outColor.a);
       }`,
   });

@@ -59,7 +59,12 @@ export class GIClient {
     this.readyAt = new Map();  // node key -> when its node-ready event arrived (ms)
     this.upgrades = [];        // {key, ms}: node-ready event to the first frame using the node
     this.listeners = new Set();
+    this.marks = {};           // first locate sent, first answer, first map shown (ms)
+    // Resolves when a node's maps are first shown.
+    this.firstShown = new Promise((resolve) => { this.resolveFirstShown = resolve; });
   }
+
+  mark(name) { if (!(name in this.marks)) this.marks[name] = performance.now(); }
 
   onChange(fn) { this.listeners.add(fn); }
   emit() { for (const fn of this.listeners) fn(this); }
@@ -186,8 +191,10 @@ export class GIClient {
       this.wanted = null;
       const seq = ++this.asked;
       let answer;
+      this.mark('firstLocate');
       try {
         answer = await this.locate(p);
+        this.mark('firstAnswer');
       } catch (err) { console.warn(err); continue; }
       this.apply(seq, answer);
     }
@@ -198,6 +205,7 @@ export class GIClient {
     if (seq < this.shown) return false;
     if (!answer.served) { this.shown = seq; this.served = answer; this.emit(); return true; }
     const buf = await this.buffer(answer.served);
+    this.mark('firstMap');
     if (seq < this.shown) return false; // a newer answer was shown while these maps came
     this.shown = seq;
     this.served = answer;
@@ -245,6 +253,7 @@ export class GIClient {
     if (this.standby === buf) this.standby = this.current;
     this.previous = this.current;
     this.current = buf;
+    this.resolveFirstShown();
     this.fade = this.previous ? 0 : 1;
     this.emit();
   }

@@ -123,6 +123,16 @@ vec4 giWarp(vec3 P, int count, bool fill,
   return vec4(0.0, 0.0, 0.0, -1.0);
 }
 
+// The set being faded out (for FADE_S after a swap): its best reference alone, depth-tested,
+// without fill or fallback: where it has a hole, the incoming set shows alone (giBlend). A
+// second full warp would double the shader, and a CPU (SwiftShader) compiles it on the frame
+// that first binds the cubes: measured, 8.8 s to the first GI frame with it, 5.1 s without.
+vec4 giWarpFading(vec3 P, int count, sampler2D ref0, vec3 c0, float n0) {
+  if (count == 0) return vec4(0.0, 0.0, 0.0, -1.0);
+  vec4 r = giSampleCube(ref0, c0, n0, P, true);
+  return r.a > 0.0 ? vec4(r.rgb, 0.0) : vec4(0.0, 0.0, 0.0, -1.0);
+}
+
 // Cross-fade of two warps (the set faded out, the set faded in, fade 0..1), per texel: mixed
 // only where both accept; where one has a hole (code -1, GI 0) the other is used whole, so a
 // hole never darkens the picture. The code is the incoming set's where it has one.
@@ -165,6 +175,9 @@ uniform float uGiN0${s}, uGiN1${s}, uGiN2${s}, uGiNF${s};
 uniform int uGiCount${s};
 uniform bool uGiHasFallback${s};
 `;
+
+export const fadingCall = (s, P) => /* glsl */ `giWarpFading(${P}, uGiCount${s}, uGiRef0${s},
+  uGiCentre0${s}, uGiN0${s})`;
 
 export const setCall = (s, P, fill) => /* glsl */ `giWarp(${P}, uGiCount${s}, ${fill},
   uGiRef0${s}, uGiCentre0${s}, uGiN0${s}, uGiRef1${s}, uGiCentre1${s}, uGiN1${s},
