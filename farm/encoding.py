@@ -9,7 +9,10 @@ row 0 on top, so the image is N wide and 6N high.
 - ``rgbe8``: a PNG, RGB 8-bit, 3N wide: columns 0..N-1 the GI mantissas and N..2N-1 the shared
   exponent in R (Ward's RGBE, split so there is no alpha for a browser to premultiply), columns
   2N..3N-1 the depth as a 24-bit code of log(z) over [DEPTH_MIN, DEPTH_MAX] (relative step
-  1.2e-6), code 2^24 - 1 for background.
+  1.2e-6), code 2^24 - 1 for background. Mantissas are written in steps of MANTISSA_STEP (the
+  decoder does not need to know): step 2 makes a 128 px node 99 KB instead of 127 KB at a GI
+  PSNR of 51 dB instead of 57 (tests/bench/results/encoding.md). The format is in
+  docs/transport.md, pinned by tests/vectors/rgbe8.json.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ DEFAULT_ENCODING = "rgbe8"
 DEPTH_MIN, DEPTH_MAX = 1e-4, 1e5
 _DEPTH_CODES = (1 << 24) - 2
 _BACKGROUND_CODE = (1 << 24) - 1
+#: rgbe8 mantissas are multiples of this (1: all 8 bits; 2: 7 bits, a quarter fewer bytes).
+MANTISSA_STEP = 2
 
 
 def _stack(faces: np.ndarray) -> np.ndarray:
@@ -88,7 +93,10 @@ def _encode_rgbe8(maps: CubeMaps) -> bytes:
     peak = gi.max(axis=-1)
     mant, exp = np.frexp(peak)  # peak = mant * 2**exp, mant in [0.5, 1)
     scale = np.where(peak > 1e-32, 256.0 / np.exp2(exp.astype(np.float64)), 0.0)
-    rgb = np.clip(np.floor(gi * scale[..., None]), 0, 255).astype(np.uint8)
+    # The decoder reads (m + 0.5) steps: the nearest allowed m to x - 0.5 is unbiased.
+    x = gi * scale[..., None] - 0.5
+    rgb = np.clip(np.round(x / MANTISSA_STEP) * MANTISSA_STEP, 0,
+                  256 - MANTISSA_STEP).astype(np.uint8)
     e = np.where(peak > 1e-32, np.clip(exp + 128, 0, 255), 0).astype(np.uint8)
     z = _stack(maps.depth).astype(np.float64)
     finite = np.isfinite(z)

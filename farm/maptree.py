@@ -110,6 +110,8 @@ class MapTree:
         meta = store.meta
         self.light_key: str = meta.get("light_key") or store.put_light_state({})
         self.split_tolerance: float | None = meta.get("split_tolerance")
+        #: objects that are not scene (the bounds box): workers hide them (RenderTask.excluded)
+        self.excluded: tuple = tuple(meta.get("excluded_objects") or ())
         leaves = 8 ** self.tree.depth
         cap = leaves // 5 if heat_capacity is None else heat_capacity
         self.heat_table = HeatTable(min(cap, max_heat_capacity))

@@ -263,6 +263,7 @@ class MapTreeSource:
 
     def __init__(self, maptree, root):
         self.maptree, self.tree, self.root = maptree, maptree.tree, root
+        self.excluded = maptree.excluded
 
     def recorded_centre(self, key: int) -> tuple | None:
         centre = tuple(self.maptree.centre(key))

@@ -22,7 +22,7 @@ from ..core.store import Store
 from .lights import apply_light_state
 from .materials import effective_settings
 from .render import Cancelled, configure, render_node, render_setup
-from .scene_query import capture_point
+from .scene_query import capture_point, excluded
 
 
 @dataclass
@@ -126,6 +126,12 @@ def run_task(scene, task: rt.RenderTask, probes: dict | None = None,
     probes = {} if probes is None else probes
     if len(probes) > PROBE_CACHE_SIZE:
         probes.clear()
+    # The bounds box is not scene: no ray, no render, no glossy test sees it.
+    with excluded(scene, task.excluded):
+        yield from _run(scene, task, probes, should_cancel)
+
+
+def _run(scene, task, probes, should_cancel):
     t0 = time.perf_counter()
     settings, glossy_skipped = effective_settings(scene, BakeSettings.from_json(task.settings_json))
     tree = task.octree()
@@ -189,7 +195,8 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
     keys = [int(k) for k in keys]
     summary = BakeSummary(planned=len(keys))
     started = time.perf_counter()
-    settings, summary.glossy_skipped = effective_settings(scene, settings)
+    with excluded(scene, rt.StoreSource(store).excluded):  # the bounds box is not scene
+        settings, summary.glossy_skipped = effective_settings(scene, settings)
     store.add_nodes(keys)
     store.put_settings(settings)
     lights = store.light_state(light)

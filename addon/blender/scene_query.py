@@ -2,9 +2,15 @@
 
 Ray queries go through ``scene.ray_cast``, one ray per call (the Python API has no batched form);
 the capture-point tests need a few dozen rays per point, so that is cheap enough.
+
+A bounds object (``--bounds NAME``, the panel's Box) is not part of the scene: its box is taken
+whether or not it is hidden, and while a node renders it is hidden from renders and ray casts
+(:func:`excluded`), so it neither occludes nor shows up in scene.glb.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import bpy
 import numpy as np
@@ -24,19 +30,74 @@ def scene_diagonal(scene) -> float:
 
 
 def scene_bounds(scene, obj_name: str | None = None) -> tuple[tuple, tuple]:
-    """World-space bounds of the scene's visible meshes, or of one (box) object."""
+    """World-space bounds of the scene's visible meshes, or of one (box) object, hidden or not."""
     if obj_name:
         obj = scene.objects.get(obj_name)
         if obj is None:
             raise KeyError(obj_name)
-        objects = [obj]
+        corners = object_corners(obj)
     else:
-        objects = [o for o in scene.objects if o.type == "MESH" and o.visible_get()]
-    corners = [tuple(o.matrix_world @ _vec(c)) for o in objects for c in o.bound_box]
+        corners = [tuple(o.matrix_world @ _vec(c)) for o in scene.objects
+                   if o.type == "MESH" and o.visible_get() for c in o.bound_box]
     if not corners:
         raise ValueError("the scene has no mesh to take bounds from")
     pts = np.array(corners)
     return tuple(pts.min(axis=0)), tuple(pts.max(axis=0))
+
+
+def world_matrix(obj):
+    """An object's world matrix from its own channels and its parents'.
+
+    Blender keeps ``matrix_world`` up to date only for objects the view layer evaluates: for
+    one disabled in viewports it stays what it was (often identity, a box at the origin).
+    """
+    m = obj.matrix_basis.copy()
+    if obj.parent is not None:
+        m = world_matrix(obj.parent) @ obj.matrix_parent_inverse @ m
+    return m
+
+
+def object_corners(obj) -> list[tuple]:
+    """World-space corners of an object's box: evaluated (modifiers included) when the view
+    layer shows it, else from its own data and world matrix."""
+    if obj.visible_get():
+        evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        return [tuple(evaluated.matrix_world @ _vec(c)) for c in evaluated.bound_box]
+    m = world_matrix(obj)
+    if obj.type == "MESH" and len(obj.data.vertices):
+        return [tuple(m @ v.co) for v in obj.data.vertices]
+    return [tuple(m @ _vec(c)) for c in obj.bound_box]
+
+
+def hidden(obj) -> str | None:
+    """How an object is hidden, in words (None: it is visible and renders)."""
+    how = []
+    if obj.hide_viewport:
+        how.append("disabled in viewports")
+    elif not obj.visible_get():
+        how.append("hidden in the viewport")
+    if obj.hide_render:
+        how.append("disabled in renders")
+    return " and ".join(how) or None
+
+
+@contextlib.contextmanager
+def excluded(scene, names):
+    """Hide the named objects from renders and ray casts (and from scene.glb, which exports
+    renderable objects) until exit; their flags are put back as they were."""
+    objects = [scene.objects[n] for n in names if n in scene.objects]
+    saved = [(o, o.hide_viewport, o.hide_render) for o in objects]
+    try:
+        for o in objects:
+            o.hide_viewport = o.hide_render = True
+        if objects:
+            view_layer_of(scene).update()
+        yield
+    finally:
+        for o, viewport, render in saved:
+            o.hide_viewport, o.hide_render = viewport, render
+        if objects:
+            view_layer_of(scene).update()
 
 
 def _vec(c):

@@ -56,6 +56,8 @@ class RenderTask:
         ancestor's maps and the scene's GI level (the root cube's mean |GI|), the error floor
     preview : deliver a fast low-sample result first, then the final one
     scene_hash : the content hash of the .blend to render: workers load the scene by hash
+    excluded : objects that are not part of the scene (the bounds box): hidden from renders and
+        ray casts while the task runs
     """
 
     key: int
@@ -71,6 +73,7 @@ class RenderTask:
     ancestor: Reference | None = None
     gi_level: float | None = None
     preview: bool = False
+    excluded: tuple = ()
 
     @property
     def level(self) -> int:
@@ -147,7 +150,8 @@ def task_for(source, key: int, light: str, settings, *, lights: dict | None = No
     return RenderTask(int(key), light, lights if lights is not None else source.light_state(light),
                       settings.to_json(), tree_params(tree), centre, scene_hash, prev,
                       change_tolerance if prev else None,
-                      split_tolerance if ancestor is not None else None, ancestor, level, preview)
+                      split_tolerance if ancestor is not None else None, ancestor, level, preview,
+                      tuple(getattr(source, "excluded", ())))
 
 
 def gi_level(data: bytes) -> float:
@@ -160,6 +164,8 @@ class StoreSource:
 
     def __init__(self, store):
         self.store, self.tree = store, store.tree
+        #: objects that are not scene (the bounds box), as the bake recorded them
+        self.excluded = tuple(store.meta.get("excluded_objects") or ())
 
     def recorded_centre(self, key: int) -> tuple | None:
         node = self.store.node(key)
