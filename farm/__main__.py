@@ -37,7 +37,8 @@ def scene_main(argv) -> int:
     return 0
 
 
-def serve_main(argv) -> int:
+def serve_parser() -> argparse.ArgumentParser:
+    """The options of ``python -m farm serve`` (the README's defaults are tested against it)."""
     p = argparse.ArgumentParser(prog="python -m farm serve",
                                 description="Serve a store: HTTP API, render workers, viewer.")
     p.add_argument("--store", required=True, help="store folder made by `bake`")
@@ -98,6 +99,11 @@ def serve_main(argv) -> int:
     p.add_argument("--log-level", default="info",
                    choices=("debug", "info", "warning", "error"),
                    help="farm log level (one line per render at info)")
+    return p
+
+
+def serve_main(argv) -> int:
+    p = serve_parser()
     args = p.parse_args(argv)
     if args.backend != "ray" and (args.ray_address or args.gpus_per_worker):
         p.error("--ray-address and --gpus-per-worker need --backend ray")

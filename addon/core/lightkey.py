@@ -7,6 +7,11 @@ LIGHT_ABSOLUTE_DECIMALS decimals (1e-9, so noise around zero vanishes), then to
 LIGHT_SIGNIFICANT_DIGITS significant digits (relative noise below 5e-7 vanishes).
 (Rounding is to the nearest 6-significant-digit decimal; two values either side of a rounding
 midpoint still differ, as any quantisation must allow.)
+
+Locations are lengths in a scene that may lie far from the origin: they are rounded to
+LIGHT_LOCATION_DECIMALS decimals (1e-6 scene units) and not to significant digits, so that two
+positions 5 cm apart 1e5 m from the origin keep distinct keys (6 significant digits would merge
+everything within 0.5 m there).
 """
 
 from __future__ import annotations
@@ -17,23 +22,31 @@ import math
 import numbers
 from typing import Any
 
-from .tolerances import LIGHT_ABSOLUTE_DECIMALS, LIGHT_KEY_HEX_DIGITS, LIGHT_SIGNIFICANT_DIGITS
+from .tolerances import (LIGHT_ABSOLUTE_DECIMALS, LIGHT_KEY_HEX_DIGITS, LIGHT_LOCATION_DECIMALS,
+                         LIGHT_SIGNIFICANT_DIGITS)
+
+#: Parameters that are positions: quantised absolutely (see the module docstring).
+_LENGTHS = {"location"}
 
 
-def _canonical_value(value: Any, where: str) -> Any:
+def _canonical_value(value: Any, where: str, length: bool = False) -> Any:
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return value
     if isinstance(value, numbers.Real):
         x = float(value)
         if not math.isfinite(x):
             raise ValueError(f"light parameter {where} is not finite: {value!r}")
-        x = float(f"{round(x, LIGHT_ABSOLUTE_DECIMALS):.{LIGHT_SIGNIFICANT_DIGITS}g}")
+        if length:
+            x = round(x, LIGHT_LOCATION_DECIMALS)
+        else:
+            x = float(f"{round(x, LIGHT_ABSOLUTE_DECIMALS):.{LIGHT_SIGNIFICANT_DIGITS}g}")
         return 0.0 if x == 0 else x
     if isinstance(value, dict):
-        return {str(k): _canonical_value(v, f"{where}.{k}") for k, v in value.items()}
+        return {str(k): _canonical_value(v, f"{where}.{k}", length or str(k) in _LENGTHS)
+                for k, v in value.items()}
     if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
         value = value.tolist() if hasattr(value, "tolist") else value
-        return [_canonical_value(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return [_canonical_value(v, f"{where}[{i}]", length) for i, v in enumerate(value)]
     raise TypeError(f"light parameter {where} has unsupported type {type(value).__name__}")
 
 

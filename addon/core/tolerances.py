@@ -13,6 +13,9 @@ LIGHT_ABSOLUTE_DECIMALS = 9
 
 #: Length of the light key, in hexadecimal digits of the SHA-256 of the canonical light state.
 LIGHT_KEY_HEX_DIGITS = 16
+#: Light locations are rounded to this many decimals of a scene unit (absolute, not relative:
+#: far from the origin, nearby positions keep distinct light keys).
+LIGHT_LOCATION_DECIMALS = 6
 
 #: Depth test of the warp: a stored depth z_ref accepts a point at depth z along the same face when
 #: |z_ref - z| <= DEPTH_REL_TOL * z + DEPTH_TEXEL_TOL * texel_size(z), with texel_size(z) = 2 z / N

@@ -44,3 +44,16 @@ def test_key_shape_and_validation():
     assert is_light_key(key) and key == hashlib.sha256(b"{}").hexdigest()[:16]
     for bad in ("../../etc", "ABCDEF0123456789", "abc", 42, "0123456789abcdeg"):
         assert not is_light_key(bad)
+
+
+def test_positions_far_from_the_origin_keep_distinct_keys():
+    """1e5 m from the origin, lights 5 cm apart are different states (6 significant digits
+    would merge everything within 0.5 m there); float noise of a location still merges."""
+    from addon.core.lightkey import light_key
+    far = {"sun": {"location": [100000.0, -100000.0, 3.0], "energy": 5.0}}
+    moved = {"sun": {"location": [100000.05, -100000.0, 3.0], "energy": 5.0}}
+    assert light_key(far) != light_key(moved)
+    noisy = {"sun": {"location": [100000.0 + 1e-8, -100000.0, 3.0 + 2e-9], "energy": 5.0}}
+    assert light_key(far) == light_key(noisy)
+    # Other parameters keep their relative quantum: an energy of 1e5 W +- 0.01 W is the same.
+    assert light_key({"l": {"energy": 100000.0}}) == light_key({"l": {"energy": 100000.01}})

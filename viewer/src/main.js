@@ -105,8 +105,14 @@ async function main() {
     state.lights[name] = light;
   }
 
-  const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight, 0.01, 500);
+  // Clip planes: the scene camera's (what Cycles renders with), else from the bounds' size, so
+  // a scene in millimetres or kilometres is neither clipped nor z-fighting.
+  const diagonal = Math.hypot(...manifest.bounds.max.map((v, a) => v - manifest.bounds.min[a]));
   const start = gltf.cameras[0];
+  const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight,
+                                             start ? start.near : 1e-3 * diagonal,
+                                             start ? start.far : 4 * diagonal);
+  state.clip = [camera.near, camera.far];
   if (start) {
     start.updateMatrixWorld(true);
     start.matrixWorld.decompose(camera.position, camera.quaternion, new THREE.Vector3());
@@ -185,10 +191,11 @@ async function main() {
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],
                 color: params.color.slice(), energy: params.energy, on: params.on };
     const loc = () => setLight(name, { location: [p.x, p.y, p.z] });
-    const ext = 10;
-    folder.add(p, 'x', manifest.bounds.min[0] - ext, manifest.bounds.max[0] + ext, 0.01).onChange(loc);
-    folder.add(p, 'y', manifest.bounds.min[1] - ext, manifest.bounds.max[1] + ext, 0.01).onChange(loc);
-    folder.add(p, 'z', manifest.bounds.min[2] - ext, manifest.bounds.max[2] + ext, 0.01).onChange(loc);
+    const ext = Math.max(1, 0.5 * diagonal); // light positions a half diagonal beyond the bounds
+    const step = Number((1e-4 * diagonal).toPrecision(1));
+    folder.add(p, 'x', manifest.bounds.min[0] - ext, manifest.bounds.max[0] + ext, step).onChange(loc);
+    folder.add(p, 'y', manifest.bounds.min[1] - ext, manifest.bounds.max[1] + ext, step).onChange(loc);
+    folder.add(p, 'z', manifest.bounds.min[2] - ext, manifest.bounds.max[2] + ext, step).onChange(loc);
     folder.addColor(p, 'color').onChange(() => setLight(name, { color: p.color.map((c) => Math.min(1, c)) }));
     folder.add(p, 'energy', 0, Math.max(1000, params.energy * 4), 0.1).onChange(() => setLight(name, { energy: p.energy }));
     folder.add(p, 'on').onChange(() => setLight(name, { on: p.on }));
