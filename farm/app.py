@@ -35,8 +35,9 @@ from starlette.websockets import WebSocketDisconnect
 
 from addon.core import octree as oct
 from addon.core import render_task as rt, tempdirs
+from addon.core.exr import read_cube_exr
 from addon.core.settings import BakeSettings
-from addon.core.store import GLTF_NAME, Store
+from addon.core.store import GLTF_NAME, WORLD_NAME, Store
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 from . import encoding as enc
@@ -262,6 +263,15 @@ class Farm:
         self.flush_heat()
         self.writer.close()
 
+    def world_png(self) -> bytes | None:
+        """The world cube (WORLD_NAME, written by the bake) in rgbe8, encoded once."""
+        if getattr(self, "_world_png", None) is None:
+            path = self.root / WORLD_NAME
+            if not path.is_file():
+                return None
+            self._world_png = enc.encode(read_cube_exr(path), "rgbe8")
+        return self._world_png
+
     def flush_heat(self) -> int:
         """Write the heat of visited leaves and the queued marks of new tasks to the store."""
         self.writer.mark_queued(self.maptree.take_queued_marks())
@@ -383,6 +393,7 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                 "three_matrix": meta.get("three_matrix"), "light_key": farm.maptree.light_key,
                 "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
                 "gltf_url": "/scene.glb",
+                "world_url": "/world.png" if (farm.root / WORLD_NAME).is_file() else None,
                 "encodings": sorted(enc.ENCODINGS), "default_encoding": enc.DEFAULT_ENCODING,
                 "rendering": farm.rendering, "not_rendering": farm.not_rendering,
                 "backend": farm.backend_name}
@@ -496,6 +507,18 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
         if not path.is_file():
             _bad(404, "path", "this store has no scene.glb", "not_found")
         return FileResponse(path, media_type="model/gltf-binary")
+
+    @app.api_route("/world.png", methods=["GET", "HEAD"], tags=["viewer"],
+                   summary="The world (sky) cube, rgbe8",
+                   responses={200: {"content": {"image/png": {}}}})
+    async def world():
+        """The sky seen from the scene, as a cube in the maps' layout and rgbe8 encoding
+        (depth +inf everywhere): the viewer's background. 404 when the world is dark."""
+        data = await asyncio.to_thread(farm.world_png)
+        if data is None:
+            _bad(404, "path", "this scene's world does not emit", "not_found")
+        return Response(data, media_type="image/png",
+                        headers={"Cache-Control": "public, max-age=3600"})
 
     if (VIEWER_DIST / "index.html").is_file():
         pages = {p.name for p in VIEWER_DIST.glob("*.html")}

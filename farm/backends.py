@@ -118,21 +118,28 @@ class LocalWorker:
     def alive(self) -> bool:
         return self.proc.is_alive()
 
-    def close(self, grace: float = 5.0) -> None:
+    def close(self, grace: float = 5.0) -> bool:
         """Ask the worker to stop (it removes its private folder), kill it when it does not
-        within ``grace`` seconds (its folder then goes through tempdirs.clean_stale)."""
+        within ``grace`` seconds (its folder then goes through tempdirs.clean_stale). True when
+        it had died of a signal before (someone killed it: a restart, not a recycle)."""
+        self.proc.join(0)
+        died = self.proc.exitcode is not None and self.proc.exitcode < 0
         if self.proc.is_alive():
             try:
                 self.conn.send(("stop",))
             except OSError:  # its end is closed: it is dying already
                 pass
             self.proc.join(grace)
-        if self.proc.is_alive():
+        self._killed_here = self.proc.is_alive()
+        if self._killed_here:
             self.proc.kill()
             self.proc.join(5)
+        died = died or (self.proc.exitcode is not None and self.proc.exitcode < 0
+                        and not self._killed_here)
         if self.proc.exitcode != 0:  # killed (here or by anyone): its folder is still there
             tempdirs.clean_stale()
         self.conn.close()
+        return died
 
 
 class LocalBackend:

@@ -132,11 +132,13 @@ class Supervisor:
         log.info("slot %d: %s worker ready, %s", slot, self.backend.name, worker.ident)
         return worker
 
-    def _drop_worker(self, slot: int, worker) -> None:
-        worker.close()
+    def _drop_worker(self, slot: int, worker) -> bool:
+        """Close a worker and free its slot; True when it turned out to have been killed."""
+        died = bool(worker.close())
         with self._lock:
             if self._workers.get(slot) is worker:
                 del self._workers[slot]
+        return died
 
     def _run_slot(self, slot: int) -> None:
         """One slot's loop; a bug in it is logged and the slot goes on (it never dies quietly)."""
@@ -195,9 +197,14 @@ class Supervisor:
             task.move(DONE)
             self.maptree.queue.finish(task)
             if worker.recycle:
-                log.info("slot %d: recycling %s after %s", slot, worker.ident, worker.recycle)
-                self.stats.recycles += 1
-                self._drop_worker(slot, worker)
+                if self._drop_worker(slot, worker):  # killed while it finished: not a recycle
+                    log.warning("slot %d: %s died as it recycled; replacing it", slot,
+                                worker.ident)
+                    self.stats.restarts += 1
+                else:
+                    log.info("slot %d: recycled %s after %s", slot, worker.ident,
+                             worker.recycle)
+                    self.stats.recycles += 1
                 worker = None
 
     def _render(self, worker, task: Task) -> rt.RenderResult:

@@ -287,6 +287,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
             summary = runner.bake(scene, store, keys, settings, light, progress=progress,
                                 should_cancel=lambda: _terminated)
         export.export_gltf(args.out, scene, exclude=[bounds_name] if bounds_name else [])
+        export.export_world(args.out, scene)
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
               "device": used_device,
               "total_seconds": round(time.perf_counter() - started, 3)}

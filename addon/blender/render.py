@@ -4,6 +4,12 @@ The runner changes the scene's render settings, camera and passes only inside
 :func:`render_setup`, which restores every value it touched when rendering ends or fails.
 Inside it, :func:`render_node` renders the six faces of one capture point, skipping faces that
 see nothing (:func:`face_sees_nothing`).
+
+What a GI map holds: the viewer renders the direct light of the lamp objects itself, so a face's
+GI is Cycles' Diffuse Indirect plus, where the scene has them, the Diffuse Direct light of the
+sources the viewer cannot render: the world (an HDRI or sky through the windows) and emissive
+surfaces (:func:`unrendered_sources`). That direct part comes from a second render of the face
+with the lamps hidden and no bounce (cheap); scenes lit by lamps alone never pay for it.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ def _settings_targets(scene, view_layer):
              (c, "adaptive_threshold"), (c, "max_bounces"), (c, "use_denoising"),
              (c, "filter_width"), (scene, "compositing_node_group"),
              (view_layer, "use_pass_diffuse_indirect"), (view_layer, "use_pass_glossy_indirect"),
+             (view_layer, "use_pass_diffuse_direct"),
              (view_layer, "use_pass_z"), (view_layer, "use_pass_normal")]
     return [(o, a) for o, a in pairs if hasattr(o, a)]
 
@@ -85,6 +92,57 @@ def _denoise_tree(scene, view_layer):
 
 #: The denoise compositor tree of the render_setup in progress, per scene name.
 _DENOISE_TREES: dict = {}
+#: Per scene name, while render_setup runs: whether faces get the direct light of the world and
+#: emissive surfaces added (unrendered_sources found some).
+_ADD_DIRECT: dict = {}
+
+
+def _lit(color, strength=1.0) -> bool:
+    return strength > 0 and any(float(c) > 0 for c in tuple(color)[:3])
+
+
+def _socket_lit(node, color: str, strength: str) -> bool:
+    c, s = node.inputs.get(color), node.inputs.get(strength)
+    if c is None or s is None:
+        return True  # a node this does not know: assume it emits
+    return (c.is_linked or s.is_linked) or _lit(c.default_value, float(s.default_value))
+
+
+def _world_emits(scene) -> bool:
+    world = scene.world
+    if world is None:
+        return False
+    tree = world.node_tree
+    if tree is None:
+        return _lit(world.color)
+    out = next((n for n in tree.nodes if n.type == "OUTPUT_WORLD" and n.is_active_output), None)
+    if out is None or not out.inputs["Surface"].is_linked:
+        return False
+    shader = out.inputs["Surface"].links[0].from_node
+    if shader.type == "BACKGROUND":
+        return _socket_lit(shader, "Color", "Strength")
+    return True  # a mix of shaders or a group: assume it emits
+
+
+def _material_emits(mat) -> bool:
+    if mat.node_tree is None:
+        return False
+    for node in mat.node_tree.nodes:
+        if node.type == "EMISSION" and _socket_lit(node, "Color", "Strength"):
+            return True
+        if node.type == "BSDF_PRINCIPLED" and _socket_lit(node, "Emission Color",
+                                                          "Emission Strength"):
+            return True
+    return False
+
+
+def unrendered_sources(scene) -> list[str]:
+    """Light sources of the scene the viewer does not render itself: "world", and the names
+    of emissive materials on visible meshes (their direct light goes into the GI maps)."""
+    found = ["world"] if _world_emits(scene) else []
+    mats = {slot.material for o in scene.objects if o.type == "MESH" and o.visible_get()
+            for slot in o.material_slots if slot.material is not None}
+    return found + sorted(m.name for m in mats if _material_emits(m))
 
 
 @contextlib.contextmanager
@@ -129,6 +187,9 @@ def render_setup(scene, settings: BakeSettings):
             # Made whatever the settings: probe cubes are always denoised. The render layer node
             # has a Normal socket only while the pass is on.
             view_layer.use_pass_normal = True
+            # Before the tree: its render layer node has a socket per pass that is on.
+            _ADD_DIRECT[scene.name] = bool(unrendered_sources(scene))
+            view_layer.use_pass_diffuse_direct = _ADD_DIRECT[scene.name]
             tree = _denoise_tree(scene, view_layer)
             _DENOISE_TREES[scene.name] = tree
             configure(scene, settings)
@@ -137,6 +198,7 @@ def render_setup(scene, settings: BakeSettings):
             yield cam, tmpdir, view_layer.name
         finally:
             _DENOISE_TREES.pop(scene.name, None)
+            _ADD_DIRECT.pop(scene.name, None)
             scene.camera = None
             bpy.data.objects.remove(cam)
             bpy.data.cameras.remove(cam_data)
@@ -167,12 +229,12 @@ def configure(scene, settings: BakeSettings) -> None:
 
 # -- one node --------------------------------------------------------------------------------
 
-def _read_face(path: Path, layer: str, settings: BakeSettings):
+def _read_face(path: Path, layer: str, settings: BakeSettings, light_pass="Diffuse Indirect"):
     exr = OpenEXR.File(str(path), separate_channels=True)
     channels = {}
     for part in exr.parts:
         channels.update({name: ch.pixels for name, ch in part.channels.items()})
-    prefix = "Composite.Combined." if settings.denoise else f"{layer}.Diffuse Indirect."
+    prefix = "Composite.Combined." if settings.denoise else f"{layer}.{light_pass}."
     gi = np.stack([channels[prefix + c] for c in "RGB"], axis=-1)
     depth = channels[f"{layer}.Depth.Z"].astype(np.float32)
     depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
@@ -183,7 +245,7 @@ def _read_face(path: Path, layer: str, settings: BakeSettings):
 
 
 def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
-                settings: BakeSettings):
+                settings: BakeSettings, light_pass: str = "Diffuse Indirect"):
     """Render one face at ``centre``; returns (gi (N, N, 3), depth (N, N), glossy or None)."""
     from mathutils import Matrix
     m = np.eye(4)
@@ -191,7 +253,37 @@ def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
     m[:3, 3] = centre
     cam.matrix_world = Matrix(m.tolist())
     bpy.ops.render.render(write_still=True, scene=scene.name)
-    return _read_face(outdir / "face.exr", layer, settings)
+    return _read_face(outdir / "face.exr", layer, settings, light_pass)
+
+
+def render_unrendered_direct(scene, cam, outdir: Path, layer: str, centre, face: int,
+                             settings: BakeSettings) -> np.ndarray:
+    """The Diffuse Direct light of the world and emissive surfaces on one face (N, N, 3): the
+    face rendered again with every lamp hidden and no bounce (denoised like the GI)."""
+    lamps = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
+    c = scene.cycles
+    bounces = c.max_bounces
+    tree = _DENOISE_TREES[scene.name]
+    try:
+        for o in lamps:
+            o.hide_render = True
+        c.max_bounces = 0
+        _denoise_input(tree, "Diffuse Direct")
+        direct, _, _ = render_face(scene, cam, outdir, layer, centre, face, settings,
+                                   light_pass="Diffuse Direct")
+    finally:
+        for o in lamps:
+            o.hide_render = False
+        c.max_bounces = bounces
+        _denoise_input(tree, "Diffuse Indirect")
+    return direct
+
+
+def _denoise_input(tree, light_pass: str) -> None:
+    """Feed the denoise tree's Denoise node from ``light_pass`` of the render layer."""
+    layers = next(n for n in tree.nodes if n.type == "R_LAYERS")
+    denoise = next(n for n in tree.nodes if n.type == "DENOISE")
+    tree.links.new(layers.outputs[light_pass], denoise.inputs["Image"])
 
 
 def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSettings,
@@ -215,6 +307,9 @@ def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSett
             gl = np.zeros((n, n, 3), np.float32) if settings.glossy else None
         else:
             g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
+            if _ADD_DIRECT.get(scene.name):
+                g = g + render_unrendered_direct(scene, cam, outdir, layer, centre, face,
+                                                 settings)
         gi.append(g)
         depth.append(d)
         glossy.append(gl)

@@ -25,7 +25,11 @@ def view_layer_of(scene):
 
 
 def scene_diagonal(scene) -> float:
-    lo, hi = scene_bounds(scene)
+    """The visible meshes' bounds diagonal (1 with none: a render of the world alone)."""
+    try:
+        lo, hi = scene_bounds(scene)
+    except ValueError:
+        return 1.0
     return float(np.linalg.norm(np.subtract(hi, lo))) or 1.0
 
 

@@ -85,6 +85,11 @@ def cycles_defaults(scene) -> None:
     if scene.world is None:
         scene.world = bpy.data.worlds.new("World")
     scene.world.color = (0.0, 0.0, 0.0)
+    # Cycles renders the world's node tree (a new world's Background is a 0.05 grey): black.
+    if scene.world.node_tree is not None:
+        for node in scene.world.node_tree.nodes:
+            if node.type == "BACKGROUND":
+                node.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
 
 
 def area_light(name, location, size, energy, color=(1.0, 1.0, 1.0), dynamic=True,

@@ -40,6 +40,9 @@ from .settings import BakeSettings
 SCHEMA_VERSION = 1
 INDEX_NAME = "store.sqlite"
 GLTF_NAME = "scene.glb"
+#: The world (sky) as seen from the scene, a cube in the maps' face order (GI channels hold its
+#: radiance, depth +inf): the viewer's background. Only for scenes whose world emits.
+WORLD_NAME = "world.exr"
 
 MISSING, QUEUED, BAKED, FAILED = "missing", "queued", "baked", "failed"
 SKIPPED_INVALID, SKIPPED_NOT_NEEDED = "skipped-invalid", "skipped-not-needed"

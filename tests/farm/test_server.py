@@ -157,14 +157,20 @@ def test_a_killed_worker_is_replaced_and_its_task_completes(farm):
     assert farm.worker_pids()
     with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
         events.recv(timeout=10)
-        r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 45.0})
-        new = r.json()["light_key"]
-        time.sleep(0.3)  # the worker has taken the first re-render task
+        httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 45.0})
+        time.sleep(0.3)  # the worker has taken the first re-render task (or finished it)
         killed = kill_workers(farm)
+        # Work after the kill whatever the worker was doing (tiny renders may all be done, or the
+        # kill may hit a worker recycling or starting): a second change.
+        r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 47.0})
+        new = r.json()["light_key"]
         answer = locate(farm).json()
         wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == answer["leaf"]
                  and e["light_key"] == new, timeout=180)
     assert set(farm.worker_pids()).isdisjoint(killed)
+    deadline = time.time() + 30
+    while time.time() < deadline and metric(farm, "worker_restarts_total") < 1:
+        time.sleep(0.2)
     assert metric(farm, "worker_restarts_total") >= 1
     with Store(farm.store) as store:  # every baked map under its final name is complete
         for path in store.root.glob("maps/*/*/*.exr"):

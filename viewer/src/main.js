@@ -5,8 +5,8 @@ import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-import { GIClient } from './gi/client.js';
-import { assignSet, setUniforms } from './gi/cubes.js';
+import { decodePng, GIClient } from './gi/client.js';
+import { assignSet, cubeTexture, setUniforms } from './gi/cubes.js';
 import { applyParams, basisOf, makeLight } from './lights.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 
@@ -62,6 +62,46 @@ if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb)
   material.needsUpdate = true;
 }
 
+// The world (sky) behind everything: the farm's world cube (rgbe8, the maps' face layout),
+// looked up by view direction in Blender space with the warp's own face maths, tone-mapped like
+// the rest of the frame. Its light on the scene is in the GI maps (see addon/blender/render.py).
+async function skyBox(url) {
+  const r = await fetch(url.replace(/^\//, ''));
+  if (!r.ok) return null;
+  const { n, data } = await decodePng(await r.blob());
+  const material = new THREE.ShaderMaterial({
+    uniforms: { uSky: { value: cubeTexture(n, data) }, uSkyN: { value: n },
+                uGiToBlender: giUniforms.uGiToBlender },
+    vertexShader: /* glsl */ `
+      varying vec3 vSkyDir;
+      void main() {
+        vSkyDir = position;
+        vec4 p = projectionMatrix * mat4(mat3(modelViewMatrix)) * vec4(position, 1.0);
+        gl_Position = p.xyww; // on the far plane: behind everything
+      }`,
+    fragmentShader: /* glsl */ `
+      ${functions}
+      varying vec3 vSkyDir;
+      uniform sampler2D uSky;
+      uniform float uSkyN;
+      uniform mat4 uGiToBlender;
+      void main() {
+        int face; float row; float col; float z;
+        giLocate(mat3(uGiToBlender) * normalize(vSkyDir), uSkyN, face, row, col, z);
+        int ni = int(uSkyN);
+        gl_FragColor = vec4(giTexel(uSky, face, clamp(int(row), 0, ni - 1),
+                                    clamp(int(col), 0, ni - 1), ni).rgb, 1.0);
+        #include <tonemapping_fragment>
+        #include <colorspace_fragment>
+      }`,
+    side: THREE.BackSide, depthWrite: false, toneMapped: true,
+  });
+  const box = new THREE.Mesh(new THREE.BoxGeometry(2, 2, 2), material);
+  box.frustumCulled = false;
+  box.renderOrder = -1;
+  return box;
+}
+
 async function main() {
   const manifest = await (await fetch('api/v1/scene')).json();
   mark('manifest');
@@ -83,6 +123,8 @@ async function main() {
 
   const scene = new THREE.Scene();
   scene.background = new THREE.Color(0x000000);
+  const sky = manifest.world_url ? await skyBox(manifest.world_url) : null;
+  if (sky) scene.add(sky);
   const gltf = await new GLTFLoader().loadAsync(manifest.gltf_url.replace(/^\//, ''));
   mark('gltf');
   const glb = performance.getEntriesByType('resource').find((e) => e.name.endsWith('.glb'));
@@ -191,11 +233,13 @@ async function main() {
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],
                 color: params.color.slice(), energy: params.energy, on: params.on };
     const loc = () => setLight(name, { location: [p.x, p.y, p.z] });
-    const ext = Math.max(1, 0.5 * diagonal); // light positions a half diagonal beyond the bounds
-    const step = Number((1e-4 * diagonal).toPrecision(1));
-    folder.add(p, 'x', manifest.bounds.min[0] - ext, manifest.bounds.max[0] + ext, step).onChange(loc);
-    folder.add(p, 'y', manifest.bounds.min[1] - ext, manifest.bounds.max[1] + ext, step).onChange(loc);
-    folder.add(p, 'z', manifest.bounds.min[2] - ext, manifest.bounds.max[2] + ext, step).onChange(loc);
+    // Slider ranges a half diagonal beyond the bounds, in steps of a power of ten near a
+    // thousandth of the diagonal, with ends on whole steps (lil-gui snaps from the minimum).
+    const ext = Math.max(1, 0.5 * diagonal);
+    const step = 10 ** Math.floor(Math.log10(1e-3 * diagonal));
+    const range = (a) => [Math.floor((manifest.bounds.min[a] - ext) / step) * step,
+                          Math.ceil((manifest.bounds.max[a] + ext) / step) * step];
+    ['x', 'y', 'z'].forEach((axis, a) => folder.add(p, axis, ...range(a), step).onChange(loc));
     folder.addColor(p, 'color').onChange(() => setLight(name, { color: p.color.map((c) => Math.min(1, c)) }));
     folder.add(p, 'energy', 0, Math.max(1000, params.energy * 4), 0.1).onChange(() => setLight(name, { energy: p.energy }));
     folder.add(p, 'on').onChange(() => setLight(name, { on: p.on }));

@@ -1,0 +1,116 @@
+"""A real scene end to end: the viewer's frame against Cycles' own render of the same camera.
+
+"Japanese Classroom" by NovaZeeke (CC-BY 3.0, ../shared/scenes/README.md): sun and sky through
+windows. Baked with a bounds box around the room (the file's outdoor ground plane would make
+the bounds 222 m wide): a box object added to a copy of the file, hidden, given to --bounds.
+The viewer (headless Chromium, SwiftShader, GI warp) at the scene camera against Cycles'
+Combined render of that camera (1024 samples, denoised, the file's AgX view transform), both
+480 x 270; SSIM (scikit-image, on the grey images) and mean luminance. The picture puts them
+side by side.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from common import RESULTS, WORK, table, write
+from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+
+CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
+ROOM = ((-4.6, -6.1, -0.05), (4.6, 6.1, 3.15))  # around the room's walls (Mesh042)
+SIZE = (480, 270)
+BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--bounds",
+        "RoomBounds")
+REFERENCE_SAMPLES = 1024
+CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
+
+
+def with_bounds_box(path: Path) -> Path:
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(CLASSROOM), use_scripts=False)
+    mesh = bpy.data.meshes.new("RoomBounds")
+    mesh.from_pydata([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], [],
+                     [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
+                      (1, 5, 7, 3)])
+    box = bpy.data.objects.new("RoomBounds", mesh)
+    bpy.context.scene.collection.objects.link(box)
+    lo, hi = ROOM
+    box.location = tuple((a + b) / 2 for a, b in zip(lo, hi))
+    box.scale = tuple((b - a) / 2 for a, b in zip(lo, hi))
+    box.hide_viewport = box.hide_render = True
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def cycles_reference(blend: Path, out: Path) -> float:
+    """Cycles' render of the scene camera (Combined, view transform of the file)."""
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = REFERENCE_SAMPLES
+    scene.cycles.use_denoising = True
+    scene.render.resolution_x, scene.render.resolution_y = SIZE
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(out)
+    t0 = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    return time.perf_counter() - t0
+
+
+def viewer_frame(store: Path, out: Path) -> None:
+    from playwright.sync_api import sync_playwright
+    with FarmServer(store, workers=0, timeout=120) as server, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        page = browser.new_page(viewport={"width": SIZE[0], "height": SIZE[1]})
+        page.goto(f"{server.base}/")
+        page.wait_for_function("window.__gimap && window.__gimap.state.giReady", timeout=300000)
+        page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
+                      "document.getElementById('stats').style.display = 'none'")
+        page.wait_for_function("window.__gimap.client.fade >= 1", timeout=60000)
+        frames = page.evaluate("window.__gimap.state.frames")
+        page.wait_for_function(f"window.__gimap.state.frames > {frames + 2}", timeout=120000)
+        page.screenshot(path=str(out))
+        browser.close()
+
+
+def main() -> dict:
+    from skimage.metrics import structural_similarity
+    WORK.mkdir(parents=True, exist_ok=True)
+    blend = with_bounds_box(WORK / "classroom_box.blend")
+    store = WORK / "classroom_store"
+    t0 = time.perf_counter()
+    if not (store / "store.sqlite").is_file():
+        run_farm("bake", blend, "--out", store, *BAKE, check=True)
+    bake_s = time.perf_counter() - t0
+    ref_path, view_path = WORK / "classroom_cycles.png", WORK / "classroom_viewer.png"
+    ref_s = cycles_reference(blend, ref_path)
+    viewer_frame(store, view_path)
+    ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
+    grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255 for x in (ref, view)]
+    ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
+    lum = float(grey[1].mean() / grey[0].mean())
+    pair = np.concatenate([ref, view], axis=1)
+    pair = cv2.copyMakeBorder(pair, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
+    cv2.putText(pair, f"Cycles {REFERENCE_SAMPLES} spp (left) | viewer, GI warp (right) | "
+                      f"{CREDIT}", (6, pair.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(RESULTS / "classroom.png"), pair)
+    result = {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
+              "reference_seconds": ref_s, "size": SIZE}
+    lines = ["# A real scene: the viewer against Cycles", "", __doc__.strip(), "",
+             *table(["measure", "value"], [
+                 ["SSIM, viewer against Cycles", f"{ssim:.3f}"],
+                 ["mean luminance, viewer / Cycles", f"{lum:.2f}"],
+                 ["bake (" + " ".join(BAKE) + ")", f"{bake_s:.0f} s"],
+                 [f"Cycles reference ({REFERENCE_SAMPLES} spp)", f"{ref_s:.0f} s"]]), "",
+             "![Cycles and the viewer, side by side](classroom.png)", "",
+             f"Scene: {CREDIT}."]
+    write("classroom", result, lines)
+    return result

@@ -1,0 +1,111 @@
+"""Light the viewer cannot render goes into the GI maps (issue 13): the world's (a sky) and
+emissive surfaces' direct light is added to Diffuse Indirect; lamp objects' is not (the viewer
+renders it); a scene lit by lamps alone pays nothing."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon.blender import render, scenes  # noqa: E402
+from addon.core.settings import BakeSettings  # noqa: E402
+
+TINY = BakeSettings(resolution=8, samples=64, denoise=False)
+DOWN = 5  # the -Z face: it sees the floor
+
+
+def floor_under(world_strength, lamp=False, emissive=False):
+    """A 40 x 40 m white floor under a uniform world of the given radiance."""
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    white = scenes.material("white", (0.8, 0.8, 0.8))
+    scenes.box("floor", (-20, -20, -0.1), (20, 20, 0.0), white)
+    bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
+    bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    bg.inputs["Strength"].default_value = world_strength
+    if lamp:
+        scenes.area_light("lamp", (0.0, 0.0, 3.0), 1.0, 500.0, dynamic=False)
+    if emissive:
+        glow = bpy.data.materials.new("glow")
+        tree = glow.node_tree
+        bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
+        bsdf.inputs["Emission Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        bsdf.inputs["Emission Strength"].default_value = 5.0
+        scenes.box("glow", (-0.5, 3.0, 0.0), (0.5, 3.2, 1.0), glow)
+    return scene
+
+
+def floor_gi(scene):
+    with render.render_setup(scene, TINY) as rig:
+        maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), TINY)
+    return maps.gi[DOWN].astype(np.float64)
+
+
+def test_a_sky_lights_the_floor_through_the_gi_map():
+    """Under a uniform sky of radiance 1 an open Lambertian floor receives direct light 1 (in
+    Cycles' Diffuse Direct units): that is what the map holds there, not 0."""
+    scene = floor_under(1.0)
+    assert render.unrendered_sources(scene) == ["world"]
+    gi = floor_gi(scene)
+    assert gi.mean() == pytest.approx(1.0, rel=0.1)
+
+
+def test_lamps_stay_out_and_lamp_lit_scenes_pay_nothing():
+    dark = floor_under(0.0, lamp=True)
+    assert render.unrendered_sources(dark) == []  # no second render
+    gi_lamp = floor_gi(dark)
+    assert gi_lamp.mean() < 0.02  # one plane: no indirect light, and no lamp direct light
+    lit = floor_under(1.0, lamp=True)
+    assert floor_gi(lit).mean() == pytest.approx(1.0, rel=0.1)  # the sky only, not the lamp
+
+
+def test_an_emissive_surface_adds_its_direct_light():
+    scene = floor_under(0.0, emissive=True)
+    assert render.unrendered_sources(scene) == ["glow"]
+    gi = floor_gi(scene)
+    assert gi.max() > 0.05  # the floor in front of the glowing panel
+
+
+def test_generated_scenes_have_a_black_world():
+    for build in (scenes.build_cornell_box, scenes.build_demo_scene, scenes.build_courtyard):
+        build()
+        assert render.unrendered_sources(bpy.context.scene) == [], build.__name__
+
+
+def direction_world(scene):
+    """A world whose colour is the positive part of the view direction: +X red, +Y green,
+    +Z blue (Blender world axes)."""
+    tree = scene.world.node_tree
+    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
+    coords = tree.nodes.new("ShaderNodeTexCoord")
+    split = tree.nodes.new("ShaderNodeSeparateXYZ")
+    rgb = tree.nodes.new("ShaderNodeCombineColor")
+    tree.links.new(coords.outputs["Generated"], split.inputs[0])
+    for axis, channel in zip("XYZ", ("Red", "Green", "Blue")):
+        clamp = tree.nodes.new("ShaderNodeMath")
+        clamp.operation = "MAXIMUM"
+        clamp.inputs[1].default_value = 0.0
+        tree.links.new(split.outputs[axis], clamp.inputs[0])
+        tree.links.new(clamp.outputs[0], rgb.inputs[channel])
+    tree.links.new(rgb.outputs[0], bg.inputs["Color"])
+    bg.inputs["Strength"].default_value = 1.0
+
+
+def test_the_world_cube_is_the_sky_in_the_maps_face_order(tmp_path):
+    from addon.blender import export
+    from addon.core.exr import read_cube_exr
+    scene = floor_under(1.0)
+    direction_world(scene)
+    path = export.export_world(tmp_path, scene)
+    sky = read_cube_exr(path)
+    n = sky.gi.shape[1]
+    assert np.isinf(sky.depth).all()  # the floor is hidden: only the world
+    centre = sky.gi[:, n // 2 - 1:n // 2 + 1, n // 2 - 1:n // 2 + 1].mean(axis=(1, 2))
+    for face, channel in ((0, 0), (2, 1), (4, 2)):  # +X red, +Y green, +Z blue
+        assert centre[face, channel] > 0.8 and np.delete(centre[face], channel).max() < 0.2, \
+            (face, centre[face])
+    for face in (1, 3, 5):  # the negative axes: dark
+        assert centre[face].max() < 0.2, (face, centre[face])
+    dark = floor_under(0.0)
+    assert export.export_world(tmp_path, dark) is None and not path.exists()

@@ -1,0 +1,86 @@
+"""A scene lit by its sky alone, in the viewer (issue 13): the sky is the background, in the
+right directions, and its light is on the floor (through the GI maps)."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from helpers import TINY_BAKE, FarmServer, run_farm
+
+bpy = pytest.importorskip("bpy")
+
+VIEWPORT = {"width": 320, "height": 240}
+
+
+def sky_scene(path):
+    """A white floor and a block under a world coloured by direction (+X red, +Y green, +Z
+    blue), no lamp; the camera 0.6 m up (inside the octree: the bounds end at the block, 1 m) looking
+    along +X."""
+    from addon.blender import scenes
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    white = scenes.material("white", (0.8, 0.8, 0.8))
+    scenes.box("floor", (-10, -10, -0.1), (10, 10, 0.0), white)
+    scenes.box("block", (3.0, 1.0, 0.0), (4.0, 2.0, 1.0), white)
+    tree = scene.world.node_tree
+    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
+    coords, split = tree.nodes.new("ShaderNodeTexCoord"), tree.nodes.new("ShaderNodeSeparateXYZ")
+    rgb = tree.nodes.new("ShaderNodeCombineColor")
+    tree.links.new(coords.outputs["Generated"], split.inputs[0])
+    for axis, channel in zip("XYZ", ("Red", "Green", "Blue")):
+        clamp = tree.nodes.new("ShaderNodeMath")
+        clamp.operation = "MAXIMUM"
+        tree.links.new(split.outputs[axis], clamp.inputs[0])
+        tree.links.new(clamp.outputs[0], rgb.inputs[channel])
+    tree.links.new(rgb.outputs[0], bg.inputs["Color"])
+    bg.inputs["Strength"].default_value = 0.6
+    scenes.camera("Camera", (0.0, 0.0, 0.6), (95.0, 0.0, -90.0), lens=18.0)  # inside the bounds
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def test_the_sky_is_the_background_and_lights_the_floor(browser, tmp_path, artifacts):
+    blend = sky_scene(tmp_path / "sky.blend")
+    store = tmp_path / "store"
+    run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
+    assert (store / "world.exr").is_file()
+    with FarmServer(store, workers=0) as server:
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(f"{server.base}/")
+        page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || "
+                               "window.__gimap.error)", timeout=90000)
+        assert page.evaluate("window.__gimap.error || ''") == ""
+        page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
+                      "document.getElementById('stats').style.display = 'none'")
+        page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
+
+        def shot():
+            frames = page.evaluate("window.__gimap.state.frames")
+            page.wait_for_function(f"window.__gimap.state.frames > {frames + 3}", timeout=30000)
+            return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
+
+        lit = shot()
+        page.evaluate("window.__gimap.setMode('off')")
+        unlit = shot()
+        # Turned to look along +Y (three.js -Z): the sky there is green.
+        page.evaluate("""(() => { const g = window.__gimap;
+            g.controls.target.set(g.camera.position.x, g.camera.position.y + 0.1,
+                                  g.camera.position.z - 1.0); g.controls.update(); })()""")
+        north = shot()
+        page.close()
+    cv2.imwrite(str(artifacts / "viewer_sky_gi_and_off.png"), np.concatenate([lit, unlit], 1))
+    h = VIEWPORT["height"]
+    sky = lit[: h // 4].reshape(-1, 3).mean(axis=0)  # BGR, above the horizon
+    floor = lit[int(0.8 * h):].reshape(-1, 3).mean(axis=0)
+    # Looking along +X, up a little: red (+X) with a little blue (+Z); along +Y: green. AgX
+    # takes saturated colours a long way to white, so the dominant channel leads by a few
+    # levels only: the sky's directions are Blender's.
+    assert sky[2] > 60 and sky[2] > sky[1] + 8 and sky[2] > sky[0] + 8, sky
+    green = north[: h // 4].reshape(-1, 3).mean(axis=0)
+    assert green[1] > green[2] + 8 and green[1] > green[0] + 8, green
+    # The floor: lit by the sky through the GI maps; without GI it gets no light at all.
+    assert floor.mean() > 40 and unlit[int(0.8 * h):].mean() < 0.5 * floor.mean(), \
+        (floor, unlit[int(0.8 * h):].mean())
