@@ -295,7 +295,12 @@ def test_schemathesis_finds_no_server_error(farm, tmp_path):
 
 
 def test_killed_server_restarts_with_maps_and_heat_intact(cold_store, farm):
-    leaf = locate(farm).json()["leaf"]
+    # The leaf fresh for the current light (schemathesis, before, changed the lights at random:
+    # under load their renders may still be running).
+    with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
+        events.recv(timeout=10)
+        answer, _ = walk_to_leaf(farm, events)
+    leaf = answer["leaf"]
     time.sleep(1.0)  # a heat flush (every 0.5 s) has happened
     farm.stop(signal.SIGKILL)
     with Store(cold_store) as store:
