@@ -19,6 +19,7 @@ import numpy as np
 
 from common import RESULTS, WORK, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+from support.bpy_scenes import box_object
 
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
 ROOM = ((-4.6, -6.1, -0.05), (4.6, 6.1, 3.15))  # around the room's walls (Mesh042)
@@ -32,16 +33,7 @@ CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
 def with_bounds_box(path: Path) -> Path:
     import bpy
     bpy.ops.wm.open_mainfile(filepath=str(CLASSROOM), use_scripts=False)
-    mesh = bpy.data.meshes.new("RoomBounds")
-    mesh.from_pydata([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], [],
-                     [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
-                      (1, 5, 7, 3)])
-    box = bpy.data.objects.new("RoomBounds", mesh)
-    bpy.context.scene.collection.objects.link(box)
-    lo, hi = ROOM
-    box.location = tuple((a + b) / 2 for a, b in zip(lo, hi))
-    box.scale = tuple((b - a) / 2 for a, b in zip(lo, hi))
-    box.hide_viewport = box.hide_render = True
+    box_object("RoomBounds", *ROOM, hide_viewport=True, hide_render=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     return path
 

@@ -13,6 +13,7 @@ bpy = pytest.importorskip("bpy")
 from addon.core.store import BAKED, Store  # noqa: E402
 
 from helpers import run_farm  # noqa: E402
+from support.bpy_scenes import box_object  # noqa: E402
 
 LO, HI = (-0.95, -0.95, 0.05), (0.95, 0.95, 1.95)  # inside the Cornell box's walls
 BAKE = ("--depth", "1", "--levels", "1", "--res", "8", "--samples", "8", "--no-denoise",
@@ -22,17 +23,7 @@ BAKE = ("--depth", "1", "--levels", "1", "--res", "8", "--samples", "8", "--no-d
 def box_scene(cornell_blend, path, how):
     """The Cornell box with a box object around its interior, hidden ``how``."""
     bpy.ops.wm.open_mainfile(filepath=str(cornell_blend), use_scripts=False)
-    scene = bpy.context.scene
-    mesh = bpy.data.meshes.new("Box")
-    mesh.from_pydata([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], [],
-                     [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4),
-                      (1, 5, 7, 3)])
-    box = bpy.data.objects.new("Box", mesh)
-    scene.collection.objects.link(box)
-    box.location = tuple((a + b) / 2 for a, b in zip(LO, HI))
-    box.scale = tuple((b - a) / 2 for a, b in zip(LO, HI))
-    box.hide_viewport = how == "viewport"
-    box.hide_render = how == "render"
+    box_object("Box", LO, HI, hide_viewport=how == "viewport", hide_render=how == "render")
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     return path
 

@@ -9,6 +9,7 @@ bpy = pytest.importorskip("bpy")
 
 from addon.blender import render, scenes  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
+from support.bpy_scenes import direction_world  # noqa: E402
 
 TINY = BakeSettings(resolution=8, samples=64, denoise=False)
 DOWN = 5  # the -Z face: it sees the floor
@@ -71,25 +72,6 @@ def test_generated_scenes_have_a_black_world():
     for build in (scenes.build_cornell_box, scenes.build_demo_scene, scenes.build_courtyard):
         build()
         assert render.unrendered_sources(bpy.context.scene) == [], build.__name__
-
-
-def direction_world(scene):
-    """A world whose colour is the positive part of the view direction: +X red, +Y green,
-    +Z blue (Blender world axes)."""
-    tree = scene.world.node_tree
-    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
-    coords = tree.nodes.new("ShaderNodeTexCoord")
-    split = tree.nodes.new("ShaderNodeSeparateXYZ")
-    rgb = tree.nodes.new("ShaderNodeCombineColor")
-    tree.links.new(coords.outputs["Generated"], split.inputs[0])
-    for axis, channel in zip("XYZ", ("Red", "Green", "Blue")):
-        clamp = tree.nodes.new("ShaderNodeMath")
-        clamp.operation = "MAXIMUM"
-        clamp.inputs[1].default_value = 0.0
-        tree.links.new(split.outputs[axis], clamp.inputs[0])
-        tree.links.new(clamp.outputs[0], rgb.inputs[channel])
-    tree.links.new(rgb.outputs[0], bg.inputs["Color"])
-    bg.inputs["Strength"].default_value = 1.0
 
 
 def test_the_world_cube_is_the_sky_in_the_maps_face_order(tmp_path):

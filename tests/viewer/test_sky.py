@@ -1,8 +1,6 @@
 """A scene lit by its sky alone, in the viewer (issue 13): the sky is the background, in the
 right directions, and its light is on the floor (through the GI maps)."""
 
-import math
-
 import cv2
 import numpy as np
 import pytest
@@ -19,24 +17,14 @@ def sky_scene(path):
     blue), no lamp; the camera 0.6 m up (inside the octree: the bounds end at the block, 1 m) looking
     along +X."""
     from addon.blender import scenes
+    from support.bpy_scenes import direction_world
     scenes.reset()
     scene = bpy.context.scene
     scenes.cycles_defaults(scene)
     white = scenes.material("white", (0.8, 0.8, 0.8))
     scenes.box("floor", (-10, -10, -0.1), (10, 10, 0.0), white)
     scenes.box("block", (3.0, 1.0, 0.0), (4.0, 2.0, 1.0), white)
-    tree = scene.world.node_tree
-    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
-    coords, split = tree.nodes.new("ShaderNodeTexCoord"), tree.nodes.new("ShaderNodeSeparateXYZ")
-    rgb = tree.nodes.new("ShaderNodeCombineColor")
-    tree.links.new(coords.outputs["Generated"], split.inputs[0])
-    for axis, channel in zip("XYZ", ("Red", "Green", "Blue")):
-        clamp = tree.nodes.new("ShaderNodeMath")
-        clamp.operation = "MAXIMUM"
-        tree.links.new(split.outputs[axis], clamp.inputs[0])
-        tree.links.new(clamp.outputs[0], rgb.inputs[channel])
-    tree.links.new(rgb.outputs[0], bg.inputs["Color"])
-    bg.inputs["Strength"].default_value = 0.6
+    direction_world(scene, 0.6)
     scenes.camera("Camera", (0.0, 0.0, 0.6), (95.0, 0.0, -90.0), lens=18.0)  # inside the bounds
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     return path
