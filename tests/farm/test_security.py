@@ -97,11 +97,13 @@ def test_cross_origin_pages_are_refused_unless_allowed(farm):
 def test_the_locate_rate_limit_answers_429_and_recovers(farm):
     where = {"x": -0.5, "y": -0.5, "z": 0.5}
     with httpx.Client() as client:
-        codes = [client.get(f"{farm.base}{API}/locate", params=where).status_code
-                 for _ in range(150)]
+        answers = [client.get(f"{farm.base}{API}/locate", params=where) for _ in range(150)]
+        codes = [r.status_code for r in answers]
         assert codes[0] == 200 and 429 in codes
-        limited = client.get(f"{farm.base}{API}/locate", params=where)
-        assert limited.status_code == 429 and int(limited.headers["retry-after"]) >= 1
+        # (A request after the burst may find a token refilled on a slow machine: look at one
+        # of the refused ones.)
+        limited = next(r for r in answers if r.status_code == 429)
+        assert int(limited.headers["retry-after"]) >= 1
         time.sleep(int(limited.headers["retry-after"]) + 0.2)
         assert client.get(f"{farm.base}{API}/locate", params=where).status_code == 200
 
