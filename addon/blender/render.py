@@ -241,7 +241,22 @@ def _read_face(path: Path, layer: str, settings: BakeSettings, light_pass="Diffu
     glossy = None
     if settings.glossy:
         glossy = np.stack([channels[f"{layer}.Glossy Indirect.{c}"] for c in "RGB"], axis=-1)
+    if light_pass != "Combined":
+        gi, glossy = _no_light_on_the_sky(depth, gi, glossy)
     return gi, depth, glossy
+
+
+def _no_light_on_the_sky(depth, *passes):
+    """Texels whose depth is background (+inf) carry no light.
+
+    Cycles' light passes are means over the samples that hit a surface (measured: a floor's
+    edge texel at 85% coverage has the full floor's light, not 85% of it), so a texel that is
+    mostly sky beside a thin bar carries the bar's light while its depth says "nothing here";
+    zeroed, it can never be taken for a surface's light. Partly covered texels with a finite
+    depth keep their (already per-surface) light."""
+    sky = np.isinf(depth)[..., None]
+    return tuple(None if p is None else np.where(sky, 0.0, p).astype(np.float32)
+                 for p in passes)
 
 
 def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,

@@ -91,3 +91,26 @@ def test_the_world_cube_is_the_sky_in_the_maps_face_order(tmp_path):
         assert centre[face].max() < 0.2, (face, centre[face])
     dark = floor_under(0.0)
     assert export.export_world(tmp_path, dark) is None and not path.exists()
+
+
+def test_texels_half_on_the_sky_carry_their_surface_light():
+    """The -Z face over the floor's edge: texels that see the floor and the sky beyond it in
+    part carry the floor's light (about 1 under this sky: Cycles' passes average the samples
+    that hit), and texels whose depth is the sky carry none (Cycles gave them the edge's light,
+    about 1, too)."""
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    white = scenes.material("white", (0.8, 0.8, 0.8))
+    # The floor ends at x = 0.0625, inside a column of the 8 px face below (0, 0, 1).
+    scenes.box("floor", (-20, -20, -0.1), (0.0625, 20, 0.0), white)
+    bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
+    bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    settings = BakeSettings(resolution=8, samples=128, denoise=False)
+    with render.render_setup(scene, settings) as rig:
+        maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), settings)
+    gi, depth = maps.gi[DOWN].astype(np.float64), maps.depth[DOWN]
+    seen = np.isfinite(depth)
+    assert 0 < seen.mean() < 1
+    assert (gi[~seen] == 0).all()  # the sky: no light
+    assert np.allclose(gi[seen].mean(axis=-1), 1.0, rtol=0.1), gi[seen].mean(axis=-1)
