@@ -226,6 +226,7 @@ class Farm:
         self._flusher = None
         self._stop = threading.Event()
         self.bytes_served = 0
+        self._world_png: bytes | None = None  # world_png's encoding, made on first request
         self.started = time.time()
 
     def _make_backend(self):
@@ -265,7 +266,7 @@ class Farm:
 
     def world_png(self) -> bytes | None:
         """The world cube (WORLD_NAME, written by the bake) in rgbe8, encoded once."""
-        if getattr(self, "_world_png", None) is None:
+        if self._world_png is None:
             path = self.root / WORLD_NAME
             if not path.is_file():
                 return None

@@ -130,12 +130,12 @@ class LocalWorker:
             except OSError:  # its end is closed: it is dying already
                 pass
             self.proc.join(grace)
-        self._killed_here = self.proc.is_alive()
-        if self._killed_here:
+        kill = self.proc.is_alive()
+        if kill:
             self.proc.kill()
             self.proc.join(5)
-        died = died or (self.proc.exitcode is not None and self.proc.exitcode < 0
-                        and not self._killed_here)
+        # Killed by someone else while it was asked to stop counts too.
+        died = died or (not kill and self.proc.exitcode is not None and self.proc.exitcode < 0)
         if self.proc.exitcode != 0:  # killed (here or by anyone): its folder is still there
             tempdirs.clean_stale()
         self.conn.close()

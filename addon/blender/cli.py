@@ -239,10 +239,13 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         raise InputError(f"no object named {args.bounds!r} for --bounds") from None
     except ValueError as err:
         raise InputError(str(err)) from None
-    if bounds_name and scene_query.hidden(scene.objects[bounds_name]):
-        print(f"gimap bake: warning: the bounds object {bounds_name!r} is "
-              f"{scene_query.hidden(scene.objects[bounds_name])}; its box is the bounds all the "
-              "same", file=sys.stderr)
+    # The bounds box is not scene: workers hide it from renders and ray casts, the export
+    # leaves it out.
+    excluded = [bounds_name] if bounds_name else []
+    how = scene_query.hidden(scene.objects[bounds_name]) if bounds_name else None
+    if how:
+        print(f"gimap bake: warning: the bounds object {bounds_name!r} is {how}; its box is the "
+              "bounds all the same", file=sys.stderr)
     _check_writable(args.out)
     tree = Octree(lo, hi, depth)
     try:
@@ -263,9 +266,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         # saved file itself, never a temporary copy).
         store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
         store.set_meta("device", used_device)
-        # The bounds box is not scene: workers hide it from renders and ray casts, the export
-        # leaves it out.
-        store.set_meta("excluded_objects", [bounds_name] if bounds_name else [])
+        store.set_meta("excluded_objects", excluded)
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
         if args.nodes is not None:
             bad = [k for k in args.nodes if oct.key_level(k) > depth]
@@ -286,7 +287,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         else:
             summary = runner.bake(scene, store, keys, settings, light, progress=progress,
                                 should_cancel=lambda: _terminated)
-        export.export_gltf(args.out, scene, exclude=[bounds_name] if bounds_name else [])
+        export.export_gltf(args.out, scene, exclude=excluded)
         export.export_world(args.out, scene)
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
               "device": used_device,

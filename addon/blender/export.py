@@ -46,9 +46,7 @@ def export_world(store_root, scene=None) -> Path | None:
     if "world" not in render.unrendered_sources(scene):
         path.unlink(missing_ok=True)
         return None
-    names = [o.name for o in scene.objects if o.type in ("MESH", "LIGHT", "CURVE", "SURFACE",
-                                                         "META", "FONT", "VOLUME",
-                                                         "POINTCLOUD", "CURVES")]
+    names = [o.name for o in scene.objects if o.type != "CAMERA"]  # all but the world
     with excluded(scene, names), render.render_setup(scene, WORLD_SETTINGS) as rig:
         faces = [render.render_face(scene, *rig, (0.0, 0.0, 0.0), f, WORLD_SETTINGS,
                                     light_pass="Combined")[0] for f in range(6)]

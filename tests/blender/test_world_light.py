@@ -15,13 +15,14 @@ TINY = BakeSettings(resolution=8, samples=64, denoise=False)
 DOWN = 5  # the -Z face: it sees the floor
 
 
-def floor_under(world_strength, lamp=False, emissive=False):
-    """A 40 x 40 m white floor under a uniform world of the given radiance."""
+def floor_under(world_strength, lamp=False, emissive=False, edge=20.0):
+    """A white floor from -20 m to ``edge`` in x (20 m in y) under a uniform world of the given
+    radiance."""
     scenes.reset()
     scene = bpy.context.scene
     scenes.cycles_defaults(scene)
     white = scenes.material("white", (0.8, 0.8, 0.8))
-    scenes.box("floor", (-20, -20, -0.1), (20, 20, 0.0), white)
+    scenes.box("floor", (-20, -20, -0.1), (edge, 20, 0.0), white)
     bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
     bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
     bg.inputs["Strength"].default_value = world_strength
@@ -98,14 +99,8 @@ def test_texels_half_on_the_sky_carry_their_surface_light():
     part carry the floor's light (about 1 under this sky: Cycles' passes average the samples
     that hit), and texels whose depth is the sky carry none (Cycles gave them the edge's light,
     about 1, too)."""
-    scenes.reset()
-    scene = bpy.context.scene
-    scenes.cycles_defaults(scene)
-    white = scenes.material("white", (0.8, 0.8, 0.8))
     # The floor ends at x = 0.0625, inside a column of the 8 px face below (0, 0, 1).
-    scenes.box("floor", (-20, -20, -0.1), (0.0625, 20, 0.0), white)
-    bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
-    bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    scene = floor_under(1.0, edge=0.0625)
     settings = BakeSettings(resolution=8, samples=128, denoise=False)
     with render.render_setup(scene, settings) as rig:
         maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), settings)

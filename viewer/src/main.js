@@ -290,7 +290,7 @@ async function main() {
     client.update(camera.position.toArray(), velocity.toArray(), dt);
     camera.getWorldDirection(forward);
     const camB = space.toBlender(camera.position.toArray());
-    const fwdB = space.toBlender(forward.toArray()).map((v, a) => v - space.toBlender([0, 0, 0])[a]);
+    const fwdB = space.directionToBlender(forward.toArray());
     const a = client.references(camB, fwdB, 'current');
     assignSet(giUniforms, 'A', a.refs, a.fallback);
     const b = client.references(camB, fwdB, 'previous');

@@ -20,6 +20,8 @@ test('a translated matrix inverts too', () => {
   const space = new Space(m);
   const p = [1.5, -2, 7];
   assert.deepEqual(space.toBlender(space.toThree(p)).map((v) => Math.round(v * 1e9) / 1e9), p);
+  assert.deepEqual(space.directionToBlender(space.toThree(p).map((v, i) => v - space.toThree([0, 0, 0])[i]))
+    .map((v) => Math.round(v * 1e9) / 1e9), p);
   const inv = space.inverseElements();
   const q = space.toThree(p);
   const back = [0, 1, 2].map((i) => inv[4 * i] * q[0] + inv[4 * i + 1] * q[1] + inv[4 * i + 2] * q[2] + inv[4 * i + 3]);

@@ -19,6 +19,12 @@ export class Space {
     return [0, 1, 2].map((a) => m[0][a] * q[0] + m[1][a] * q[1] + m[2][a] * q[2]);
   }
 
+  // A direction (a velocity, a view axis): M's rotation alone.
+  directionToBlender(v) {
+    const m = this.rows;
+    return [0, 1, 2].map((a) => m[0][a] * v[0] + m[1][a] * v[1] + m[2][a] * v[2]);
+  }
+
   // Row-major 16 numbers of M (for THREE.Matrix4.set) and of its inverse.
   elements() { return this.rows.flat(); }
 

@@ -124,8 +124,7 @@ export class GIClient {
       this.prefetched.clear();
       this.relocate(p);
     } else if (this.nearBoundary(p)) {
-      const o = this.space.toBlender([0, 0, 0]); // a velocity is a direction: no translation
-      const v = this.space.toBlender(velocityThree).map((x, a) => x - o[a]);
+      const v = this.space.directionToBlender(velocityThree);
       const ahead = p.map((x, a) => x + v[a] * LOOKAHEAD_S);
       const next = this.tree.locateKey(ahead);
       if (next && next !== leaf) this.prefetch(ahead, next);
