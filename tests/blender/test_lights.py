@@ -83,3 +83,19 @@ def test_its_gi_matches_a_light_posed_directly(cornell_blend):
     assert level > 0
     assert np.mean(np.abs(through_state - direct)) < 0.02 * level
     assert np.mean(np.abs(local - direct)) > 0.1 * level  # the test can tell them apart
+
+
+def test_the_light_direction_vectors_are_where_blender_shines(cornell_blend):
+    """tests/vectors/light_directions.json (what the viewer's lights.js is tested against) is
+    where a light posed by apply_light_state shines: its world -Z. A viewer that read the
+    manifest's XYZ Euler in three.js's own XYZ order (Rx Ry Rz) lost the sun's turn about Z, and
+    the classroom's sun lit a wall with no windows."""
+    from helpers import load_vectors
+    scene = open_cornell(cornell_blend)
+    obj = scene.objects["ceiling_light"]
+    for v in load_vectors("light_directions")["lights"]:
+        state = lights.dynamic_light_state(scene)
+        state["ceiling_light"]["rotation"] = v["rotation"]
+        lights.apply_light_state(scene, state)
+        shine = obj.matrix_world.to_3x3() @ Vector((0.0, 0.0, -1.0))
+        assert np.allclose(shine.normalized(), v["shine"], atol=1e-6), v

@@ -12,10 +12,12 @@ export const basisOf = (space) => new THREE.Matrix4().set(...space.elements());
 
 // World matrix in three.js space of a Blender light. Only the world is converted (B M): a light's
 // own axes mean the same in both (it shines down local -Z, local +Y is up), so there is no
-// change of basis on the right.
+// change of basis on the right. Blender's 'XYZ' Euler turns about X first, then Y, then Z
+// (R = Rz Ry Rx); three.js's 'XYZ' order is the matrix Rx Ry Rz, so Blender's is three's 'ZYX'
+// (tests/vectors/light_directions.json, made by Blender's mathutils).
 export function blenderMatrix(params, basis) {
   const m = new THREE.Matrix4().makeRotationFromEuler(
-    new THREE.Euler(...params.rotation, 'XYZ'));
+    new THREE.Euler(...params.rotation, 'ZYX'));
   m.setPosition(...params.location);
   return basis.clone().multiply(m);
 }
@@ -35,14 +37,39 @@ export function intensityOf(params) {
   }
 }
 
-export function makeLight(params, basis) {
+// Where shadows must be right, in three.js units: `centre` and `radius` of the octree's bounds
+// (what visitors walk through) and `depth`, the radius about `centre` of all the geometry (what
+// may cast a shadow into the bounds, a ground plane or a building outside them). Shadow
+// cameras are sized from it, so a scene in millimetres or kilometres keeps its shadows.
+export function shadowReach(bounds, sceneBox) {
+  const box = new THREE.Box3().setFromPoints(bounds.map((p) => new THREE.Vector3(...p)));
+  const centre = box.getCenter(new THREE.Vector3());
+  const radius = 0.5 * box.getSize(new THREE.Vector3()).length();
+  let depth = radius;
+  if (sceneBox && !sceneBox.isEmpty()) {
+    for (const x of [sceneBox.min.x, sceneBox.max.x]) for (const y of [sceneBox.min.y, sceneBox.max.y]) {
+      for (const z of [sceneBox.min.z, sceneBox.max.z]) depth = Math.max(depth, centre.distanceTo(new THREE.Vector3(x, y, z)));
+    }
+  }
+  return { centre, radius, depth };
+}
+
+const SUN_SHADOW_MAP = 2048;
+
+export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), radius: 15, depth: 30 }) {
   const color = new THREE.Color(...params.color);
   let light;
   if (params.type === 'SUN') {
     light = new THREE.DirectionalLight(color, 0);
     light.castShadow = true;
-    light.shadow.mapSize.set(2048, 2048);
-    Object.assign(light.shadow.camera, { left: -15, right: 15, top: 15, bottom: -15, far: 60 });
+    light.shadow.mapSize.set(SUN_SHADOW_MAP, SUN_SHADOW_MAP);
+    // Across: the bounds (the shadow map's texels where visitors are); along the light: all the
+    // geometry, so occluders outside the bounds still cast.
+    const r = reach.radius;
+    Object.assign(light.shadow.camera, { left: -r, right: r, top: r, bottom: -r, near: 0,
+                                         far: 2 * reach.depth });
+    light.shadow.normalBias = (2 * r) / SUN_SHADOW_MAP; // a texel, in world units
+    light.shadow.bias = -1e-5;
   } else if (params.type === 'AREA') {
     RectAreaLightUniformsLib.init();
     const { w, h } = area(params);
@@ -56,9 +83,13 @@ export function makeLight(params, basis) {
     light.castShadow = true;
     light.shadow.mapSize.set(1024, 1024);
   }
-  if (light.shadow) light.shadow.bias = -0.0005;
+  if (light.shadow && params.type !== 'SUN') {
+    light.shadow.bias = -0.0005;
+    Object.assign(light.shadow.camera, { near: 1e-3 * reach.radius, far: 4 * reach.depth });
+  }
   light.userData.blender = { ...params };
   light.userData.basis = basis;
+  light.userData.reach = reach;
   applyParams(light, params);
   return light;
 }
@@ -71,7 +102,8 @@ export function applyParams(light, params) {
   // Blender lights shine down their local -Z; so do three.js area lights; directional and
   // spot lights aim at a target placed along that axis.
   const dir = new THREE.Vector3(0, 0, -1).transformDirection(m);
-  light.position.copy(p.type === 'SUN' ? dir.clone().multiplyScalar(-30) : pos);
+  const { reach } = light.userData;
+  light.position.copy(p.type === 'SUN' ? reach.centre.clone().addScaledVector(dir, -reach.depth) : pos);
   if (p.type === 'AREA') light.quaternion.setFromRotationMatrix(m);
   if (light.target) {
     light.target.position.copy(light.position).add(dir);

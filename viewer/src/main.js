@@ -7,7 +7,7 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
 import { decodePng, GIClient } from './gi/client.js';
 import { assignSet, cubeTexture, setUniforms } from './gi/cubes.js';
-import { applyParams, basisOf, makeLight } from './lights.js';
+import { applyParams, basisOf, makeLight, shadowReach } from './lights.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 
 const MODES = { off: 0, copy: 1, warp: 2 };
@@ -140,8 +140,10 @@ async function main() {
     }
   });
   gltfLights.forEach((l) => l.parent.remove(l));
+  const reach = shadowReach([manifest.bounds.min, manifest.bounds.max].map((p) => space.toThree(p)),
+                            new THREE.Box3().setFromObject(gltf.scene));
   for (const [name, params] of Object.entries({ ...manifest.static_lights, ...manifest.lights })) {
-    const light = makeLight(params, basis);
+    const light = makeLight(params, basis, reach);
     scene.add(light);
     if (light.target) scene.add(light.target);
     state.lights[name] = light;
@@ -331,6 +333,28 @@ async function main() {
       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
     }
     return (performance.now() - t0) / n;
+  };
+  // Benchmarks: the frame in linear light, before tone mapping (three.js tone-maps only the
+  // canvas), in a view and GI mode; RGBA float32, bottom row first, as base64.
+  window.__gimap.linearFrame = (view = 'final', mode = 'warp') => {
+    const { width, height } = renderer.domElement;
+    const target = new THREE.WebGLRenderTarget(width, height, { type: THREE.FloatType });
+    const kept = [giUniforms.uGiView.value, giUniforms.uGiMode.value];
+    giUniforms.uGiView.value = VIEWS[view];
+    giUniforms.uGiMode.value = MODES[mode];
+    renderer.setRenderTarget(target);
+    renderer.render(scene, camera);
+    const pixels = new Float32Array(width * height * 4);
+    renderer.readRenderTargetPixels(target, 0, 0, width, height, pixels);
+    renderer.setRenderTarget(null);
+    [giUniforms.uGiView.value, giUniforms.uGiMode.value] = kept;
+    target.dispose();
+    const bytes = new Uint8Array(pixels.buffer);
+    let text = '';
+    for (let i = 0; i < bytes.length; i += 0x8000) {
+      text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+    }
+    return { width, height, data: btoa(text) };
   };
   state.ready = true;
   window.__gimap.camera = camera;

@@ -28,3 +28,15 @@ test('positions map as (x, z, -y)', () => {
     blenderMatrix({ rotation: [0, 0, 0], location: [1, 2, 3] }));
   assert.deepEqual(p.toArray(), [1, 3, -2]);
 });
+
+test('lights shine where Blender shines them, for turns about every axis', () => {
+  // Blender's XYZ Euler is Rz Ry Rx; the vectors are mathutils' (tests/blender/test_lights.py).
+  const lightVectors = JSON.parse(readFileSync(new URL('../../tests/vectors/light_directions.json',
+                                                       import.meta.url)));
+  const space = new Space(vectors.three_matrix);
+  for (const { rotation, shine: blender } of lightVectors.lights) {
+    const got = shine({ rotation, location: [0, 0, 0] });
+    space.toThree(blender).forEach((v, i) => assert.ok(Math.abs(got[i] - v) < 1e-6,
+      `rotation ${rotation}: ${got} against ${space.toThree(blender)}`));
+  }
+});
