@@ -11,8 +11,10 @@ row 0 on top, so the image is N wide and 6N high.
   2N..3N-1 the depth as a 24-bit code of log(z) over [DEPTH_MIN, DEPTH_MAX] (relative step
   1.2e-6), code 2^24 - 1 for background. Mantissas are written in steps of MANTISSA_STEP (the
   decoder does not need to know): step 2 makes a 128 px node 99 KB instead of 127 KB at a GI
-  PSNR of 51 dB instead of 57 (tests/bench/results/encoding.md). The format is in
-  docs/transport.md, pinned by tests/vectors/rgbe8.json.
+  PSNR of 51 dB instead of 57 (tests/bench/results/encoding.md). Maps with the glossy part (the
+  radiance each node sees, its reflection probe) are 5N wide: columns 3N..4N-1 its mantissas
+  and 4N..5N-1 its exponents, encoded like the GI. The format is in docs/transport.md, pinned
+  by tests/vectors/rgbe8.json.
 """
 
 from __future__ import annotations
@@ -88,8 +90,9 @@ def _decode_exr(data: bytes) -> CubeMaps:
                     _unstack(ch["A"].pixels.astype(np.float32), n))
 
 
-def _encode_rgbe8(maps: CubeMaps) -> bytes:
-    gi = _stack(maps.gi.astype(np.float32))
+def _rgbe(light: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mantissas, exponents in R) of stacked linear RGB (6N, N, 3), two (6N, N, 3) uint8."""
+    gi = light.astype(np.float32)
     peak = gi.max(axis=-1)
     mant, exp = np.frexp(peak)  # peak = mant * 2**exp, mant in [0.5, 1)
     scale = np.where(peak > 1e-32, 256.0 / np.exp2(exp.astype(np.float64)), 0.0)
@@ -98,6 +101,21 @@ def _encode_rgbe8(maps: CubeMaps) -> bytes:
     rgb = np.clip(np.round(x / MANTISSA_STEP) * MANTISSA_STEP, 0,
                   256 - MANTISSA_STEP).astype(np.uint8)
     e = np.where(peak > 1e-32, np.clip(exp + 128, 0, 255), 0).astype(np.uint8)
+    exp_rgb = np.zeros_like(rgb)
+    exp_rgb[..., 0] = e
+    return rgb, exp_rgb
+
+
+def _unrgbe(rgb: np.ndarray, exp_rgb: np.ndarray) -> np.ndarray:
+    e = exp_rgb[..., 0].astype(np.int64)
+    scale = np.where(e > 0, np.exp2((e - 128).astype(np.float64)) / 256.0, 0.0)
+    light = (rgb.astype(np.float64) + 0.5) * scale[..., None]
+    light[e == 0] = 0.0
+    return light
+
+
+def _encode_rgbe8(maps: CubeMaps) -> bytes:
+    rgb, exp_rgb = _rgbe(_stack(maps.gi))
     z = _stack(maps.depth).astype(np.float64)
     finite = np.isfinite(z)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -106,9 +124,10 @@ def _encode_rgbe8(maps: CubeMaps) -> bytes:
     code = np.where(finite, np.round(np.nan_to_num(t) * _DEPTH_CODES), _BACKGROUND_CODE)
     code = code.astype(np.uint32)
     depth_rgb = np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255], -1).astype(np.uint8)
-    exp_rgb = np.zeros_like(rgb)
-    exp_rgb[..., 0] = e
-    image = np.concatenate([rgb, exp_rgb, depth_rgb], axis=1)
+    blocks = [rgb, exp_rgb, depth_rgb]
+    if maps.glossy is not None:
+        blocks += _rgbe(_stack(maps.glossy))
+    image = np.concatenate(blocks, axis=1)
     ok, png = cv2.imencode(".png", image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 6])
     if not ok:
         raise RuntimeError("PNG encoding failed")
@@ -117,15 +136,14 @@ def _encode_rgbe8(maps: CubeMaps) -> bytes:
 
 def _decode_rgbe8(data: bytes) -> CubeMaps:
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
-    n = image.shape[1] // 3
-    rgb = image[:, :n].astype(np.float64)
-    e = image[:, n:2 * n, 0].astype(np.int64)
-    scale = np.where(e > 0, np.exp2((e - 128).astype(np.float64)) / 256.0, 0.0)
-    gi = (rgb + 0.5) * scale[..., None]
-    gi[e == 0] = 0.0
-    c = image[:, 2 * n:].astype(np.uint32)
+    n = image.shape[0] // 6
+    gi = _unrgbe(image[:, :n], image[:, n:2 * n])
+    glossy = None
+    if image.shape[1] == 5 * n:
+        glossy = _unstack(_unrgbe(image[:, 3 * n:4 * n], image[:, 4 * n:]), n).astype(np.float16)
+    c = image[:, 2 * n:3 * n].astype(np.uint32)
     code = (c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]
     t = code / _DEPTH_CODES
     z = np.exp(np.log(DEPTH_MIN) + t * (np.log(DEPTH_MAX) - np.log(DEPTH_MIN)))
     z[code == _BACKGROUND_CODE] = np.inf
-    return CubeMaps(_unstack(gi, n).astype(np.float16), _unstack(z.astype(np.float32), n))
+    return CubeMaps(_unstack(gi, n).astype(np.float16), _unstack(z.astype(np.float32), n), glossy)

@@ -84,7 +84,7 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=d.denoise,
                    help="denoise the GI pass with OpenImageDenoise")
     p.add_argument("--glossy", action=argparse.BooleanOptionalAction, default=d.glossy,
-                   help="also store the glossy-indirect pass")
+                   help="also store the radiance each node sees (Cycles Combined): the reflection probe that mirrors and metals show in the viewer; left out when no material is glossy")
     p.add_argument("--no-prebake", action="store_true",
                    help="set up the store (index, lights, settings, scene.glb) and bake nothing: "
                         "the farm renders every node on demand")

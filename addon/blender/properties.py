@@ -34,8 +34,8 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                          soft_max=32)
     denoise: BoolProperty(name="Denoise", default=_DEFAULTS.denoise,
                           description="OpenImageDenoise on the GI pass")
-    glossy: BoolProperty(name="Glossy Indirect", default=_DEFAULTS.glossy,
-                         description="Also store the glossy-indirect pass")
+    glossy: BoolProperty(name="Reflections", default=_DEFAULTS.glossy,
+                         description="Also store the radiance each node sees: reflections on mirrors and metals")
     adaptive: BoolProperty(name="Adaptive", default=False,
                            description="Bake the whole tree to its depth, splitting a node only "
                                        "where its children's GI differs from what warping its "

@@ -218,7 +218,9 @@ def configure(scene, settings: BakeSettings) -> None:
     if settings.noise_threshold > 0:
         c.adaptive_threshold = settings.noise_threshold
     c.max_bounces = settings.max_bounces
-    view_layer.use_pass_glossy_indirect = settings.glossy
+    # The glossy part is the radiance the node sees (the Combined pass), the reflection probe of
+    # glossy surfaces in the viewer; Cycles' own denoiser cleans the Combined pass.
+    c.use_denoising = settings.glossy and settings.denoise
     view_layer.use_pass_normal = settings.denoise
     if settings.denoise:
         scene.compositing_node_group = _DENOISE_TREES[scene.name]
@@ -240,9 +242,10 @@ def _read_face(path: Path, layer: str, settings: BakeSettings, light_pass="Diffu
     depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
     glossy = None
     if settings.glossy:
-        glossy = np.stack([channels[f"{layer}.Glossy Indirect.{c}"] for c in "RGB"], axis=-1)
+        glossy = np.stack([channels[f"{layer}.Combined.{c}"] for c in "RGB"], axis=-1)
+        glossy = np.maximum(np.nan_to_num(glossy, nan=0.0, posinf=0.0), 0.0).astype(np.float32)
     if light_pass != "Combined":
-        gi, glossy = _no_light_on_the_sky(depth, gi, glossy)
+        (gi,) = _no_light_on_the_sky(depth, gi)
     return gi, depth, glossy
 
 

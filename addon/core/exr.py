@@ -1,8 +1,10 @@
 """The node map file: a multi-part OpenEXR, one part per cube face, written atomically.
 
 Each part is named after its face (+X ... -Z) and holds channels R, G, B (half: the diffuse
-indirect light) and Z (float: planar depth, +inf for background); an optional glossy-indirect
-part of the GI goes in channels glossy.R, glossy.G, glossy.B (half) of the same parts.
+indirect light) and Z (float: planar depth, +inf for background); an optional glossy
+part, the radiance arriving at the node's centre from each texel's direction (Cycles Combined: the
+reflection probe of mirrors and metals), goes in channels glossy.R, glossy.G, glossy.B (half) of
+the same parts.
 
 This is the one module of addon.core that uses a package beyond numpy: the OpenEXR bindings, which
 the store needs in the add-on and the farm alike (DESIGN.md, "Store"). It never imports bpy.

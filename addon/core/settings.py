@@ -33,7 +33,7 @@ class BakeSettings:
     noise_threshold : adaptive-sampling noise threshold; 0 turns adaptive sampling off
     max_bounces : Cycles total light bounces
     denoise : run OpenImageDenoise (compositor Denoise node) on the GI pass
-    glossy : also store the glossy-indirect pass
+    glossy : also store the radiance each node sees (Combined pass), the viewer's reflection probe
     """
 
     resolution: int = 64

@@ -5,8 +5,9 @@ windows. Baked with a bounds box around the room (the file's outdoor ground plan
 the bounds 222 m wide): a box object added to a copy of the file, hidden, given to --bounds.
 The viewer (headless Chromium, SwiftShader, GI warp) at the scene camera against Cycles'
 Combined render of that camera (1024 samples, denoised, the file's AgX view transform), both
-480 x 270; SSIM (scikit-image, on the grey images) and mean luminance. The picture puts them
-side by side.
+480 x 270; SSIM (scikit-image, on the grey images) and mean luminance, at two sun positions (the
+file's, and the sun turned 60 degrees about Z and 15 degrees higher: a second bake). The picture
+puts them side by side, one row per sun.
 """
 
 from __future__ import annotations
@@ -25,15 +26,19 @@ CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classro
 ROOM = ((-4.6, -6.1, -0.05), (4.6, 6.1, 3.15))  # around the room's walls (Mesh042)
 SIZE = (480, 270)
 BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--bounds",
-        "RoomBounds")
+        "RoomBounds", "--glossy")
+#: Sun rotations (XYZ Euler, radians) added to the file's: its own, and turned and raised.
+SUNS = {"the file's sun": (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
 REFERENCE_SAMPLES = 1024
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
 
 
-def with_bounds_box(path: Path) -> Path:
+def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     import bpy
     bpy.ops.wm.open_mainfile(filepath=str(CLASSROOM), use_scripts=False)
     box_object("RoomBounds", *ROOM, hide_viewport=True, hide_render=True)
+    sun = bpy.data.objects["Sun"]
+    sun.rotation_euler = [a + b for a, b in zip(sun.rotation_euler, turn)]
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     return path
 
@@ -71,37 +76,42 @@ def viewer_frame(store: Path, out: Path) -> None:
         browser.close()
 
 
-def main() -> dict:
+def one_sun(index: int, turn) -> dict:
     from skimage.metrics import structural_similarity
-    WORK.mkdir(parents=True, exist_ok=True)
-    blend = with_bounds_box(WORK / "classroom_box.blend")
-    store = WORK / "classroom_store"
+    blend = with_bounds_box(WORK / f"classroom_box_{index}.blend", turn)
+    store = WORK / f"classroom_store_{index}"
     t0 = time.perf_counter()
     if not (store / "store.sqlite").is_file():
         run_farm("bake", blend, "--out", store, *BAKE, check=True)
     bake_s = time.perf_counter() - t0
-    ref_path, view_path = WORK / "classroom_cycles.png", WORK / "classroom_viewer.png"
+    ref_path, view_path = WORK / f"classroom_cycles_{index}.png", WORK / f"classroom_viewer_{index}.png"
     ref_s = cycles_reference(blend, ref_path)
     viewer_frame(store, view_path)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
     grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255 for x in (ref, view)]
     ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
     lum = float(grey[1].mean() / grey[0].mean())
-    pair = np.concatenate([ref, view], axis=1)
+    return {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
+            "reference_seconds": ref_s, "pair": np.concatenate([ref, view], axis=1)}
+
+
+def main() -> dict:
+    WORK.mkdir(parents=True, exist_ok=True)
+    runs = {name: one_sun(i, turn) for i, (name, turn) in enumerate(SUNS.items())}
+    pair = np.concatenate([r.pop("pair") for r in runs.values()], axis=0)
     pair = cv2.copyMakeBorder(pair, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
     cv2.putText(pair, f"Cycles {REFERENCE_SAMPLES} spp (left) | viewer, GI warp (right) | "
                       f"{CREDIT}", (6, pair.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                 (0, 0, 0), 1, cv2.LINE_AA)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(RESULTS / "classroom.png"), pair)
-    result = {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
-              "reference_seconds": ref_s, "size": SIZE}
+    result = {"suns": runs, "size": SIZE, "bake": list(BAKE)}
+    rows = [[name, f"{r['ssim']:.3f}", f"{r['luminance_ratio']:.2f}", f"{r['bake_seconds']:.0f} s",
+             f"{r['reference_seconds']:.0f} s"] for name, r in runs.items()]
     lines = ["# A real scene: the viewer against Cycles", "", __doc__.strip(), "",
-             *table(["measure", "value"], [
-                 ["SSIM, viewer against Cycles", f"{ssim:.3f}"],
-                 ["mean luminance, viewer / Cycles", f"{lum:.2f}"],
-                 ["bake (" + " ".join(BAKE) + ")", f"{bake_s:.0f} s"],
-                 [f"Cycles reference ({REFERENCE_SAMPLES} spp)", f"{ref_s:.0f} s"]]), "",
+             "Bake: `" + " ".join(BAKE) + "`.", "",
+             *table(["sun", "SSIM, viewer against Cycles", "mean luminance, viewer / Cycles",
+                     "bake", f"Cycles reference ({REFERENCE_SAMPLES} spp)"], rows), "",
              "![Cycles and the viewer, side by side](classroom.png)", "",
              f"Scene: {CREDIT}."]
     write("classroom", result, lines)

@@ -109,3 +109,23 @@ def test_texels_half_on_the_sky_carry_their_surface_light():
     assert 0 < seen.mean() < 1
     assert (gi[~seen] == 0).all()  # the sky: no light
     assert np.allclose(gi[seen].mean(axis=-1), 1.0, rtol=0.1), gi[seen].mean(axis=-1)
+
+
+def test_the_glossy_part_is_the_radiance_the_node_sees():
+    """With --glossy the maps carry what a camera at the node's centre sees (Cycles' Combined),
+    the viewer's reflection probe: a sideways face (+X) shows the sky's radiance (0.5) above the
+    horizon and the lit floor (0.8 x 0.5 under a sky of 0.5) below it; the GI there is the
+    floor's irradiance, 0 on the sky."""
+    scene = floor_under(0.5)
+    settings = BakeSettings(resolution=8, samples=64, denoise=False, glossy=True)
+    with render.render_setup(scene, settings) as rig:
+        maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), settings)
+    side = 0  # +X: rows 0..3 above the horizon, 4..7 the floor out to 20 m
+    sky = np.isinf(maps.depth[side])
+    assert sky[:4].all() and not sky[6:].any()
+    radiance = maps.glossy[side].astype(np.float64)
+    np.testing.assert_allclose(radiance[sky].mean(axis=0), 0.5, rtol=0.02)
+    floor = radiance[6:].mean(axis=(0, 1))
+    np.testing.assert_allclose(floor, 0.8 * 0.5, rtol=0.1)
+    assert not maps.gi[side][sky].any()
+    assert maps.glossy[DOWN].mean() > 0.3  # the floor below

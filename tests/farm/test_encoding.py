@@ -79,3 +79,22 @@ def test_rgbe8_reproduces_the_shared_vectors():
             else:
                 np.testing.assert_allclose(decoded.depth[face, 0, 0], case["decoded_depth"],
                                            rtol=1e-6)
+
+
+def test_rgbe8_puts_the_glossy_part_in_two_more_blocks_like_the_gi():
+    """Maps with the glossy part (the radiance each node sees) are 5N wide: its mantissas and
+    exponents are the GI's encoding of the same values, so the vectors pin them too."""
+    import cv2
+    from helpers import load_vectors
+    chunk = load_vectors("rgbe8")["cases"][:6]
+    maps = _vector_maps(chunk)
+    with_glossy = CubeMaps(maps.gi, maps.depth, maps.gi.copy())
+    png = enc.encode(with_glossy, "rgbe8")
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
+    assert image.shape == (6, 5, 3)
+    for face, case in enumerate(chunk):
+        assert image[face, 3].tolist() == case["mantissa"], case["name"]
+        assert image[face, 4].tolist() == [case["exponent"], 0, 0], case["name"]
+    decoded = enc.decode(png, "rgbe8")
+    np.testing.assert_array_equal(decoded.glossy, decoded.gi)
+    assert enc.decode(enc.encode(maps, "rgbe8"), "rgbe8").glossy is None

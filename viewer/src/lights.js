@@ -56,6 +56,13 @@ export function shadowReach(bounds, sceneBox) {
 
 const SUN_SHADOW_MAP = 2048;
 
+// A sun of angular diameter `angle` casts a penumbra of radius d tan(angle / 2) at a distance d
+// behind its occluder. In the orthographic shadow map, depth 0..1 spans far - near and uv 0..1
+// spans the camera's width: the radius per unit of depth, in uv (soft_shadows.glsl.js).
+export function penumbraScale(angle, camera) {
+  return ((camera.far - camera.near) * Math.tan(angle / 2)) / (camera.right - camera.left);
+}
+
 export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), radius: 15, depth: 30 }) {
   const color = new THREE.Color(...params.color);
   let light;
@@ -70,6 +77,7 @@ export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), 
                                          far: 2 * reach.depth });
     light.shadow.normalBias = (2 * r) / SUN_SHADOW_MAP; // a texel, in world units
     light.shadow.bias = -1e-5;
+    light.shadow.blurSamples = 0;
   } else if (params.type === 'AREA') {
     RectAreaLightUniformsLib.init();
     const { w, h } = area(params);
@@ -109,6 +117,7 @@ export function applyParams(light, params) {
     light.target.position.copy(light.position).add(dir);
     light.target.updateMatrixWorld();
   }
+  if (p.type === 'SUN') light.shadow.radius = penumbraScale(p.angle ?? 0, light.shadow.camera);
   light.color.setRGB(...p.color);
   light.intensity = p.on === false ? 0 : intensityOf(p);
   light.visible = p.on !== false;

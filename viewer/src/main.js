@@ -6,9 +6,10 @@ import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
 import { decodePng, GIClient } from './gi/client.js';
-import { assignSet, cubeTexture, setUniforms } from './gi/cubes.js';
+import { assignReflection, assignSet, cubeTexture, reflectionUniforms, setUniforms } from './gi/cubes.js';
 import { applyParams, basisOf, makeLight, shadowReach } from './lights.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
+import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
 
 const MODES = { off: 0, copy: 1, warp: 2 };
 // How long the first frame waits for the first GI map (then it renders without).
@@ -21,7 +22,7 @@ const timing = {};
 const mark = (name) => { if (!(name in timing)) timing[name] = performance.now(); };
 window.__gimap = { state, timing };
 
-const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), uGiFade: { value: 1 },
+const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), ...reflectionUniforms(), uGiFade: { value: 1 },
                      uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiCamera: { value: new THREE.Vector3() },
                      uGiToBlender: { value: new THREE.Matrix4() } }; // the manifest's, inverted
 
@@ -36,15 +37,28 @@ function patchMaterial(material) {
       .replace('#include <project_vertex>',
                '#include <project_vertex>\nvGiWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;');
     shader.fragmentShader = shader.fragmentShader
+      .replace('#include <shadowmap_pars_fragment>', softShadowChunk())
       .replace('#include <common>', `#include <common>
 in vec3 vGiWorld;
 uniform float uGiFade;
 uniform int uGiMode, uGiView;
 uniform vec3 uGiCamera;
 uniform mat4 uGiToBlender;
+uniform sampler2D uGiRefl, uGiReflCube, uGiSky;
+uniform vec3 uGiReflCentre;
+uniform float uGiReflN, uGiReach, uGiSkyN;
+uniform bool uGiHasRefl, uGiHasSky;
 ${setDecl('A')}${setDecl('B')}${functions}`)
-      .replace('#include <lights_fragment_end>', `#include <lights_fragment_end>
+      .replace('#include <lights_fragment_end>', `
 vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
+// Reflections from the node's radiance cube, into three.js's own indirect specular (its
+// Fresnel and roughness terms); only where the specular lobe is worth a march.
+if (uGiHasRefl && uGiMode == 2 && (material.metalness > 0.01 || material.roughness < 0.5)) {
+  vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
+  radiance += giReflect(uGiReflCube, uGiRefl, uGiReflCentre, uGiReflN, giP, giR, uGiReach,
+                        material.roughness, uGiHasSky, uGiSky, uGiSkyN);
+}
+#include <lights_fragment_end>
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 if (uGiMode == 2 && uGiCountA > 0) {
   giA = ${setCall('A', 'giP', 'true')};
@@ -54,11 +68,14 @@ if (uGiMode == 2 && uGiCountA > 0) {
 } else if (uGiMode == 1 && uGiCountA > 0) {
   giA = vec4(giCopy(uGiRef0A, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, uGiN0A, giP), 0.0);
 }
-reflectedLight.indirectDiffuse += material.diffuseColor * giA.rgb;`)
+// The diffuse albedo: the base colour less metalness (three.js's diffuseContribution; its
+// diffuseColor is the base colour, metals included). Cycles' Diffuse Indirect times this is
+// the GI a metal does not have.
+reflectedLight.indirectDiffuse += material.diffuseContribution * giA.rgb;`)
       .replace('#include <opaque_fragment>', `#include <opaque_fragment>
 if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb);`);
   };
-  material.customProgramCacheKey = () => 'gimap-gi-v2';
+  material.customProgramCacheKey = () => 'gimap-gi-v5';
   material.needsUpdate = true;
 }
 
@@ -113,7 +130,8 @@ async function main() {
   renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
   renderer.setSize(window.innerWidth, window.innerHeight);
   renderer.shadowMap.enabled = true;
-  renderer.shadowMap.type = THREE.PCFSoftShadowMap;
+  // Raw depth in the shadow maps: the soft shadows (shaders/soft_shadows.glsl.js) read it.
+  renderer.shadowMap.type = THREE.BasicShadowMap;
   // The geometry is static and lights move only when told: shadow maps are rendered once and
   // again after a light change, not every frame (most of a frame's cost without a GPU).
   renderer.shadowMap.autoUpdate = false;
@@ -124,7 +142,13 @@ async function main() {
   const scene = new THREE.Scene();
   scene.background = new THREE.Color(0x000000);
   const sky = manifest.world_url ? await skyBox(manifest.world_url) : null;
-  if (sky) scene.add(sky);
+  if (sky) {
+    scene.add(sky);
+    // Reflected rays that leave the scene show the world too.
+    Object.assign(giUniforms.uGiSky, { value: sky.material.uniforms.uSky.value });
+    giUniforms.uGiSkyN.value = sky.material.uniforms.uSkyN.value;
+    giUniforms.uGiHasSky.value = true;
+  }
   const gltf = await new GLTFLoader().loadAsync(manifest.gltf_url.replace(/^\//, ''));
   mark('gltf');
   const glb = performance.getEntriesByType('resource').find((e) => e.name.endsWith('.glb'));
@@ -152,6 +176,7 @@ async function main() {
   // Clip planes: the scene camera's (what Cycles renders with), else from the bounds' size, so
   // a scene in millimetres or kilometres is neither clipped nor z-fighting.
   const diagonal = Math.hypot(...manifest.bounds.max.map((v, a) => v - manifest.bounds.min[a]));
+  giUniforms.uGiReach.value = diagonal; // how far a reflected ray is marched
   const start = gltf.cameras[0];
   const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight,
                                              start ? start.near : 1e-3 * diagonal,
@@ -297,6 +322,7 @@ async function main() {
     assignSet(giUniforms, 'A', a.refs, a.fallback);
     const b = client.references(camB, fwdB, 'previous');
     assignSet(giUniforms, 'B', b.refs, b.fallback);
+    assignReflection(giUniforms, a.refs.find((r) => r.radiance) || null);
     giUniforms.uGiFade.value = client.fade;
     giUniforms.uGiCamera.value.copy(camera.position);
     showBox(boxes.used, client.current && client.current.key);
@@ -358,6 +384,7 @@ async function main() {
   };
   state.ready = true;
   window.__gimap.camera = camera;
+  window.__gimap.scene = scene;
   window.__gimap.controls = controls;
   // Ask for the camera's node before the first frame and give its maps a moment (locate and
   // map are a few hundred ms on a local farm): the first frame then has GI, and its shaders are

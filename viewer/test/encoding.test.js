@@ -46,3 +46,27 @@ test('the depth range is the one the vectors use', () => {
   assert.equal(smallest.depth_code, 0);
   assert.equal(largest.depth_code, 2 ** 24 - 2);
 });
+
+// With the glossy part (5N wide), the radiance texels are RGBE like the GI: each vector's GI
+// bytes in the radiance columns decode to its GI values, and the GI and depth are unchanged.
+test('a 5N-wide map decodes its radiance like the GI', () => {
+  const six = cases.slice(0, 6);
+  const rgba = new Uint8ClampedArray(5 * 6 * 4);
+  six.forEach((c, face) => {
+    const row = face * 5 * 4;
+    rgba.set([...c.mantissa, 255], row);
+    rgba.set([c.exponent, 0, 0, 255], row + 4);
+    rgba.set([...c.depth_bytes, 255], row + 8);
+    rgba.set([...c.mantissa, 255], row + 12);
+    rgba.set([c.exponent, 0, 0, 255], row + 16);
+  });
+  const { n, data, radiance } = decodeRgbe8(rgba, 5, 6);
+  assert.equal(n, 1);
+  six.forEach((c, face) => {
+    c.decoded_gi.forEach((v, i) => {
+      assert.ok(Math.abs(radiance[face * 4 + i] - v) <= 1e-6 * Math.abs(v), `${c.name} radiance[${i}]`);
+      assert.ok(Math.abs(data[face * 4 + i] - v) <= 1e-6 * Math.abs(v), `${c.name} gi[${i}]`);
+    });
+  });
+  assert.equal(decodeRgbe8(image(six), 3, 6).radiance, null);
+});

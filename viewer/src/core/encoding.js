@@ -1,17 +1,23 @@
 // Decoding of the farm's rgbe8 maps (farm/encoding.py): a PNG 3N wide and 6N high, faces
 // stacked vertically; columns [0, N) RGBE mantissas, [N, 2N) exponents in R, [2N, 3N) depth as
-// a 24-bit code of log(z) over [DEPTH_MIN, DEPTH_MAX], 2^24 - 1 for background.
+// a 24-bit code of log(z) over [DEPTH_MIN, DEPTH_MAX], 2^24 - 1 for background. A map with the
+// glossy part (the radiance the node sees, its reflection probe) is 5N wide: [3N, 4N) its
+// mantissas, [4N, 5N) its exponents.
 
 export const DEPTH_MIN = 1e-4;
 export const DEPTH_MAX = 1e5;
 const DEPTH_CODES = 2 ** 24 - 2;
 const BACKGROUND = 2 ** 24 - 1;
 
-// rgba: Uint8ClampedArray of the PNG (width 3N, height 6N). Returns Float32Array RGBA of
-// N x 6N texels: rgb = GI, a = planar depth (Infinity for background), row 0 first.
+const rgbe = (rgba, m, e) => (rgba[e] > 0 ? (rgba[m] + 0.5) * (2 ** (rgba[e] - 128) / 256) : 0);
+
+// rgba: Uint8ClampedArray of the PNG (width 3N or 5N, height 6N). Returns {n, data, radiance}:
+// data, Float32Array RGBA of N x 6N texels, rgb = GI, a = planar depth (Infinity for
+// background), row 0 first; radiance likewise (a = 1) or null without the glossy part.
 export function decodeRgbe8(rgba, width, height) {
-  const n = width / 3;
+  const n = height / 6;
   const out = new Float32Array(n * height * 4);
+  const radiance = width === 5 * n ? new Float32Array(n * height * 4) : null;
   const logMin = Math.log(DEPTH_MIN);
   const logRange = Math.log(DEPTH_MAX) - logMin;
   for (let y = 0; y < height; y++) {
@@ -26,7 +32,13 @@ export function decodeRgbe8(rgba, width, height) {
       const d = (y * width + 2 * n + x) * 4;
       const code = rgba[d] * 65536 + rgba[d + 1] * 256 + rgba[d + 2];
       out[o + 3] = code === BACKGROUND ? Infinity : Math.exp(logMin + (code / DEPTH_CODES) * logRange);
+      if (radiance) {
+        const r = (y * width + 3 * n + x) * 4;
+        const re = (y * width + 4 * n + x) * 4;
+        for (let c = 0; c < 3; c++) radiance[o + c] = rgbe(rgba, r + c, re);
+        radiance[o + 3] = 1;
+      }
     }
   }
-  return { n, data: out };
+  return { n, data: out, radiance };
 }

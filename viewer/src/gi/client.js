@@ -153,9 +153,10 @@ export class GIClient {
         const centre = header ? header.split(',').map(Number) : served.centre;
         const blob = await r.blob();
         this.stats.bytes += blob.size;
-        const { n, data } = await decodePng(blob);
+        const { n, data, radiance } = await decodePng(blob);
         const buf = { key: served.key, level: served.level, lightKey: served.light_key,
                       url: served.url, centre, n, texture: cubeTexture(n, data),
+                      radiance: radiance ? cubeTexture(n, radiance) : null,
                       fresh: served.fresh };
         this.cache.set(id, buf);
         if (this.cache.size > CACHE_NODES) this.evict();
@@ -169,7 +170,11 @@ export class GIClient {
     const keep = new Set([this.current, this.standby, this.previous, this.parent]);
     for (const [id, buf] of this.cache) {
       if (this.cache.size <= CACHE_NODES) break;
-      if (!keep.has(buf)) { buf.texture.dispose(); this.cache.delete(id); }
+      if (!keep.has(buf)) {
+        buf.texture.dispose();
+        if (buf.radiance) buf.radiance.dispose();
+        this.cache.delete(id);
+      }
     }
   }
 

@@ -40,3 +40,22 @@ export function assignSet(uniforms, suffix, refs, fallback) {
     uniforms[`uGiNF${suffix}`].value = fallback.n;
   }
 }
+
+// Reflections: the radiance cube of one node (its glossy part) with that node's maps (for the
+// depth that corrects parallax), and the world cube for rays that leave the scene.
+export function reflectionUniforms() {
+  return { uGiRefl: { value: EMPTY }, uGiReflCube: { value: EMPTY },
+           uGiReflCentre: { value: new THREE.Vector3() }, uGiReflN: { value: 1 },
+           uGiHasRefl: { value: false }, uGiReach: { value: 1 },
+           uGiSky: { value: EMPTY }, uGiSkyN: { value: 1 }, uGiHasSky: { value: false } };
+}
+
+// ref: {texture, radiance (texture), centre, n} or null (no reflections this frame).
+export function assignReflection(uniforms, ref) {
+  uniforms.uGiHasRefl.value = Boolean(ref && ref.radiance);
+  if (!uniforms.uGiHasRefl.value) return;
+  uniforms.uGiRefl.value = ref.radiance;
+  uniforms.uGiReflCube.value = ref.texture;
+  uniforms.uGiReflCentre.value.fromArray(ref.centre);
+  uniforms.uGiReflN.value = ref.n;
+}

@@ -10,6 +10,8 @@ export const DEPTH_REL_TOL = 0.01;
 export const DEPTH_TEXEL_TOL = 1.5;
 export const HOLE_FILL_TOL_SCALE = 4.0;
 export const HOLE_FILL_RADIUS = 2;
+// Steps of a reflected ray's march through a node's depth (giReflect), before its bisection.
+export const REFLECT_STEPS = 16;
 
 // Codes of the per-pixel "used" output, as in warp.py.
 export const CODES = { FILLED: 3, FALLBACK: 4, HOLE: -1, BACKGROUND: -2 };
@@ -131,6 +133,60 @@ vec4 giWarpFading(vec3 P, int count, sampler2D ref0, vec3 c0, float n0) {
   if (count == 0) return vec4(0.0, 0.0, 0.0, -1.0);
   vec4 r = giSampleCube(ref0, c0, n0, P, true);
   return r.a > 0.0 ? vec4(r.rgb, 0.0) : vec4(0.0, 0.0, 0.0, -1.0);
+}
+
+// Reflections (mirrors, metals, glossy floors): the radiance a node saw (its glossy part, Cycles'
+// Combined from its centre c) along the ray from P in direction R, parallax-corrected with the
+// node's depth: the ray is marched (steps growing to reach) until it passes behind the surface
+// the node saw in its direction, then refined by bisection; a ray that only ever sees
+// background texels leaves the scene and shows the world cube. Rough surfaces average a 3 x 3
+// block of radiance texels, wider with roughness. Returns the radiance (0 without a world).
+vec3 giRadianceAt(sampler2D radiance, float n, vec3 d, float roughness) {
+  int face; float row; float col; float z;
+  giLocate(d, n, face, row, col, z);
+  int ni = int(n);
+  float spread = max(0.0, roughness * roughness * n * 0.25);
+  if (spread < 0.5) return giTexel(radiance, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).rgb;
+  vec3 total = vec3(0.0);
+  for (int t = 0; t < 9; t++) {
+    float dr = float(t / 3 - 1) * spread, dc = float(t - 3 * (t / 3) - 1) * spread;
+    total += giTexel(radiance, face, clamp(int(row + dr), 0, ni - 1), clamp(int(col + dc), 0, ni - 1), ni).rgb;
+  }
+  return total / 9.0;
+}
+
+vec3 giReflect(sampler2D cube, sampler2D radiance, vec3 c, float n, vec3 P, vec3 R, float reach,
+               float roughness, bool hasSky, sampler2D sky, float skyN) {
+  const int STEPS = ${REFLECT_STEPS};
+  int face; float row; float col; float z;
+  int ni = int(n);
+  // Start past P's own texel (the node sees P's surface there).
+  float start = max(0.002 * reach, 4.0 * length(P - c) / n);
+  float before = start, t = start, wall = 0.0;
+  bool hit = false;
+  for (int i = 0; i <= STEPS; i++) {
+    t = start + (reach - start) * float(i * i) / float(STEPS * STEPS);
+    vec3 d = P + t * R - c;
+    giLocate(d, n, face, row, col, z);
+    wall = giTexel(cube, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).a;
+    if (z >= wall) { hit = true; break; }
+    before = t;
+  }
+  if (!hit) {
+    // Out of reach: the sky where the node saw background that way (faces that see only sky
+    // are stored without radiance), else what it saw there.
+    if (wall > 1e30) return hasSky ? giRadianceAt(sky, skyN, R, 0.0) : vec3(0.0);
+    return giRadianceAt(radiance, n, P + reach * R - c, roughness);
+  }
+  float lo = before, hi = t;
+  for (int i = 0; i < 5; i++) {
+    float mid = 0.5 * (lo + hi);
+    vec3 d = P + mid * R - c;
+    giLocate(d, n, face, row, col, z);
+    float wall = giTexel(cube, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).a;
+    if (z >= wall) hi = mid; else lo = mid;
+  }
+  return giRadianceAt(radiance, n, P + hi * R - c, roughness);
 }
 
 // Cross-fade of two warps (the set faded out, the set faded in, fade 0..1), per texel: mixed

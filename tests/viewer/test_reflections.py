@@ -1,0 +1,65 @@
+"""Mirrors and metals in the viewer reflect what the nodes saw (issue 13): a chrome floor under
+a sky coloured by direction shows the sky it reflects, not the black of a metal's missing
+diffuse GI."""
+
+import cv2
+import numpy as np
+import pytest
+
+from helpers import TINY_BAKE, FarmServer, run_farm
+
+bpy = pytest.importorskip("bpy")
+
+VIEWPORT = {"width": 320, "height": 240}
+
+
+def chrome_floor_scene(path):
+    """A chrome floor (metallic 1, roughness 0.05) and a white block under a world coloured by
+    direction (+X red, +Y green, +Z blue); the camera 0.6 m up looking along +X, 40 degrees
+    down at the floor."""
+    from addon.blender import scenes
+    from support.bpy_scenes import direction_world
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    chrome = scenes.material("chrome", (0.9, 0.9, 0.9), roughness=0.05, metallic=1.0)
+    white = scenes.material("white", (0.8, 0.8, 0.8))
+    scenes.box("floor", (-10, -10, -0.1), (10, 10, 0.0), chrome)
+    scenes.box("block", (3.0, 1.0, 0.0), (4.0, 2.0, 1.0), white)
+    direction_world(scene, 0.6)
+    scenes.camera("Camera", (0.0, 0.0, 0.6), (50.0, 0.0, -90.0), lens=18.0)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
+    blend = chrome_floor_scene(tmp_path / "chrome.blend")
+    store = tmp_path / "store"
+    run_farm("bake", blend, "--out", store, *TINY_BAKE, "--glossy", check=True)
+    with FarmServer(store, workers=0) as server:
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(f"{server.base}/")
+        page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || "
+                               "window.__gimap.error)", timeout=90000)
+        assert page.evaluate("window.__gimap.error || ''") == ""
+        assert page.evaluate("Boolean(window.__gimap.client.current.radiance)")
+        page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
+                      "document.getElementById('stats').style.display = 'none'")
+        page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
+
+        def shot():
+            frames = page.evaluate("window.__gimap.state.frames")
+            page.wait_for_function(f"window.__gimap.state.frames > {frames + 3}", timeout=30000)
+            return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
+
+        mirror = shot()
+        page.evaluate("window.__gimap.setMode('off')")
+        black = shot()
+        page.close()
+    cv2.imwrite(str(artifacts / "viewer_chrome_floor_and_off.png"), np.concatenate([mirror, black], 1))
+    h = VIEWPORT["height"]
+    floor = mirror[int(0.75 * h):].reshape(-1, 3).mean(axis=0)  # BGR
+    # The floor mirrors the sky up and ahead (+X and +Z: red and blue, no green).
+    assert floor.mean() > 40 and floor[2] > floor[1] + 8 and floor[0] > floor[1] + 8, floor
+    # Without the maps a metal has neither diffuse GI nor a reflection here: black.
+    assert black[int(0.75 * h):].mean() < 0.25 * floor.mean(), black[int(0.75 * h):].mean()
