@@ -17,7 +17,7 @@ USAGE = """usage: python -m farm COMMAND ...
 
 commands:
   bake SCENE.blend --out DIR [options]   bake GI maps into a store (see: bake --help)
-  scene {demo,cornell,courtyard} OUT.blend  build and save a generated scene
+  scene {demo,cornell,courtyard,two_rooms} OUT.blend  build and save a generated scene
   serve --store DIR [--blend SCENE.blend] [--host H] [--port P] [--workers N]
         [--backend local|ray] [--token T] ...
                                           start the farm (API, render workers, viewer;
@@ -27,7 +27,7 @@ commands:
 
 def scene_main(argv) -> int:
     p = argparse.ArgumentParser(prog="python -m farm scene")
-    p.add_argument("name", choices=("demo", "cornell", "courtyard"))
+    p.add_argument("name", choices=("demo", "cornell", "courtyard", "two_rooms"))
     p.add_argument("out", help="where to save the .blend")
     args = p.parse_args(argv)
     from addon.blender import cli, scenes

@@ -220,11 +220,42 @@ def build_courtyard() -> None:
     camera("Camera", (0.0, -8.0, 1.7), (88.0, 0.0, 0.0))
 
 
-SCENES = {"demo": build_demo_scene, "cornell": build_cornell_box, "courtyard": build_courtyard}
+#: The two rooms of build_two_rooms: (x0, x1) each, the shared wall between them.
+#: The wall is off the octree's cell boundaries (x = 0 is one): at depth 3 the cell from x = 0
+#: to 1.06 has its centre (the capture point) in the lit room, 2 cm from the wall, and most of
+#: its box in the dark room: a visitor there is served a probe on the other side of the wall.
+TWO_ROOMS = {"lit": (-4.05, 0.55), "dark": (0.65, 4.05), "wall": (0.55, 0.65)}
+
+
+def build_two_rooms() -> None:
+    """A light-leak test: two closed rooms (4.6 and 3.4 m by 4 x 3 m) side by side along x sharing a 10 cm wall,
+    one lit by an area lamp under its ceiling, the other with no light at all (so Cycles' GI is 0
+    there: whatever a method shows in it leaked through the wall). White matte materials;
+    the camera in the dark room, looking at the shared wall."""
+    reset()
+    scene = bpy.context.scene
+    cycles_defaults(scene)
+    white = material("white", (0.8, 0.8, 0.8), roughness=1.0)
+    white.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    (lx0, _), (_, dx1) = TWO_ROOMS["lit"], TWO_ROOMS["dark"]
+    t = 0.2  # outer walls, floor and roof
+    box("floor", (lx0 - t, -t, -t), (dx1 + t, 4.0 + t, 0.0), white)
+    box("roof", (lx0 - t, -t, 3.0), (dx1 + t, 4.0 + t, 3.0 + t), white)
+    box("west", (lx0 - t, -t, 0.0), (lx0, 4.0 + t, 3.0), white)
+    box("east", (dx1, -t, 0.0), (dx1 + t, 4.0 + t, 3.0), white)
+    box("south", (lx0, -t, 0.0), (dx1, 0.0, 3.0), white)
+    box("north", (lx0, 4.0, 0.0), (dx1, 4.0 + t, 3.0), white)
+    box("shared_wall", (TWO_ROOMS["wall"][0], 0.0, 0.0), (TWO_ROOMS["wall"][1], 4.0, 3.0), white)
+    area_light("lamp", (-1.75, 2.0, 2.9), 1.0, 800.0, dynamic=False)
+    camera("Camera", (3.0, 2.0, 1.5), (90.0, 0.0, 90.0), lens=18.0)
+
+
+SCENES = {"demo": build_demo_scene, "cornell": build_cornell_box, "courtyard": build_courtyard,
+          "two_rooms": build_two_rooms}
 
 
 def build_and_save(name: str, path) -> Path:
-    """Build scene ``name`` (demo, cornell or courtyard) and save it to ``path``."""
+    """Build scene ``name`` (a key of SCENES) and save it to ``path``."""
     if name not in SCENES:
         raise KeyError(f"unknown scene {name!r}; choose from {sorted(SCENES)}")
     SCENES[name]()

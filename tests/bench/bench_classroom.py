@@ -12,6 +12,8 @@ puts them side by side, one row per sun.
 
 from __future__ import annotations
 
+import json
+import shutil
 import time
 from pathlib import Path
 
@@ -80,12 +82,21 @@ def one_sun(index: int, turn) -> dict:
     from skimage.metrics import structural_similarity
     blend = with_bounds_box(WORK / f"classroom_box_{index}.blend", turn)
     store = WORK / f"classroom_store_{index}"
-    t0 = time.perf_counter()
-    if not (store / "store.sqlite").is_file():
+    baked = store / "bench_bake.json"  # the bake's time, kept with the store it made
+    if not baked.is_file():
+        shutil.rmtree(store, ignore_errors=True)
+        t0 = time.perf_counter()
         run_farm("bake", blend, "--out", store, *BAKE, check=True)
-    bake_s = time.perf_counter() - t0
+        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(BAKE)}))
+    bake_s = json.loads(baked.read_text())["seconds"]
     ref_path, view_path = WORK / f"classroom_cycles_{index}.png", WORK / f"classroom_viewer_{index}.png"
-    ref_s = cycles_reference(blend, ref_path)
+    # The reference depends on the file, the sun and the samples only: rendered once (7 min).
+    timing = ref_path.with_suffix(".json")
+    if ref_path.is_file() and timing.is_file():
+        ref_s = json.loads(timing.read_text())["seconds"]
+    else:
+        ref_s = cycles_reference(blend, ref_path)
+        timing.write_text(json.dumps({"seconds": ref_s, "samples": REFERENCE_SAMPLES}))
     viewer_frame(store, view_path)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
     grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255 for x in (ref, view)]

@@ -55,6 +55,9 @@ export function shadowReach(bounds, sceneBox) {
 }
 
 const SUN_SHADOW_MAP = 2048;
+// The sun's shadow map spans this many bounds radii across: what visitors see through windows
+// (a corridor, the next building) is shadowed too, beyond that the ground counts as lit.
+const SUN_SHADOW_REACH = 2;
 
 // A sun of angular diameter `angle` casts a penumbra of radius d tan(angle / 2) at a distance d
 // behind its occluder. In the orthographic shadow map, depth 0..1 spans far - near and uv 0..1
@@ -72,7 +75,7 @@ export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), 
     light.shadow.mapSize.set(SUN_SHADOW_MAP, SUN_SHADOW_MAP);
     // Across: the bounds (the shadow map's texels where visitors are); along the light: all the
     // geometry, so occluders outside the bounds still cast.
-    const r = reach.radius;
+    const r = SUN_SHADOW_REACH * reach.radius;
     Object.assign(light.shadow.camera, { left: -r, right: r, top: r, bottom: -r, near: 0,
                                          far: 2 * reach.depth });
     light.shadow.normalBias = (2 * r) / SUN_SHADOW_MAP; // a texel, in world units
