@@ -49,9 +49,10 @@ def views():
     return out
 
 
-def luminance(gi) -> float:
-    gi = np.nan_to_num(np.asarray(gi, np.float64))
-    return float((gi @ [0.2126, 0.7152, 0.0722]).mean())
+def luminance(gi, q=None) -> float:
+    """Mean luminance of a GI image, or its ``q``-th percentile."""
+    lum = np.nan_to_num(np.asarray(gi, np.float64)) @ [0.2126, 0.7152, 0.0722]
+    return float(lum.mean() if q is None else np.percentile(lum, q))
 
 
 def main() -> dict:
@@ -80,22 +81,26 @@ def main() -> dict:
             needed.update(tree.leaf_path(cam.position))
         cubes, summary, seconds = bake_nodes(scene, tree, needed, WORK / f"leak_d{depth}")
         dark = {m: [] for m in METHODS}
+        peak = {m: [] for m in METHODS}
         lit = {m: [] for m in METHODS}
         row = []
         for (room, cam), frame in zip(rooms_and_cams, frames):
             served, ranked, parent = viewer_references(tree, cubes, cam, cam.position, cam.position)
             positions = frame["positions"]
             gi = {"copy": copy_lookup(served, cam, positions),
-                  "3D image warping": forward_splat(served, cam),
+                  "3D image warping": forward_splat(served, cam, positions),
                   "texture warp, 3 refs + fill": warp.warp(positions, ranked, fill=True,
                                                            fallback=parent)[0]}
             for m, g in gi.items():
                 (dark if room == "dark" else lit)[m].append(luminance(g))
+                if room == "dark":
+                    peak[m].append(luminance(g, 99))
             if room == "dark" and cam.position[0] < 1.0 and not row:
                 row = [frame["gi"], *(gi[m] for m in METHODS)]
         result["depths"][depth] = {
             "nodes": len(needed), "bake_seconds": seconds,
             "leak": {m: float(np.mean(dark[m]) / lit_cycles) for m in METHODS},
+            "peak": {m: float(np.max(peak[m]) / lit_cycles) for m in METHODS},
             "lit_ratio": {m: float(np.mean(lit[m]) / lit_cycles) for m in METHODS}}
         # The dark room looking at the shared wall, exposed for the lit room's level: a leak
         # shows as light on the wall.
@@ -110,14 +115,16 @@ def main() -> dict:
     rows = []
     for depth, d in result["depths"].items():
         for m in METHODS:
-            rows.append([depth, m, f"{100 * d['leak'][m]:.2f}%", f"{d['lit_ratio'][m]:.2f}",
+            rows.append([depth, m, f"{100 * d['leak'][m]:.2f}%", f"{100 * d['peak'][m]:.2f}%",
+                         f"{d['lit_ratio'][m]:.2f}",
                          "yes" if m.startswith("texture") and d["leak"][m] <= TARGET else
                          ("no" if m.startswith("texture") else "")])
     lines = ["# Light leaks through a 10 cm wall", "", __doc__.strip(), "",
              f"Cycles (256 spp, denoised): lit room mean GI {lit_cycles:.4f}, dark room "
              f"{dark_cycles:.2e} ({100 * dark_cycles / lit_cycles:.3f}% of the lit room: its "
              "noise floor).", "",
-             *table(["depth", "method", "leak (dark / lit, Cycles' lit)", "lit room / Cycles",
+             *table(["depth", "method", "leak (dark / lit, Cycles' lit)",
+                     "brightest 1% in a dark view / lit", "lit room / Cycles",
                      "ours <= 1%"], rows), "",
              "![The dark room looking at the shared wall: Cycles, copy, 3D image warping, our "
              "warp; one row per depth; exposed for the lit room](leak.png)"]

@@ -8,8 +8,9 @@ leaf the camera was in at t - latency (what the farm would have delivered), for 
 itself. Methods side by side on the same maps:
 
 - copy: the cube looked up along the view ray, without parallax (the paper's baseline);
-- 3D image warping: the reference texels forward-splatted into the view with a z-buffer, holes
-  left (the classic method);
+- 3D image warping: the reference texels forward-splatted into the view with a z-buffer, each
+  splat as wide as the texel's footprint, holes inpainted by OpenCV (the classic method, done
+  fairly: the paper's "traditional" baseline);
 - texture warp, 1 ref: our depth-tested warp with the served node only, no hole fill;
 - texture warp, 3 refs + fill: served node, its parent and the next node on the walk, ranked by
   equation 3, hole fill and the parent as fallback (what the viewer does).
@@ -134,29 +135,73 @@ def copy_lookup(ref, cam, positions):
     return out.reshape(positions.shape)
 
 
-def forward_splat(ref, cam):
-    """Classic 3D image warping: reference texels as coloured points, projected with a z-buffer."""
+#: Largest splat, in pixels either side of its centre (a texel right in front of the camera).
+MAX_SPLAT_RADIUS = 6
+
+
+def _inpaint(channel, holes):
+    """OpenCV's Telea inpainting of one linear channel, through 16 bits scaled to its peak: on
+    float32 input cv2.inpaint invents values (measured: 1.45 out of an image of 1e-6)."""
+    import cv2
+    peak = max(float(channel.max()), 1e-30)
+    q = np.round(np.clip(channel / peak, 0, 1) * 65535).astype(np.uint16)
+    return cv2.inpaint(q, holes, 3, cv2.INPAINT_TELEA).astype(np.float64) / 65535 * peak
+
+
+def forward_splat(ref, cam, positions=None):
+    """Classic 3D image warping, done fairly (the paper's "traditional" method): every reference
+    texel forward-projected into the view with a z-buffer, as a square splat as wide as the
+    texel's footprint there (its width across its ray, 2 z / (N |d|) at planar depth z, over its
+    depth in the view), and the holes left where the view sees a surface filled by OpenCV's
+    inpainting (Telea) per channel. ``positions`` (the view's surfaces, NaN for sky) say which
+    pixels are holes; without them every pixel without a splat is one."""
+    import cv2
     n = ref.resolution
-    pts, cols = [], []
+    pts, cols, sizes = [], [], []
     for f in range(6):
         d = cube.pixel_directions(f, n).reshape(-1, 3)
         z = ref.depth[f].reshape(-1)
         ok = np.isfinite(z)
         pts.append(ref.centre + d[ok] * z[ok, None])
         cols.append(ref.gi[f].reshape(-1, 3)[ok])
-    pts, cols = np.concatenate(pts), np.concatenate(cols)
+        # The texel's width across its ray: 2 z / N in the face plane, foreshortened by 1/|d|.
+        sizes.append(2.0 * z[ok] / n / np.linalg.norm(d[ok], axis=1))
+    pts, cols, sizes = np.concatenate(pts), np.concatenate(cols), np.concatenate(sizes)
     local = (pts - cam.position) @ np.asarray(cam.rotation)  # camera axes: right, up, back
     depth = -local[:, 2]
     front = depth > 1e-6
     t = math.tan(0.5 * cam.fov_x)
+    px_per_unit = 0.5 * cam.width / t  # pixels per unit of x / depth
     x = local[front, 0] / depth[front] / t
     y = local[front, 1] / depth[front] / (t * cam.height / cam.width)
     col = np.floor((x + 1) * 0.5 * cam.width).astype(int)
     row = np.floor((1 - y) * 0.5 * cam.height).astype(int)
-    inside = (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
-    order = np.argsort(-depth[front][inside])  # far first, near last: near wins
-    img = np.zeros((cam.height, cam.width, 3))
-    img[row[inside][order], col[inside][order]] = cols[front][inside][order]
+    radius = np.clip(np.ceil(0.5 * sizes[front] / depth[front] * px_per_unit - 0.5), 0,
+                     MAX_SPLAT_RADIUS).astype(int)
+    colours, zs = cols[front], depth[front]
+    cand_pix, cand_z, cand_i = [], [], []
+    for dr in range(-MAX_SPLAT_RADIUS, MAX_SPLAT_RADIUS + 1):
+        for dc in range(-MAX_SPLAT_RADIUS, MAX_SPLAT_RADIUS + 1):
+            use = radius >= max(abs(dr), abs(dc))
+            r, c = row[use] + dr, col[use] + dc
+            inside = (c >= 0) & (c < cam.width) & (r >= 0) & (r < cam.height)
+            cand_pix.append((r * cam.width + c)[inside])
+            cand_z.append(zs[use][inside])
+            cand_i.append(np.flatnonzero(use)[inside])
+    pix, zc, idx = (np.concatenate(a) for a in (cand_pix, cand_z, cand_i))
+    order = np.lexsort((zc, pix))  # by pixel, nearest first
+    first = np.ones(len(order), bool)
+    first[1:] = pix[order][1:] != pix[order][:-1]
+    img = np.zeros((cam.height * cam.width, 3))
+    covered = np.zeros(cam.height * cam.width, bool)
+    img[pix[order][first]] = colours[idx[order][first]]
+    covered[pix[order][first]] = True
+    img, covered = img.reshape(cam.height, cam.width, 3), covered.reshape(cam.height, cam.width)
+    surface = np.ones_like(covered) if positions is None else np.all(np.isfinite(positions), -1)
+    holes = (surface & ~covered).astype(np.uint8)
+    if holes.any() and covered.any():
+        img = np.stack([_inpaint(img[..., ch], holes) for ch in range(3)], -1)
+    img[~surface] = 0.0
     return img
 
 
@@ -216,7 +261,7 @@ def main() -> dict:
                 positions = frame["positions"]
                 results = {
                     "copy": copy_lookup(served, cam, positions),
-                    "3D image warping": forward_splat(served, cam),
+                    "3D image warping": forward_splat(served, cam, positions),
                     "texture warp, 1 ref": warp.warp(positions, [served], fill=False)[0],
                     "texture warp, 3 refs + fill": warp.warp(positions, ranked, fill=True,
                                                              fallback=parent)[0],
