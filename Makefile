@@ -11,7 +11,7 @@ BLENDER_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/b
 EXR_WHEEL_PLATFORMS := manylinux_2_28_x86_64 manylinux_2_28_aarch64 win_amd64 macosx_11_0_arm64 macosx_10_15_x86_64
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
 
-VIEWER_SOURCES := $(shell find viewer/src -type f) viewer/index.html viewer/warp_test.html \
+VIEWER_SOURCES := $(shell find viewer/src -type f) viewer/index.html viewer/warp_test.html viewer/probe_grid.html \
 	viewer/vite.config.js viewer/package-lock.json
 
 .PHONY: setup viewer chromium demo test bench extension clean

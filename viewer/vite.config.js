@@ -12,7 +12,8 @@ export default defineConfig({
     emptyOutDir: true,
     rollupOptions: {
       input: { main: resolve(import.meta.dirname, 'index.html'),
-               warp_test: resolve(import.meta.dirname, 'warp_test.html') },
+               warp_test: resolve(import.meta.dirname, 'warp_test.html'),
+               probe_grid: resolve(import.meta.dirname, 'probe_grid.html') },
     },
   },
   server: {

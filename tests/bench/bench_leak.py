@@ -12,8 +12,11 @@ deepest baked node on its path, its parent, ranked by equation 3) for tree depth
 Leak = mean GI luminance over the dark room's views / the same over the lit room's views in
 Cycles. Target for our warp: at most 1%.
 
-Not yet here: three.js's LightProbeGrid on the same scene (the issue's peer; it has to be baked
-in the browser).
+three.js's LightProbeGrid (`LightProbeGridWebGL`, three 0.187: L2 SH irradiance probes baked
+in the browser, trilinear between them) is the peer: baked in headless Chromium (SwiftShader) on
+the farm's scene.glb with the manifest's lights (viewer/probe_grid.html), at probe spacings of
+0.5 and 1 m, one bounce, 8 px capture cubes; its GI is the frame with the grid less the frame
+without, over the albedo (0.8), at the same cameras.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ import bench_warp_quality as quality
 DEPTHS = (2, 3)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(90)
 METHODS = ("copy", "3D image warping", "texture warp, 3 refs + fill")
+GRID_SPACINGS = (0.5, 1.0)  # metres between LightProbeGrid probes
+ALBEDO = 0.8  # the two rooms' one material
 TARGET = 0.01
 
 
@@ -108,6 +113,16 @@ def main() -> dict:
         pictures.append(np.concatenate([
             (np.clip(np.nan_to_num(np.asarray(g, np.float64)) * scale * 0.4, 0, 1) ** (1 / 2.2) * 255)
             .astype(np.uint8) for g in row], axis=1))
+    result["probe_grid"] = probe_grid(blend, rooms_and_cams, lit_cycles)
+    grid_rows = []
+    for spacing, g in result["probe_grid"].items():
+        grid_rows.append([f"{spacing} m", g["probes"], f"{g['bytes'] / 1024:.0f} KiB",
+                          f"{g['seconds']:.1f} s", f"{100 * g['leak']:.2f}%",
+                          f"{100 * g['peak']:.2f}%", f"{g['lit_ratio']:.2f}"])
+        pictures.append(np.concatenate([
+            (np.clip(np.nan_to_num(g["picture"]) / max(lit_cycles, 1e-9) * 0.4, 0, 1) ** (1 / 2.2)
+             * 255).astype(np.uint8), np.zeros_like(pictures[0][:, WIDTH:])], axis=1))
+        del g["picture"]
     RESULTS.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(RESULTS / "leak.png"), cv2.resize(np.concatenate(pictures, 0)[..., ::-1],
                                                      None, fx=2, fy=2,
@@ -126,7 +141,58 @@ def main() -> dict:
              *table(["depth", "method", "leak (dark / lit, Cycles' lit)",
                      "brightest 1% in a dark view / lit", "lit room / Cycles",
                      "ours <= 1%"], rows), "",
-             "![The dark room looking at the shared wall: Cycles, copy, 3D image warping, our "
-             "warp; one row per depth; exposed for the lit room](leak.png)"]
+             "three.js LightProbeGrid, same cameras (leak and lit ratio as above):", "",
+             *table(["probe spacing", "probes", "texture memory", "bake (SwiftShader)",
+                     "leak (dark / lit, Cycles' lit)", "brightest 1% in a dark view / lit",
+                     "lit room / Cycles"], grid_rows), "",
+             "![The dark room 25 cm from the shared wall, looking at it: Cycles, copy, 3D image "
+             "warping, our warp (rows: depth 2, depth 3); then LightProbeGrid at each spacing; "
+             "exposed for the lit room](leak.png)"]
     write("leak", result, lines)
     return result
+
+
+def probe_grid(blend, rooms_and_cams, lit_cycles) -> dict:
+    """three.js's LightProbeGrid on the farm's scene.glb, in headless Chromium: per spacing, its
+    GI at the cameras (with the grid less without, over the albedo) against Cycles'."""
+    import base64
+    from playwright.sync_api import sync_playwright
+    from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+    store = WORK / "leak_farm"
+    if not (store / "scene.glb").is_file():
+        run_farm("bake", blend, "--out", store, "--depth", "1", "--levels", "0", "--res", "8",
+                 "--samples", "4", "--no-denoise", check=True)
+    out = {}
+    with FarmServer(store, workers=0, timeout=120) as server, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        for spacing in GRID_SPACINGS:
+            page = browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+            page.goto(f"{server.base}/probe_grid.html")
+            page.wait_for_function("window.__probeGrid.ready || window.__probeGrid.error",
+                                   timeout=120000)
+            error = page.evaluate("window.__probeGrid.error")
+            if error:
+                raise RuntimeError(f"probe_grid.html: {error}")
+            info = page.evaluate(f"window.__probeGrid.bake({spacing}, 8, 1)")
+
+            def frame(cam, with_grid):
+                r = page.evaluate("([p, r, f, g]) => window.__probeGrid.frame(p, r, f, g)",
+                                  [cam.position.tolist(), np.asarray(cam.rotation).tolist(),
+                                   cam.fov_x, with_grid])
+                a = np.frombuffer(base64.b64decode(r["data"]), np.float32)
+                return a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
+
+            dark, lit, peak, picture = [], [], [], None
+            for room, cam in rooms_and_cams:
+                gi = np.maximum(frame(cam, True) - frame(cam, False), 0.0) / ALBEDO
+                (dark if room == "dark" else lit).append(luminance(gi))
+                if room == "dark":
+                    peak.append(luminance(gi, 99))
+                    if picture is None and cam.position[0] < 1.0:
+                        picture = gi
+            page.close()
+            out[spacing] = {**info, "leak": float(np.mean(dark) / lit_cycles),
+                            "peak": float(np.max(peak) / lit_cycles),
+                            "lit_ratio": float(np.mean(lit) / lit_cycles), "picture": picture}
+        browser.close()
+    return out
