@@ -154,45 +154,26 @@ def main() -> dict:
 
 def probe_grid(blend, rooms_and_cams, lit_cycles) -> dict:
     """three.js's LightProbeGrid on the farm's scene.glb, in headless Chromium: per spacing, its
-    GI at the cameras (with the grid less without, over the albedo) against Cycles'."""
-    import base64
-    from playwright.sync_api import sync_playwright
-    from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+    GI at the cameras against Cycles'."""
+    from helpers import run_farm
+    from probe_grid import probe_grid_pages
     store = WORK / "leak_farm"
     if not (store / "scene.glb").is_file():
         run_farm("bake", blend, "--out", store, "--depth", "1", "--levels", "0", "--res", "8",
                  "--samples", "4", "--no-denoise", check=True)
     out = {}
-    with FarmServer(store, workers=0, timeout=120) as server, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+    with probe_grid_pages(store, WIDTH, HEIGHT) as open_grid:
         for spacing in GRID_SPACINGS:
-            page = browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
-            page.goto(f"{server.base}/probe_grid.html")
-            page.wait_for_function("window.__probeGrid.ready || window.__probeGrid.error",
-                                   timeout=120000)
-            error = page.evaluate("window.__probeGrid.error")
-            if error:
-                raise RuntimeError(f"probe_grid.html: {error}")
-            info = page.evaluate(f"window.__probeGrid.bake({spacing}, 8, 1)")
-
-            def frame(cam, with_grid):
-                r = page.evaluate("([p, r, f, g]) => window.__probeGrid.frame(p, r, f, g)",
-                                  [cam.position.tolist(), np.asarray(cam.rotation).tolist(),
-                                   cam.fov_x, with_grid])
-                a = np.frombuffer(base64.b64decode(r["data"]), np.float32)
-                return a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
-
+            grid = open_grid(spacing, bounces=1)
             dark, lit, peak, picture = [], [], [], None
             for room, cam in rooms_and_cams:
-                gi = np.maximum(frame(cam, True) - frame(cam, False), 0.0) / ALBEDO
+                gi = grid.gi(cam, ALBEDO)
                 (dark if room == "dark" else lit).append(luminance(gi))
                 if room == "dark":
                     peak.append(luminance(gi, 99))
                     if picture is None and cam.position[0] < 1.0:
                         picture = gi
-            page.close()
-            out[spacing] = {**info, "leak": float(np.mean(dark) / lit_cycles),
+            out[spacing] = {**grid.info, "leak": float(np.mean(dark) / lit_cycles),
                             "peak": float(np.max(peak) / lit_cycles),
                             "lit_ratio": float(np.mean(lit) / lit_cycles), "picture": picture}
-        browser.close()
     return out

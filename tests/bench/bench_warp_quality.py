@@ -13,7 +13,8 @@ itself. Methods side by side on the same maps:
   fairly: the paper's "traditional" baseline);
 - texture warp, 1 ref: our depth-tested warp with the served node only, no hole fill;
 - texture warp, 3 refs + fill: served node, its parent and the next node on the walk, ranked by
-  equation 3, hole fill and the parent as fallback (what the viewer does).
+  equation 3, hole fill and the parent as fallback (what the viewer does);
+- three.js LightProbeGrid, the peer a web developer would pick today (its own table).
 
 SSIM and PSNR on Reinhard-tone-mapped images, of the GI term and of the composite
 albedo x (direct + GI).
@@ -46,6 +47,12 @@ WIDTH, HEIGHT, FOV = 128, 72, math.radians(75)
 GT_SAMPLES = 256
 BAKE = BakeSettings(resolution=48, samples=64, noise_threshold=0.02, max_bounces=4, denoise=True)
 METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 refs + fill")
+#: three.js LightProbeGrid spacings (metres). Our depth-3 maps take 2.2 MB, a 0.15 m grid as
+#: much, but LightProbeGridWebGL bakes at most MAX_TEXTURE_SIZE probes (8192 on SwiftShader,
+#: 16384 on most GPUs): 0.3 m (5040 probes) is the densest that bakes here.
+GRID_SPACINGS = (0.5, 0.3)
+#: Bytes a texel of our maps takes in rgbe8 before PNG compression (GI, exponent, depth).
+MAP_TEXEL_BYTES = 9
 
 
 def walk():
@@ -271,8 +278,25 @@ def main() -> dict:
             per["leaf ready" if lat == 0 else str(lat)] = {
                 m: {k: float(np.mean([r[k] for r in v])) for k in v[0]} for m, v in rows.items() if v}
         result["depths"][depth] = per
+        result["bake"][depth]["bytes"] = summary.baked * 6 * BAKE.resolution ** 2 * MAP_TEXEL_BYTES
         print(f"depth {depth}: {len(needed)} nodes baked in {seconds:.0f}s", flush=True)
+    result["probe_grid"] = probe_grid_scores(cams, frames)
     return report(result)
+
+
+def probe_grid_scores(cams, frames) -> dict:
+    """three.js's LightProbeGrid on the same scene.glb and lights, baked in headless Chromium,
+    scored at the walk's cameras like the other methods (its GI does not depend on latency: it
+    is baked once for the light state)."""
+    from probe_grid import probe_grid_pages
+    _, store = demo_store()
+    out = {}
+    with probe_grid_pages(store, WIDTH, HEIGHT) as open_grid:
+        for spacing in GRID_SPACINGS:
+            grid = open_grid(spacing, bounces=1)
+            rows = [scores(grid.gi(cam, frame["albedo"]), frame) for cam, frame in zip(cams, frames)]
+            out[spacing] = {**grid.info, **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]}}
+    return out
 
 
 def viewer_references(tree, cubes, cam, here, ahead):
@@ -314,7 +338,19 @@ def report(result) -> dict:
                          for m in METHODS])
         b = result["bake"][depth]
         lines += [f"## Depth {depth} ({b['baked']} nodes baked, {b['skipped']} skipped, "
-                  f"{b['seconds']:.0f} s)", "", *table(header, rows), ""]
+                  f"{b['seconds']:.0f} s; maps {b['bytes'] / 1e6:.1f} MB as rgbe8 texels)", "",
+                  *table(header, rows), ""]
+    grid_rows = [[f"{sp} m", g["probes"], f"{g['bytes'] / 1e6:.2f} MB", f"{g['seconds']:.1f} s",
+                  f"{g['ssim_gi']:.3f} ({g['ssim_composite']:.3f})"]
+                 for sp, g in result["probe_grid"].items()]
+    lines += ["## three.js LightProbeGrid, the peer", "",
+              "`LightProbeGridWebGL` (three 0.187: L2 SH irradiance probes, trilinear), baked in "
+              "headless Chromium (SwiftShader) on the same scene.glb with the same lights "
+              "(viewer/probe_grid.html), one bounce, 8 px capture cubes; its GI is the frame with "
+              "the grid less the frame without, over Cycles' Diffuse Color of the view. Baked "
+              "once for the light state, so the same at every latency.", "",
+              *table(["probe spacing", "probes", "texture memory", "bake", "SSIM GI (composite)"],
+                     grid_rows), ""]
 
     def draw(ax):
         per = result["depths"][3]

@@ -62,6 +62,12 @@ async function main() {
   api.bake = (spacing, cubemapSize = 8, bounces = 1) => {
     const size = box.getSize(new THREE.Vector3());
     const n = size.toArray().map((s) => Math.max(1, Math.round(s / spacing)));
+    // three bakes every probe's SH into one texture a probe a row (even for ranged bakes): a
+    // grid of more probes than the device's largest texture comes out black, so say so.
+    const limit = renderer.capabilities.maxTextureSize;
+    if (n[0] * n[1] * n[2] > limit) {
+      throw new Error(`${n.join(' x ')} probes: LightProbeGridWebGL bakes at most ${limit} on this device`);
+    }
     grid = new LightProbeGridWebGL(size.x, size.y, size.z, ...n);
     box.getCenter(grid.position);
     grid.updateBoundingBox();
