@@ -6,7 +6,7 @@ there leaked through the wall. The wall is off the octree's cell boundaries, so 
 straddles it with its probe on the lit side (what the paper's regular tree does to any thin
 wall). Views from inside each room (four directions, 128 x 72; in the dark room from its middle
 and from 25 cm off the wall);
-Cycles' denoised Diffuse Indirect at those views is the ground truth (the dark room's own value
+Cycles' denoised Diffuse Indirect at those views (bench_warp_quality's GT_SAMPLES) is the ground truth (the dark room's own value
 is its noise floor). Each method gets the maps the viewer would use at that camera (the
 deepest baked node on its path, its parent, ranked by equation 3) for tree depths 2 and 3.
 Leak = mean GI luminance over the dark room's views / the same over the lit room's views in
@@ -135,7 +135,7 @@ def main() -> dict:
                          "yes" if m.startswith("texture") and d["leak"][m] <= TARGET else
                          ("no" if m.startswith("texture") else "")])
     lines = ["# Light leaks through a 10 cm wall", "", __doc__.strip(), "",
-             f"Cycles (256 spp, denoised): lit room mean GI {lit_cycles:.4f}, dark room "
+             f"Cycles ({quality.GT_SAMPLES} spp, denoised): lit room mean GI {lit_cycles:.4f}, dark room "
              f"{dark_cycles:.2e} ({100 * dark_cycles / lit_cycles:.3f}% of the lit room: its "
              "noise floor).", "",
              *table(["depth", "method", "leak (dark / lit, Cycles' lit)",

@@ -44,7 +44,7 @@ FRAMES = 12
 LATENCIES_MS = (250, 125, 80, 50, 40)
 DEPTHS = (2, 3, 4)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(75)
-GT_SAMPLES = 256
+GT_SAMPLES = 1024  # no adaptive stopping: every pixel gets them all
 BAKE = BakeSettings(resolution=48, samples=64, noise_threshold=0.02, max_bounces=4, denoise=True)
 METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 refs + fill")
 #: three.js LightProbeGrid spacings (metres). Our depth-3 maps take 2.2 MB, a 0.15 m grid as
@@ -71,8 +71,9 @@ def walk():
     return times, at
 
 
-def render_ground_truth(scene, cams):
-    """Denoised Diffuse Indirect, Diffuse Direct, Diffuse Color and world positions per camera."""
+def render_ground_truth(scene, cams, seed: int = 0):
+    """Denoised Diffuse Indirect, Diffuse Direct, Diffuse Color and world positions per camera
+    (Cycles' ``seed``: two seeds measure the ground truth's own noise)."""
     import bpy
     import OpenEXR
     from mathutils import Matrix
@@ -85,7 +86,8 @@ def render_ground_truth(scene, cams):
     r.engine, scene.cycles.device = "CYCLES", "CPU"
     r.resolution_x, r.resolution_y, r.resolution_percentage = WIDTH, HEIGHT, 100
     scene.cycles.samples, scene.cycles.use_denoising = GT_SAMPLES, False
-    scene.cycles.adaptive_threshold, scene.cycles.max_bounces = 0.005, 8
+    scene.cycles.use_adaptive_sampling, scene.cycles.max_bounces = False, 8
+    scene.cycles.seed = seed
     im = r.image_settings
     im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
     scene.compositing_node_group = render._denoise_tree(scene, vl)
@@ -241,10 +243,14 @@ def main() -> dict:
     t0 = time.perf_counter()
     frames = render_ground_truth(scene, cams)
     gt_seconds = time.perf_counter() - t0
+    # The ground truth's own noise: the same frames with another seed, scored like a method.
+    again = render_ground_truth(scene, cams, seed=1)
+    noise = [scores(b["gi"].astype(np.float64), a) for a, b in zip(frames, again)]
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)  # a clean scene to bake
     scene = bpy.context.scene
     result = {"frames": FRAMES, "latencies_ms": LATENCIES_MS, "depths": {}, "bake": {},
-              "ground_truth_seconds": gt_seconds}
+              "ground_truth_seconds": gt_seconds,
+              "ground_truth_noise": {k: float(np.mean([r[k] for r in noise])) for k in noise[0]}}
     for depth in DEPTHS:
         tree = Octree(lo, hi, depth)
         lookahead = 0.5  # seconds: the neighbour the viewer prefetches
@@ -327,7 +333,11 @@ def report(result) -> dict:
              f"Demo apartment, a {FRAMES}-frame walk at {SPEED} m/s, {WIDTH} x {HEIGHT} views. "
              f"Ground truth: Cycles at {GT_SAMPLES} samples (GI denoised). Node maps "
              f"{BAKE.resolution} px, {BAKE.samples} samples, denoised. SSIM of the GI term "
-             "(and of the composite albedo x (direct + GI)); updates per second = 1000 / latency.", ""]
+             "(and of the composite albedo x (direct + GI)); updates per second = 1000 / latency.", "",
+             "The ground truth's own noise: the same frames rendered with another seed score "
+             f"SSIM {result['ground_truth_noise']['ssim_gi']:.4f} on the GI term "
+             f"({result['ground_truth_noise']['ssim_composite']:.4f} composite) against it: "
+             "differences between methods smaller than 1 - that are noise.", ""]
     for depth, per in result["depths"].items():
         header = ["latency", "updates/s", *METHODS]
         rows = []
