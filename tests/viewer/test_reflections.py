@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from helpers import TINY_BAKE, FarmServer, run_farm
+from support.viewer_page import open_viewer, shot
 
 bpy = pytest.importorskip("bpy")
 
@@ -37,24 +38,11 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
     store = tmp_path / "store"
     run_farm("bake", blend, "--out", store, *TINY_BAKE, "--glossy", check=True)
     with FarmServer(store, workers=0) as server:
-        page = browser.new_page(viewport=VIEWPORT)
-        page.goto(f"{server.base}/")
-        page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || "
-                               "window.__gimap.error)", timeout=90000)
-        assert page.evaluate("window.__gimap.error || ''") == ""
+        page = open_viewer(browser, server.base, VIEWPORT)
         assert page.evaluate("Boolean(window.__gimap.client.current.radiance)")
-        page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
-                      "document.getElementById('stats').style.display = 'none'")
-        page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
-
-        def shot():
-            frames = page.evaluate("window.__gimap.state.frames")
-            page.wait_for_function(f"window.__gimap.state.frames > {frames + 3}", timeout=30000)
-            return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
-
-        mirror = shot()
+        mirror = shot(page)
         page.evaluate("window.__gimap.setMode('off')")
-        black = shot()
+        black = shot(page)
         page.close()
     cv2.imwrite(str(artifacts / "viewer_chrome_floor_and_off.png"), np.concatenate([mirror, black], 1))
     h = VIEWPORT["height"]

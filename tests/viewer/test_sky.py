@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import TINY_BAKE, FarmServer, run_farm
+from support.viewer_page import open_viewer, shot
 
 bpy = pytest.importorskip("bpy")
 
@@ -36,28 +37,15 @@ def test_the_sky_is_the_background_and_lights_the_floor(browser, tmp_path, artif
     run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
     assert (store / "world.exr").is_file()
     with FarmServer(store, workers=0) as server:
-        page = browser.new_page(viewport=VIEWPORT)
-        page.goto(f"{server.base}/")
-        page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || "
-                               "window.__gimap.error)", timeout=90000)
-        assert page.evaluate("window.__gimap.error || ''") == ""
-        page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
-                      "document.getElementById('stats').style.display = 'none'")
-        page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
-
-        def shot():
-            frames = page.evaluate("window.__gimap.state.frames")
-            page.wait_for_function(f"window.__gimap.state.frames > {frames + 3}", timeout=30000)
-            return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
-
-        lit = shot()
+        page = open_viewer(browser, server.base, VIEWPORT)
+        lit = shot(page)
         page.evaluate("window.__gimap.setMode('off')")
-        unlit = shot()
+        unlit = shot(page)
         # Turned to look along +Y (three.js -Z): the sky there is green.
         page.evaluate("""(() => { const g = window.__gimap;
             g.controls.target.set(g.camera.position.x, g.camera.position.y + 0.1,
                                   g.camera.position.z - 1.0); g.controls.update(); })()""")
-        north = shot()
+        north = shot(page)
         page.close()
     cv2.imwrite(str(artifacts / "viewer_sky_gi_and_off.png"), np.concatenate([lit, unlit], 1))
     h = VIEWPORT["height"]

@@ -145,7 +145,7 @@ async function main() {
   if (sky) {
     scene.add(sky);
     // Reflected rays that leave the scene show the world too.
-    Object.assign(giUniforms.uGiSky, { value: sky.material.uniforms.uSky.value });
+    giUniforms.uGiSky.value = sky.material.uniforms.uSky.value;
     giUniforms.uGiSkyN.value = sky.material.uniforms.uSkyN.value;
     giUniforms.uGiHasSky.value = true;
   }

@@ -1,0 +1,28 @@
+"""The viewer in a browser page, as the viewer tests drive it: loaded from a farm, its GI shown,
+the panel hidden, and screenshots taken once it has drawn a few more frames."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def open_viewer(browser, base: str, viewport: dict):
+    """A page on the farm at ``base`` once the viewer shows GI (asserting it raised no error),
+    its panel and stats hidden, the first maps faded in."""
+    page = browser.new_page(viewport=viewport)
+    page.goto(f"{base}/")
+    page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || "
+                           "window.__gimap.error)", timeout=90000)
+    assert page.evaluate("window.__gimap.error || ''") == ""
+    page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
+                  "document.getElementById('stats').style.display = 'none'")
+    page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
+    return page
+
+
+def shot(page, frames: int = 3) -> np.ndarray:
+    """A screenshot (BGR) after ``frames`` more frames, so that a change just made is drawn."""
+    seen = page.evaluate("window.__gimap.state.frames")
+    page.wait_for_function(f"window.__gimap.state.frames > {seen + frames}", timeout=30000)
+    return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
