@@ -92,12 +92,12 @@ def _decode_exr(data: bytes) -> CubeMaps:
 
 def _rgbe(light: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mantissas, exponents in R) of stacked linear RGB (6N, N, 3), two (6N, N, 3) uint8."""
-    gi = light.astype(np.float32)
-    peak = gi.max(axis=-1)
-    mant, exp = np.frexp(peak)  # peak = mant * 2**exp, mant in [0.5, 1)
+    light = light.astype(np.float32)
+    peak = light.max(axis=-1)
+    _, exp = np.frexp(peak)  # peak = mantissa * 2**exp, mantissa in [0.5, 1)
     scale = np.where(peak > 1e-32, 256.0 / np.exp2(exp.astype(np.float64)), 0.0)
     # The decoder reads (m + 0.5) steps: the nearest allowed m to x - 0.5 is unbiased.
-    x = gi * scale[..., None] - 0.5
+    x = light * scale[..., None] - 0.5
     rgb = np.clip(np.round(x / MANTISSA_STEP) * MANTISSA_STEP, 0,
                   256 - MANTISSA_STEP).astype(np.uint8)
     e = np.where(peak > 1e-32, np.clip(exp + 128, 0, 255), 0).astype(np.uint8)

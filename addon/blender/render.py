@@ -15,6 +15,7 @@ with the lamps hidden and no bounce (cheap); scenes lit by lamps alone never pay
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import shutil
 import time
@@ -52,8 +53,7 @@ def _settings_targets(scene, view_layer):
              (im, "exr_codec"), (c, "device"), (c, "samples"), (c, "use_adaptive_sampling"),
              (c, "adaptive_threshold"), (c, "max_bounces"), (c, "use_denoising"),
              (c, "filter_width"), (scene, "compositing_node_group"),
-             (view_layer, "use_pass_diffuse_indirect"), (view_layer, "use_pass_glossy_indirect"),
-             (view_layer, "use_pass_diffuse_direct"),
+             (view_layer, "use_pass_diffuse_indirect"), (view_layer, "use_pass_diffuse_direct"),
              (view_layer, "use_pass_z"), (view_layer, "use_pass_normal")]
     return [(o, a) for o, a in pairs if hasattr(o, a)]
 
@@ -245,11 +245,11 @@ def _read_face(path: Path, layer: str, settings: BakeSettings, light_pass="Diffu
         glossy = np.stack([channels[f"{layer}.Combined.{c}"] for c in "RGB"], axis=-1)
         glossy = np.maximum(np.nan_to_num(glossy, nan=0.0, posinf=0.0), 0.0).astype(np.float32)
     if light_pass != "Combined":
-        (gi,) = _no_light_on_the_sky(depth, gi)
+        gi = _no_light_on_the_sky(depth, gi)
     return gi, depth, glossy
 
 
-def _no_light_on_the_sky(depth, *passes):
+def _no_light_on_the_sky(depth, light):
     """Texels whose depth is background (+inf) carry no light.
 
     Cycles' light passes are means over the samples that hit a surface (measured: a floor's
@@ -257,9 +257,7 @@ def _no_light_on_the_sky(depth, *passes):
     mostly sky beside a thin bar carries the bar's light while its depth says "nothing here";
     zeroed, it can never be taken for a surface's light. Partly covered texels with a finite
     depth keep their (already per-surface) light."""
-    sky = np.isinf(depth)[..., None]
-    return tuple(None if p is None else np.where(sky, 0.0, p).astype(np.float32)
-                 for p in passes)
+    return np.where(np.isinf(depth)[..., None], 0.0, light).astype(np.float32)
 
 
 def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
@@ -277,22 +275,25 @@ def render_face(scene, cam, outdir: Path, layer: str, centre, face: int,
 def render_unrendered_direct(scene, cam, outdir: Path, layer: str, centre, face: int,
                              settings: BakeSettings) -> np.ndarray:
     """The Diffuse Direct light of the world and emissive surfaces on one face (N, N, 3): the
-    face rendered again with every lamp hidden and no bounce (denoised like the GI)."""
+    face rendered again with every lamp hidden and no bounce (denoised like the GI). The glossy
+    part is the first render's: this one neither reads nor denoises its Combined pass."""
     lamps = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
     c = scene.cycles
-    bounces = c.max_bounces
+    bounces, denoise_combined = c.max_bounces, c.use_denoising
     tree = _DENOISE_TREES[scene.name]
     try:
         for o in lamps:
             o.hide_render = True
         c.max_bounces = 0
+        c.use_denoising = False
         _denoise_input(tree, "Diffuse Direct")
-        direct, _, _ = render_face(scene, cam, outdir, layer, centre, face, settings,
+        direct, _, _ = render_face(scene, cam, outdir, layer, centre, face,
+                                   dataclasses.replace(settings, glossy=False),
                                    light_pass="Diffuse Direct")
     finally:
         for o in lamps:
             o.hide_render = False
-        c.max_bounces = bounces
+        c.max_bounces, c.use_denoising = bounces, denoise_combined
         _denoise_input(tree, "Diffuse Indirect")
     return direct
 

@@ -69,7 +69,6 @@ def main() -> dict:
     lo, hi = scene_query.scene_bounds(scene)
     rooms_and_cams = views()
     cams = [c for _, c in rooms_and_cams]
-    quality.WIDTH, quality.HEIGHT, quality.FOV = WIDTH, HEIGHT, FOV  # its ground-truth camera
     frames = render_ground_truth(scene, cams)
     lit_cycles = np.mean([luminance(f["gi"]) for (room, _), f in zip(rooms_and_cams, frames)
                           if room == "lit"])

@@ -73,7 +73,8 @@ def walk():
 
 def render_ground_truth(scene, cams, seed: int = 0):
     """Denoised Diffuse Indirect, Diffuse Direct, Diffuse Color and world positions per camera
-    (Cycles' ``seed``: two seeds measure the ground truth's own noise)."""
+    (all of one size and field of view, the first's; Cycles' ``seed``: two seeds measure the
+    ground truth's own noise)."""
     import bpy
     import OpenEXR
     from mathutils import Matrix
@@ -84,7 +85,7 @@ def render_ground_truth(scene, cams, seed: int = 0):
         setattr(vl, attr, True)
     r = scene.render
     r.engine, scene.cycles.device = "CYCLES", "CPU"
-    r.resolution_x, r.resolution_y, r.resolution_percentage = WIDTH, HEIGHT, 100
+    r.resolution_x, r.resolution_y, r.resolution_percentage = cams[0].width, cams[0].height, 100
     scene.cycles.samples, scene.cycles.use_denoising = GT_SAMPLES, False
     scene.cycles.use_adaptive_sampling, scene.cycles.max_bounces = False, 8
     scene.cycles.seed = seed
@@ -92,7 +93,7 @@ def render_ground_truth(scene, cams, seed: int = 0):
     im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
     scene.compositing_node_group = render._denoise_tree(scene, vl)
     data = bpy.data.cameras.new("gt")
-    data.sensor_fit, data.angle, data.clip_start = "HORIZONTAL", FOV, 0.01
+    data.sensor_fit, data.angle, data.clip_start = "HORIZONTAL", cams[0].fov_x, 0.01
     obj = bpy.data.objects.new("gt", data)
     scene.collection.objects.link(obj)
     scene.camera = obj

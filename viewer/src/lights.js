@@ -45,13 +45,10 @@ export function shadowReach(bounds, sceneBox) {
   const box = new THREE.Box3().setFromPoints(bounds.map((p) => new THREE.Vector3(...p)));
   const centre = box.getCenter(new THREE.Vector3());
   const radius = 0.5 * box.getSize(new THREE.Vector3()).length();
-  let depth = radius;
-  if (sceneBox && !sceneBox.isEmpty()) {
-    for (const x of [sceneBox.min.x, sceneBox.max.x]) for (const y of [sceneBox.min.y, sceneBox.max.y]) {
-      for (const z of [sceneBox.min.z, sceneBox.max.z]) depth = Math.max(depth, centre.distanceTo(new THREE.Vector3(x, y, z)));
-    }
-  }
-  return { centre, radius, depth };
+  // The farthest corner of the geometry's box: per axis, the farther of its two faces.
+  const far = sceneBox.isEmpty() ? 0 : Math.hypot(...['x', 'y', 'z'].map((a) =>
+    Math.max(Math.abs(centre[a] - sceneBox.min[a]), Math.abs(sceneBox.max[a] - centre[a]))));
+  return { centre, radius, depth: Math.max(radius, far) };
 }
 
 const SUN_SHADOW_MAP = 2048;
@@ -66,7 +63,7 @@ export function penumbraScale(angle, camera) {
   return ((camera.far - camera.near) * Math.tan(angle / 2)) / (camera.right - camera.left);
 }
 
-export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), radius: 15, depth: 30 }) {
+export function makeLight(params, basis, reach) {
   const color = new THREE.Color(...params.color);
   let light;
   if (params.type === 'SUN') {
@@ -80,7 +77,6 @@ export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), 
                                          far: 2 * reach.depth });
     light.shadow.normalBias = (2 * r) / SUN_SHADOW_MAP; // a texel, in world units
     light.shadow.bias = -1e-5;
-    light.shadow.blurSamples = 0;
   } else if (params.type === 'AREA') {
     RectAreaLightUniformsLib.init();
     const { w, h } = area(params);
@@ -103,6 +99,25 @@ export function makeLight(params, basis, reach = { centre: new THREE.Vector3(), 
   light.userData.reach = reach;
   applyParams(light, params);
   return light;
+}
+
+// The manifest's lights (Blender units, dynamic ones editable) in place of the glTF's: added to
+// `scene`, shadow cameras sized from the bounds and the glTF's geometry; returned by name.
+export function addManifestLights(scene, manifest, space, gltfScene) {
+  const gltfLights = [];
+  gltfScene.traverse((o) => { if (o.isLight) gltfLights.push(o); });
+  gltfLights.forEach((l) => l.parent.remove(l));
+  const basis = basisOf(space);
+  const reach = shadowReach([manifest.bounds.min, manifest.bounds.max].map((p) => space.toThree(p)),
+                            new THREE.Box3().setFromObject(gltfScene));
+  const lights = {};
+  for (const [name, params] of Object.entries({ ...manifest.static_lights, ...manifest.lights })) {
+    const light = makeLight(params, basis, reach);
+    scene.add(light);
+    if (light.target) scene.add(light.target);
+    lights[name] = light;
+  }
+  return lights;
 }
 
 // Set a three.js light from (partial) Blender parameters: location, rotation, color, energy, on.

@@ -7,7 +7,8 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
 import { decodePng, GIClient } from './gi/client.js';
 import { assignReflection, assignSet, cubeTexture, reflectionUniforms, setUniforms } from './gi/cubes.js';
-import { applyParams, basisOf, makeLight, shadowReach } from './lights.js';
+import { addManifestLights, applyParams } from './lights.js';
+import { linearFrame } from './readback.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
 
@@ -124,7 +125,6 @@ async function main() {
   mark('manifest');
   const client = new GIClient(manifest); // its Space is the one Blender <-> three.js conversion
   const { space } = client;
-  const basis = basisOf(space);
   giUniforms.uGiToBlender.value.set(...space.inverseElements());
   const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
@@ -154,24 +154,13 @@ async function main() {
   const glb = performance.getEntriesByType('resource').find((e) => e.name.endsWith('.glb'));
   timing.gltfBytes = glb ? glb.encodedBodySize : null;
   scene.add(gltf.scene);
-  // Lights come from the manifest (Blender units, dynamic ones editable), not from the glTF.
-  const gltfLights = [];
   gltf.scene.traverse((o) => {
-    if (o.isLight) gltfLights.push(o);
     if (o.isMesh) {
       o.castShadow = o.receiveShadow = true;
       (Array.isArray(o.material) ? o.material : [o.material]).forEach(patchMaterial);
     }
   });
-  gltfLights.forEach((l) => l.parent.remove(l));
-  const reach = shadowReach([manifest.bounds.min, manifest.bounds.max].map((p) => space.toThree(p)),
-                            new THREE.Box3().setFromObject(gltf.scene));
-  for (const [name, params] of Object.entries({ ...manifest.static_lights, ...manifest.lights })) {
-    const light = makeLight(params, basis, reach);
-    scene.add(light);
-    if (light.target) scene.add(light.target);
-    state.lights[name] = light;
-  }
+  state.lights = addManifestLights(scene, manifest, space, gltf.scene);
 
   // Clip planes: the scene camera's (what Cycles renders with), else from the bounds' size, so
   // a scene in millimetres or kilometres is neither clipped nor z-fighting.
@@ -360,27 +349,14 @@ async function main() {
     }
     return (performance.now() - t0) / n;
   };
-  // Benchmarks: the frame in linear light, before tone mapping (three.js tone-maps only the
-  // canvas), in a view and GI mode; RGBA float32, bottom row first, as base64.
+  // Benchmarks: the frame in linear light (readback.js) in a view and GI mode.
   window.__gimap.linearFrame = (view = 'final', mode = 'warp') => {
-    const { width, height } = renderer.domElement;
-    const target = new THREE.WebGLRenderTarget(width, height, { type: THREE.FloatType });
     const kept = [giUniforms.uGiView.value, giUniforms.uGiMode.value];
     giUniforms.uGiView.value = VIEWS[view];
     giUniforms.uGiMode.value = MODES[mode];
-    renderer.setRenderTarget(target);
-    renderer.render(scene, camera);
-    const pixels = new Float32Array(width * height * 4);
-    renderer.readRenderTargetPixels(target, 0, 0, width, height, pixels);
-    renderer.setRenderTarget(null);
+    const frame = linearFrame(renderer, scene, camera);
     [giUniforms.uGiView.value, giUniforms.uGiMode.value] = kept;
-    target.dispose();
-    const bytes = new Uint8Array(pixels.buffer);
-    let text = '';
-    for (let i = 0; i < bytes.length; i += 0x8000) {
-      text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
-    }
-    return { width, height, data: btoa(text) };
+    return frame;
   };
   state.ready = true;
   window.__gimap.camera = camera;

@@ -7,25 +7,11 @@ import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { LightProbeGridWebGL } from 'three/addons/lighting/LightProbeGridWebGL.js';
 
 import { Space } from './core/space.js';
-import { basisOf, makeLight, shadowReach } from './lights.js';
+import { addManifestLights, basisOf } from './lights.js';
+import { linearFrame } from './readback.js';
 
 const api = { ready: false, error: null };
 window.__probeGrid = api;
-
-function linear(renderer, scene, camera) {
-  const { width, height } = renderer.domElement;
-  const target = new THREE.WebGLRenderTarget(width, height, { type: THREE.FloatType });
-  renderer.setRenderTarget(target);
-  renderer.render(scene, camera);
-  const pixels = new Float32Array(width * height * 4);
-  renderer.readRenderTargetPixels(target, 0, 0, width, height, pixels);
-  renderer.setRenderTarget(null);
-  target.dispose();
-  const bytes = new Uint8Array(pixels.buffer);
-  let text = '';
-  for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
-  return { width, height, data: btoa(text) };
-}
 
 async function main() {
   const manifest = await (await fetch('api/v1/scene')).json();
@@ -37,21 +23,11 @@ async function main() {
   document.body.appendChild(renderer.domElement);
   const scene = new THREE.Scene();
   const gltf = await new GLTFLoader().loadAsync(manifest.gltf_url.replace(/^\//, ''));
-  const gltfLights = [];
-  gltf.scene.traverse((o) => {
-    if (o.isLight) gltfLights.push(o);
-    if (o.isMesh) o.castShadow = o.receiveShadow = true;
-  });
-  gltfLights.forEach((l) => l.parent.remove(l));
+  gltf.scene.traverse((o) => { if (o.isMesh) o.castShadow = o.receiveShadow = true; });
   scene.add(gltf.scene);
-  const corners = [manifest.bounds.min, manifest.bounds.max].map((p) => space.toThree(p));
-  const reach = shadowReach(corners, new THREE.Box3().setFromObject(gltf.scene));
-  for (const params of Object.values({ ...manifest.static_lights, ...manifest.lights })) {
-    const light = makeLight(params, basis, reach);
-    scene.add(light);
-    if (light.target) scene.add(light.target);
-  }
-  const box = new THREE.Box3().setFromPoints(corners.map((p) => new THREE.Vector3(...p)));
+  addManifestLights(scene, manifest, space, gltf.scene);
+  const box = new THREE.Box3().setFromPoints(
+    [manifest.bounds.min, manifest.bounds.max].map((p) => new THREE.Vector3(...space.toThree(p))));
   const diagonal = box.getSize(new THREE.Vector3()).length();
   const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight,
                                              1e-3 * diagonal, 4 * diagonal);
@@ -92,7 +68,7 @@ async function main() {
     camera.updateProjectionMatrix();
     camera.updateMatrixWorld(true);
     if (grid) grid.visible = withGrid;
-    return linear(renderer, scene, camera);
+    return linearFrame(renderer, scene, camera);
   };
   api.ready = true;
 }

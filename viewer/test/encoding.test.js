@@ -8,14 +8,20 @@ import { decodeRgbe8, DEPTH_MAX, DEPTH_MIN } from '../src/core/encoding.js';
 
 const { cases } = JSON.parse(readFileSync(new URL('../../tests/vectors/rgbe8.json', import.meta.url)));
 
-// The PNG's pixels as the browser gives them (RGBA, 3N x 6N) for six 1 px faces.
-function image(six) {
-  const rgba = new Uint8ClampedArray(3 * 6 * 4);
+// The PNG's pixels as the browser gives them (RGBA, 3N x 6N) for six 1 px faces; 5N wide with
+// each vector's GI bytes as its radiance too.
+function image(six, withRadiance = false) {
+  const width = withRadiance ? 5 : 3;
+  const rgba = new Uint8ClampedArray(width * 6 * 4);
   six.forEach((c, face) => {
-    const row = face * 3 * 4;
+    const row = face * width * 4;
     rgba.set([...c.mantissa, 255], row);
     rgba.set([c.exponent, 0, 0, 255], row + 4);
     rgba.set([...c.depth_bytes, 255], row + 8);
+    if (withRadiance) {
+      rgba.set([...c.mantissa, 255], row + 12);
+      rgba.set([c.exponent, 0, 0, 255], row + 16);
+    }
   });
   return rgba;
 }
@@ -51,16 +57,7 @@ test('the depth range is the one the vectors use', () => {
 // bytes in the radiance columns decode to its GI values, and the GI and depth are unchanged.
 test('a 5N-wide map decodes its radiance like the GI', () => {
   const six = cases.slice(0, 6);
-  const rgba = new Uint8ClampedArray(5 * 6 * 4);
-  six.forEach((c, face) => {
-    const row = face * 5 * 4;
-    rgba.set([...c.mantissa, 255], row);
-    rgba.set([c.exponent, 0, 0, 255], row + 4);
-    rgba.set([...c.depth_bytes, 255], row + 8);
-    rgba.set([...c.mantissa, 255], row + 12);
-    rgba.set([c.exponent, 0, 0, 255], row + 16);
-  });
-  const { n, data, radiance } = decodeRgbe8(rgba, 5, 6);
+  const { n, data, radiance } = decodeRgbe8(image(six, true), 5, 6);
   assert.equal(n, 1);
   six.forEach((c, face) => {
     c.decoded_gi.forEach((v, i) => {

@@ -9,6 +9,7 @@ export const DEPTH_MAX = 1e5;
 const DEPTH_CODES = 2 ** 24 - 2;
 const BACKGROUND = 2 ** 24 - 1;
 
+// Ward's RGBE: mantissa byte m over the exponent byte e (0: black).
 const rgbe = (rgba, m, e) => (rgba[e] > 0 ? (rgba[m] + 0.5) * (2 ** (rgba[e] - 128) / 256) : 0);
 
 // rgba: Uint8ClampedArray of the PNG (width 3N or 5N, height 6N). Returns {n, data, radiance}:
@@ -23,12 +24,9 @@ export function decodeRgbe8(rgba, width, height) {
   for (let y = 0; y < height; y++) {
     for (let x = 0; x < n; x++) {
       const m = (y * width + x) * 4;
-      const e = rgba[(y * width + n + x) * 4];
-      const scale = e > 0 ? 2 ** (e - 128) / 256 : 0;
+      const e = (y * width + n + x) * 4;
       const o = (y * n + x) * 4;
-      out[o] = e > 0 ? (rgba[m] + 0.5) * scale : 0;
-      out[o + 1] = e > 0 ? (rgba[m + 1] + 0.5) * scale : 0;
-      out[o + 2] = e > 0 ? (rgba[m + 2] + 0.5) * scale : 0;
+      for (let c = 0; c < 3; c++) out[o + c] = rgbe(rgba, m + c, e);
       const d = (y * width + 2 * n + x) * 4;
       const code = rgba[d] * 65536 + rgba[d + 1] * 256 + rgba[d + 2];
       out[o + 3] = code === BACKGROUND ? Infinity : Math.exp(logMin + (code / DEPTH_CODES) * logRange);

@@ -155,20 +155,25 @@ vec3 giRadianceAt(sampler2D radiance, float n, vec3 d, float roughness) {
   return total / 9.0;
 }
 
+// The depth the node saw in the direction of offset d (nearest texel), and d's own planar depth z.
+float giWallAt(sampler2D cube, float n, vec3 d, out float z) {
+  int face; float row; float col;
+  giLocate(d, n, face, row, col, z);
+  int ni = int(n);
+  return giTexel(cube, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).a;
+}
+
 vec3 giReflect(sampler2D cube, sampler2D radiance, vec3 c, float n, vec3 P, vec3 R, float reach,
                float roughness, bool hasSky, sampler2D sky, float skyN) {
   const int STEPS = ${REFLECT_STEPS};
-  int face; float row; float col; float z;
-  int ni = int(n);
+  float z;
   // Start past P's own texel (the node sees P's surface there).
   float start = max(0.002 * reach, 4.0 * length(P - c) / n);
   float before = start, t = start, wall = 0.0;
   bool hit = false;
   for (int i = 0; i <= STEPS; i++) {
     t = start + (reach - start) * float(i * i) / float(STEPS * STEPS);
-    vec3 d = P + t * R - c;
-    giLocate(d, n, face, row, col, z);
-    wall = giTexel(cube, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).a;
+    wall = giWallAt(cube, n, P + t * R - c, z);
     if (z >= wall) { hit = true; break; }
     before = t;
   }
@@ -181,10 +186,7 @@ vec3 giReflect(sampler2D cube, sampler2D radiance, vec3 c, float n, vec3 P, vec3
   float lo = before, hi = t;
   for (int i = 0; i < 5; i++) {
     float mid = 0.5 * (lo + hi);
-    vec3 d = P + mid * R - c;
-    giLocate(d, n, face, row, col, z);
-    float wall = giTexel(cube, face, clamp(int(row), 0, ni - 1), clamp(int(col), 0, ni - 1), ni).a;
-    if (z >= wall) hi = mid; else lo = mid;
+    if (giWallAt(cube, n, P + mid * R - c, z) <= z) hi = mid; else lo = mid;
   }
   return giRadianceAt(radiance, n, P + hi * R - c, roughness);
 }
