@@ -24,7 +24,7 @@ from addon.core.settings import BakeSettings
 from addon.core.store import BAKED, Store
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE, SCENE_LEVEL_FLOOR, SPLIT_TOLERANCE
 
-from common import WORK, demo_store, plot, table, write
+from common import WORK, demo_store, plot, scene_blend, table, write
 
 DEPTH = 3
 BAKE = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bounces=4, denoise=True)
@@ -49,20 +49,6 @@ def walk_cameras(points):
         fwd = pts[i + 1] - pts[i]
         cams.append(warp.Camera(pts[i] + u * fwd, warp.look_at_rotation(fwd), FOV, WIDTH, HEIGHT))
     return cams
-
-
-def scene_blend(name):
-    import os
-    import subprocess
-    import sys
-    if name == "demo":
-        return demo_store()[0]
-    blend = WORK / f"{name}.blend"
-    if not blend.is_file():
-        root = WORK.parents[2]
-        subprocess.run([sys.executable, "-m", "farm", "scene", name, str(blend)], check=True,
-                       cwd=root, capture_output=True, env={**os.environ, "PYTHONPATH": str(root)})
-    return blend
 
 
 def open_scene(blend):

@@ -15,7 +15,8 @@ import numpy as np
 from addon.core import octree as oct
 from addon.core.octree import Octree
 
-from bench_warp_quality import walk
+from bench_warp_quality import WAYPOINTS
+from walks import from_waypoints
 from common import WORK, demo_store, plot, table, write
 
 DEPTHS = (2, 3, 4, 5)
@@ -37,9 +38,9 @@ def main() -> dict:
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     lo, hi = scene_query.scene_bounds(bpy.context.scene)
     per_node = bytes_per_node()
-    times, at = walk()
-    t = np.arange(0.0, times[-1], 1.0 / REQUESTS_PER_SECOND)
-    positions = np.array([at(x)[0] for x in t])
+    walk = from_waypoints(WAYPOINTS)
+    t = np.arange(0.0, walk.duration, 1.0 / REQUESTS_PER_SECOND)
+    positions = np.array([walk.at(x)[0] for x in t])
     result, rows = {"bytes_per_node": per_node, "requests": len(t), "depths": {}}, []
     for depth in DEPTHS:
         tree = Octree(lo, hi, depth)

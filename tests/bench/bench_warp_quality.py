@@ -1,11 +1,14 @@
-"""Warping quality against GI latency (the paper's section 5.5, figure 12).
+"""Warping quality against GI latency (the paper's section 5.5, figure 12), on any scene.
 
-A walk at 1.2 m/s through the demo apartment (living room, through the doorway, into the
-bedroom). Ground truth: Cycles renders at each path camera (Diffuse Indirect, denoised, plus
-Diffuse Direct and Diffuse Color for the composite). GI available at time t: the maps of the
-leaf the camera was in at t - latency (what the farm would have delivered), for latencies of
-250, 125, 80, 50 and 40 ms and tree depths 2 to 4; "leaf ready" uses the leaf of the camera
-itself. Methods side by side on the same maps:
+Scenes: the demo apartment (its walk at 1.2 m/s: living room, through the doorway, into the
+bedroom), the courtyard and the Japanese Classroom (../shared/scenes, with a bounds box around
+the room), or any .blend (`run_all.py warp_quality --scene FILE.blend [--bounds BOX] --out DIR`); the walk is the scene
+camera's animation when it has one, else a walk generated through free space (walks.py).
+Ground truth: Cycles renders at each walk camera (the GI term as our maps hold it, denoised,
+plus the lamps' Diffuse Direct and Diffuse Color for the composite). GI available at time t: the
+maps of the leaf the camera was in at t - latency (what the farm would have delivered), for
+latencies of 250, 125, 80, 50 and 40 ms and tree depths 2 to 4; "leaf ready" uses the leaf of
+the camera itself. Methods side by side on the same maps:
 
 - copy: the cube looked up along the view ray, without parallax (the paper's baseline);
 - 3D image warping: the reference texels forward-splatted into the view with a z-buffer, each
@@ -36,11 +39,14 @@ from addon.core.settings import BakeSettings
 from addon.core.store import Store
 from support.preview import tonemap
 
-from common import WORK, demo_store, plot, table, write
+from common import RESULTS, WORK, demo_store, plot, scene_blend, table, write
 
+SCENES = ("demo", "courtyard", "classroom")
+#: The demo's walk (living room, through the doorway, into the bedroom), at walks.SPEED.
 WAYPOINTS = np.array([(1.5, 3.2, 1.6), (3.5, 1.5, 1.6), (4.6, 1.25, 1.6), (6.2, 1.25, 1.6)])
-SPEED = 1.2            # m/s
 FRAMES = 12
+#: Frames rendered again with another seed to measure the ground truth's own noise.
+NOISE_FRAMES = 4
 LATENCIES_MS = (250, 125, 80, 50, 40)
 DEPTHS = (2, 3, 4)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(75)
@@ -51,30 +57,18 @@ METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 r
 #: much, but LightProbeGridWebGL bakes at most MAX_TEXTURE_SIZE probes (8192 on SwiftShader,
 #: 16384 on most GPUs): 0.3 m (5040 probes) is the densest that bakes here.
 GRID_SPACINGS = (0.5, 0.3)
+#: LightProbeGridWebGL's limit on this machine (SwiftShader's MAX_TEXTURE_SIZE).
+PROBE_LIMIT = 8192
 #: Bytes a texel of our maps takes in rgbe8 before PNG compression (GI, exponent, depth).
 MAP_TEXEL_BYTES = 9
 
 
-def walk():
-    """Times and camera positions/forwards along the waypoints at walking speed."""
-    seg = np.linalg.norm(np.diff(WAYPOINTS, axis=0), axis=1)
-    total = seg.sum() / SPEED
-    times = np.linspace(0.0, total, FRAMES)
-
-    def at(t):
-        s = np.clip(t, 0, total) * SPEED
-        i = min(np.searchsorted(np.cumsum(seg), s), len(seg) - 1)
-        s0 = np.concatenate([[0], np.cumsum(seg)])[i]
-        u = (s - s0) / seg[i]
-        return WAYPOINTS[i] + u * (WAYPOINTS[i + 1] - WAYPOINTS[i]), WAYPOINTS[i + 1] - WAYPOINTS[i]
-
-    return times, at
-
-
 def render_ground_truth(scene, cams, seed: int = 0):
-    """Denoised Diffuse Indirect, Diffuse Direct, Diffuse Color and world positions per camera
-    (all of one size and field of view, the first's; Cycles' ``seed``: two seeds measure the
-    ground truth's own noise)."""
+    """Per camera: the GI term as our maps define it (denoised Diffuse Indirect, plus the Diffuse
+    Direct light of the sources the viewer does not render, the world and emissive surfaces, as
+    the bake adds it: addon/blender/render.py), the lamps' Diffuse Direct (what the viewer renders
+    itself), Diffuse Color and world positions (all of one size and field of view, the first's;
+    Cycles' ``seed``: two seeds measure the ground truth's own noise)."""
     import bpy
     import OpenEXR
     from mathutils import Matrix
@@ -114,13 +108,37 @@ def render_ground_truth(scene, cams, seed: int = 0):
         frames.append({"gi": np.stack([ch[f"Composite.Combined.{c}"] for c in "RGB"], -1),
                        "direct": get("Diffuse Direct"), "albedo": get("Diffuse Color"),
                        "positions": cam.positions_from_depth(depth)})
+    if render.unrendered_sources(scene):
+        # Their direct light: the same cameras with every lamp hidden and no bounce, moved from
+        # the direct term to the GI term.
+        lamps = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
+        for o in lamps:
+            o.hide_render = True
+        scene.cycles.max_bounces = 0
+        render._denoise_input(scene.compositing_node_group, "Diffuse Direct")
+        for cam, frame in zip(cams, frames):
+            m = np.eye(4)
+            m[:3, :3], m[:3, 3] = cam.rotation, cam.position
+            obj.matrix_world = Matrix(m.tolist())
+            bpy.ops.render.render(write_still=True)
+            ch = {}
+            for part in OpenEXR.File(str(out), separate_channels=True).parts:
+                ch.update({k: v.pixels for k, v in part.channels.items()})
+            world = np.stack([ch[f"Composite.Combined.{c}"] for c in "RGB"], -1)
+            frame["gi"] = frame["gi"] + world
+            frame["direct"] = np.maximum(frame["direct"] - world, 0.0)
+        for o in lamps:
+            o.hide_render = False
     return frames
 
 
-def bake_nodes(scene, tree: Octree, keys, root: Path):
+def bake_nodes(scene, tree: Octree, keys, root: Path, bounds: str | None = None):
+    """Bake ``keys`` into a fresh store at ``root``: ({key: RefCube}, summary, seconds). The
+    ``bounds`` box object is not scene (hidden from renders and rays, as the CLI does)."""
     from addon.blender import lights, runner
     shutil.rmtree(root, ignore_errors=True)
-    with Store.create(root, "demo", tree, BAKE.resolution) as store:
+    with Store.create(root, root.name, tree, BAKE.resolution) as store:
+        store.set_meta("excluded_objects", [bounds] if bounds else [])
         light = store.put_light_state(lights.dynamic_light_state(scene))
         t0 = time.perf_counter()
         summary = runner.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)), BAKE,
@@ -229,29 +247,100 @@ def scores(gi, frame):
     return out
 
 
-def main() -> dict:
-    import bpy
-    blend, _ = demo_store()
-    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
-    scene = bpy.context.scene
-    from addon.blender import scene_query
-    lo, hi = scene_query.scene_bounds(scene)
-    times, at = walk()
+def main(argv=None) -> dict:
+    """Every benchmark scene (no arguments, as run_all does) or the one given (see --help)."""
+    global DEPTHS, GT_SAMPLES
+    import argparse
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scene", action="append",
+                   help=f"one of {', '.join(SCENES)} or a .blend file (repeatable; default all three)")
+    p.add_argument("--bounds", help="for a .blend: the box object to take the octree's bounds from")
+    p.add_argument("--out", type=Path, default=RESULTS, help="folder for the tables and plots")
+    p.add_argument("--frames", type=int, default=FRAMES)
+    p.add_argument("--depths", type=int, nargs="+", default=list(DEPTHS),
+                   help="tree depths (a quick run: one)")
+    p.add_argument("--gt-samples", type=int, default=GT_SAMPLES,
+                   help="ground-truth samples (a quick run: fewer; the report says how many)")
+    args = p.parse_args([] if argv is None else argv)
+    DEPTHS, GT_SAMPLES = tuple(args.depths), args.gt_samples
+    names = args.scene or list(SCENES)
+    results = {}
+    for name in names:
+        results[scene_label(name)] = run_scene(name, args.bounds, args.frames)
+    return report(results, args.out)
+
+
+def scene_label(name: str) -> str:
+    return name if name in SCENES else Path(name).stem
+
+
+def scene_setup(name: str, bounds: str | None):
+    """(blend, bounds object or None, waypoints or None, store with scene.glb or None, title)."""
+    if name == "demo":
+        blend, store = demo_store()
+        return blend, None, WAYPOINTS, store, "Demo apartment (its walk through three rooms)"
+    if name == "courtyard":
+        return scene_blend("courtyard"), None, None, None, "Courtyard (generated walk)"
+    if name == "classroom":
+        from bench_classroom import CREDIT, with_bounds_box
+        blend = WORK / "classroom_box_0.blend"
+        if not blend.is_file():
+            with_bounds_box(blend)
+        return blend, "RoomBounds", None, None, f"{CREDIT} (generated walk)"
+    blend = Path(name)
+    if not blend.is_file():
+        raise SystemExit(f"no such scene: {name} (one of {', '.join(SCENES)} or a .blend file)")
+    return blend, bounds, None, None, f"{blend.name} (its camera's path or a generated walk)"
+
+
+def glb_store(label: str, blend: Path, bounds: str | None) -> Path:
+    """A store holding the scene's scene.glb and lights (nothing baked), for the peer's page."""
+    store = WORK / f"glb_{label}"
+    if not (store / "store.sqlite").is_file():
+        shutil.rmtree(store, ignore_errors=True)
+        from helpers import run_farm
+        run_farm("bake", blend, "--out", store, "--no-prebake", "--depth", "1",
+                 *(("--bounds", bounds) if bounds else ()), check=True)
+    return store
+
+
+def walk_cameras(walk, frames: int):
+    times = walk.frame_times(frames)
     cams = []
     for t in times:
-        p, fwd = at(t)
-        cams.append(warp.Camera(p, warp.look_at_rotation(fwd), FOV, WIDTH, HEIGHT))
+        pos, fwd = walk.at(t)
+        cams.append(warp.Camera(pos, warp.look_at_rotation(fwd), FOV, WIDTH, HEIGHT))
+    return times, cams
+
+
+def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dict:
+    import bpy
+    import walks
+    from addon.blender import scene_query
+    label = scene_label(name)
+    blend, bounds, waypoints, store, title = scene_setup(name, bounds)
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    scene = bpy.context.scene
+    lo, hi = scene_query.scene_bounds(scene, bounds)
+    walk = walks.scene_walk(scene, (lo, hi), waypoints)
+    times, cams = walk_cameras(walk, frames)
     t0 = time.perf_counter()
-    frames = render_ground_truth(scene, cams)
+    frames_gt = cached_ground_truth(label, blend, scene, cams, seed=0)
     gt_seconds = time.perf_counter() - t0
-    # The ground truth's own noise: the same frames with another seed, scored like a method.
-    again = render_ground_truth(scene, cams, seed=1)
-    noise = [scores(b["gi"].astype(np.float64), a) for a, b in zip(frames, again)]
+    # The ground truth's own noise: some of the frames with another seed, scored like a method.
+    every = max(1, len(cams) // NOISE_FRAMES)
+    again = cached_ground_truth(label, blend, scene, cams[::every], seed=1)
+    noise = [scores(b["gi"].astype(np.float64), a) for a, b in zip(frames_gt[::every], again)]
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)  # a clean scene to bake
     scene = bpy.context.scene
-    result = {"frames": FRAMES, "latencies_ms": LATENCIES_MS, "depths": {}, "bake": {},
-              "ground_truth_seconds": gt_seconds,
-              "ground_truth_noise": {k: float(np.mean([r[k] for r in noise])) for k in noise[0]}}
+    result = {"title": title, "frames": len(cams), "latencies_ms": LATENCIES_MS, "depths": {},
+              "bake": {}, "walk": {"source": walk.source, "length_m": walk.length,
+                                   "seconds": walk.duration,
+                                   "points": np.round(walk.points, 3).tolist()},
+              "bounds": [list(lo), list(hi)], "ground_truth_seconds": gt_seconds,
+              "ground_truth_noise": {k: float(np.mean([r[k] for r in noise])) for k in noise[0]},
+              "noise_frames": len(again)}
+    worst = None
     for depth in DEPTHS:
         tree = Octree(lo, hi, depth)
         lookahead = 0.5  # seconds: the neighbour the viewer prefetches
@@ -259,16 +348,18 @@ def main() -> dict:
         for t in times:
             for lat in (0, *LATENCIES_MS):
                 for when in (t - lat / 1000, t - lat / 1000 + lookahead):
-                    needed.update(tree.leaf_path(at(max(when, 0))[0]))
-        cubes, summary, seconds = bake_nodes(scene, tree, needed, WORK / f"quality_d{depth}")
+                    needed.update(tree.leaf_path(walk.at(max(when, 0))[0]))
+        work = WORK / (f"quality_d{depth}" if label == "demo" else f"quality_{label}_d{depth}")
+        cubes, summary, seconds = bake_nodes(scene, tree, needed, work, bounds)
         result["bake"][depth] = {"nodes": len(needed), "baked": summary.baked,
                                  "skipped": summary.skipped, "seconds": seconds}
         per = {}
         for lat in (*LATENCIES_MS, 0):
             rows = {m: [] for m in METHODS}
-            for t, cam, frame in zip(times, cams, frames):
+            for i, (t, cam, frame) in enumerate(zip(times, cams, frames_gt)):
                 then = max(t - lat / 1000, 0)
-                refs = viewer_references(tree, cubes, cam, at(then)[0], at(then + lookahead)[0])
+                refs = viewer_references(tree, cubes, cam, walk.at(then)[0],
+                                         walk.at(then + lookahead)[0])
                 if refs is None:
                     continue
                 served, ranked, parent = refs
@@ -282,24 +373,64 @@ def main() -> dict:
                 }
                 for m, gi in results.items():
                     rows[m].append(scores(np.asarray(gi, np.float64), frame))
+                if depth == max(DEPTHS) and lat == LATENCIES_MS[0]:
+                    ours = rows[METHODS[-1]][-1]["ssim_gi"]
+                    if worst is None or ours < worst[0]:
+                        worst = (ours, i, {m: np.asarray(g, np.float64) for m, g in results.items()})
             per["leaf ready" if lat == 0 else str(lat)] = {
                 m: {k: float(np.mean([r[k] for r in v])) for k in v[0]} for m, v in rows.items() if v}
         result["depths"][depth] = per
         result["bake"][depth]["bytes"] = summary.baked * 6 * BAKE.resolution ** 2 * MAP_TEXEL_BYTES
-        print(f"depth {depth}: {len(needed)} nodes baked in {seconds:.0f}s", flush=True)
-    result["probe_grid"] = probe_grid_scores(cams, frames)
-    return report(result)
+        print(f"{label} depth {depth}: {len(needed)} nodes baked in {seconds:.0f}s", flush=True)
+    if worst is not None:
+        result["worst"] = {"frame": worst[1], "ssim_gi": worst[0]}
+        result["_worst_images"] = (frames_gt[worst[1]], worst[2])
+    if store is None:
+        store = glb_store(label, blend, bounds)
+    result["probe_grid"] = probe_grid_scores(store, cams, frames_gt, grid_spacings(lo, hi))
+    return result
 
 
-def probe_grid_scores(cams, frames) -> dict:
+def grid_spacings(lo, hi) -> tuple[float, float]:
+    """The densest LightProbeGrid that bakes here (at most PROBE_LIMIT probes over the bounds,
+    to 0.05 m), and one twice as coarse (GRID_SPACINGS where those bake)."""
+    size = np.asarray(hi, np.float64) - np.asarray(lo, np.float64)
+
+    def probes(s):
+        return int(np.prod(np.maximum(1, np.round(size / s))))
+
+    if probes(min(GRID_SPACINGS)) <= PROBE_LIMIT:
+        return GRID_SPACINGS
+    dense = math.ceil((np.prod(size) / PROBE_LIMIT) ** (1 / 3) / 0.05) * 0.05
+    while probes(dense) > PROBE_LIMIT:
+        dense += 0.05
+    return (round(2 * dense, 2), round(dense, 2))
+
+
+def cached_ground_truth(label, blend, scene, cams, seed):
+    """render_ground_truth, kept under WORK keyed by the file, the cameras and the settings
+    (a classroom frame takes a minute)."""
+    import hashlib
+    import pickle
+    key = hashlib.sha256(repr((Path(blend).stat().st_mtime_ns, GT_SAMPLES, seed,
+                               [(np.round(c.position, 6).tolist(), np.round(c.rotation, 6).tolist(),
+                                 c.fov_x, c.width, c.height) for c in cams])).encode()).hexdigest()
+    path = WORK / f"gt_{label}_{key[:16]}.pickle"
+    if path.is_file():
+        return pickle.loads(path.read_bytes())
+    frames = render_ground_truth(scene, cams, seed)
+    path.write_bytes(pickle.dumps(frames))
+    return frames
+
+
+def probe_grid_scores(store, cams, frames, spacings) -> dict:
     """three.js's LightProbeGrid on the same scene.glb and lights, baked in headless Chromium,
     scored at the walk's cameras like the other methods (its GI does not depend on latency: it
     is baked once for the light state)."""
     from probe_grid import probe_grid_pages
-    _, store = demo_store()
     out = {}
     with probe_grid_pages(store, WIDTH, HEIGHT) as open_grid:
-        for spacing in GRID_SPACINGS:
+        for spacing in spacings:
             grid = open_grid(spacing, bounces=1)
             rows = [scores(grid.gi(cam, frame["albedo"]), frame) for cam, frame in zip(cams, frames)]
             out[spacing] = {**grid.info, **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]}}
@@ -329,17 +460,70 @@ def warp_order(cam, candidates, diagonal):
     return rank_references(cam.position, cam.forward, [c.centre for c in candidates], diagonal)
 
 
-def report(result) -> dict:
+#: Issue 15's targets for ours (3 refs + fill) at 4 updates/s: GI SSIM per scene, composite.
+TARGET_GI = {"demo": 0.95, "classroom": 0.90}
+TARGET_COMPOSITE = 0.95
+
+
+def report(results: dict, out: Path = RESULTS) -> dict:
+    """results/warp_quality.md: a summary over the scenes, then each scene's tables."""
+    ours = METHODS[-1]
     lines = ["# Warping quality against latency (paper section 5.5)", "",
-             f"Demo apartment, a {FRAMES}-frame walk at {SPEED} m/s, {WIDTH} x {HEIGHT} views. "
-             f"Ground truth: Cycles at {GT_SAMPLES} samples (GI denoised). Node maps "
+             f"Walks at {SPEED_NOTE}, {FRAMES} frames of {WIDTH} x {HEIGHT}. Ground truth: Cycles "
+             f"at {GT_SAMPLES} samples, no adaptive stopping, GI denoised; the GI term is what "
+             "our maps hold (Diffuse Indirect, plus the world's and emitters' direct light where "
+             "a scene has them). Node maps "
              f"{BAKE.resolution} px, {BAKE.samples} samples, denoised. SSIM of the GI term "
-             "(and of the composite albedo x (direct + GI)); updates per second = 1000 / latency.", "",
-             "The ground truth's own noise: the same frames rendered with another seed score "
-             f"SSIM {result['ground_truth_noise']['ssim_gi']:.4f} on the GI term "
-             f"({result['ground_truth_noise']['ssim_composite']:.4f} composite) against it: "
-             "differences between methods smaller than 1 - that are noise.", ""]
-    for depth, per in result["depths"].items():
+             "(and of the composite albedo x (direct + GI)), Reinhard-tone-mapped; updates per "
+             "second = 1000 / latency. Run one scene: `tests/bench/run_all.py warp_quality "
+             "--scene FILE.blend [--bounds BOX] --out DIR`.", "",
+             "## Summary: at 4 updates/s (250 ms), deepest tree", ""]
+    rows = []
+    for label, r in results.items():
+        depth = max(r["depths"])
+        m = r["depths"][depth]["250"]
+        base = max((x for x in METHODS[:-1]), key=lambda x: m[x]["ssim_gi"])
+        grid = max(r["probe_grid"].values(), key=lambda g: g["ssim_gi"])
+        target = TARGET_GI.get(label)
+        ahead = all(r["depths"][d][lat][ours]["ssim_gi"] > max(
+            [r["depths"][d][lat][x]["ssim_gi"] for x in METHODS[:-1]] + [grid["ssim_gi"]])
+            for d in r["depths"] for lat in r["depths"][d])
+        met = (target is None or m[ours]["ssim_gi"] >= target) and \
+            m[ours]["ssim_composite"] >= TARGET_COMPOSITE and ahead
+        rows.append([label, depth, f"{m[ours]['ssim_gi']:.3f} ({m[ours]['ssim_composite']:.3f})",
+                     f"{base}: {m[base]['ssim_gi']:.3f}", f"{grid['ssim_gi']:.3f}",
+                     f"{r['ground_truth_noise']['ssim_gi']:.4f}",
+                     "-" if target is None else f"{target:.2f}",
+                     "yes" if ahead else "no", "met" if met else "missed"])
+    lines += table(["scene", "depth", "ours GI (composite)", "best baseline GI",
+                    "LightProbeGrid GI (best spacing)", "ground truth's own noise",
+                    "GI target", "ours ahead everywhere", "targets"], rows) + [""]
+    lines += [f"Targets (issue 15): ours >= the scene's GI target, composite >= "
+              f"{TARGET_COMPOSITE}, and ahead of every baseline and the LightProbeGrid at every "
+              "latency and depth.", ""]
+    out.mkdir(parents=True, exist_ok=True)
+    clean = {}
+    for label, r in results.items():
+        lines += scene_section(label, r, out)
+        clean[label] = {k: v for k, v in r.items() if not k.startswith("_")}
+    write("warp_quality", clean, lines, out)
+    return clean
+
+
+SPEED_NOTE = "1.2 m/s (walks.SPEED)"
+
+
+def scene_section(label: str, r: dict, out: Path) -> list[str]:
+    w = r["walk"]
+    noise = r["ground_truth_noise"]
+    lines = [f"## {r['title']}", "",
+             f"Walk: {w['source']}, {w['length_m']:.1f} m in {w['seconds']:.1f} s; bounds "
+             f"{np.round(r['bounds'][0], 2).tolist()} to {np.round(r['bounds'][1], 2).tolist()}. "
+             f"Ground truth {r['ground_truth_seconds']:.0f} s; its own noise ({r['noise_frames']} "
+             f"frames again with another seed): SSIM {noise['ssim_gi']:.4f} GI "
+             f"({noise['ssim_composite']:.4f} composite): differences below 1 - that are noise.",
+             ""]
+    for depth, per in r["depths"].items():
         header = ["latency", "updates/s", *METHODS]
         rows = []
         for lat, methods in per.items():
@@ -347,37 +531,59 @@ def report(result) -> dict:
             rows.append([f"{lat} ms" if lat != "leaf ready" else "0", ups] +
                         [f"{methods[m]['ssim_gi']:.3f} ({methods[m]['ssim_composite']:.3f})"
                          for m in METHODS])
-        b = result["bake"][depth]
-        lines += [f"## Depth {depth} ({b['baked']} nodes baked, {b['skipped']} skipped, "
+        b = r["bake"][depth]
+        lines += [f"### Depth {depth} ({b['baked']} nodes baked, {b['skipped']} skipped, "
                   f"{b['seconds']:.0f} s; maps {b['bytes'] / 1e6:.1f} MB as rgbe8 texels)", "",
                   *table(header, rows), ""]
     grid_rows = [[f"{sp} m", g["probes"], f"{g['bytes'] / 1e6:.2f} MB", f"{g['seconds']:.1f} s",
-                  f"{g['ssim_gi']:.3f} ({g['ssim_composite']:.3f})"]
-                 for sp, g in result["probe_grid"].items()]
-    lines += ["## three.js LightProbeGrid, the peer", "",
+                  f"{g['ssim_gi']:.3f} ({g['ssim_composite']:.3f})",
+                  f"{g['psnr_gi']:.1f}"] for sp, g in r["probe_grid"].items()]
+    lines += ["### three.js LightProbeGrid, the peer", "",
               "`LightProbeGridWebGL` (three 0.187: L2 SH irradiance probes, trilinear), baked in "
-              "headless Chromium (SwiftShader) on the same scene.glb with the same lights "
-              "(viewer/probe_grid.html), one bounce, 8 px capture cubes; its GI is the frame with "
-              "the grid less the frame without, over Cycles' Diffuse Color of the view. Baked "
-              "once for the light state, so the same at every latency.", "",
-              *table(["probe spacing", "probes", "texture memory", "bake", "SSIM GI (composite)"],
-                     grid_rows), ""]
+              "headless Chromium (SwiftShader) on the same scene.glb with the same lights and the "
+              "world's sky (viewer/probe_grid.html), one bounce, 8 px capture cubes; its GI is "
+              "the frame with the grid less the frame without, over Cycles' Diffuse Color of the "
+              f"view. Baked once for the light state, so the same at every latency. At most "
+              f"{PROBE_LIMIT} probes bake here (the spacing follows from that and the bounds).", "",
+              *table(["probe spacing", "probes", "texture memory", "bake", "SSIM GI (composite)",
+                      "PSNR GI"], grid_rows), ""]
+    deepest = max(r["depths"])
 
     def draw(ax):
-        per = result["depths"][3]
-        lats = [l for l in per if l != "leaf ready"]
+        per = r["depths"][deepest]
+        lats = [x for x in per if x != "leaf ready"]
         for m in METHODS:
-            ax.plot([1000 / int(l) for l in lats], [per[l][m]["ssim_gi"] for l in lats],
+            ax.plot([1000 / int(x) for x in lats], [per[x][m]["ssim_gi"] for x in lats],
                     marker="o", label=m)
+        for sp, g in r["probe_grid"].items():
+            ax.axhline(g["ssim_gi"], ls="--", lw=0.8, color="grey")
+            ax.annotate(f"LightProbeGrid {sp} m", (1000 / int(lats[-1]), g["ssim_gi"]), fontsize=7,
+                        ha="right", va="bottom")
         ax.set_xlabel("GI updates per second (1000 / latency)")
         ax.set_ylabel("SSIM of the GI term")
-        ax.set_title("Warping quality against latency, depth 3")
+        ax.set_title(f"{label}: warping quality against latency, depth {deepest}")
         ax.legend(fontsize=8)
 
-    png = plot("warp_quality", draw)
-    lines += [f"![SSIM against updates per second]({png})"]
-    write("warp_quality", result, lines)
-    return result
+    png = plot(f"warp_quality_{label}", draw, out)
+    lines += [f"![{label}: SSIM against updates per second]({png})", ""]
+    if "_worst_images" in r:
+        pic = worst_frame_picture(label, r, out)
+        lines += [f"Worst frame of ours (frame {r['worst']['frame']}, depth {deepest}, 250 ms: "
+                  f"GI SSIM {r['worst']['ssim_gi']:.3f}); left to right Cycles' GI term, ours, "
+                  f"3D image warping, copy:", "", f"![worst frame]({pic})", ""]
+    return lines
+
+
+def worst_frame_picture(label: str, r: dict, out: Path) -> str:
+    import cv2
+    frame, images = r["_worst_images"]
+    row = [tonemap(frame["gi"])] + [tonemap(images[m]) for m in
+                                    (METHODS[-1], "3D image warping", "copy")]
+    pic = np.concatenate(row, axis=1)[..., ::-1]
+    pic = cv2.resize(pic, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+    name = f"warp_quality_{label}_worst.png"
+    cv2.imwrite(str(out / name), pic)
+    return name
 
 
 if __name__ == "__main__":

@@ -25,24 +25,24 @@ def table(header: list[str], rows: list[list]) -> list[str]:
     return lines
 
 
-def write(name: str, result: dict, lines: list[str]) -> None:
-    """Write results/<name>.json and results/<name>.md, and print the markdown."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=2, sort_keys=True))
-    (RESULTS / f"{name}.md").write_text("\n".join(lines) + "\n")
+def write(name: str, result: dict, lines: list[str], out: Path = RESULTS) -> None:
+    """Write <out>/<name>.json and <out>/<name>.md (out: results/), and print the markdown."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(result, indent=2, sort_keys=True))
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines), flush=True)
 
 
-def plot(name: str, draw) -> str:
-    """Save a matplotlib figure drawn by ``draw(ax)`` to results/<name>.png; returns the file name."""
+def plot(name: str, draw, out: Path = RESULTS) -> str:
+    """Save a matplotlib figure drawn by ``draw(ax)`` to <out>/<name>.png; returns the file name."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     draw(ax)
     fig.tight_layout()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    fig.savefig(RESULTS / f"{name}.png")
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / f"{name}.png")
     plt.close(fig)
     return f"{name}.png"
 
@@ -67,3 +67,18 @@ def demo_store(name: str = "demo_d2", *bake_args) -> tuple[Path, Path]:
         subprocess.run([sys.executable, "-m", "farm", "bake", str(blend), "--out", str(store),
                         *args], check=True, env=env, cwd=root, capture_output=True)
     return blend, store
+
+
+def scene_blend(name: str) -> Path:
+    """A generated benchmark scene (``farm scene NAME``), built once: its .blend."""
+    import os
+    import subprocess
+    import sys
+    if name == "demo":
+        return demo_store()[0]
+    blend = WORK / f"{name}.blend"
+    if not blend.is_file():
+        root = WORK.parents[2]
+        subprocess.run([sys.executable, "-m", "farm", "scene", name, str(blend)], check=True,
+                       cwd=root, capture_output=True, env={**os.environ, "PYTHONPATH": str(root)})
+    return blend

@@ -16,7 +16,13 @@ def main() -> int:
     order = ["warp_quality", "storage"]
     paths = sorted(HERE.glob("bench_*.py"),
                    key=lambda p: (order.index(p.stem[6:]) if p.stem[6:] in order else 99, p.stem))
-    only = sys.argv[1:]  # e.g. `run_all.py lookup farm`
+    # e.g. `run_all.py lookup farm`; options after the names go to the one benchmark named:
+    # `run_all.py warp_quality --scene FILE.blend --out DIR`.
+    args = sys.argv[1:]
+    cut = next((i for i, a in enumerate(args) if a.startswith("--")), len(args))
+    only, options = args[:cut], args[cut:]
+    if options and len(only) != 1:
+        raise SystemExit("options go to one benchmark: run_all.py NAME --option ...")
     for path in paths:
         if only and path.stem.removeprefix("bench_") not in only:
             continue
@@ -24,7 +30,7 @@ def main() -> int:
         spec = importlib.util.spec_from_file_location(path.stem, path)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
-        module.main()
+        module.main(options) if options else module.main()
         reports.append(path.stem.removeprefix("bench_"))
     index = ["# Benchmark results", "", "Written by `make bench`.", ""]
     index += [f"- [{p.stem[6:]}]({p.stem[6:]}.md)" for p in paths

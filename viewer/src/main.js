@@ -5,12 +5,13 @@ import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-import { decodePng, GIClient } from './gi/client.js';
-import { assignReflection, assignSet, cubeTexture, reflectionUniforms, setUniforms } from './gi/cubes.js';
+import { GIClient } from './gi/client.js';
+import { assignReflection, assignSet, reflectionUniforms, setUniforms } from './gi/cubes.js';
 import { addManifestLights, applyParams } from './lights.js';
 import { linearFrame } from './readback.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
+import { skyBox } from './sky.js';
 
 const MODES = { off: 0, copy: 1, warp: 2 };
 // How long the first frame waits for the first GI map (then it renders without).
@@ -80,46 +81,6 @@ if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb)
   material.needsUpdate = true;
 }
 
-// The world (sky) behind everything: the farm's world cube (rgbe8, the maps' face layout),
-// looked up by view direction in Blender space with the warp's own face maths, tone-mapped like
-// the rest of the frame. Its light on the scene is in the GI maps (see addon/blender/render.py).
-async function skyBox(url) {
-  const r = await fetch(url.replace(/^\//, ''));
-  if (!r.ok) return null;
-  const { n, data } = await decodePng(await r.blob());
-  const material = new THREE.ShaderMaterial({
-    uniforms: { uSky: { value: cubeTexture(n, data) }, uSkyN: { value: n },
-                uGiToBlender: giUniforms.uGiToBlender },
-    vertexShader: /* glsl */ `
-      varying vec3 vSkyDir;
-      void main() {
-        vSkyDir = position;
-        vec4 p = projectionMatrix * mat4(mat3(modelViewMatrix)) * vec4(position, 1.0);
-        gl_Position = p.xyww; // on the far plane: behind everything
-      }`,
-    fragmentShader: /* glsl */ `
-      ${functions}
-      varying vec3 vSkyDir;
-      uniform sampler2D uSky;
-      uniform float uSkyN;
-      uniform mat4 uGiToBlender;
-      void main() {
-        int face; float row; float col; float z;
-        giLocate(mat3(uGiToBlender) * normalize(vSkyDir), uSkyN, face, row, col, z);
-        int ni = int(uSkyN);
-        gl_FragColor = vec4(giTexel(uSky, face, clamp(int(row), 0, ni - 1),
-                                    clamp(int(col), 0, ni - 1), ni).rgb, 1.0);
-        #include <tonemapping_fragment>
-        #include <colorspace_fragment>
-      }`,
-    side: THREE.BackSide, depthWrite: false, toneMapped: true,
-  });
-  const box = new THREE.Mesh(new THREE.BoxGeometry(2, 2, 2), material);
-  box.frustumCulled = false;
-  box.renderOrder = -1;
-  return box;
-}
-
 async function main() {
   const manifest = await (await fetch('api/v1/scene')).json();
   mark('manifest');
@@ -141,7 +102,7 @@ async function main() {
 
   const scene = new THREE.Scene();
   scene.background = new THREE.Color(0x000000);
-  const sky = manifest.world_url ? await skyBox(manifest.world_url) : null;
+  const sky = manifest.world_url ? await skyBox(manifest.world_url, giUniforms.uGiToBlender) : null;
   if (sky) {
     scene.add(sky);
     // Reflected rays that leave the scene show the world too.

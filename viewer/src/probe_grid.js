@@ -9,6 +9,7 @@ import { LightProbeGridWebGL } from 'three/addons/lighting/LightProbeGridWebGL.j
 import { Space } from './core/space.js';
 import { addManifestLights, basisOf } from './lights.js';
 import { linearFrame } from './readback.js';
+import { skyBox } from './sky.js';
 
 const api = { ready: false, error: null };
 window.__probeGrid = api;
@@ -26,6 +27,11 @@ async function main() {
   gltf.scene.traverse((o) => { if (o.isMesh) o.castShadow = o.receiveShadow = true; });
   scene.add(gltf.scene);
   addManifestLights(scene, manifest, space, gltf.scene);
+  // The world's sky, as the viewer shows it: the grid's probes see it (and its light through
+  // the windows), as Cycles' do.
+  const toBlender = { value: new THREE.Matrix4().set(...space.inverseElements()) };
+  const sky = manifest.world_url ? await skyBox(manifest.world_url, toBlender) : null;
+  if (sky) scene.add(sky);
   const box = new THREE.Box3().setFromPoints(
     [manifest.bounds.min, manifest.bounds.max].map((p) => new THREE.Vector3(...space.toThree(p))));
   const diagonal = box.getSize(new THREE.Vector3()).length();
