@@ -290,11 +290,16 @@ def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, toler
     return summary
 
 
-def _render_probe(scene, rig, centre, probe, summary, should_cancel) -> CubeMaps:
+def _render_probe(scene, rig, centre, probe, summary, should_cancel, seed: int = 0) -> CubeMaps:
+    """A probe cube at ``centre``; ``seed`` offsets Cycles' seed (a second probe of the same
+    point with independent noise)."""
     t0 = time.perf_counter()
+    base = scene.cycles.seed
+    scene.cycles.seed = base + seed
     try:
         maps = render_node(scene, *rig, centre, probe, should_cancel)
     finally:
+        scene.cycles.seed = base
         summary.probes += 1
         summary.probe_seconds += time.perf_counter() - t0
     return maps
@@ -330,19 +335,27 @@ def _decide(scene, task, centre, rig, summary, should_cancel, probes, probe):
         return None
     tree = task.octree()
 
-    def probe_at(k, point):
-        cached = probes.get((k, task.light_key))
+    def probe_at(k, point, seed=0):
+        cached = probes.get((k, task.light_key, seed))
         if cached is not None and np.array_equal(cached[0], point):
             return cached[1]
-        maps = _render_probe(scene, rig, point, probe, summary, should_cancel)
-        probes[(k, task.light_key)] = (np.array(point), maps)
+        maps = _render_probe(scene, rig, point, probe, summary, should_cancel, seed)
+        probes[(k, task.light_key, seed)] = (np.array(point), maps)
         return maps
 
     anc = rt.decode_maps(task.ancestor.exr)
     ref = warp.RefCube(np.asarray(task.ancestor.centre), anc.gi.astype(np.float32), anc.depth)
     level = task.gi_level if task.gi_level is not None else float(np.mean(np.abs(ref.gi)))
-    own = probe_at(task.key, centre)
-    error = skipping.split_error(ref, centre, own.gi, own.depth, level)
+
+    def error_at(k, point):
+        seen = probe_at(k, point)
+        error = skipping.split_error(ref, point, seen.gi, seen.depth, level)
+        if error > task.split_tolerance:  # the probe's own noise, or the ancestor's miss?
+            again = probe_at(k, point, seed=1)
+            error = skipping.split_error(ref, point, seen.gi, seen.depth, level, again.gi)
+        return error
+
+    error = error_at(task.key, centre)
     # Once this node is skipped the ancestor serves its children's space too: look at them.
     children = oct.children_keys(task.key) if task.level < tree.depth else []
     for child in children:
@@ -350,8 +363,7 @@ def _decide(scene, task, centre, rig, summary, should_cancel, probes, probe):
             break
         point, _ = capture_point(scene, tree, child)
         if point is not None:
-            seen = probe_at(child, point)
-            error = max(error, skipping.split_error(ref, point, seen.gi, seen.depth, level))
+            error = max(error, error_at(child, point))
     if error > task.split_tolerance:
         return None
     why = (f"node {task.ancestor.key} predicts its GI{' and its children' if children else ''}"

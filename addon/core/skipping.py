@@ -16,7 +16,10 @@ Three decisions, each from cheap evidence (a few ray casts or a low-resolution p
   over to the new light key without a render.
 
 Both probe comparisons use :func:`gi_difference`: block averages (which cancel most of a probe's
-sampling noise while keeping the layout of the light) compared as a relative RMS.
+sampling noise while keeping the layout of the light) compared as a relative RMS. A split test
+that a probe fails may be failed by the probe's own noise (a 16-sample probe of a dim or
+sky-lit corner): a second probe with another seed measures that noise and the test is taken
+again on their mean, less the noise (:func:`noise_corrected_difference`).
 """
 
 from __future__ import annotations
@@ -110,6 +113,27 @@ def gi_difference(estimate, probe, block: int = PROBE_BLOCK, floor: float | None
     return float(np.sqrt(np.mean((a - b) ** 2)) / scale)
 
 
+def noise_corrected_difference(estimate, probe_a, probe_b, block: int = PROBE_BLOCK,
+                               floor: float | None = None) -> float:
+    """gi_difference of ``estimate`` against the mean of two probes rendered with different
+    seeds, less what the probes' own noise contributes.
+
+    With the block means a, b of the probes and e of the estimate: the mean m = (a + b) / 2
+    carries noise of RMS |a - b| / 2 (independent seeds: a - b has twice one probe's variance,
+    m half of it), which adds in quadrature to the estimate's true error; so the error is
+    sqrt(max(RMS(e - m)^2 - RMS(a - b)^2 / 4, 0)) / (RMS(m) + floor).
+    """
+    e, a, b = block_means(estimate, block), block_means(probe_a, block), block_means(probe_b, block)
+    m = 0.5 * (a + b)
+    if floor is None:
+        floor = RELATIVE_ERROR_FLOOR * float(np.mean(np.abs(m)))
+    scale = np.sqrt(np.mean(m ** 2)) + float(floor)
+    excess = max(float(np.mean((e - m) ** 2) - 0.25 * np.mean((a - b) ** 2)), 0.0)
+    if scale <= 0:
+        return 0.0 if excess == 0 else float("inf")
+    return float(np.sqrt(excess) / scale)
+
+
 def predict_from(reference: warp.RefCube, centre, probe_depth) -> tuple[np.ndarray, float]:
     """What ``reference`` predicts a cube at ``centre`` sees: the reference warped (depth test,
     hole fill) onto the probe's texels. Returns (gi (6, N, N, 3), hole share of seen texels).
@@ -123,9 +147,10 @@ def predict_from(reference: warp.RefCube, centre, probe_depth) -> tuple[np.ndarr
 
 
 def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth,
-                scene_level: float | None = None) -> float:
+                scene_level: float | None = None, probe_again=None) -> float:
     """How badly the reference's cube, warped, predicts a node's probe: the worst face's
-    gi_difference.
+    gi_difference (with ``probe_again``, the same probe with another seed: the worst face's
+    noise_corrected_difference).
 
     Per face, because what the reference cannot see (a room behind a doorway) fills part of one
     face and is diluted to nothing in a whole-cube average. The floor is SCENE_LEVEL_FLOOR of
@@ -137,5 +162,10 @@ def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth,
     predicted, _ = predict_from(reference, centre, probe_depth)
     probe_gi = np.asarray(probe_gi)
     level = float(np.mean(np.abs(probe_gi))) if scene_level is None else float(scene_level)
-    return max(gi_difference(predicted[f:f + 1], probe_gi[f:f + 1],
-                             floor=SCENE_LEVEL_FLOOR * level) for f in range(6))
+    floor = SCENE_LEVEL_FLOOR * level
+    if probe_again is not None:
+        again = np.asarray(probe_again)
+        return max(noise_corrected_difference(predicted[f:f + 1], probe_gi[f:f + 1],
+                                              again[f:f + 1], floor=floor) for f in range(6))
+    return max(gi_difference(predicted[f:f + 1], probe_gi[f:f + 1], floor=floor)
+               for f in range(6))

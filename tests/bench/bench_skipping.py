@@ -1,7 +1,8 @@
 """Skipping what a scene does not need: node renders, bake time and warping SSIM, full octree
 against the adaptive tree, and re-renders after a light change.
 
-Two scenes at depth 3: the demo apartment (closed rooms) and the courtyard (large empty air).
+Three scenes at depth 3: the demo apartment (closed rooms), the courtyard (large empty air) and
+the Japanese Classroom (sun and sky through windows), on bench_warp_quality's walks.
 Full tree: every node of levels 0..3 (capture points moved off geometry, invalid ones skipped,
 as in any bake). Adaptive: levels 0..1 always, deeper nodes only where the parent's warped cube
 misses the node's probe by more than the split tolerance. Both trees are warped (3 references +
@@ -28,27 +29,10 @@ from common import WORK, demo_store, plot, scene_blend, table, write
 
 DEPTH = 3
 BAKE = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bounces=4, denoise=True)
-WALKS = {
-    "demo": [(1.2, 3.2, 1.6), (3.5, 1.5, 1.6), (4.6, 1.25, 1.6), (6.2, 1.25, 1.6)],
-    "courtyard": [(-4.0, -9.0, 1.7), (0.0, -3.0, 1.7), (1.0, 4.0, 1.7), (-6.0, -4.0, 1.7)],
-}
-FRAMES = 10
+#: The scenes (bench_warp_quality's, with its walks and cached ground truth).
+SCENES = ("demo", "courtyard", "classroom")
 #: Split tolerances of the sweep (derived from the full tree and a probe of every node).
 SWEEP = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)
-
-
-def walk_cameras(points):
-    from bench_warp_quality import FOV, HEIGHT, WIDTH
-    pts = np.asarray(points, np.float64)
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    s = np.linspace(0, seg.sum(), FRAMES)
-    cams = []
-    for v in s:
-        i = min(np.searchsorted(np.cumsum(seg), v), len(seg) - 1)
-        u = (v - np.concatenate([[0], np.cumsum(seg)])[i]) / seg[i]
-        fwd = pts[i + 1] - pts[i]
-        cams.append(warp.Camera(pts[i] + u * fwd, warp.look_at_rotation(fwd), FOV, WIDTH, HEIGHT))
-    return cams
 
 
 def open_scene(blend):
@@ -57,14 +41,15 @@ def open_scene(blend):
     return bpy.context.scene
 
 
-def bake_tree(blend, root, adaptive: bool):
+def bake_tree(blend, root, adaptive: bool, bounds: str | None = None):
     from addon.blender import lights, runner, scene_query
     from addon.core.planning import plan_prebake
     scene = open_scene(blend)
-    lo, hi = scene_query.scene_bounds(scene)
+    lo, hi = scene_query.scene_bounds(scene, bounds)
     tree = Octree(lo, hi, DEPTH)
     shutil.rmtree(root, ignore_errors=True)
     with Store.create(root, blend.stem, tree, BAKE.resolution) as store:
+        store.set_meta("excluded_objects", [bounds] if bounds else [])
         state = lights.dynamic_light_state(scene)
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
@@ -101,8 +86,9 @@ def warp_walk(tree, cubes, cams, frames):
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
-def probe_every_node(blend, root, light):
-    """A probe cube at every baked node's capture point: {key: CubeMaps}, seconds per probe."""
+def probe_every_node(blend, root, light, seed: int = 0):
+    """A probe cube at every baked node's capture point: {key: CubeMaps}, seconds per probe
+    (``seed`` offsets Cycles' seed, as the bake's second probe does)."""
     from addon.blender import render
     from addon.core.settings import probe_settings
     scene = open_scene(blend)
@@ -110,6 +96,7 @@ def probe_every_node(blend, root, light):
     with Store(root) as store:
         keys = [n.key for n in store.nodes() if store.is_baked(n.key, light)]
         with render.render_setup(scene, BAKE) as rig:
+            scene.cycles.seed += seed
             t0 = time.perf_counter()
             for k in keys:
                 probes[k] = render.render_node(scene, *rig, store.node_centre(k),
@@ -119,12 +106,26 @@ def probe_every_node(blend, root, light):
     return probes, invalid, seconds
 
 
-def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
+def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1, again=None):
     """The nodes bake_adaptive keeps at ``tolerance``, replayed on the full tree's maps (the
     bake is deterministic, so an adaptive bake's maps are the full tree's): top-down, a node
     whose parent was kept (or is invalid) is kept when its nearest kept ancestor's cube misses
-    its probe, or one of its children's, by more than the tolerance."""
+    its probe, or one of its children's, by more than the tolerance; with ``again`` (the probes
+    with another seed) a miss is judged again through the probes' own noise, as the bake does.
+    Returns (kept keys, second probes used)."""
     from addon.core import skipping
+    used = 0
+
+    def error(ref, g):
+        nonlocal used
+        e = skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi, probes[g].depth,
+                                 scene_level)
+        if e > tolerance and again is not None:
+            used += 1
+            e = skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi, probes[g].depth,
+                                     scene_level, again[g].gi)
+        return e
+
     kept = {k for k in cubes if oct.key_level(k) <= keep_level}
     scene_level = float(np.mean(np.abs(cubes[1].gi)))  # the root's mean GI, as bake uses
     for level in range(keep_level + 1, tree.depth + 1):
@@ -137,11 +138,9 @@ def simulate_adaptive(tree, cubes, probes, invalid, tolerance, keep_level=1):
                 continue
             group = [k] + ([c for c in oct.children_keys(k) if c in probes]
                            if level < tree.depth else [])
-            if any(skipping.split_error(cubes[ref], cubes[g].centre, probes[g].gi,
-                                        probes[g].depth, scene_level) > tolerance
-                   for g in group):
+            if any(error(ref, g) > tolerance for g in group):
                 kept.add(k)
-    return kept
+    return kept, used
 
 
 def demo_room(tree, key):
@@ -186,18 +185,22 @@ def light_move(blend, root, light):
 
 
 def main() -> dict:
-    from bench_warp_quality import render_ground_truth
+    import walks
+    from addon.blender import scene_query
+    from bench_warp_quality import FRAMES, cached_ground_truth, scene_setup, walk_cameras
     result = {"depth": DEPTH, "split_tolerance": SPLIT_TOLERANCE,
               "light_change_tolerance": LIGHT_CHANGE_TOLERANCE, "scenes": {}}
-    for name, points in WALKS.items():
-        blend = scene_blend(name)
-        cams = walk_cameras(points)
-        frames = render_ground_truth(open_scene(blend), cams)
+    for name in SCENES:
+        blend, bounds, waypoints, _, _ = scene_setup(name, None)
+        scene = open_scene(blend)
+        walk = walks.scene_walk(scene, scene_query.scene_bounds(scene, bounds), waypoints)
+        _, cams = walk_cameras(walk, FRAMES)
+        frames = cached_ground_truth(name, blend, scene, cams, seed=0)
         per = {}
         sweep = []
         for mode in ("full", "adaptive"):
             root = WORK / f"skipping_{name}_{mode}"
-            tree, light, summary, seconds = bake_tree(blend, root, mode == "adaptive")
+            tree, light, summary, seconds = bake_tree(blend, root, mode == "adaptive", bounds)
             quality = warp_walk(tree, load_cubes(root, light), cams, frames)
             per[mode] = {"renders": summary.baked, "probes": summary.probes,
                          "probe_seconds": summary.probe_seconds, "seconds": seconds,
@@ -211,14 +214,19 @@ def main() -> dict:
             if mode == "full":
                 cubes = load_cubes(root, light)
                 probes, invalid, probe_seconds = probe_every_node(blend, root, light)
+                again, _, _ = probe_every_node(blend, root, light, seed=1)
                 per_node = float(np.mean(summary.node_seconds)) if summary.node_seconds else 0.0
                 for tol in SWEEP:
-                    kept = simulate_adaptive(tree, cubes, probes, invalid, tol)
-                    q = warp_walk(tree, {k: cubes[k] for k in kept}, cams, frames)
-                    sweep.append({"tolerance": tol, "renders": len(kept),
-                                  "share": len(kept) / len(cubes),
-                                  "ssim_gi": q["ssim_gi"], "ssim_composite": q["ssim_composite"],
-                                  "ssim_gi_change": q["ssim_gi"] - quality["ssim_gi"]})
+                    row = {"tolerance": tol}
+                    for test, second in (("one probe", None), ("noise-aware", again)):
+                        kept, used = simulate_adaptive(tree, cubes, probes, invalid, tol,
+                                                       again=second)
+                        q = warp_walk(tree, {k: cubes[k] for k in kept}, cams, frames)
+                        row[test] = {"renders": len(kept), "share": len(kept) / len(cubes),
+                                     "second_probes": used, "ssim_gi": q["ssim_gi"],
+                                     "ssim_composite": q["ssim_composite"],
+                                     "ssim_gi_change": q["ssim_gi"] - quality["ssim_gi"]}
+                    sweep.append(row)
                 per["probe_seconds_each"] = probe_seconds
                 per["node_seconds_each"] = per_node
             if name == "demo" and mode == "adaptive":
@@ -254,21 +262,40 @@ def report(result) -> dict:
                      f"{a['ssim_gi'] - f['ssim_gi']:+.4f} ({a['ssim_composite'] - f['ssim_composite']:+.4f})",
                      f"{a['psnr_gi'] - f['psnr_gi']:+.1f}"])
     lines += table(header, rows) + [""]
-    lines += ["## Split tolerance sweep", "",
-              "Replayed on the full tree's maps with a probe at every node (an adaptive bake is "
-              "deterministic: its maps are the full tree's). Node renders as a share of the "
-              "full tree, and the SSIM of the GI term along the walk against the full tree's.",
-              ""]
     names = list(result["scenes"])
+    lines += ["## Split tolerance sweep", "",
+              "Replayed on the full tree's maps with a probe at every node, and a second probe "
+              "with another seed (an adaptive bake is deterministic: its maps are the full "
+              "tree's). One probe: split where the probe misses by more than the tolerance. "
+              "Noise-aware (what the bake does): a point that misses is probed again with "
+              "another seed and judged on the two probes' mean, less their own spread "
+              "(skipping.noise_corrected_difference). Node renders as a share of the full tree, "
+              "second probes taken, and the walk's GI SSIM change against the full tree's.", ""]
+    header = ["tolerance"] + [f"{n} {t}" for n in names for t in ("one probe", "noise-aware")]
     sweep_rows = []
     for i, tol in enumerate(SWEEP):
         row = [f"{tol:.2f}"]
         for name in names:
             sw = result["scenes"][name]["sweep"][i]
-            row += [f"{sw['renders']} ({sw['share']:.0%})", f"{sw['ssim_gi_change']:+.4f}"]
+            for test in ("one probe", "noise-aware"):
+                x = sw[test]
+                extra = f", {x['second_probes']} 2nd" if test == "noise-aware" else ""
+                row.append(f"{x['renders']} ({x['share']:.0%}{extra}) {x['ssim_gi_change']:+.4f}")
         sweep_rows.append(row)
-    lines += table(["tolerance"] + [f"{n} {c}" for n in names for c in ("renders", "SSIM change")],
-                   sweep_rows) + [""]
+    lines += table(header, sweep_rows) + [""]
+    # Issue 15's skipping target: at most half the full tree's renders, GI SSIM within 0.005.
+    lines += ["Target: at most half the full tree's renders with the walk's GI SSIM within "
+              "0.005 of the full tree's. Largest saving that holds it, per scene:", ""]
+    target_rows = []
+    for name in names:
+        for test in ("one probe", "noise-aware"):
+            ok = [(sw[test]["share"], sw["tolerance"]) for sw in result["scenes"][name]["sweep"]
+                  if sw[test]["ssim_gi_change"] >= -0.005]
+            share, tol = min(ok) if ok else (None, None)
+            target_rows.append([name, test, "-" if tol is None else f"{tol:.2f}",
+                                "-" if share is None else f"{share:.0%}",
+                                "met" if share is not None and share <= 0.5 else "missed"])
+    lines += table(["scene", "split test", "tolerance", "renders", "target"], target_rows) + [""]
     for name in names:
         per = result["scenes"][name]
         lines.append(f"- {name}: a probe costs {per['probe_seconds_each']:.3f} s, a node "
@@ -289,18 +316,16 @@ def report(result) -> dict:
 
     def draw(ax):
         for name in names:
-            sw = result["scenes"][name]["sweep"]
-            ax.plot([s["share"] for s in sw], [s["ssim_gi_change"] for s in sw], marker="o",
-                    label=name)
-            for s in sw:
-                ax.annotate(f"{s['tolerance']:.2f}", (s["share"], s["ssim_gi_change"]),
-                            fontsize=7)
+            for test, style in (("one probe", ":"), ("noise-aware", "-")):
+                sw = [x[test] for x in result["scenes"][name]["sweep"]]
+                line, = ax.plot([x["share"] for x in sw], [x["ssim_gi_change"] for x in sw],
+                                marker="o", ls=style, label=f"{name}, {test}")
         ax.axhline(-0.005, color="grey", lw=0.8, ls="--")
         ax.axvline(0.5, color="grey", lw=0.8, ls=":")
         ax.set_xlabel("node renders, share of the full tree")
         ax.set_ylabel("SSIM change of the GI term")
         ax.set_title(f"Split tolerance sweep, depth {result['depth']}")
-        ax.legend()
+        ax.legend(fontsize=7)
 
     png = plot("skipping", draw)
     lines += [f"![node renders]({png})"]

@@ -93,8 +93,10 @@ def test_the_cornell_box_materials_count_as_glossy(cornell):
     assert "white" in materials.glossy_materials(cornell)  # Principled with its specular layer on
 
 
-@pytest.mark.parametrize("tolerance, expected", [(float("inf"), SKIPPED_NOT_NEEDED), (0.0, BAKED)])
-def test_children_the_parent_predicts_are_not_needed(cornell, tmp_path, tolerance, expected):
+@pytest.mark.parametrize("tolerance, expected, probes_each",
+                         [(float("inf"), SKIPPED_NOT_NEEDED, 1), (0.0, BAKED, 2)])
+def test_children_the_parent_predicts_are_not_needed(cornell, tmp_path, tolerance, expected,
+                                                     probes_each):
     with open_store(cornell, tmp_path, 1) as store:
         light = store.put_light_state(lights.dynamic_light_state(cornell))
         runner.bake(cornell, store, [1], TINY, light)
@@ -102,7 +104,8 @@ def test_children_the_parent_predicts_are_not_needed(cornell, tmp_path, toleranc
         keep = children[0]
         skip = runner.Skipping(split_tolerance=tolerance, keep=frozenset({keep}))
         summary = runner.bake(cornell, store, children, TINY, light, skip=skip)
-        assert summary.probes == len(children) - 1  # the kept node needs no probe
+        # The kept node needs no probe; a miss is probed again with another seed (its noise).
+        assert summary.probes == probes_each * (len(children) - 1)
         for k in children:
             assert store.status(k, light) == (BAKED if k == keep else expected)
         if expected == SKIPPED_NOT_NEEDED:
@@ -143,3 +146,18 @@ def test_a_light_change_that_does_not_reach_a_node_carries_its_maps_over(cornell
         assert (summary.carried_over, summary.baked) == (0, 1)
         assert store.read_map(1, new).gi.astype(float).mean() < \
             0.6 * store.read_map(1, old).gi.astype(float).mean()
+
+
+def test_a_second_probe_has_its_own_noise_and_leaves_the_seed(cornell):
+    from addon.core.settings import probe_settings
+    summary = runner.BakeSummary()
+    seed = cornell.cycles.seed
+    with render.render_setup(cornell, TINY) as rig:
+        probe = probe_settings(TINY)
+        render.configure(cornell, probe)
+        a, again, b = (runner._render_probe(cornell, rig, (0.0, 0.0, 1.0), probe, summary,
+                                            lambda: False, s) for s in (0, 0, 1))
+    assert cornell.cycles.seed == seed
+    np.testing.assert_array_equal(a.gi, again.gi)  # a seed is a noise pattern...
+    assert not np.array_equal(a.gi, b.gi)          # ... and another seed another one
+    assert summary.probes == 3

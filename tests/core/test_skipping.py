@@ -111,3 +111,37 @@ def test_disoccluded_texels_count_as_error():
     predicted, holes = skipping.predict_from(ref, c, depth_c)
     assert holes > 0.1
     assert skipping.split_error(ref, c, gi_c, depth_c) > 0.2
+
+
+def test_the_noise_aware_difference_sees_through_the_probes_own_noise():
+    rng = np.random.default_rng(7)
+    gi, _ = room_cube((0.0, 0.0, 0.0))
+    # Noise at the block scale (what a denoised 16-sample probe leaves): a blotch per block.
+    blotches = lambda: np.kron(0.25 * rng.standard_normal((6, 4, 4, 1)), np.ones((1, 4, 4, 1)))
+    a, b = gi * (1 + blotches()), gi * (1 + blotches())
+    plain = skipping.gi_difference(gi, a)
+    corrected = skipping.noise_corrected_difference(gi, a, b)
+    assert plain > 0.15            # one probe: its noise reads as a miss
+    assert corrected < 0.5 * plain  # two: most of it is known to be noise
+    # A real miss (a third more light everywhere) stays one, within the noise's share.
+    real = skipping.noise_corrected_difference(gi / 1.35, a, b)
+    assert_allclose(real, skipping.gi_difference(gi / 1.35, gi), atol=0.06)
+    # Identical probes have no spread: the test is gi_difference against them.
+    assert_allclose(skipping.noise_corrected_difference(2 * gi, gi, gi),
+                    skipping.gi_difference(2 * gi, gi))
+    dark = np.zeros_like(gi)
+    assert skipping.noise_corrected_difference(dark, dark, dark) == 0.0
+
+
+def test_split_error_with_a_second_probe_judges_through_its_noise():
+    rng = np.random.default_rng(3)
+    gi, depth = room_cube((0, 0, 0))
+    ref = warp.RefCube(np.zeros(3), gi.astype(np.float32), depth.astype(np.float32))
+    c = (0.2, 0.1, 0.0)
+    gi_c, depth_c = room_cube(c)
+    noisy = lambda: gi_c * (1 + np.kron(0.3 * rng.standard_normal((6, 4, 4, 1)),
+                                        np.ones((1, 4, 4, 1))))
+    a, b = noisy(), noisy()
+    one = skipping.split_error(ref, c, a, depth_c)
+    two = skipping.split_error(ref, c, a, depth_c, probe_again=b)
+    assert one > 0.2 > two  # a split the noise alone would have forced, and does not
