@@ -7,7 +7,14 @@ the viewer"). For a surface point P and each reference cube, best first:
 2. Bilinear taps at continuous texel coordinates (cube.py's convention), clamped to the face's
    edge texels (seams are not crossed: a tap beyond the edge reuses the edge texel).
 3. A tap is accepted when its stored depth matches z within depth_tolerance(z, N); the GI is the
-   bilinear average over accepted taps, renormalised. No accepted tap: try the next reference.
+   bilinear average over accepted taps, renormalised.
+4. Of the references that accept P, the one whose capture point is nearest to P gives its GI
+   (ties: the better ranked). It sees P's surface at the finest texel footprint and with the
+   least parallax; equation 3's ranking judges references by the camera, not by the point
+   shaded (measured on the demo walk: GI SSIM 0.930 -> 0.938 at depth 3 against first-accept in
+   rank order; tests/bench/results/warp_quality.md). The shader tests a reference only when it
+   is nearer than the best accepted so far, so a point costs what it did when the best ranked
+   reference is also the nearest.
 
 Points no reference accepts are holes. Hole fill (paper section 4.2, "texture sampling") looks in
 square rings of growing radius around the point's texel in the best cube and averages the texels
@@ -186,7 +193,8 @@ def warp(positions, refs, fill: bool = True, fallback: RefCube | None = None):
     ----------
     positions : (H, W, 3) float64
         World position of the surface each target pixel sees; NaN or inf where it sees nothing.
-    refs : sequence of RefCube, best first (see similarity.rank_references), at most 3 used
+    refs : sequence of RefCube, best first (see similarity.rank_references), at most 3 used:
+        per point the nearest accepting one (module docstring, step 4); hole fill uses the first
     fill : bool
         Fill holes from the best cube's neighbourhood (and the fallback cube).
     fallback : RefCube, optional
@@ -205,13 +213,18 @@ def warp(positions, refs, fill: bool = True, fallback: RefCube | None = None):
     visible = np.all(np.isfinite(p), axis=1)
     used[~visible] = BACKGROUND
     pending = np.flatnonzero(visible)
+    best = np.full(len(pending), np.inf)
     for rank, ref in enumerate(list(refs)[:3]):
         if not len(pending):
             break
-        values, ok = sample_cube(ref, p[pending])
-        gi[pending[ok]] = values[ok]
-        used[pending[ok]] = rank
-        pending = pending[~ok]
+        dist = np.linalg.norm(p[pending] - np.asarray(ref.centre, np.float64), axis=1)
+        nearer = np.flatnonzero(dist < best)  # ties stay with the better ranked reference
+        values, ok = sample_cube(ref, p[pending[nearer]])
+        take = nearer[ok]
+        gi[pending[take]] = values[ok]
+        used[pending[take]] = rank
+        best[take] = dist[take]
+    pending = pending[used[pending] == HOLE]
     if fill and len(refs) and len(pending):
         values, ok = fill_from_neighbourhood(refs[0], p[pending])
         gi[pending[ok]] = values[ok]

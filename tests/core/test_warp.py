@@ -60,7 +60,17 @@ def test_a_second_reference_fills_what_the_first_cannot_see():
     gi, two = warp.warp(positions, [first, second], fill=False)
     assert np.sum(one == warp.HOLE) > 200
     assert np.sum(two == warp.HOLE) < 0.1 * np.sum(one == warp.HOLE)
-    assert np.all(two[one == 0] == 0)  # the best reference keeps what it can see
+    # Where both see a point, the one whose capture point is nearer gives its GI.
+    second_gi, only_second = warp.warp(positions, [second], fill=False)
+    first_gi, _ = warp.warp(positions, [first], fill=False)
+    both = (one == 0) & (only_second == 0)
+    p = positions[both]
+    nearer_first = (np.linalg.norm(p - first.centre, axis=1)
+                    <= np.linalg.norm(p - second.centre, axis=1))
+    assert both.sum() > 200 and 0.05 < nearer_first.mean() < 0.95
+    assert_array_equal(two[both], np.where(nearer_first, 0, 1))
+    assert_allclose(gi[both], np.where(nearer_first[:, None], first_gi[both], second_gi[both]))
+    assert np.all(two[(one == 0) & (only_second != 0)] == 0)  # only the first sees it
 
 
 def test_hole_fill_and_fallback_codes():

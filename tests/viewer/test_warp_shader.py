@@ -67,6 +67,9 @@ def test_shader_matches_the_numpy_reference_warp(page, fill, artifacts):
                       np.radians(75), 96, 64)
     positions = view_positions(mesh, cam)
     expected_gi, expected_used = warp.warp(positions, refs, fill=fill, fallback=fallback)
+    # The case has points both references see where the second is nearer (and gives the GI).
+    _, first_only = warp.warp(positions, refs[:1], fill=False)
+    assert np.mean((expected_used == 1) & (first_only == 0)) > 0.05
     out = run_shader(page, positions, refs, fallback, fill)
     used = np.rint(out[..., 3]).astype(int)
     agree = used == expected_used

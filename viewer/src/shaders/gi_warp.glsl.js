@@ -105,15 +105,29 @@ vec4 giFillNeighbourhood(sampler2D cube, vec3 centre, float n, vec3 P) {
   return vec4(0.0);
 }
 
-// The warp of one set of ranked references: rgb = GI, a = code (rank 0..2, 3 filled,
-// 4 fallback, -1 hole).
+// The warp of one set of ranked references: rgb = GI, a = code (rank 0..2 of the reference
+// used, 3 filled, 4 fallback, -1 hole).
 vec4 giWarp(vec3 P, int count, bool fill,
             sampler2D ref0, vec3 c0, float n0, sampler2D ref1, vec3 c1, float n1,
             sampler2D ref2, vec3 c2, float n2, bool hasFallback, sampler2D fb, vec3 cf, float nf) {
+  // Of the references that accept P, the nearest to P (ties: the better ranked); a reference
+  // is sampled only when it is nearer than the best accepted so far (warp.py, step 4).
   vec4 r;
-  if (count > 0) { r = giSampleCube(ref0, c0, n0, P, true); if (r.a > 0.0) return vec4(r.rgb, 0.0); }
-  if (count > 1) { r = giSampleCube(ref1, c1, n1, P, true); if (r.a > 0.0) return vec4(r.rgb, 1.0); }
-  if (count > 2) { r = giSampleCube(ref2, c2, n2, P, true); if (r.a > 0.0) return vec4(r.rgb, 2.0); }
+  vec4 best = vec4(0.0, 0.0, 0.0, -1.0);
+  float bestDist = 1e38;
+  if (count > 0) {
+    r = giSampleCube(ref0, c0, n0, P, true);
+    if (r.a > 0.0) { best = vec4(r.rgb, 0.0); bestDist = length(P - c0); }
+  }
+  if (count > 1 && length(P - c1) < bestDist) {
+    r = giSampleCube(ref1, c1, n1, P, true);
+    if (r.a > 0.0) { best = vec4(r.rgb, 1.0); bestDist = length(P - c1); }
+  }
+  if (count > 2 && length(P - c2) < bestDist) {
+    r = giSampleCube(ref2, c2, n2, P, true);
+    if (r.a > 0.0) { best = vec4(r.rgb, 2.0); }
+  }
+  if (best.a > -0.5) return best;
   if (fill && count > 0) {
     r = giFillNeighbourhood(ref0, c0, n0, P);
     if (r.a > 0.0) return vec4(r.rgb, 3.0);
