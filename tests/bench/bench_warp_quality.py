@@ -25,6 +25,7 @@ albedo x (direct + GI).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import time
@@ -388,7 +389,57 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dic
     if store is None:
         store = glb_store(label, blend, bounds)
     result["probe_grid"] = probe_grid_scores(store, cams, frames_gt, grid_spacings(lo, hi))
+    result["limits"] = limits(label, scene, Octree(lo, hi, LIMITS_DEPTH), walk, times, cams,
+                              frames_gt, bounds)
     return result
+
+
+#: The depth at which "what limits it" is measured (maps baked again finer and cleaner).
+LIMITS_DEPTH = 3
+
+
+def limits(label, scene, tree, walk, times, cams, frames, bounds) -> dict:
+    """What limits ours (3 refs + fill, leaf ready) at LIMITS_DEPTH: the same nodes baked at
+    twice the face resolution and at four times the samples, and the holes (pixels that no
+    reference sees, filled or from the parent) given the ground truth's GI."""
+    global BAKE
+    needed = set()
+    for t in times:
+        for when in (t, t + 0.5):
+            needed.update(tree.leaf_path(walk.at(when)[0]))
+    variants = {"as benchmarked": BAKE,
+                f"{2 * BAKE.resolution} px faces": dataclasses.replace(
+                    BAKE, resolution=2 * BAKE.resolution),
+                f"{4 * BAKE.samples} samples": dataclasses.replace(BAKE, samples=4 * BAKE.samples)}
+    out = {}
+    base = BAKE
+    for name, settings in variants.items():
+        BAKE = settings
+        try:
+            cubes, _, seconds = bake_nodes(scene, tree, needed, WORK / f"limits_{label}", bounds)
+        finally:
+            BAKE = base
+        rows, oracle, holes = [], [], []
+        for i, (cam, frame) in enumerate(zip(cams, frames)):
+            refs = viewer_references(tree, cubes, cam, cam.position,
+                                     walk.at(times[i] + 0.5)[0])
+            if refs is None:
+                continue
+            _, ranked, parent = refs
+            gi, used = warp.warp(frame["positions"], ranked, fill=True, fallback=parent)
+            gi = np.asarray(gi, np.float64)
+            rows.append(scores(gi, frame))
+            if name == "as benchmarked":
+                filled = used >= warp.FILLED
+                holes.append(float(filled.sum() / max((used != warp.BACKGROUND).sum(), 1)))
+                oracle.append(scores(np.where(filled[..., None], frame["gi"], gi), frame))
+        out[name] = {"nodes": len(needed), "seconds": seconds,
+                     **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]}}
+        if oracle:
+            out["holes given the ground truth"] = {
+                "hole_share": float(np.mean(holes)),
+                **{k: float(np.mean([r[k] for r in oracle])) for k in oracle[0]}}
+    return out
 
 
 def grid_spacings(lo, hi) -> tuple[float, float]:
@@ -547,6 +598,18 @@ def scene_section(label: str, r: dict, out: Path) -> list[str]:
               f"{PROBE_LIMIT} probes bake here (the spacing follows from that and the bounds).", "",
               *table(["probe spacing", "probes", "texture memory", "bake", "SSIM GI (composite)",
                       "PSNR GI"], grid_rows), ""]
+    lim = r.get("limits")
+    if lim:
+        base = lim["as benchmarked"]
+        rows = [[k, f"{v['ssim_gi']:.3f} ({v['ssim_composite']:.3f})",
+                 f"{v['ssim_gi'] - base['ssim_gi']:+.3f}",
+                 f"{v['hole_share']:.1%} of pixels" if "hole_share" in v else
+                 f"{v['nodes']} nodes, {v['seconds']:.0f} s"] for k, v in lim.items()]
+        lines += [f"### What limits ours (3 refs + fill, leaf ready, depth {LIMITS_DEPTH})", "",
+                  "The same nodes baked again with twice the face resolution, and with four "
+                  "times the samples; and the pixels no reference sees (hole fill and the "
+                  "parent's fallback) given the ground truth's GI.", "",
+                  *table(["maps", "SSIM GI (composite)", "change", "cost"], rows), ""]
     deepest = max(r["depths"])
 
     def draw(ax):
