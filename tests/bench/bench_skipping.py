@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -184,13 +185,23 @@ def light_move(blend, root, light):
             "seconds": seconds}
 
 
-def main() -> dict:
+def main(argv=None) -> dict:
+    """Every scene at DEPTH (no arguments), or `--scene NAME --depth D --out DIR` (a quick run)."""
+    import argparse
     import walks
     from addon.blender import scene_query
     from bench_warp_quality import FRAMES, cached_ground_truth, scene_setup, walk_cameras
+    from common import RESULTS
+    global DEPTH
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scene", action="append", help=f"of {', '.join(SCENES)} (default all)")
+    p.add_argument("--depth", type=int, default=DEPTH)
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args([] if argv is None else argv)
+    DEPTH = args.depth
     result = {"depth": DEPTH, "split_tolerance": SPLIT_TOLERANCE,
               "light_change_tolerance": LIGHT_CHANGE_TOLERANCE, "scenes": {}}
-    for name in SCENES:
+    for name in args.scene or SCENES:
         blend, bounds, waypoints, _, _ = scene_setup(name, None)
         scene = open_scene(blend)
         walk = walks.scene_walk(scene, scene_query.scene_bounds(scene, bounds), waypoints)
@@ -233,10 +244,10 @@ def main() -> dict:
                 result["light_move"] = light_move(blend, root, light)
         per["sweep"] = sweep
         result["scenes"][name] = per
-    return report(result)
+    return report(result, args.out)
 
 
-def report(result) -> dict:
+def report(result, out) -> dict:
     lines = ["# Skipping what a scene does not need", "",
              f"Depth {result['depth']}, faces {BAKE.resolution} px, {BAKE.samples} samples, "
              f"denoised. Full: every node of levels 0..{result['depth']}. Adaptive: levels 0..1, "
@@ -327,9 +338,9 @@ def report(result) -> dict:
         ax.set_title(f"Split tolerance sweep, depth {result['depth']}")
         ax.legend(fontsize=7)
 
-    png = plot("skipping", draw)
+    png = plot("skipping", draw, out)
     lines += [f"![node renders]({png})"]
-    write("skipping", result, lines)
+    write("skipping", result, lines, out)
     return result
 
 
