@@ -60,6 +60,8 @@ METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 r
 GRID_SPACINGS = (0.5, 0.3)
 #: LightProbeGridWebGL's limit on this machine (SwiftShader's MAX_TEXTURE_SIZE).
 PROBE_LIMIT = 8192
+#: ... and the bake time this benchmark affords it: probes x scene triangles.
+GRID_WORK = 250_000_000
 #: Bytes a texel of our maps takes in rgbe8 before PNG compression (GI, exponent, depth).
 MAP_TEXEL_BYTES = 9
 
@@ -262,12 +264,20 @@ def main(argv=None) -> dict:
                    help="tree depths (a quick run: one)")
     p.add_argument("--gt-samples", type=int, default=GT_SAMPLES,
                    help="ground-truth samples (a quick run: fewer; the report says how many)")
+    p.add_argument("--keep", action="store_true",
+                   help="keep the other scenes of the report already in --out (rerun some only)")
     args = p.parse_args([] if argv is None else argv)
     DEPTHS, GT_SAMPLES = tuple(args.depths), args.gt_samples
     names = args.scene or list(SCENES)
     results = {}
+    old = args.out / "warp_quality.json"
+    if args.keep and old.is_file():
+        import json
+        results = {k: v for k, v in json.loads(old.read_text()).items()
+                   if k not in map(scene_label, names)}
     for name in names:
         results[scene_label(name)] = run_scene(name, args.bounds, args.frames)
+        report(results, args.out)  # after each scene: a long run keeps what it has done
     return report(results, args.out)
 
 
@@ -388,7 +398,8 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dic
         result["_worst_images"] = (frames_gt[worst[1]], worst[2])
     if store is None:
         store = glb_store(label, blend, bounds)
-    result["probe_grid"] = probe_grid_scores(store, cams, frames_gt, grid_spacings(lo, hi))
+    result["probe_grid"] = probe_grid_scores(store, cams, frames_gt,
+                                           grid_spacings(lo, hi, glb_triangles(store)))
     result["limits"] = limits(label, scene, Octree(lo, hi, LIMITS_DEPTH), walk, times, cams,
                               frames_gt, bounds)
     return result
@@ -442,20 +453,28 @@ def limits(label, scene, tree, walk, times, cams, frames, bounds) -> dict:
     return out
 
 
-def grid_spacings(lo, hi) -> tuple[float, float]:
-    """The densest LightProbeGrid that bakes here (at most PROBE_LIMIT probes over the bounds,
-    to 0.05 m), and one twice as coarse (GRID_SPACINGS where those bake)."""
+def grid_spacings(lo, hi, triangles: int) -> tuple[float, float]:
+    """GRID_SPACINGS where those bake here, else the densest LightProbeGrid that does (at most
+    PROBE_LIMIT probes, and at most GRID_WORK probes x triangles: every probe renders the whole
+    scene, and on SwiftShader the classroom's 143k triangles take 0.12 s a probe at 1500
+    probes, measured), to 0.05 m, and one twice as coarse."""
     size = np.asarray(hi, np.float64) - np.asarray(lo, np.float64)
+    limit = min(PROBE_LIMIT, GRID_WORK // max(triangles, 1))
 
     def probes(s):
         return int(np.prod(np.maximum(1, np.round(size / s))))
 
-    if probes(min(GRID_SPACINGS)) <= PROBE_LIMIT:
+    if probes(min(GRID_SPACINGS)) <= limit:
         return GRID_SPACINGS
-    dense = math.ceil((np.prod(size) / PROBE_LIMIT) ** (1 / 3) / 0.05) * 0.05
-    while probes(dense) > PROBE_LIMIT:
+    dense = math.ceil((np.prod(size) / limit) ** (1 / 3) / 0.05) * 0.05
+    while probes(dense) > limit:
         dense += 0.05
     return (round(2 * dense, 2), round(dense, 2))
+
+
+def glb_triangles(store: Path) -> int:
+    import trimesh
+    return int(sum(len(g.faces) for g in trimesh.load(store / "scene.glb").geometry.values()))
 
 
 def cached_ground_truth(label, blend, scene, cams, seed):
@@ -595,7 +614,8 @@ def scene_section(label: str, r: dict, out: Path) -> list[str]:
               "world's sky (viewer/probe_grid.html), one bounce, 8 px capture cubes; its GI is "
               "the frame with the grid less the frame without, over Cycles' Diffuse Color of the "
               f"view. Baked once for the light state, so the same at every latency. At most "
-              f"{PROBE_LIMIT} probes bake here (the spacing follows from that and the bounds).", "",
+              f"{PROBE_LIMIT} probes bake here, and its bake time grows with probes x triangles "
+              f"(capped at {GRID_WORK:.1e}): the spacing follows from those and the bounds.", "",
               *table(["probe spacing", "probes", "texture memory", "bake", "SSIM GI (composite)",
                       "PSNR GI"], grid_rows), ""]
     lim = r.get("limits")
@@ -629,8 +649,9 @@ def scene_section(label: str, r: dict, out: Path) -> list[str]:
 
     png = plot(f"warp_quality_{label}", draw, out)
     lines += [f"![{label}: SSIM against updates per second]({png})", ""]
-    if "_worst_images" in r:
-        pic = worst_frame_picture(label, r, out)
+    if "worst" in r:
+        pic = (worst_frame_picture(label, r, out) if "_worst_images" in r
+               else f"warp_quality_{label}_worst.png")
         lines += [f"Worst frame of ours (frame {r['worst']['frame']}, depth {deepest}, 250 ms: "
                   f"GI SSIM {r['worst']['ssim_gi']:.3f}); left to right Cycles' GI term, ours, "
                   f"3D image warping, copy:", "", f"![worst frame]({pic})", ""]

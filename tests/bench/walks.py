@@ -2,8 +2,10 @@
 has one, a walk given as waypoints, or a walk generated through the scene's free space.
 
 A generated walk starts at the scene camera, at its height, and goes to the free point farthest
-from it by walking distance (breadth-first over a grid of free points), smoothed, at most
-``max_length`` long; the camera looks along the way it walks. A point is free when rays from it
+from it by walking distance among those with room around them, along the path that keeps to
+the middle of the free space (least cost over a grid of free points, cost 1 / room, with
+scikit-image's MCP), smoothed, at most ``max_length`` long; the camera looks along the way it
+walks. A point is free when rays from it
 (eight horizontal and one down) hit at most two back faces (it is not inside a mesh), none nearer than
 CLEARANCE, and the one down hits something (there is a floor).
 """
@@ -12,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
 
 import numpy as np
 
@@ -129,33 +130,29 @@ def generated(scene, bounds, speed: float = SPEED, max_length: float = MAX_LENGT
     free = np.array([[_free(scene, depsgraph, (x, y, z), diagonal) for x in xs] for y in ys])
     if not free.any():
         raise ValueError(f"no free space at the camera's height {z:.2f} inside the bounds")
+    import cv2
+    from skimage.graph import MCP_Geometric
     cells = np.argwhere(free)
     here = np.array([np.searchsorted(ys, start[1]), np.searchsorted(xs, start[0])])
-    first = tuple(cells[np.argmin(np.linalg.norm(cells - here, axis=1))])
-    parent = {first: None}
-    dist = {first: 0.0}
-    queue = deque([first])
-    while queue:  # breadth-first over free cells, eight neighbours
-        c = queue.popleft()
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                n = (c[0] + dr, c[1] + dc)
-                if (n == c or n in parent or not (0 <= n[0] < len(ys) and 0 <= n[1] < len(xs))
-                        or not free[n]):
-                    continue
-                parent[n] = c
-                dist[n] = dist[c] + math.hypot(dr, dc)
-                queue.append(n)
-    far = max(dist, key=dist.get)
-    chain = [far]
-    while parent[chain[-1]] is not None:
-        chain.append(parent[chain[-1]])
-    chain.reverse()
+    first = tuple(int(v) for v in cells[np.argmin(np.linalg.norm(cells - here, axis=1))])
+    # Room around each free point (metres to the nearest point that is not free): the walk
+    # keeps to the middle of the free space, as a visitor does, rather than along its walls.
+    room = cv2.distanceTransform(np.pad(free, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    room = room * step
+    lengths, _ = MCP_Geometric(np.where(free, 1.0, np.inf)).find_costs([first])
+    reach = free & np.isfinite(lengths)
+    # The end: the farthest point by walking distance among those with room to walk.
+    roomy = reach & (room >= min(1.0, 0.5 * float(room[reach].max())))
+    end = tuple(int(v) for v in np.unravel_index(np.argmax(np.where(roomy, lengths, -1)),
+                                                 free.shape))
+    mcp = MCP_Geometric(np.where(free, 1.0 / (room + step), np.inf))
+    mcp.find_costs([first], [end])
+    chain = mcp.traceback(end)
     pts = np.array([(xs[c[1]], ys[c[0]], z) for c in chain])
     if len(pts) < 3:
         raise ValueError("the free space around the camera is too small for a walk")
     # Smooth the grid's staircase (a moving average, ends kept), then cut at max_length.
-    k = min(5, len(pts) // 2 * 2 - 1)
+    k = min(9, len(pts) // 2 * 2 - 1)
     pad = np.concatenate([np.repeat(pts[:1], k // 2, 0), pts, np.repeat(pts[-1:], k // 2, 0)])
     pts = np.stack([np.convolve(pad[:, i], np.ones(k) / k, mode="valid") for i in range(3)], -1)
     length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
