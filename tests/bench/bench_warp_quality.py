@@ -96,8 +96,9 @@ def render_ground_truth(scene, cams, seed: int = 0):
     scene.camera = obj
     out = Path(WORK) / "gt.exr"
     r.filepath = str(out)
-    frames = []
-    for cam in cams:
+
+    def render_at(cam) -> dict:
+        """Every channel of the render at ``cam``, by name."""
         m = np.eye(4)
         m[:3, :3], m[:3, 3] = cam.rotation, cam.position
         obj.matrix_world = Matrix(m.tolist())
@@ -105,6 +106,11 @@ def render_ground_truth(scene, cams, seed: int = 0):
         ch = {}
         for part in OpenEXR.File(str(out), separate_channels=True).parts:
             ch.update({k: v.pixels for k, v in part.channels.items()})
+        return ch
+
+    frames = []
+    for cam in cams:
+        ch = render_at(cam)
         get = lambda name: np.stack([ch[f"{vl.name}.{name}.{c}"] for c in "RGB"], -1)
         depth = ch[f"{vl.name}.Depth.Z"].astype(np.float64)
         depth[depth >= 1e9] = np.inf
@@ -120,13 +126,7 @@ def render_ground_truth(scene, cams, seed: int = 0):
         scene.cycles.max_bounces = 0
         render._denoise_input(scene.compositing_node_group, "Diffuse Direct")
         for cam, frame in zip(cams, frames):
-            m = np.eye(4)
-            m[:3, :3], m[:3, 3] = cam.rotation, cam.position
-            obj.matrix_world = Matrix(m.tolist())
-            bpy.ops.render.render(write_still=True)
-            ch = {}
-            for part in OpenEXR.File(str(out), separate_channels=True).parts:
-                ch.update({k: v.pixels for k, v in part.channels.items()})
+            ch = render_at(cam)
             world = np.stack([ch[f"Composite.Combined.{c}"] for c in "RGB"], -1)
             frame["gi"] = frame["gi"] + world
             frame["direct"] = np.maximum(frame["direct"] - world, 0.0)
