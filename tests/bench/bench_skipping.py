@@ -206,7 +206,7 @@ def main(argv=None) -> dict:
         scene = open_scene(blend)
         walk = walks.scene_walk(scene, scene_query.scene_bounds(scene, bounds), waypoints)
         _, cams = walk_cameras(walk, FRAMES)
-        frames = cached_ground_truth(name, blend, scene, cams, seed=0)
+        frames, _ = cached_ground_truth(name, blend, scene, cams, seed=0)
         per = {}
         sweep = []
         for mode in ("full", "adaptive"):

@@ -335,12 +335,10 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dic
     lo, hi = scene_query.scene_bounds(scene, bounds)
     walk = walks.scene_walk(scene, (lo, hi), waypoints)
     times, cams = walk_cameras(walk, frames)
-    t0 = time.perf_counter()
-    frames_gt = cached_ground_truth(label, blend, scene, cams, seed=0)
-    gt_seconds = time.perf_counter() - t0
+    frames_gt, gt_seconds = cached_ground_truth(label, blend, scene, cams, seed=0)
     # The ground truth's own noise: some of the frames with another seed, scored like a method.
     every = max(1, len(cams) // NOISE_FRAMES)
-    again = cached_ground_truth(label, blend, scene, cams[::every], seed=1)
+    again, _ = cached_ground_truth(label, blend, scene, cams[::every], seed=1)
     noise = [scores(b["gi"].astype(np.float64), a) for a, b in zip(frames_gt[::every], again)]
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)  # a clean scene to bake
     scene = bpy.context.scene
@@ -479,7 +477,7 @@ def glb_triangles(store: Path) -> int:
 
 def cached_ground_truth(label, blend, scene, cams, seed):
     """render_ground_truth, kept under WORK keyed by the file, the cameras and the settings
-    (a classroom frame takes a minute)."""
+    (a classroom frame takes half a minute): (frames, seconds the render took)."""
     import hashlib
     import pickle
     key = hashlib.sha256(repr((Path(blend).stat().st_mtime_ns, GT_SAMPLES, seed,
@@ -487,10 +485,13 @@ def cached_ground_truth(label, blend, scene, cams, seed):
                                  c.fov_x, c.width, c.height) for c in cams])).encode()).hexdigest()
     path = WORK / f"gt_{label}_{key[:16]}.pickle"
     if path.is_file():
-        return pickle.loads(path.read_bytes())
+        kept = pickle.loads(path.read_bytes())
+        return (kept, None) if isinstance(kept, list) else (kept["frames"], kept["seconds"])
+    t0 = time.perf_counter()
     frames = render_ground_truth(scene, cams, seed)
-    path.write_bytes(pickle.dumps(frames))
-    return frames
+    seconds = time.perf_counter() - t0
+    path.write_bytes(pickle.dumps({"frames": frames, "seconds": seconds}))
+    return frames, seconds
 
 
 def probe_grid_scores(store, cams, frames, spacings) -> dict:
@@ -586,10 +587,12 @@ SPEED_NOTE = "1.2 m/s (walks.SPEED)"
 def scene_section(label: str, r: dict, out: Path) -> list[str]:
     w = r["walk"]
     noise = r["ground_truth_noise"]
+    gt_time = (f"{r['ground_truth_seconds']:.0f} s" if r.get("ground_truth_seconds")
+               else "from the cache of an earlier run")
     lines = [f"## {r['title']}", "",
              f"Walk: {w['source']}, {w['length_m']:.1f} m in {w['seconds']:.1f} s; bounds "
              f"{np.round(r['bounds'][0], 2).tolist()} to {np.round(r['bounds'][1], 2).tolist()}. "
-             f"Ground truth {r['ground_truth_seconds']:.0f} s; its own noise ({r['noise_frames']} "
+             f"Ground truth {gt_time}; its own noise ({r['noise_frames']} "
              f"frames again with another seed): SSIM {noise['ssim_gi']:.4f} GI "
              f"({noise['ssim_composite']:.4f} composite): differences below 1 - that are noise.",
              ""]
