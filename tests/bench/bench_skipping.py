@@ -244,6 +244,7 @@ def main(argv=None) -> dict:
                 result["light_move"] = light_move(blend, root, light)
         per["sweep"] = sweep
         result["scenes"][name] = per
+        report(result, args.out)  # after each scene: a long run keeps what it has done
     return report(result, args.out)
 
 
