@@ -197,17 +197,25 @@ def main(argv=None) -> dict:
     p.add_argument("--scene", action="append", help=f"of {', '.join(SCENES)} (default all)")
     p.add_argument("--depth", type=int, default=DEPTH)
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--keep", action="store_true",
+                   help="keep the other scenes of the report already in --out (rerun some only)")
     args = p.parse_args([] if argv is None else argv)
     DEPTH = args.depth
     result = {"depth": DEPTH, "split_tolerance": SPLIT_TOLERANCE,
               "light_change_tolerance": LIGHT_CHANGE_TOLERANCE, "scenes": {}}
+    old = args.out / "skipping.json"
+    if args.keep and old.is_file():
+        kept = json.loads(old.read_text())
+        result["light_move"] = kept.get("light_move")
+        result["scenes"] = {k: {"depth": kept["depth"], **v} for k, v in kept["scenes"].items()
+                            if k not in (args.scene or SCENES)}
     for name in args.scene or SCENES:
         blend, bounds, waypoints, _, _ = scene_setup(name, None)
         scene = open_scene(blend)
         walk = walks.scene_walk(scene, scene_query.scene_bounds(scene, bounds), waypoints)
         _, cams = walk_cameras(walk, FRAMES)
         frames, _ = cached_ground_truth(name, blend, scene, cams, seed=0)
-        per = {}
+        per = {"depth": DEPTH}
         sweep = []
         for mode in ("full", "adaptive"):
             root = WORK / f"skipping_{name}_{mode}"
@@ -249,26 +257,29 @@ def main(argv=None) -> dict:
 
 
 def report(result, out) -> dict:
+    depths = " / ".join(str(per.get("depth", result["depth"]))
+                        for per in result["scenes"].values())
     lines = ["# Skipping what a scene does not need", "",
-             f"Depth {result['depth']}, faces {BAKE.resolution} px, {BAKE.samples} samples, "
-             f"denoised. Full: every node of levels 0..{result['depth']}. Adaptive: levels 0..1, "
+             f"Depth {depths} (per scene below), faces {BAKE.resolution} px, {BAKE.samples} "
+             f"samples, denoised. Full: every node of levels 0..depth. Adaptive: levels 0..1, "
              f"then a node only where its ancestor's warped cube misses its probe (16 px, 16 "
              f"samples), or one of its children's, on some face by more than "
              f"{result['split_tolerance']:.0%} (relative RMS of 4 x 4 texel block means; the "
              f"floor is {SCENE_LEVEL_FLOOR:.0%} of the root cube's mean GI). SSIM/PSNR of the GI term "
              "(composite in brackets) along a walk, 3 references + hole fill, against Cycles.", ""]
-    header = ["scene", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
+    header = ["scene (depth)", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
               "moved", "sky faces", "disk MB", "SSIM GI (composite)", "PSNR GI"]
     rows = []
     for name, per in result["scenes"].items():
         for mode in ("full", "adaptive"):
             r = per[mode]
-            rows.append([name, mode, r["renders"], r["probes"], f"{r['seconds']:.0f}",
+            label = f"{name} ({per.get('depth', result['depth'])})"
+            rows.append([label, mode, r["renders"], r["probes"], f"{r['seconds']:.0f}",
                          r["skipped_not_needed"], r["skipped_invalid"], r["moved"],
                          r["background_faces"], f"{r['disk_bytes'] / 1e6:.1f}",
                          f"{r['ssim_gi']:.4f} ({r['ssim_composite']:.4f})", f"{r['psnr_gi']:.1f}"])
         f, a = per["full"], per["adaptive"]
-        rows.append([name, "adaptive / full", f"{a['renders'] / f['renders']:.2f}", "",
+        rows.append([label, "adaptive / full", f"{a['renders'] / f['renders']:.2f}", "",
                      f"{a['seconds'] / f['seconds']:.2f}", "", "", "", "",
                      f"{a['disk_bytes'] / f['disk_bytes']:.2f}",
                      f"{a['ssim_gi'] - f['ssim_gi']:+.4f} ({a['ssim_composite'] - f['ssim_composite']:+.4f})",
@@ -336,7 +347,7 @@ def report(result, out) -> dict:
         ax.axvline(0.5, color="grey", lw=0.8, ls=":")
         ax.set_xlabel("node renders, share of the full tree")
         ax.set_ylabel("SSIM change of the GI term")
-        ax.set_title(f"Split tolerance sweep, depth {result['depth']}")
+        ax.set_title(f"Split tolerance sweep, depth {depths}")
         ax.legend(fontsize=7)
 
     png = plot("skipping", draw, out)
