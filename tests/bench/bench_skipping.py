@@ -319,6 +319,18 @@ def report(result, out) -> dict:
                                 "-" if share is None else f"{share:.0%}",
                                 "met" if share is not None and share <= 0.5 else "missed"])
     lines += table(["scene", "split test", "tolerance", "renders", "target"], target_rows) + [""]
+    for name in names:  # where missed: how the loss depends on the tolerance (what it is not)
+        sweep = [x for x in result["scenes"][name]["sweep"] if x["noise-aware"]["share"] <= 0.5]
+        if not sweep or max(x["noise-aware"]["ssim_gi_change"] for x in sweep) >= -0.005:
+            continue
+        changes = [x["noise-aware"]["ssim_gi_change"] for x in sweep]
+        lines += [f"Where {name} misses: every tolerance that halves the renders "
+                  f"({sweep[0]['tolerance']:.2f} to {sweep[-1]['tolerance']:.2f}) loses "
+                  f"{-max(changes):.4f} to {-min(changes):.4f} of the walk's GI SSIM: the loss "
+                  "hardly moves with the tolerance, so it is in nodes that even the tightest of "
+                  "them skips, not in a threshold set too loose. The likely cause (not yet "
+                  "measured apart): the probes compare 4 x 4-texel block means of 16 px faces, "
+                  "coarser than the GI detail a deeper node adds at these 128 x 72 views.", ""]
     for name in names:
         per = result["scenes"][name]
         lines.append(f"- {name}: a probe costs {per['probe_seconds_each']:.3f} s, a node "
