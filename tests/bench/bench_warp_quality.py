@@ -135,17 +135,20 @@ def render_ground_truth(scene, cams, seed: int = 0):
     return frames
 
 
-def bake_nodes(scene, tree: Octree, keys, root: Path, bounds: str | None = None):
-    """Bake ``keys`` into a fresh store at ``root``: ({key: RefCube}, summary, seconds). The
-    ``bounds`` box object is not scene (hidden from renders and rays, as the CLI does)."""
+def bake_nodes(scene, tree: Octree, keys, root: Path, bounds: str | None = None,
+               settings: BakeSettings | None = None):
+    """Bake ``keys`` into a fresh store at ``root`` with ``settings`` (default BAKE):
+    ({key: RefCube}, summary, seconds). The ``bounds`` box object is not scene (hidden from
+    renders and rays, as the CLI does)."""
+    settings = settings or BAKE
     from addon.blender import lights, runner
     shutil.rmtree(root, ignore_errors=True)
-    with Store.create(root, root.name, tree, BAKE.resolution) as store:
+    with Store.create(root, root.name, tree, settings.resolution) as store:
         store.set_meta("excluded_objects", [bounds] if bounds else [])
         light = store.put_light_state(lights.dynamic_light_state(scene))
         t0 = time.perf_counter()
-        summary = runner.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)), BAKE,
-                            light)
+        summary = runner.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)),
+                              settings, light)
         seconds = time.perf_counter() - t0
         cubes = {}
         for k in keys:
@@ -411,7 +414,6 @@ def limits(label, scene, tree, walk, times, cams, frames, bounds) -> dict:
     """What limits ours (3 refs + fill, leaf ready) at LIMITS_DEPTH: the same nodes baked at
     twice the face resolution and at four times the samples, and the holes (pixels that no
     reference sees, filled or from the parent) given the ground truth's GI."""
-    global BAKE
     needed = set()
     for t in times:
         for when in (t, t + 0.5):
@@ -421,13 +423,9 @@ def limits(label, scene, tree, walk, times, cams, frames, bounds) -> dict:
                     BAKE, resolution=2 * BAKE.resolution),
                 f"{4 * BAKE.samples} samples": dataclasses.replace(BAKE, samples=4 * BAKE.samples)}
     out = {}
-    base = BAKE
     for name, settings in variants.items():
-        BAKE = settings
-        try:
-            cubes, _, seconds = bake_nodes(scene, tree, needed, WORK / f"limits_{label}", bounds)
-        finally:
-            BAKE = base
+        cubes, _, seconds = bake_nodes(scene, tree, needed, WORK / f"limits_{label}", bounds,
+                                       settings)
         rows, oracle, holes = [], [], []
         for i, (cam, frame) in enumerate(zip(cams, frames)):
             refs = viewer_references(tree, cubes, cam, cam.position,
