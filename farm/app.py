@@ -37,7 +37,8 @@ from addon.core import octree as oct
 from addon.core import render_task as rt, tempdirs
 from addon.core.exr import read_cube_exr
 from addon.core.settings import BakeSettings
-from addon.core.store import GLTF_NAME, WORLD_NAME, Store
+from addon.core import view_lut
+from addon.core.store import GLTF_NAME, VIEW_NAME, WORLD_NAME, Store
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 from . import encoding as enc
@@ -395,6 +396,9 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                 "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
                 "gltf_url": "/scene.glb",
                 "world_url": "/world.png" if (farm.root / WORLD_NAME).is_file() else None,
+                "view": ({"url": "/view.png", "size": view_lut.SIZE,
+                          "stops": [view_lut.LO, view_lut.HI]}
+                         if (farm.root / VIEW_NAME).is_file() else None),
                 "encodings": sorted(enc.ENCODINGS), "default_encoding": enc.DEFAULT_ENCODING,
                 "rendering": farm.rendering, "not_rendering": farm.not_rendering,
                 "backend": farm.backend_name}
@@ -520,6 +524,19 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
             _bad(404, "path", "this scene's world does not emit", "not_found")
         return Response(data, media_type="image/png",
                         headers={"Cache-Control": "public, max-age=3600"})
+
+    @app.api_route("/view.png", methods=["GET", "HEAD"], tags=["viewer"],
+                   summary="The scene's view transform, a table of display colours",
+                   response_class=FileResponse, responses={200: {"content": {"image/png": {}}}})
+    def view():
+        """Blender's view transform of the scene (AgX, Filmic, ... with its look and exposure)
+        as a 3D table, 8-bit sRGB: the manifest's ``view`` gives its size and its log2 range
+        (addon/core/view_lut.py). 404 for a store baked before it was made."""
+        path = farm.root / VIEW_NAME
+        if not path.is_file():
+            _bad(404, "path", "this store has no view transform (bake it again)", "not_found")
+        return FileResponse(path, media_type="image/png",
+                            headers={"Cache-Control": "public, max-age=3600"})
 
     if (VIEWER_DIST / "index.html").is_file():
         pages = {p.name for p in VIEWER_DIST.glob("*.html")}

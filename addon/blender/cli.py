@@ -289,6 +289,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
                                 should_cancel=lambda: _terminated)
         export.export_gltf(args.out, scene, exclude=excluded)
         export.export_world(args.out, scene)
+        export.export_view(args.out, scene)
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
               "device": used_device,
               "total_seconds": round(time.perf_counter() - started, 3)}

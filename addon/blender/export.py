@@ -1,8 +1,10 @@
-"""The scene for the viewer: Blender's bundled glTF exporter writes the store's scene.glb, and
-Cycles renders the world (the sky seen through windows) into world.exr."""
+"""The scene for the viewer: Blender's bundled glTF exporter writes the store's scene.glb,
+Cycles renders the world (the sky seen through windows) into world.exr, and Blender's colour
+management turns a lattice of colours into the view transform's table, view.png."""
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import bpy
@@ -10,7 +12,8 @@ import bpy
 from ..core.atomic import atomic_path
 from ..core.exr import CubeMaps, write_cube_exr
 from ..core.settings import BakeSettings
-from ..core.store import GLTF_NAME, WORLD_NAME
+from ..core import view_lut
+from ..core.store import GLTF_NAME, VIEW_NAME, WORLD_NAME
 from .scene_query import excluded
 
 
@@ -54,4 +57,44 @@ def export_world(store_root, scene=None) -> Path | None:
     sky = CubeMaps(np.stack(faces).astype(np.float32), np.full((6, n, n), np.inf, np.float32))
     with atomic_path(path) as tmp:
         write_cube_exr(tmp, sky)
+    return path
+
+
+@contextlib.contextmanager
+def _png_output(scene):
+    """The scene's output set to 8-bit RGB PNG through its own view transform, undithered;
+    restored on exit (media_type before file_format: Blender 5.0 checks the pair)."""
+    im, r = scene.render.image_settings, scene.render
+    wanted = [(im, "media_type", "IMAGE"), (im, "file_format", "PNG"), (im, "color_mode", "RGB"),
+              (im, "color_depth", "8"), (im, "color_management", "FOLLOW_SCENE"),
+              (r, "dither_intensity", 0.0)]
+    wanted = [(o, a, v) for o, a, v in wanted if hasattr(o, a)]
+    saved = [(o, a, getattr(o, a)) for o, a, _ in wanted]
+    try:
+        for owner, attr, value in wanted:
+            setattr(owner, attr, value)
+        yield
+    finally:
+        for owner, attr, value in saved:
+            with contextlib.suppress(AttributeError, TypeError, ValueError):
+                setattr(owner, attr, value)
+
+
+def export_view(store_root, scene=None) -> Path:
+    """The scene's view transform (view transform, look, exposure, gamma, curves) as the table
+    VIEW_NAME (addon/core/view_lut.py): Blender's own colour management applied to the table's
+    lattice, so the viewer shows a frame as Blender would."""
+    import numpy as np
+    scene = scene or bpy.context.scene
+    path = Path(store_root) / VIEW_NAME
+    lattice = view_lut.lattice()
+    h, w, _ = lattice.shape
+    image = bpy.data.images.new("gimap_view_lattice", w, h, float_buffer=True, alpha=False)
+    try:
+        rgba = np.concatenate([lattice, np.ones((h, w, 1), np.float32)], axis=-1)
+        image.pixels.foreach_set(rgba[::-1].ravel())  # Blender's rows go bottom up
+        with _png_output(scene), atomic_path(path) as tmp:
+            image.save_render(str(tmp), scene=scene)
+    finally:
+        bpy.data.images.remove(image)
     return path

@@ -329,7 +329,8 @@ class GIMAP_OT_clear(bpy.types.Operator):
 
 
 class GIMAP_OT_export_bundle(bpy.types.Operator):
-    """Export scene.glb beside the maps: the folder is what the farm serves to the viewer"""
+    """Export scene.glb, the sky and the view transform beside the maps: the folder is what the
+    farm serves to the viewer"""
 
     bl_idname = "gimap.export_bundle"
     bl_label = "Export Viewer Bundle"
@@ -339,6 +340,8 @@ class GIMAP_OT_export_bundle(bpy.types.Operator):
         try:
             out.mkdir(parents=True, exist_ok=True)
             path = export.export_gltf(out)
+            export.export_world(out)
+            export.export_view(out)
         except OSError as err:
             self.report({"ERROR"}, f"Cannot write {out}: {err.strerror}")
             return {"CANCELLED"}

@@ -5,6 +5,8 @@ Layout (DESIGN.md, "Store")::
     store.sqlite                              index: scene, tree, settings, light states, nodes
     maps/<light key>/<level>/<node key>.exr   one multi-part EXR per (node, light key)
     scene.glb                                 the scene for the viewer
+    world.exr                                 the sky, for a world that emits
+    view.png                                  the view transform, a table of display colours
 
 A node's status for a light key is derived, never stored twice: ``skipped-invalid`` or
 ``skipped-not-needed`` when the node is skipped (a property of the geometry, whatever the light),
@@ -43,6 +45,8 @@ GLTF_NAME = "scene.glb"
 #: The world (sky) as seen from the scene, a cube in the maps' face order (GI channels hold its
 #: radiance, depth +inf): the viewer's background. Only for scenes whose world emits.
 WORLD_NAME = "world.exr"
+#: The scene's view transform as a table of display colours (addon/core/view_lut.py).
+VIEW_NAME = "view.png"
 
 MISSING, QUEUED, BAKED, FAILED = "missing", "queued", "baked", "failed"
 SKIPPED_INVALID, SKIPPED_NOT_NEEDED = "skipped-invalid", "skipped-not-needed"

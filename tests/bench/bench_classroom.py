@@ -22,6 +22,7 @@ import numpy as np
 
 from common import RESULTS, WORK, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+from addon.core.store import VIEW_NAME
 from support.bpy_scenes import box_object
 
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
@@ -83,7 +84,10 @@ def one_sun(index: int, turn) -> dict:
     blend = with_bounds_box(WORK / f"classroom_box_{index}.blend", turn)
     store = WORK / f"classroom_store_{index}"
     baked = store / "bench_bake.json"  # the bake's time, kept with the store it made
-    if not baked.is_file():
+    # Baked again when the bake changed, or for a store made before the bake wrote the view
+    # transform's table.
+    if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(BAKE)
+            and (store / VIEW_NAME).is_file()):
         shutil.rmtree(store, ignore_errors=True)
         t0 = time.perf_counter()
         run_farm("bake", blend, "--out", store, *BAKE, check=True)

@@ -8,6 +8,7 @@ import os
 import signal
 import time
 
+import cv2
 import httpx
 import numpy as np
 import pytest
@@ -113,6 +114,14 @@ def test_manifest_and_glb(farm):
     assert m["three_matrix"][1] == [0.0, 0.0, 1.0, 0.0]
     assert "ceiling_light" in m["lights"]
     assert httpx.get(farm.base + m["gltf_url"]).content[:4] == b"glTF"
+    # The view transform's table (addon/core/view_lut.py): 8-bit RGB, size x size^2.
+    from addon.core import view_lut
+    assert m["view"] == {"url": "/view.png", "size": view_lut.SIZE,
+                         "stops": [view_lut.LO, view_lut.HI]}
+    r = httpx.get(farm.base + m["view"]["url"])
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    table = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert table.shape == (view_lut.SIZE ** 2, view_lut.SIZE, 3) and table.dtype == np.uint8
 
 
 def test_light_change_serves_stale_then_fresh(farm):

@@ -12,6 +12,7 @@ import { linearFrame } from './readback.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
 import { skyBox } from './sky.js';
+import { loadViewTable, ViewTransformPass } from './view_transform.js';
 
 const MODES = { off: 0, copy: 1, warp: 2 };
 // How long the first frame waits for the first GI map (then it renders without).
@@ -97,7 +98,16 @@ async function main() {
   // again after a light change, not every frame (most of a frame's cost without a GPU).
   renderer.shadowMap.autoUpdate = false;
   renderer.shadowMap.needsUpdate = true;
-  renderer.toneMapping = THREE.AgXToneMapping; // Blender's default view transform
+  // The scene's own view transform (view_transform.js); for a store without its table, three's
+  // AgX, the nearest to Blender's default.
+  const table = manifest.view ? await loadViewTable(manifest.view).catch((err) => {
+    console.warn('view transform not loaded, three.js AgX instead:', err);
+    return null;
+  }) : null;
+  state.viewTransform = table ? 'scene' : 'three.js AgX';
+  renderer.toneMapping = table ? THREE.NoToneMapping : THREE.AgXToneMapping;
+  const bufferSize = () => renderer.getDrawingBufferSize(new THREE.Vector2());
+  const pass = table ? new ViewTransformPass(table, bufferSize().x, bufferSize().y) : null;
   document.body.appendChild(renderer.domElement);
 
   const scene = new THREE.Scene();
@@ -150,6 +160,7 @@ async function main() {
     camera.updateProjectionMatrix();
   };
   fitFov();
+  const draw = () => (pass ? pass.render(renderer, scene, camera) : renderer.render(scene, camera));
   const forward = new THREE.Vector3();
   camera.getWorldDirection(forward);
   const controls = new OrbitControls(camera, renderer.domElement);
@@ -277,7 +288,7 @@ async function main() {
     giUniforms.uGiCamera.value.copy(camera.position);
     showBox(boxes.used, client.current && client.current.key);
     showBox(boxes.leaf, client.leaf);
-    renderer.render(scene, camera);
+    draw();
     state.frames++;
     mark('firstFrame'); // the first lit frame (direct light; its shaders compiled)
     if (client.current && !('firstGi' in timing)) { mark('firstGi'); Object.assign(timing, client.marks); }
@@ -298,6 +309,7 @@ async function main() {
   window.addEventListener('resize', () => {
     fitFov();
     renderer.setSize(window.innerWidth, window.innerHeight);
+    if (pass) pass.setSize(bufferSize().x, bufferSize().y);
   });
   // Benchmarks: n frames back to back, waiting for the GPU after each; returns ms per frame.
   window.__gimap.timeFrames = (n) => {
@@ -305,7 +317,7 @@ async function main() {
     const px = new Uint8Array(4);
     const t0 = performance.now();
     for (let i = 0; i < n; i++) {
-      renderer.render(scene, camera);
+      draw();
       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
     }
     return (performance.now() - t0) / n;
