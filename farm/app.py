@@ -394,6 +394,7 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                 "depth": tree.depth, "resolution": farm.resolution,
                 "three_matrix": meta.get("three_matrix"), "light_key": farm.maptree.light_key,
                 "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
+                "pixel_filter": meta.get("pixel_filter"),
                 "gltf_url": "/scene.glb",
                 "world_url": "/world.png" if (farm.root / WORLD_NAME).is_file() else None,
                 "view": ({"url": "/view.png", "size": view_lut.SIZE,

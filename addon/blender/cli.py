@@ -261,6 +261,9 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         store.set_meta("baked_light_key", light)  # kept by the farm's light-state cap
         store.set_meta("dynamic_lights", sorted(state))
         store.set_meta("static_lights", lights.static_lights(scene))
+        # Cycles' pixel filter: the viewer's refinement at rest draws its sub-pixel offsets from it.
+        store.set_meta("pixel_filter", {"type": scene.cycles.pixel_filter_type,
+                                        "width": scene.cycles.filter_width})
         store.set_meta("bake_settings", json.loads(settings.to_json()))
         # The farm renders missing nodes from this file: the artist's own (the add-on bakes the
         # saved file itself, never a temporary copy).

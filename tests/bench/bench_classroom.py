@@ -8,6 +8,15 @@ Combined render of that camera (1024 samples, denoised, the file's AgX view tran
 480 x 270; SSIM (scikit-image, on the grey images) and mean luminance, at two sun positions (the
 file's, and the sun turned 60 degrees about Z and 15 degrees higher: a second bake). The picture
 puts them side by side, one row per sun.
+
+Both frames are shown through the file's own view transform: Cycles' by Blender, the viewer's by
+the table the bake makes with Blender's colour management (view.png). At rest the viewer
+averages 64 frames, each with a sub-pixel offset from Cycles' pixel filter and the sun drawn over
+its disc (viewer/src/accumulate.js); the screenshot is taken once they are in. Where the difference
+lies: Cycles renders the lamps' direct light alone too (no bounce, the world seen by the camera
+only; 1024 samples, denoised), and the viewer gives its frame without GI; each side's frame
+minus that is "the rest" (GI, the sky's light, reflections). Mixing one side's direct light with
+the other's rest, through the same table, says how far each term holds the SSIM back.
 """
 
 from __future__ import annotations
@@ -46,9 +55,12 @@ def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     return path
 
 
-def cycles_reference(blend: Path, out: Path) -> float:
-    """Cycles' render of the scene camera (Combined, view transform of the file)."""
+def cycles_reference(blend: Path, out: Path, lamps_only: bool = False) -> float:
+    """Cycles' render of the scene camera (Combined, denoised): ``out`` (PNG, through the file's
+    view transform) and ``out`` with .exr (linear). ``lamps_only``: the lamps' direct light alone
+    (no bounce; the world is seen by the camera but lights nothing)."""
     import bpy
+    from addon.blender.export import _png_output
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
@@ -56,14 +68,35 @@ def cycles_reference(blend: Path, out: Path) -> float:
     scene.cycles.use_denoising = True
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = "PNG"
-    scene.render.filepath = str(out)
+    if lamps_only:
+        scene.cycles.max_bounces = 0
+        seen = scene.world.cycles_visibility
+        seen.diffuse = seen.glossy = seen.transmission = seen.scatter = False
     t0 = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t0
+    bpy.ops.render.render()
+    seconds = time.perf_counter() - t0
+    result = bpy.data.images["Render Result"]
+    with _png_output(scene):
+        result.save_render(str(out), scene=scene)
+    im = scene.render.image_settings
+    im.media_type, im.file_format, im.color_depth = "IMAGE", "OPEN_EXR", "32"
+    result.save_render(str(out.with_suffix(".exr")), scene=scene)
+    return seconds
 
 
-def viewer_frame(store: Path, out: Path) -> None:
+def read_exr(path: Path) -> np.ndarray:
+    import OpenEXR
+    with OpenEXR.File(str(path)) as f:
+        channels = f.channels()
+        name = next((n for n in ("RGBA", "RGB") if n in channels), None)
+        rgb = channels[name].pixels if name else np.stack([channels[c].pixels for c in "RGB"], -1)
+    return rgb[..., :3].astype(np.float64)
+
+
+def viewer_frame(store: Path, out: Path) -> dict:
+    """The viewer's screenshot to ``out`` once its frame at rest has converged; its linear
+    frames at rest (the mean of the samples, viewer/src/accumulate.js), with GI and without."""
+    import base64
     from playwright.sync_api import sync_playwright
     with FarmServer(store, workers=0, timeout=120) as server, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
@@ -73,10 +106,47 @@ def viewer_frame(store: Path, out: Path) -> None:
         page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
                       "document.getElementById('stats').style.display = 'none'")
         page.wait_for_function("window.__gimap.client.fade >= 1", timeout=60000)
-        frames = page.evaluate("window.__gimap.state.frames")
-        page.wait_for_function(f"window.__gimap.state.frames > {frames + 2}", timeout=120000)
+
+        def converged():
+            frames = page.evaluate("window.__gimap.state.frames")
+            page.wait_for_function(f"window.__gimap.state.frames > {frames + 2} && "
+                                   "window.__gimap.state.converged", timeout=600000)
+
+        converged()
         page.screenshot(path=str(out))
+        linear = {}
+        for mode in ("warp", "off"):
+            page.evaluate(f"window.__gimap.setMode('{mode}')")
+            converged()
+            r = page.evaluate("window.__gimap.restingFrame()")
+            a = np.frombuffer(base64.b64decode(r["data"]), np.float32)
+            linear[mode] = a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
         browser.close()
+    return linear
+
+
+def grey_ssim(a, b) -> float:
+    from skimage.metrics import structural_similarity
+    g = [cv2.cvtColor(np.clip(x, 0, 255).astype(np.float32), cv2.COLOR_RGB2GRAY) / 255.0
+         for x in (a, b)]
+    return float(structural_similarity(g[0].astype(np.float64), g[1].astype(np.float64),
+                                       data_range=1.0))
+
+
+def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict) -> dict:
+    """SSIMs of mixed frames through the store's view table (module docstring)."""
+    from addon.core import view_lut
+    table = cv2.imread(str(store / VIEW_NAME))[..., ::-1]
+    shown = lambda x: view_lut.apply(table, x)  # noqa: E731
+    ours_lamps, ours_rest = linear["off"], linear["warp"] - linear["off"]
+    cycles_rest = cycles - cycles_lamps
+    truth = shown(cycles)
+    lum = lambda x: float((x @ [0.2126, 0.7152, 0.0722]).mean())  # noqa: E731
+    return {"linear_frames": grey_ssim(shown(linear["warp"]), truth),
+            "ours_lamps_cycles_rest": grey_ssim(shown(ours_lamps + cycles_rest), truth),
+            "cycles_lamps_ours_rest": grey_ssim(shown(cycles_lamps + ours_rest), truth),
+            "lamps_luminance_ratio": lum(ours_lamps) / lum(cycles_lamps),
+            "rest_luminance_ratio": lum(ours_rest) / lum(cycles_rest)}
 
 
 def one_sun(index: int, turn) -> dict:
@@ -96,18 +166,23 @@ def one_sun(index: int, turn) -> dict:
     ref_path, view_path = WORK / f"classroom_cycles_{index}.png", WORK / f"classroom_viewer_{index}.png"
     # The reference depends on the file, the sun and the samples only: rendered once (7 min).
     timing = ref_path.with_suffix(".json")
-    if ref_path.is_file() and timing.is_file():
+    if ref_path.is_file() and ref_path.with_suffix(".exr").is_file() and timing.is_file():
         ref_s = json.loads(timing.read_text())["seconds"]
     else:
         ref_s = cycles_reference(blend, ref_path)
         timing.write_text(json.dumps({"seconds": ref_s, "samples": REFERENCE_SAMPLES}))
-    viewer_frame(store, view_path)
+    lamps_path = WORK / f"classroom_cycles_lamps_{index}.png"
+    if not lamps_path.with_suffix(".exr").is_file():
+        cycles_reference(blend, lamps_path, lamps_only=True)
+    linear = viewer_frame(store, view_path)
+    parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
+                          read_exr(lamps_path.with_suffix(".exr")), linear)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
     grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255 for x in (ref, view)]
     ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
     lum = float(grey[1].mean() / grey[0].mean())
     return {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
-            "reference_seconds": ref_s, "pair": np.concatenate([ref, view], axis=1)}
+            "reference_seconds": ref_s, "where": parts, "pair": np.concatenate([ref, view], axis=1)}
 
 
 def main() -> dict:
@@ -127,6 +202,15 @@ def main() -> dict:
              "Bake: `" + " ".join(BAKE) + "`.", "",
              *table(["sun", "SSIM, viewer against Cycles", "mean luminance, viewer / Cycles",
                      "bake", f"Cycles reference ({REFERENCE_SAMPLES} spp)"], rows), "",
+             "Where the difference lies (SSIM against Cycles of the viewer's and Cycles' linear "
+             "frames, and of frames mixed from both, through the view table):", "",
+             *table(["sun", "the viewer's frame", "our direct light + Cycles' rest",
+                     "Cycles' direct light + our rest", "direct light, ours / Cycles' (luminance)",
+                     "rest, ours / Cycles'"],
+                    [[name, f"{w['linear_frames']:.3f}", f"{w['ours_lamps_cycles_rest']:.3f}",
+                      f"{w['cycles_lamps_ours_rest']:.3f}", f"{w['lamps_luminance_ratio']:.2f}",
+                      f"{w['rest_luminance_ratio']:.2f}"]
+                     for name, w in ((n, r["where"]) for n, r in runs.items())]), "",
              "![Cycles and the viewer, side by side](classroom.png)", "",
              f"Scene: {CREDIT}."]
     write("classroom", result, lines)

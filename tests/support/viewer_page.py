@@ -21,8 +21,15 @@ def open_viewer(browser, base: str, viewport: dict):
     return page
 
 
-def shot(page, frames: int = 3) -> np.ndarray:
-    """A screenshot (BGR) after ``frames`` more frames, so that a change just made is drawn."""
+def settled(page, frames: int = 3) -> None:
+    """Wait for ``frames`` more frames, so that a change just made is drawn, and for the frames
+    at rest to be averaged (viewer/src/accumulate.js)."""
     seen = page.evaluate("window.__gimap.state.frames")
-    page.wait_for_function(f"window.__gimap.state.frames > {seen + frames}", timeout=30000)
+    page.wait_for_function(f"window.__gimap.state.frames > {seen + frames} && "
+                           "window.__gimap.state.converged", timeout=60000)
+
+
+def shot(page, frames: int = 3) -> np.ndarray:
+    """A screenshot (BGR) once a change just made is drawn and the frame has settled."""
+    settled(page, frames)
     return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)

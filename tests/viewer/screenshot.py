@@ -49,7 +49,9 @@ def main(argv=None) -> int:
                 page.evaluate("document.querySelector('.lil-gui').style.display = 'none';"
                               "document.getElementById('stats').style.display = 'none'")
             frames = page.evaluate("window.__gimap.state.frames")
-            page.wait_for_function(f"window.__gimap.state.frames > {frames + 3}", timeout=60000)
+            # and the frames at rest averaged (viewer/src/accumulate.js)
+            page.wait_for_function(f"window.__gimap.state.frames > {frames + 3} && "
+                                   "window.__gimap.state.converged", timeout=120000)
             page.screenshot(path=str(args.out))
         except Error as err:
             print(f"screenshot: {str(err).splitlines()[0]}", file=sys.stderr)

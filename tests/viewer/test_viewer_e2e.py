@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import ROOT
+from support.viewer_page import settled
 
 EXPECTED = ROOT / "tests" / "viewer" / "expected"
 VIEWPORT = {"width": 480, "height": 320}
@@ -37,10 +38,9 @@ def viewer(browser, viewer_farm):
 
 
 def settle(page, frames=8):
-    """Let the cross-fade finish and a few frames render."""
+    """Let the cross-fade finish, a few frames render and the frame at rest converge."""
     page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
-    start = page.evaluate("window.__gimap.state.frames")
-    page.wait_for_function(f"window.__gimap.state.frames > {start + frames}", timeout=30000)
+    settled(page, frames)
 
 
 def shot(page, path=None) -> np.ndarray:

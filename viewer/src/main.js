@@ -18,7 +18,8 @@ const MODES = { off: 0, copy: 1, warp: 2 };
 // How long the first frame waits for the first GI map (then it renders without).
 const FIRST_MAP_WAIT_MS = 1500;
 
-const state = { ready: false, giReady: false, frames: 0, view: 'final', mode: 'warp', nodeBoxes: false,
+const state = { ready: false, giReady: false, frames: 0, samples: 0, refine: true, view: 'final',
+                mode: 'warp', nodeBoxes: false,
                 speed: 2.0, navigation: 'orbit', fps: 0, lights: {} };
 // Milliseconds since navigation start at each step to the first GI frame (the viewer benchmark).
 const timing = {};
@@ -107,7 +108,8 @@ async function main() {
   state.viewTransform = table ? 'scene' : 'three.js AgX';
   renderer.toneMapping = table ? THREE.NoToneMapping : THREE.AgXToneMapping;
   const bufferSize = () => renderer.getDrawingBufferSize(new THREE.Vector2());
-  const pass = table ? new ViewTransformPass(table, bufferSize().x, bufferSize().y) : null;
+  const pass = table ? new ViewTransformPass(table, bufferSize().x, bufferSize().y, manifest.pixel_filter)
+                     : null;
   document.body.appendChild(renderer.domElement);
 
   const scene = new THREE.Scene();
@@ -160,7 +162,6 @@ async function main() {
     camera.updateProjectionMatrix();
   };
   fitFov();
-  const draw = () => (pass ? pass.render(renderer, scene, camera) : renderer.render(scene, camera));
   const forward = new THREE.Vector3();
   camera.getWorldDirection(forward);
   const controls = new OrbitControls(camera, renderer.domElement);
@@ -178,6 +179,7 @@ async function main() {
   gui.add(state, 'view', Object.keys(VIEWS)).onChange((v) => { giUniforms.uGiView.value = VIEWS[v]; });
   gui.add(state, 'mode', Object.keys(MODES)).name('GI').onChange((v) => { giUniforms.uGiMode.value = MODES[v]; });
   gui.add(state, 'nodeBoxes').name('node boxes');
+  gui.add(state, 'refine').name('refine at rest');
   gui.add(state, 'navigation', ['orbit', 'walk']);
   gui.add(state, 'speed', 0.2, 10, 0.1).name('walk speed (m/s)');
   const pending = new Map();
@@ -209,6 +211,7 @@ async function main() {
   }
   function setLight(name, update) { // also what tests call
     applyParams(state.lights[name], update);
+    lightsVersion++;
     renderer.shadowMap.needsUpdate = true;
     clearTimeout(pending.get(name));
     pending.set(name, setTimeout(() => sendLight(name, update), 150));
@@ -269,6 +272,29 @@ async function main() {
     }
   }
 
+  // What a frame shows: when any of it changes, the mean at rest starts again.
+  let lightsVersion = 0;
+  const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
+                           giUniforms.uGiMode.value, giUniforms.uGiView.value, client.fade,
+                           client.current && client.current.url, lightsVersion].join();
+  function draw() {
+    state.converged = !pass || !state.refine;
+    if (!pass) { renderer.render(scene, camera); return; }
+    pass.refine = state.refine;
+    pass.render(renderer, scene, camera, signature(), state.lights);
+    state.samples = pass.accumulator.samples;
+    state.converged ||= pass.accumulator.converged;
+  }
+  window.__gimap.restingFrame = () => {
+    const { width, height, pixels, samples } = pass.readMean(renderer);
+    const bytes = new Uint8Array(pixels.buffer);
+    let text = '';
+    for (let i = 0; i < bytes.length; i += 0x8000) {
+      text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+    }
+    return { width, height, samples, data: btoa(text) };
+  };
+
   function frame() {
     const dt = Math.min(clock.getDelta(), 0.1);
     walk(dt);
@@ -313,6 +339,8 @@ async function main() {
   });
   // Benchmarks: n frames back to back, waiting for the GPU after each; returns ms per frame.
   window.__gimap.timeFrames = (n) => {
+    const refine = state.refine;
+    state.refine = false; // every frame rendered: a moving camera's cost
     const gl = renderer.getContext();
     const px = new Uint8Array(4);
     const t0 = performance.now();
@@ -320,6 +348,7 @@ async function main() {
       draw();
       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
     }
+    state.refine = refine;
     return (performance.now() - t0) / n;
   };
   // Benchmarks: the frame in linear light (readback.js) in a view and GI mode.

@@ -4,8 +4,11 @@
 // in it. three.js's own AgX is not Blender's (mid-greys 14% brighter on the classroom).
 //
 // The scene renders in linear light into a float target (4x multisampled: the canvas's own
-// antialiasing is bypassed), then one full-screen pass writes display colours to the canvas.
+// antialiasing is bypassed), then one full-screen pass writes display colours to the canvas. At
+// rest the frames are averaged first (accumulate.js).
 import * as THREE from 'three';
+
+import { Accumulator } from './accumulate.js';
 
 export async function loadViewTable(view) {
   const r = await fetch(view.url.replace(/^\//, ''));
@@ -33,7 +36,9 @@ export async function loadViewTable(view) {
 // The pass: linear colour -> log2 coordinate in the table -> display colour (already sRGB-encoded,
 // so no colour-space conversion after it).
 export class ViewTransformPass {
-  constructor(table, width, height) {
+  constructor(table, width, height, pixelFilter) {
+    this.accumulator = new Accumulator(width, height, pixelFilter);
+    this.refine = true; // average the frames at rest
     this.target = new THREE.WebGLRenderTarget(width, height, { type: THREE.HalfFloatType,
                                                                samples: 4 });
     this.material = new THREE.ShaderMaterial({
@@ -66,12 +71,33 @@ export class ViewTransformPass {
     this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
   }
 
-  setSize(width, height) { this.target.setSize(width, height); }
+  setSize(width, height) {
+    this.target.setSize(width, height);
+    this.accumulator.setSize(width, height);
+  }
 
-  render(renderer, scene, camera) {
-    renderer.setRenderTarget(this.target);
-    renderer.render(scene, camera);
-    renderer.setRenderTarget(null);
+  // One frame: `signature` names what it shows (the mean starts again when it changes), `lights`
+  // are the scene's lights by name (suns are drawn over their discs at rest).
+  render(renderer, scene, camera, signature = '', lights = {}) {
+    const acc = this.refine ? this.accumulator : null;
+    if (acc) acc.watch(signature);
+    if (!acc || !acc.converged) {
+      const restore = acc ? acc.jitter(camera, lights, renderer) : () => {};
+      renderer.setRenderTarget(this.target);
+      renderer.render(scene, camera);
+      renderer.setRenderTarget(null);
+      restore();
+      if (acc) acc.add(renderer, this.target.texture);
+    }
+    this.material.uniforms.uFrame.value = acc ? acc.mean : this.target.texture;
     renderer.render(this.scene, this.camera);
+  }
+
+  // The mean at rest (linear, RGBA float32, bottom row first) and how many frames are in it.
+  readMean(renderer) {
+    const { width, height } = this.accumulator.means[0];
+    const pixels = new Float32Array(width * height * 4);
+    renderer.readRenderTargetPixels(this.accumulator.means[0], 0, 0, width, height, pixels);
+    return { width, height, pixels, samples: this.accumulator.samples };
   }
 }

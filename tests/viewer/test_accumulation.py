@@ -1,0 +1,100 @@
+"""Refinement at rest (viewer/src/accumulate.js): a still frame is the mean of 64 samples, each
+with a sub-pixel offset from Cycles' pixel filter and the sun drawn over its disc, so the sun's
+soft shadow converges to Cycles'; any change starts the mean again."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from helpers import TINY_BAKE, FarmServer, run_farm
+from support.viewer_page import open_viewer, settled
+
+bpy = pytest.importorskip("bpy")
+
+SIZE = (240, 160)
+SAMPLES = 64  # accumulate.js
+
+
+def shadow_scene(path):
+    """A matte floor and a slab on a thin post 1 m above it, under a sun 20 degrees wide and
+    35 degrees off the zenith: the slab's shadow has a penumbra about 35 cm wide. The camera
+    looks down at the shadow from beyond it, inside the bounds (a mast in a corner makes them
+    3 m high). No world light, no lamp."""
+    from addon.blender import scenes
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    matte = scenes.material("matte", (0.7, 0.7, 0.7), roughness=1.0)
+    matte.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    scenes.box("floor", (-4, -4, -0.1), (4, 4, 0.0), matte)
+    scenes.box("slab", (-0.6, -0.6, 1.0), (0.6, 0.6, 1.05), matte)
+    scenes.box("post", (-0.03, -0.03, 0.0), (0.03, 0.03, 1.0), matte)
+    scenes.box("mast", (3.9, 3.9, 0.0), (4.0, 4.0, 3.0), matte)  # the bounds reach the camera
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.data.angle = math.radians(20.0)
+    sun.rotation_euler = (math.radians(35.0), 0.0, 0.0)
+    scene.collection.objects.link(sun)
+    scenes.camera("Camera", (0.0, 2.6, 2.9), (25.0, 0.0, 180.0), lens=20.0)  # looking -Y
+    scene.render.resolution_x, scene.render.resolution_y = SIZE
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return scene
+
+
+def cycles_direct(scene, path):
+    scene.cycles.max_bounces = 0
+    scene.cycles.samples = 512
+    scene.cycles.use_denoising = True
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return cv2.imread(str(path)).astype(np.float64)
+
+
+def screenshot(page):
+    return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR).astype(
+        np.float64)
+
+
+def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, artifacts):
+    blend = tmp_path / "shadow.blend"
+    scene = shadow_scene(blend)
+    cycles = cycles_direct(scene, tmp_path / "cycles.png")
+    store = tmp_path / "store"
+    run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
+    with FarmServer(store, workers=0) as server:
+        page = open_viewer(browser, server.base, {"width": SIZE[0], "height": SIZE[1]})
+        page.evaluate("window.__gimap.setMode('off')")  # direct light only, as Cycles renders it
+        settled(page)
+        assert page.evaluate("window.__gimap.state.samples") == SAMPLES
+        rest = screenshot(page)
+        # Any change starts the mean again: a turn of the camera.
+        page.evaluate("""(() => { const g = window.__gimap;
+            g.controls.target.x += 0.05; g.controls.update(); })()""")
+        page.wait_for_function(f"window.__gimap.state.samples < {SAMPLES}", timeout=30000)
+        page.evaluate("""(() => { const g = window.__gimap;
+            g.controls.target.x -= 0.05; g.controls.update(); })()""")
+        settled(page)
+        again = screenshot(page)
+        # Without refinement: each frame is the moving frame (the soft-shadow estimate).
+        page.evaluate("window.__gimap.state.refine = false")
+        settled(page)
+        moving = screenshot(page)
+        page.close()
+    cv2.imwrite(str(artifacts / "accumulation_cycles_rest_moving.png"),
+                np.concatenate([cycles, rest, moving], 1).astype(np.uint8))
+    assert np.abs(rest - again).max() <= 2  # the same samples give the same mean
+    grey = [cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float64)
+            for x in (cycles, rest, moving)]
+    lit, shadow = np.median(grey[0]), np.percentile(grey[0], 1)
+    assert lit - shadow > 60, (lit, shadow)  # there is a shadow with a lit floor beside it
+    # The penumbra: pixels Cycles shows neither lit nor shadowed.
+    band = (grey[0] > shadow + 0.15 * (lit - shadow)) & (grey[0] < lit - 0.15 * (lit - shadow))
+    assert band.mean() > 0.01, band.mean()
+    err_rest = np.abs(grey[1] - grey[0])[band].mean()
+    err_moving = np.abs(grey[2] - grey[0])[band].mean()
+    print('penumbra error (8-bit), at rest / moving:', err_rest, err_moving)
+    assert err_rest < 8 and err_rest < 0.8 * err_moving, (err_rest, err_moving)
