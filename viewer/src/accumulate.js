@@ -10,6 +10,8 @@
 // after SAMPLES frames the mean is kept and nothing is rendered until something changes.
 import * as THREE from 'three';
 
+import { ScreenPass } from './screen_pass.js';
+
 export const SAMPLES = 64;
 
 // Radical inverse in base b: the i-th point of a Halton sequence (i >= 1).
@@ -49,19 +51,6 @@ export function filterSampler({ type = 'BLACKMAN_HARRIS', width = 1.5 } = {}) {
   };
 }
 
-const meanMaterial = new THREE.ShaderMaterial({
-  uniforms: { uMean: { value: null }, uFrame: { value: null }, uWeight: { value: 1 } },
-  vertexShader: /* glsl */ `
-    varying vec2 vUv;
-    void main() { vUv = uv; gl_Position = vec4(position.xy, 0.0, 1.0); }`,
-  fragmentShader: /* glsl */ `
-    uniform sampler2D uMean;
-    uniform sampler2D uFrame;
-    uniform float uWeight;
-    varying vec2 vUv;
-    void main() { gl_FragColor = mix(texture2D(uMean, vUv), texture2D(uFrame, vUv), uWeight); }`,
-  depthTest: false, depthWrite: false, toneMapped: false,
-});
 
 export class Accumulator {
   constructor(width, height, pixelFilter) {
@@ -71,12 +60,13 @@ export class Accumulator {
     this.samples = 0; // in the mean now
     this.signature = '';
     this.offset = filterSampler(pixelFilter || undefined);
-    this.quad = new THREE.Mesh(new THREE.PlaneGeometry(2, 2), meanMaterial);
-    this.quad.frustumCulled = false;
-    this.scene = new THREE.Scene();
-    this.scene.add(this.quad);
-    this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
-    this.suns = [];
+    this.pass = new ScreenPass({ uMean: { value: null }, uFrame: { value: null }, uWeight: { value: 1 } },
+      /* glsl */ `
+      uniform sampler2D uMean;
+      uniform sampler2D uFrame;
+      uniform float uWeight;
+      varying vec2 vUv;
+      void main() { gl_FragColor = mix(texture2D(uMean, vUv), texture2D(uFrame, vUv), uWeight); }`);
   }
 
   setSize(width, height) {
@@ -141,12 +131,10 @@ export class Accumulator {
   // Fold the frame just rendered (a texture) into the mean.
   add(renderer, frame) {
     const [mean, next] = this.means;
-    meanMaterial.uniforms.uMean.value = mean.texture;
-    meanMaterial.uniforms.uFrame.value = frame;
-    meanMaterial.uniforms.uWeight.value = 1 / (this.samples + 1);
-    renderer.setRenderTarget(next);
-    renderer.render(this.scene, this.camera);
-    renderer.setRenderTarget(null);
+    this.pass.uniforms.uMean.value = mean.texture;
+    this.pass.uniforms.uFrame.value = frame;
+    this.pass.uniforms.uWeight.value = 1 / (this.samples + 1);
+    this.pass.render(renderer, next);
     this.means = [next, mean];
     this.samples++;
   }

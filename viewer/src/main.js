@@ -8,7 +8,7 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { GIClient } from './gi/client.js';
 import { assignReflection, assignSet, reflectionUniforms, setUniforms } from './gi/cubes.js';
 import { addManifestLights, applyParams } from './lights.js';
-import { linearFrame } from './readback.js';
+import { base64Of, linearFrame } from './readback.js';
 import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
 import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
 import { skyBox } from './sky.js';
@@ -287,12 +287,7 @@ async function main() {
   }
   window.__gimap.restingFrame = () => {
     const { width, height, pixels, samples } = pass.readMean(renderer);
-    const bytes = new Uint8Array(pixels.buffer);
-    let text = '';
-    for (let i = 0; i < bytes.length; i += 0x8000) {
-      text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
-    }
-    return { width, height, samples, data: btoa(text) };
+    return { width, height, samples, data: base64Of(pixels) };
   };
 
   function frame() {

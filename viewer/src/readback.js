@@ -11,10 +11,15 @@ export function linearFrame(renderer, scene, camera) {
   renderer.readRenderTargetPixels(target, 0, 0, width, height, pixels);
   renderer.setRenderTarget(null);
   target.dispose();
-  const bytes = new Uint8Array(pixels.buffer);
+  return { width, height, data: base64Of(pixels) };
+}
+
+// A typed array's bytes as base64 (in chunks: one call per byte would overflow the stack).
+export function base64Of(array) {
+  const bytes = new Uint8Array(array.buffer, array.byteOffset, array.byteLength);
   let text = '';
   for (let i = 0; i < bytes.length; i += 0x8000) {
     text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
   }
-  return { width, height, data: btoa(text) };
+  return btoa(text);
 }

@@ -9,6 +9,7 @@
 import * as THREE from 'three';
 
 import { Accumulator } from './accumulate.js';
+import { ScreenPass } from './screen_pass.js';
 
 export async function loadViewTable(view) {
   const r = await fetch(view.url.replace(/^\//, ''));
@@ -41,13 +42,10 @@ export class ViewTransformPass {
     this.refine = true; // average the frames at rest
     this.target = new THREE.WebGLRenderTarget(width, height, { type: THREE.HalfFloatType,
                                                                samples: 4 });
-    this.material = new THREE.ShaderMaterial({
-      uniforms: { uFrame: { value: this.target.texture }, uTable: { value: table.texture },
-                  uN: { value: table.n }, uStops: { value: new THREE.Vector2(...table.stops) } },
-      vertexShader: /* glsl */ `
-        varying vec2 vUv;
-        void main() { vUv = uv; gl_Position = vec4(position.xy, 0.0, 1.0); }`,
-      fragmentShader: /* glsl */ `
+    this.pass = new ScreenPass(
+      { uFrame: { value: this.target.texture }, uTable: { value: table.texture },
+        uN: { value: table.n }, uStops: { value: new THREE.Vector2(...table.stops) } },
+      /* glsl */ `
         precision highp sampler3D;
         uniform sampler2D uFrame;
         uniform sampler3D uTable;
@@ -61,14 +59,7 @@ export class ViewTransformPass {
           vec3 t = clamp((log2(max(c, vec3(1e-30))) - uStops.x) / (uStops.y - uStops.x), 0.0, 1.0);
           // Texel centres: point i sits at (i + 0.5) / n.
           gl_FragColor = vec4(texture(uTable, (t * (uN - 1.0) + 0.5) / uN).rgb, 1.0);
-        }`,
-      depthTest: false, depthWrite: false, toneMapped: false,
-    });
-    this.quad = new THREE.Mesh(new THREE.PlaneGeometry(2, 2), this.material);
-    this.quad.frustumCulled = false;
-    this.scene = new THREE.Scene();
-    this.scene.add(this.quad);
-    this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
+        }`);
   }
 
   setSize(width, height) {
@@ -89,8 +80,8 @@ export class ViewTransformPass {
       restore();
       if (acc) acc.add(renderer, this.target.texture);
     }
-    this.material.uniforms.uFrame.value = acc ? acc.mean : this.target.texture;
-    renderer.render(this.scene, this.camera);
+    this.pass.uniforms.uFrame.value = acc ? acc.mean : this.target.texture;
+    this.pass.render(renderer);
   }
 
   // The mean at rest (linear, RGBA float32, bottom row first) and how many frames are in it.
