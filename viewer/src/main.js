@@ -285,7 +285,8 @@ async function main() {
     state.samples = pass.accumulator.samples;
     state.converged ||= pass.accumulator.converged;
   }
-  window.__gimap.restingFrame = () => {
+  window.__gimap.restingFrame = () => { // null without the view table (no refinement then)
+    if (!pass) return null;
     const { width, height, pixels, samples } = pass.readMean(renderer);
     return { width, height, samples, data: base64Of(pixels) };
   };
