@@ -63,21 +63,17 @@ def export_world(store_root, scene=None) -> Path | None:
 @contextlib.contextmanager
 def _png_output(scene):
     """The scene's output set to 8-bit RGB PNG through its own view transform, undithered;
-    restored on exit (media_type before file_format: Blender 5.0 checks the pair)."""
+    restored on exit (media_type first: Blender 5.0 checks it against file_format)."""
+    from .render import restored
     im, r = scene.render.image_settings, scene.render
     wanted = [(im, "media_type", "IMAGE"), (im, "file_format", "PNG"), (im, "color_mode", "RGB"),
               (im, "color_depth", "8"), (im, "color_management", "FOLLOW_SCENE"),
               (r, "dither_intensity", 0.0)]
     wanted = [(o, a, v) for o, a, v in wanted if hasattr(o, a)]
-    saved = [(o, a, getattr(o, a)) for o, a, _ in wanted]
-    try:
+    with restored([(o, a) for o, a, _ in wanted]):
         for owner, attr, value in wanted:
             setattr(owner, attr, value)
         yield
-    finally:
-        for owner, attr, value in saved:
-            with contextlib.suppress(AttributeError, TypeError, ValueError):
-                setattr(owner, attr, value)
 
 
 def export_view(store_root, scene=None) -> Path:

@@ -59,9 +59,9 @@ def _settings_targets(scene, view_layer):
 
 
 @contextlib.contextmanager
-def saved_state(scene, view_layer):
-    """Restore every setting in _settings_targets on exit, whatever happened."""
-    saved = [(o, a, getattr(o, a)) for o, a in _settings_targets(scene, view_layer)]
+def restored(targets):
+    """Restore the (owner, attribute) pairs ``targets`` on exit, whatever happened, in order."""
+    saved = [(o, a, getattr(o, a)) for o, a in targets]
     try:
         yield
     finally:
@@ -70,6 +70,11 @@ def saved_state(scene, view_layer):
             with contextlib.suppress(AttributeError, TypeError, ValueError, ReferenceError):
                 if getattr(owner, attr) != value:
                     setattr(owner, attr, value)
+
+
+def saved_state(scene, view_layer):
+    """Restore every setting in _settings_targets on exit, whatever happened."""
+    return restored(_settings_targets(scene, view_layer))
 
 
 def _denoise_tree(scene, view_layer):

@@ -10,6 +10,7 @@
 // after SAMPLES frames the mean is kept and nothing is rendered until something changes.
 import * as THREE from 'three';
 
+import { aim } from './lights.js';
 import { ScreenPass } from './screen_pass.js';
 
 export const SAMPLES = 64;
@@ -97,30 +98,27 @@ export class Accumulator {
     camera.setViewOffset(size.x, size.y, dx, dy, size.x, size.y);
     const kept = [];
     for (const light of Object.values(lights)) {
-      const { blender, reach } = light.userData;
+      const { blender } = light.userData;
       if (!light.isDirectionalLight || !light.visible || !(blender.angle > 0)) continue;
-      kept.push([light, light.position.clone(), light.target.position.clone(), light.shadow.radius]);
+      const sun = new THREE.Vector3().subVectors(light.target.position, light.position).normalize();
+      kept.push([light, sun, light.shadow.radius]);
       // Uniform over the disc of half-angle angle / 2 around the sun's direction.
-      const dir = new THREE.Vector3().subVectors(light.target.position, light.position).normalize();
+      const dir = sun.clone();
       const a = new THREE.Vector3(1, 0, 0);
       if (Math.abs(dir.x) > 0.9) a.set(0, 1, 0);
       const t1 = a.cross(dir).normalize();
       const t2 = new THREE.Vector3().crossVectors(dir, t1);
       const r = Math.sqrt(halton(k, 5)) * Math.tan(blender.angle / 2);
       const phi = 2 * Math.PI * halton(k, 7);
-      dir.addScaledVector(t1, r * Math.cos(phi)).addScaledVector(t2, r * Math.sin(phi)).normalize();
-      light.position.copy(reach.centre).addScaledVector(dir, -reach.depth);
-      light.target.position.copy(light.position).add(dir);
-      light.target.updateMatrixWorld();
+      aim(light, dir.addScaledVector(t1, r * Math.cos(phi)).addScaledVector(t2, r * Math.sin(phi))
+        .normalize());
       light.shadow.radius = 0; // a hard shadow: the disc is integrated over the samples
     }
     if (kept.length) renderer.shadowMap.needsUpdate = true;
     return () => {
       camera.clearViewOffset();
-      for (const [light, position, target, radius] of kept) {
-        light.position.copy(position);
-        light.target.position.copy(target);
-        light.target.updateMatrixWorld();
+      for (const [light, sun, radius] of kept) {
+        aim(light, sun);
         light.shadow.radius = radius;
       }
       // The next frame's suns (or the moving frame's) need their own shadow maps.

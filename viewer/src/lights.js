@@ -120,6 +120,18 @@ export function addManifestLights(scene, manifest, space, gltfScene) {
   return lights;
 }
 
+// Point a light along `dir` (three.js space). A sun stands a shadow depth back from the bounds'
+// centre (its shadow camera covers them); other lights stand at `position`.
+export function aim(light, dir, position = light.position) {
+  const { reach, blender } = light.userData;
+  light.position.copy(blender.type === 'SUN' ? reach.centre.clone().addScaledVector(dir, -reach.depth)
+                                             : position);
+  if (light.target) {
+    light.target.position.copy(light.position).add(dir);
+    light.target.updateMatrixWorld();
+  }
+}
+
 // Set a three.js light from (partial) Blender parameters: location, rotation, color, energy, on.
 export function applyParams(light, params) {
   const p = Object.assign(light.userData.blender, params);
@@ -128,13 +140,8 @@ export function applyParams(light, params) {
   // Blender lights shine down their local -Z; so do three.js area lights; directional and
   // spot lights aim at a target placed along that axis.
   const dir = new THREE.Vector3(0, 0, -1).transformDirection(m);
-  const { reach } = light.userData;
-  light.position.copy(p.type === 'SUN' ? reach.centre.clone().addScaledVector(dir, -reach.depth) : pos);
   if (p.type === 'AREA') light.quaternion.setFromRotationMatrix(m);
-  if (light.target) {
-    light.target.position.copy(light.position).add(dir);
-    light.target.updateMatrixWorld();
-  }
+  aim(light, dir, pos);
   if (p.type === 'SUN') light.shadow.radius = penumbraScale(p.angle ?? 0, light.shadow.camera);
   light.color.setRGB(...p.color);
   light.intensity = p.on === false ? 0 : intensityOf(p);

@@ -280,8 +280,8 @@ async function main() {
   function draw() {
     state.converged = !pass || !state.refine;
     if (!pass) { renderer.render(scene, camera); return; }
-    pass.refine = state.refine;
-    pass.render(renderer, scene, camera, signature(), state.lights);
+    pass.render(renderer, scene, camera,
+                state.refine ? { signature: signature(), lights: state.lights } : null);
     state.samples = pass.accumulator.samples;
     state.converged ||= pass.accumulator.converged;
   }

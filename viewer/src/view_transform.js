@@ -39,7 +39,6 @@ export async function loadViewTable(view) {
 export class ViewTransformPass {
   constructor(table, width, height, pixelFilter) {
     this.accumulator = new Accumulator(width, height, pixelFilter);
-    this.refine = true; // average the frames at rest
     this.target = new THREE.WebGLRenderTarget(width, height, { type: THREE.HalfFloatType,
                                                                samples: 4 });
     this.pass = new ScreenPass(
@@ -67,13 +66,14 @@ export class ViewTransformPass {
     this.accumulator.setSize(width, height);
   }
 
-  // One frame: `signature` names what it shows (the mean starts again when it changes), `lights`
-  // are the scene's lights by name (suns are drawn over their discs at rest).
-  render(renderer, scene, camera, signature = '', lights = {}) {
-    const acc = this.refine ? this.accumulator : null;
-    if (acc) acc.watch(signature);
+  // One frame. With `rest` ({signature, lights}) the frames are averaged while the signature
+  // (what the frame shows) stays the same; `lights` are the scene's by name (suns are drawn over
+  // their discs). Without it every frame is shown as rendered.
+  render(renderer, scene, camera, rest = null) {
+    const acc = rest ? this.accumulator : null;
+    if (acc) acc.watch(rest.signature);
     if (!acc || !acc.converged) {
-      const restore = acc ? acc.jitter(camera, lights, renderer) : () => {};
+      const restore = acc ? acc.jitter(camera, rest.lights, renderer) : () => {};
       renderer.setRenderTarget(this.target);
       renderer.render(scene, camera);
       renderer.setRenderTarget(null);
