@@ -27,7 +27,7 @@ const mark = (name) => { if (!(name in timing)) timing[name] = performance.now()
 window.__gimap = { state, timing };
 
 const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), ...reflectionUniforms(), uGiFade: { value: 1 },
-                     uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiCamera: { value: new THREE.Vector3() },
+                     uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiAtRest: { value: false }, uGiCamera: { value: new THREE.Vector3() },
                      uGiToBlender: { value: new THREE.Matrix4() } }; // the manifest's, inverted
 
 // Extend the glTF's standard materials at their chunk anchors, so users' materials keep working.
@@ -42,6 +42,13 @@ function patchMaterial(material) {
                '#include <project_vertex>\nvGiWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;');
     shader.fragmentShader = shader.fragmentShader
       .replace('#include <shadowmap_pars_fragment>', softShadowChunk())
+      // three.js adds to the roughness how fast the normal turns across a pixel (its specular
+      // antialiasing, for one sample a pixel). At rest the samples' sub-pixel offsets antialias
+      // as Cycles does, and with the widening the classroom's chrome chair frames (roughness
+      // 0.32, tubes a few pixels wide) showed the sun's highlight at 2.55 times Cycles' and
+      // their reflections at 0.71 times; without it, 0.78 and 1.00.
+      .replace('#include <lights_physical_fragment>', THREE.ShaderChunk.lights_physical_fragment
+        .replace(/(material\.\w*[rR]oughness) \+= geometryRoughness;/g, 'if (!uGiAtRest) $1 += geometryRoughness;'))
       .replace('#include <common>', `#include <common>
 in vec3 vGiWorld;
 uniform float uGiFade;
@@ -51,7 +58,7 @@ uniform mat4 uGiToBlender;
 uniform sampler2D uGiRefl, uGiReflCube, uGiSky;
 uniform vec3 uGiReflCentre;
 uniform float uGiReflN, uGiReach, uGiSkyN;
-uniform bool uGiHasRefl, uGiHasSky;
+uniform bool uGiHasRefl, uGiHasSky, uGiAtRest;
 ${setDecl('A')}${setDecl('B')}${functions}`)
       .replace('#include <lights_fragment_end>', `
 vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
@@ -79,7 +86,7 @@ reflectedLight.indirectDiffuse += material.diffuseContribution * giA.rgb;`)
       .replace('#include <opaque_fragment>', `#include <opaque_fragment>
 if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb);`);
   };
-  material.customProgramCacheKey = () => 'gimap-gi-v5';
+  material.customProgramCacheKey = () => 'gimap-gi-v6';
   material.needsUpdate = true;
 }
 
@@ -277,11 +284,14 @@ async function main() {
   const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
                            giUniforms.uGiMode.value, giUniforms.uGiView.value, client.fade,
                            client.current && client.current.url, lightsVersion].join();
+  // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
+  // shades one of its samples (uGiAtRest).
+  const restSample = (k) => { giUniforms.uGiAtRest.value = k >= 1; };
   function draw() {
     state.converged = !pass || !state.refine;
     if (!pass) { renderer.render(scene, camera); return; }
     pass.render(renderer, scene, camera,
-                state.refine ? { signature: signature(), lights: state.lights } : null);
+                state.refine ? { signature: signature(), lights: state.lights, sample: restSample } : null);
     state.samples = pass.accumulator.samples;
     state.converged ||= pass.accumulator.converged;
   }

@@ -66,18 +66,22 @@ export class ViewTransformPass {
     this.accumulator.setSize(width, height);
   }
 
-  // One frame. With `rest` ({signature, lights}) the frames are averaged while the signature
-  // (what the frame shows) stays the same; `lights` are the scene's by name (suns are drawn over
-  // their discs). Without it every frame is shown as rendered.
+  // One frame. With `rest` ({signature, lights, sample}) the frames are averaged while the
+  // signature (what the frame shows) stays the same; `lights` are the scene's by name (suns are
+  // drawn over their discs); `sample(k)`, if given, is told the index of the sample about to be
+  // rendered (0: the moving frame itself) and -1 once it is rendered. Without it every frame is
+  // shown as rendered.
   render(renderer, scene, camera, rest = null) {
     const acc = rest ? this.accumulator : null;
     if (acc) acc.watch(rest.signature);
     if (!acc || !acc.converged) {
       const restore = acc ? acc.jitter(camera, rest.lights, renderer) : () => {};
+      if (acc && rest.sample) rest.sample(acc.samples);
       renderer.setRenderTarget(this.target);
       renderer.render(scene, camera);
       renderer.setRenderTarget(null);
       restore();
+      if (acc && rest.sample) rest.sample(-1);
       if (acc) acc.add(renderer, this.target.texture);
     }
     this.pass.uniforms.uFrame.value = acc ? acc.mean : this.target.texture;
