@@ -62,14 +62,6 @@ uniform bool uGiHasRefl, uGiHasSky, uGiAtRest;
 ${setDecl('A')}${setDecl('B')}${functions}`)
       .replace('#include <lights_fragment_end>', `
 vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
-// Reflections from the node's radiance cube, into three.js's own indirect specular (its
-// Fresnel and roughness terms); only where the specular lobe is worth a march.
-if (uGiHasRefl && uGiMode == 2 && (material.metalness > 0.01 || material.roughness < 0.5)) {
-  vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
-  radiance += giReflect(uGiReflCube, uGiRefl, uGiReflCentre, uGiReflN, giP, giR, uGiReach,
-                        material.roughness, uGiHasSky, uGiSky, uGiSkyN);
-}
-#include <lights_fragment_end>
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 if (uGiMode == 2 && uGiCountA > 0) {
   giA = ${setCall('A', 'giP', 'true')};
@@ -79,14 +71,26 @@ if (uGiMode == 2 && uGiCountA > 0) {
 } else if (uGiMode == 1 && uGiCountA > 0) {
   giA = vec4(giCopy(uGiRef0A, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, uGiN0A, giP), 0.0);
 }
-// The diffuse albedo: the base colour less metalness (three.js's diffuseContribution; its
-// diffuseColor is the base colour, metals included). Cycles' Diffuse Indirect times this is
-// the GI a metal does not have.
-reflectedLight.indirectDiffuse += material.diffuseContribution * giA.rgb;`)
+// Reflections from the node's radiance cube, into three.js's own indirect specular (its
+// Fresnel and roughness terms), where the specular lobe is worth a march; a rougher lobe sees
+// about the cosine-weighted mean of what arrives, the GI itself.
+if (uGiHasRefl && uGiMode == 2 && (material.metalness > 0.01 || material.roughness < 0.5)) {
+  vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
+  radiance += giReflect(uGiReflCube, uGiRefl, uGiReflCentre, uGiReflN, giP, giR, uGiReach,
+                        material.roughness, uGiHasSky, uGiSky, uGiSkyN);
+} else {
+  radiance += giA.rgb;
+}
+// The GI is Cycles' Diffuse Indirect (irradiance / pi; a Diffuse Color times it is the light a
+// surface sends back). As three.js's image-based irradiance it meets three.js's diffuse layer:
+// the base colour less metalness, less what the specular layer reflects (Cycles' Principled
+// BSDF layers them so too), and its multiple-scattering specular term.
+iblIrradiance += PI * giA.rgb;
+#include <lights_fragment_end>`)
       .replace('#include <opaque_fragment>', `#include <opaque_fragment>
 if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb);`);
   };
-  material.customProgramCacheKey = () => 'gimap-gi-v6';
+  material.customProgramCacheKey = () => 'gimap-gi-v7';
   material.needsUpdate = true;
 }
 
