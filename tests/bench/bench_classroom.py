@@ -42,6 +42,8 @@ BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--b
 #: Sun rotations (XYZ Euler, radians) added to the file's: its own, and turned and raised.
 SUNS = {"the file's sun": (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
 REFERENCE_SAMPLES = 1024
+#: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
+OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
 
 
@@ -55,16 +57,19 @@ def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     return path
 
 
-def cycles_reference(blend: Path, out: Path, lamps_only: bool = False) -> float:
+def cycles_reference(blend: Path, out: Path, lamps_only: bool = False, seed: int | None = None) -> float:
     """Cycles' render of the scene camera (Combined, denoised): ``out`` (PNG, through the file's
     view transform) and ``out`` with .exr (linear). ``lamps_only``: the lamps' direct light alone
-    (no bounce; the world is seen by the camera but lights nothing)."""
+    (no bounce; the world is seen by the camera but lights nothing). ``seed``: Cycles' seed
+    instead of the file's (another draw of the same render: its noise)."""
     import bpy
     from addon.blender.export import _png_output
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
     scene.cycles.samples = REFERENCE_SAMPLES
+    if seed is not None:
+        scene.cycles.seed = seed
     scene.cycles.use_denoising = True
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     scene.render.resolution_percentage = 100
@@ -181,8 +186,16 @@ def one_sun(index: int, turn) -> dict:
     grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255 for x in (ref, view)]
     ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
     lum = float(grey[1].mean() / grey[0].mean())
-    return {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
-            "reference_seconds": ref_s, "where": parts, "pair": np.concatenate([ref, view], axis=1)}
+    run = {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
+           "reference_seconds": ref_s, "where": parts, "pair": np.concatenate([ref, view], axis=1)}
+    if index == 0:
+        # The reference's own noise: the same render with another seed, compared alike (once, 7 min).
+        again = WORK / f"classroom_cycles_seed{OTHER_SEED}_{index}.png"
+        if not again.is_file():
+            cycles_reference(blend, again, seed=OTHER_SEED)
+        other = cv2.cvtColor(cv2.imread(str(again)), cv2.COLOR_BGR2GRAY).astype(np.float64) / 255
+        run["reference_against_itself"] = float(structural_similarity(grey[0], other, data_range=1.0))
+    return run
 
 
 def main() -> dict:
@@ -202,6 +215,9 @@ def main() -> dict:
              "Bake: `" + " ".join(BAKE) + "`.", "",
              *table(["sun", "SSIM, viewer against Cycles", "mean luminance, viewer / Cycles",
                      "bake", f"Cycles reference ({REFERENCE_SAMPLES} spp)"], rows), "",
+             f"Cycles against itself (the file's sun, seed {OTHER_SEED} against the file's seed, "
+             f"compared alike): SSIM {runs[next(iter(runs))]['reference_against_itself']:.3f}, the "
+             "most a frame can score against a reference with this noise.", "",
              "Where the difference lies (SSIM against Cycles of the viewer's and Cycles' linear "
              "frames, and of frames mixed from both, through the view table):", "",
              *table(["sun", "the viewer's frame", "our direct light + Cycles' rest",

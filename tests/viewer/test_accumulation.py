@@ -98,3 +98,64 @@ def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, arti
     err_moving = np.abs(grey[2] - grey[0])[band].mean()
     print('penumbra error (8-bit), at rest / moving:', err_rest, err_moving)
     assert err_rest < 8 and err_rest < 0.8 * err_moving, (err_rest, err_moving)
+
+
+def chrome_tubes_scene(path):
+    """Five chrome tubes (metallic 1, roughness 0.32 as the classroom's chair frames, 4 cm
+    across, a few pixels wide) lying across the view 1.6 m ahead, under a sun from behind and
+    above the camera; nothing else lit in view (a matte floor 1 m below, out of the frame, makes
+    the bounds)."""
+    from addon.blender import scenes
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    chrome = scenes.material("chrome", (0.7, 0.69, 0.69), roughness=0.3162, metallic=1.0)
+    matte = scenes.material("matte", (0.5, 0.5, 0.5), roughness=1.0)
+    for i in range(5):
+        bpy.ops.mesh.primitive_cylinder_add(radius=0.02, depth=2.0, vertices=32,
+                                            location=(0.0, 0.0, 0.9 + 0.12 * i),
+                                            rotation=(0.0, math.pi / 2, 0.0))
+        tube = bpy.context.active_object
+        tube.name = f"tube{i}"
+        tube.data.materials.append(chrome)
+        bpy.ops.object.shade_smooth()
+    scenes.box("floor", (-2, -1, -0.1), (2, 3, 0.0), matte)
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.data.angle = math.radians(2.0)
+    sun.rotation_euler = (math.radians(-50.0), 0.0, math.radians(10.0))  # from +Y and above
+    scene.collection.objects.link(sun)
+    scenes.camera("Camera", (0.0, 1.6, 1.14), (90.0, 0.0, 180.0), lens=35.0)  # looking -Y
+    scene.render.resolution_x, scene.render.resolution_y = SIZE
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return scene
+
+
+def test_a_sun_highlight_on_thin_chrome_at_rest_is_as_bright_as_cycles(browser, tmp_path, artifacts):
+    """three.js widens a highlight where the normal turns fast across a pixel (its specular
+    antialiasing, for one sample a pixel); at rest the samples antialias as Cycles does, and the
+    widening would make a thin tube's highlight too bright."""
+    blend = tmp_path / "tubes.blend"
+    scene = chrome_tubes_scene(blend)
+    cycles = cycles_direct(scene, tmp_path / "cycles.png")
+    store = tmp_path / "store"
+    run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
+    with FarmServer(store, workers=0) as server:
+        page = open_viewer(browser, server.base, {"width": SIZE[0], "height": SIZE[1]})
+        page.evaluate("window.__gimap.setMode('off')")  # direct light only, as Cycles renders it
+        settled(page)
+        rest = screenshot(page)
+        page.evaluate("window.__gimap.state.refine = false")
+        settled(page)
+        moving = screenshot(page)
+        page.close()
+    cv2.imwrite(str(artifacts / "accumulation_tubes_cycles_rest_moving.png"),
+                np.concatenate([cycles, rest, moving], 1).astype(np.uint8))
+    grey = [cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float64)
+            for x in (cycles, rest, moving)]
+    lit = grey[0].sum()
+    assert (grey[0] > 30).mean() > 0.002, (grey[0] > 30).mean()  # Cycles shows highlights
+    at_rest, still = grey[1].sum() / lit, grey[2].sum() / lit
+    print("highlight light, ours / Cycles', at rest and moving:", at_rest, still)
+    assert 0.7 < at_rest < 1.35, at_rest
+    assert abs(np.log(at_rest)) < abs(np.log(still)), (at_rest, still)
