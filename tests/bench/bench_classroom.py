@@ -216,8 +216,8 @@ def main() -> dict:
              *table(["sun", "SSIM, viewer against Cycles", "mean luminance, viewer / Cycles",
                      "bake", f"Cycles reference ({REFERENCE_SAMPLES} spp)"], rows), "",
              f"Cycles against itself (the file's sun, seed {OTHER_SEED} against the file's seed, "
-             f"compared alike): SSIM {runs[next(iter(runs))]['reference_against_itself']:.3f}, the "
-             "most a frame can score against a reference with this noise.", "",
+             f"compared alike): SSIM {runs[next(iter(runs))]['reference_against_itself']:.3f}; what "
+             "the reference's own noise costs.", "",
              "Where the difference lies (SSIM against Cycles of the viewer's and Cycles' linear "
              "frames, and of frames mixed from both, through the view table):", "",
              *table(["sun", "the viewer's frame", "our direct light + Cycles' rest",
