@@ -2,6 +2,7 @@
 with a sub-pixel offset from Cycles' pixel filter and the sun drawn over its disc, so the sun's
 soft shadow converges to Cycles'; any change starts the mean again."""
 
+import contextlib
 import math
 
 import cv2
@@ -59,16 +60,30 @@ def screenshot(page):
         np.float64)
 
 
-def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, artifacts):
-    blend = tmp_path / "shadow.blend"
-    scene = shadow_scene(blend)
-    cycles = cycles_direct(scene, tmp_path / "cycles.png")
+def grey(*images):
+    return [cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float64) for x in images]
+
+
+@contextlib.contextmanager
+def direct_light(build, browser, tmp_path):
+    """The scene ``build(path)`` saves: Cycles' direct light of its camera, and the viewer on it
+    with GI off (direct light only, as Cycles renders it), settled at rest: (Cycles' image, page)."""
+    blend = tmp_path / "scene.blend"
+    cycles = cycles_direct(build(blend), tmp_path / "cycles.png")
     store = tmp_path / "store"
     run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
     with FarmServer(store, workers=0) as server:
         page = open_viewer(browser, server.base, {"width": SIZE[0], "height": SIZE[1]})
-        page.evaluate("window.__gimap.setMode('off')")  # direct light only, as Cycles renders it
-        settled(page)
+        try:
+            page.evaluate("window.__gimap.setMode('off')")
+            settled(page)
+            yield cycles, page
+        finally:
+            page.close()
+
+
+def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, artifacts):
+    with direct_light(shadow_scene, browser, tmp_path) as (cycles, page):
         assert page.evaluate("window.__gimap.state.samples") == SAMPLES
         rest = screenshot(page)
         # Any change starts the mean again: a turn of the camera.
@@ -83,19 +98,17 @@ def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, arti
         page.evaluate("window.__gimap.state.refine = false")
         settled(page)
         moving = screenshot(page)
-        page.close()
     cv2.imwrite(str(artifacts / "accumulation_cycles_rest_moving.png"),
                 np.concatenate([cycles, rest, moving], 1).astype(np.uint8))
     assert np.abs(rest - again).max() <= 2  # the same samples give the same mean
-    grey = [cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float64)
-            for x in (cycles, rest, moving)]
-    lit, shadow = np.median(grey[0]), np.percentile(grey[0], 1)
+    ref, ours_rest, ours_moving = grey(cycles, rest, moving)
+    lit, shadow = np.median(ref), np.percentile(ref, 1)
     assert lit - shadow > 60, (lit, shadow)  # there is a shadow with a lit floor beside it
     # The penumbra: pixels Cycles shows neither lit nor shadowed.
-    band = (grey[0] > shadow + 0.15 * (lit - shadow)) & (grey[0] < lit - 0.15 * (lit - shadow))
+    band = (ref > shadow + 0.15 * (lit - shadow)) & (ref < lit - 0.15 * (lit - shadow))
     assert band.mean() > 0.01, band.mean()
-    err_rest = np.abs(grey[1] - grey[0])[band].mean()
-    err_moving = np.abs(grey[2] - grey[0])[band].mean()
+    err_rest = np.abs(ours_rest - ref)[band].mean()
+    err_moving = np.abs(ours_moving - ref)[band].mean()
     print('penumbra error (8-bit), at rest / moving:', err_rest, err_moving)
     assert err_rest < 8 and err_rest < 0.8 * err_moving, (err_rest, err_moving)
 
@@ -135,27 +148,16 @@ def test_a_sun_highlight_on_thin_chrome_at_rest_is_as_bright_as_cycles(browser, 
     """three.js widens a highlight where the normal turns fast across a pixel (its specular
     antialiasing, for one sample a pixel); at rest the samples antialias as Cycles does, and the
     widening would make a thin tube's highlight too bright."""
-    blend = tmp_path / "tubes.blend"
-    scene = chrome_tubes_scene(blend)
-    cycles = cycles_direct(scene, tmp_path / "cycles.png")
-    store = tmp_path / "store"
-    run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
-    with FarmServer(store, workers=0) as server:
-        page = open_viewer(browser, server.base, {"width": SIZE[0], "height": SIZE[1]})
-        page.evaluate("window.__gimap.setMode('off')")  # direct light only, as Cycles renders it
-        settled(page)
+    with direct_light(chrome_tubes_scene, browser, tmp_path) as (cycles, page):
         rest = screenshot(page)
         page.evaluate("window.__gimap.state.refine = false")
         settled(page)
         moving = screenshot(page)
-        page.close()
     cv2.imwrite(str(artifacts / "accumulation_tubes_cycles_rest_moving.png"),
                 np.concatenate([cycles, rest, moving], 1).astype(np.uint8))
-    grey = [cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float64)
-            for x in (cycles, rest, moving)]
-    lit = grey[0].sum()
-    assert (grey[0] > 30).mean() > 0.002, (grey[0] > 30).mean()  # Cycles shows highlights
-    at_rest, still = grey[1].sum() / lit, grey[2].sum() / lit
+    ref, ours_rest, ours_moving = grey(cycles, rest, moving)
+    assert (ref > 30).mean() > 0.002, (ref > 30).mean()  # Cycles shows highlights
+    at_rest, still = ours_rest.sum() / ref.sum(), ours_moving.sum() / ref.sum()
     print("highlight light, ours / Cycles', at rest and moving:", at_rest, still)
     assert 0.7 < at_rest < 1.35, at_rest
     assert abs(np.log(at_rest)) < abs(np.log(still)), (at_rest, still)
