@@ -2,15 +2,14 @@
 with a sub-pixel offset from Cycles' pixel filter and the sun drawn over its disc, so the sun's
 soft shadow converges to Cycles'; any change starts the mean again."""
 
-import contextlib
 import math
 
 import cv2
 import numpy as np
 import pytest
 
-from helpers import TINY_BAKE, FarmServer, run_farm
-from support.viewer_page import open_viewer, settled
+from support.direct_light import direct_light, grey, screenshot
+from support.viewer_page import settled
 
 bpy = pytest.importorskip("bpy")
 
@@ -42,44 +41,6 @@ def shadow_scene(path):
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     return scene
-
-
-def cycles_direct(scene, path):
-    scene.cycles.max_bounces = 0
-    scene.cycles.samples = 512
-    scene.cycles.use_denoising = True
-    scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = "PNG"
-    scene.render.filepath = str(path)
-    bpy.ops.render.render(write_still=True)
-    return cv2.imread(str(path)).astype(np.float64)
-
-
-def screenshot(page):
-    return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR).astype(
-        np.float64)
-
-
-def grey(*images):
-    return [cv2.cvtColor(x.astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float64) for x in images]
-
-
-@contextlib.contextmanager
-def direct_light(build, browser, tmp_path):
-    """The scene ``build(path)`` saves: Cycles' direct light of its camera, and the viewer on it
-    with GI off (direct light only, as Cycles renders it), settled at rest: (Cycles' image, page)."""
-    blend = tmp_path / "scene.blend"
-    cycles = cycles_direct(build(blend), tmp_path / "cycles.png")
-    store = tmp_path / "store"
-    run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
-    with FarmServer(store, workers=0) as server:
-        page = open_viewer(browser, server.base, {"width": SIZE[0], "height": SIZE[1]})
-        try:
-            page.evaluate("window.__gimap.setMode('off')")
-            settled(page)
-            yield cycles, page
-        finally:
-            page.close()
 
 
 def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, artifacts):

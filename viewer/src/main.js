@@ -15,6 +15,7 @@ import { skyBox } from './sky.js';
 import { loadViewTable, ViewTransformPass } from './view_transform.js';
 
 const MODES = { off: 0, copy: 1, warp: 2 };
+const WORLD_UP = new THREE.Vector3(0, 1, 0); // three.js's +Y, Blender's +Z (walking stays level)
 // How long the first frame waits for the first GI map (then it renders without).
 const FIRST_MAP_WAIT_MS = 1500;
 
@@ -175,6 +176,9 @@ async function main() {
   fitFov();
   const forward = new THREE.Vector3();
   camera.getWorldDirection(forward);
+  // Orbit about the scene camera's own up, so its roll is kept (and a camera looking straight
+  // down is not turned about by the world's up); without a scene camera, the world's.
+  if (start) camera.up.set(0, 1, 0).applyQuaternion(camera.quaternion);
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.copy(camera.position).addScaledVector(forward, 1.0);
   controls.update();
@@ -270,8 +274,10 @@ async function main() {
     const move = new THREE.Vector3();
     camera.getWorldDirection(forward);
     forward.y = 0;
+    // Looking straight down, ahead is the top of the screen.
+    if (forward.lengthSq() < 1e-12) forward.set(0, 1, 0).applyQuaternion(camera.quaternion).setY(0);
     forward.normalize();
-    const right = new THREE.Vector3().crossVectors(forward, camera.up);
+    const right = new THREE.Vector3().crossVectors(forward, WORLD_UP);
     if (keys.has('KeyW')) move.add(forward);
     if (keys.has('KeyS')) move.sub(forward);
     if (keys.has('KeyD')) move.add(right);
