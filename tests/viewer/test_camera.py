@@ -15,10 +15,10 @@ bpy = pytest.importorskip("bpy")
 SIZE = (200, 150)
 
 
-def top_down_scene(path, roll_deg):
+def floor_scene(path, location, rotation_deg):
     """A grey floor with a tall block near one corner and a low one near the opposite corner,
-    under a sun (a mast in a corner makes the bounds reach the camera); the camera 4 m up looking
-    straight down, turned ``roll_deg`` about its view."""
+    under a sun (a mast in a corner makes the bounds reach the camera), and a camera at
+    ``location`` turned by ``rotation_deg`` (Blender's XYZ Euler; 0: looking straight down)."""
     from addon.blender import scenes
     scenes.reset()
     scene = bpy.context.scene
@@ -33,17 +33,22 @@ def top_down_scene(path, roll_deg):
     sun.data.energy = 3.0
     sun.rotation_euler = (math.radians(30.0), 0.0, math.radians(40.0))
     scene.collection.objects.link(sun)
-    scenes.camera("Camera", (0.0, 0.0, 4.0), (0.0, 0.0, roll_deg), lens=18.0)
+    scenes.camera("Camera", location, rotation_deg, lens=18.0)
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     return scene
 
 
-@pytest.mark.parametrize("roll", [30.0, 180.0])
-def test_a_top_down_camera_is_shown_as_cycles_renders_it(browser, tmp_path, artifacts, roll):
-    with direct_light(lambda p: top_down_scene(p, roll), browser, tmp_path) as (cycles, page):
+@pytest.mark.parametrize("name, location, rotation", [
+    ("down_turned_30", (0.0, 0.0, 4.0), (0.0, 0.0, 30.0)),
+    ("down_turned_180", (0.0, 0.0, 4.0), (0.0, 0.0, 180.0)),
+    ("oblique_rolled_20", (0.0, -2.0, 4.0), (35.0, 20.0, 0.0)),
+])
+def test_the_first_frame_is_the_scene_camera_as_cycles_renders_it(browser, tmp_path, artifacts,
+                                                                   name, location, rotation):
+    with direct_light(lambda p: floor_scene(p, location, rotation), browser, tmp_path) as (cycles, page):
         ours = screenshot(page)
-    cv2.imwrite(str(artifacts / f"camera_top_down_{roll:.0f}_cycles_viewer.png"),
+    cv2.imwrite(str(artifacts / f"camera_{name}_cycles_viewer.png"),
                 np.concatenate([cycles, ours], 1).astype(np.uint8))
     ref, view = grey(cycles, ours)
     # Where either frame shows something other than the open floor: the blocks, their shadows,

@@ -176,9 +176,13 @@ async function main() {
   fitFov();
   const forward = new THREE.Vector3();
   camera.getWorldDirection(forward);
-  // Orbit about the scene camera's own up, so its roll is kept (and a camera looking straight
-  // down is not turned about by the world's up); without a scene camera, the world's.
-  if (start) camera.up.set(0, 1, 0).applyQuaternion(camera.quaternion);
+  // An upright scene camera orbits about the world's up. One with a roll, or looking straight
+  // down or up (where the world's up says nothing of its turn), orbits about its own up, so the
+  // first frame is the one Cycles renders.
+  const camRight = new THREE.Vector3(1, 0, 0).applyQuaternion(camera.quaternion);
+  if (start && (Math.abs(camRight.y) > 1e-4 || Math.abs(forward.y) > 0.999)) {
+    camera.up.set(0, 1, 0).applyQuaternion(camera.quaternion);
+  }
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.copy(camera.position).addScaledVector(forward, 1.0);
   controls.update();
