@@ -107,6 +107,19 @@ def area_light(name, location, size, energy, color=(1.0, 1.0, 1.0), dynamic=True
     return obj
 
 
+def sun(name, rotation_deg, energy, angle_deg=None):
+    """A sun light (``energy`` W/m^2) turned by ``rotation_deg`` (XYZ Euler; 0: shining straight
+    down); ``angle_deg``: the disc's angular diameter, else Blender's default."""
+    data = bpy.data.lights.new(name, "SUN")
+    data.energy = energy
+    if angle_deg is not None:
+        data.angle = math.radians(angle_deg)
+    obj = bpy.data.objects.new(name, data)
+    obj.rotation_euler = [math.radians(a) for a in rotation_deg]
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
 def camera(name, location, rotation_deg, lens=24.0):
     data = bpy.data.cameras.new(name)
     data.lens = lens
@@ -182,11 +195,7 @@ def build_demo_scene() -> None:
     lamp.location = (7.4, 1.0, 0.9)  # by the bed, in the bedroom
     lamp[DYNAMIC_PROP] = True
     scene.collection.objects.link(lamp)
-    sun_data = bpy.data.lights.new("sun", "SUN")
-    sun_data.energy = 3.0
-    sun = bpy.data.objects.new("sun", sun_data)
-    sun.rotation_euler = (math.radians(55), 0.0, math.radians(20))  # shines in through the window
-    scene.collection.objects.link(sun)
+    sun("sun", (55.0, 0.0, 20.0), 3.0)  # shines in through the window
     camera("Camera", (1.0, 0.8, 1.6), (88.0, 0.0, -40.0))
 
 
@@ -212,11 +221,7 @@ def build_courtyard() -> None:
     box("wall_b", (4.0, -5.0, 0.0), (4.3, 0.0, 2.2), moss)
     box("tower", (8.0, 8.0, 0.0), (10.0, 10.0, 8.0), stone)
     area_light("pavilion_lamp", (-8.0, -8.0, 2.9), 0.8, 400.0, color=(1.0, 0.85, 0.7))
-    sun_data = bpy.data.lights.new("sun", "SUN")
-    sun_data.energy = 3.0
-    sun = bpy.data.objects.new("sun", sun_data)
-    sun.rotation_euler = (math.radians(60), 0.0, math.radians(35))
-    scene.collection.objects.link(sun)
+    sun("sun", (60.0, 0.0, 35.0), 3.0)
     camera("Camera", (0.0, -8.0, 1.7), (88.0, 0.0, 0.0))
 
 

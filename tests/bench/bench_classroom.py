@@ -40,7 +40,8 @@ SIZE = (480, 270)
 BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--bounds",
         "RoomBounds", "--glossy")
 #: Sun rotations (XYZ Euler, radians) added to the file's: its own, and turned and raised.
-SUNS = {"the file's sun": (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
+FILE_SUN = "the file's sun"
+SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
 REFERENCE_SAMPLES = 1024
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
@@ -183,7 +184,8 @@ def one_sun(index: int, turn) -> dict:
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
                           read_exr(lamps_path.with_suffix(".exr")), linear)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
-    grey = [cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255 for x in (ref, view)]
+    grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
+    grey = [grey_of(ref), grey_of(view)]
     ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
     lum = float(grey[1].mean() / grey[0].mean())
     run = {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
@@ -193,8 +195,8 @@ def one_sun(index: int, turn) -> dict:
         again = WORK / f"classroom_cycles_seed{OTHER_SEED}_{index}.png"
         if not again.is_file():
             cycles_reference(blend, again, seed=OTHER_SEED)
-        other = cv2.cvtColor(cv2.imread(str(again)), cv2.COLOR_BGR2GRAY).astype(np.float64) / 255
-        run["reference_against_itself"] = float(structural_similarity(grey[0], other, data_range=1.0))
+        run["reference_against_itself"] = float(structural_similarity(
+            grey[0], grey_of(cv2.imread(str(again))), data_range=1.0))
     return run
 
 
@@ -216,7 +218,7 @@ def main() -> dict:
              *table(["sun", "SSIM, viewer against Cycles", "mean luminance, viewer / Cycles",
                      "bake", f"Cycles reference ({REFERENCE_SAMPLES} spp)"], rows), "",
              f"Cycles against itself (the file's sun, seed {OTHER_SEED} against the file's seed, "
-             f"compared alike): SSIM {runs[next(iter(runs))]['reference_against_itself']:.3f}; what "
+             f"compared alike): SSIM {runs[FILE_SUN]['reference_against_itself']:.3f}; what "
              "the reference's own noise costs.", "",
              "Where the difference lies (SSIM against Cycles of the viewer's and Cycles' linear "
              "frames, and of frames mixed from both, through the view table):", "",

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from helpers import TINY_BAKE, FarmServer, run_farm
-from support.viewer_page import open_viewer, settled
+from support.viewer_page import open_viewer, settled, shot
 
 
 def cycles_direct(scene, path):
@@ -27,8 +27,14 @@ def cycles_direct(scene, path):
 
 
 def screenshot(page):
-    return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR).astype(
-        np.float64)
+    """``shot`` in floats, so that differences do not wrap."""
+    return shot(page).astype(np.float64)
+
+
+def moving_frame(page):
+    """The screenshot with refinement at rest off: every frame as a moving camera renders it."""
+    page.evaluate("window.__gimap.state.refine = false")
+    return screenshot(page)
 
 
 def grey(*images):

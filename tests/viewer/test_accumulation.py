@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from support.direct_light import direct_light, grey, screenshot
-from support.viewer_page import settled
+from support.direct_light import direct_light, grey, moving_frame, screenshot
 
 bpy = pytest.importorskip("bpy")
 
@@ -32,11 +31,7 @@ def shadow_scene(path):
     scenes.box("slab", (-0.6, -0.6, 1.0), (0.6, 0.6, 1.05), matte)
     scenes.box("post", (-0.03, -0.03, 0.0), (0.03, 0.03, 1.0), matte)
     scenes.box("mast", (3.9, 3.9, 0.0), (4.0, 4.0, 3.0), matte)  # the bounds reach the camera
-    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    sun.data.energy = 3.0
-    sun.data.angle = math.radians(20.0)
-    sun.rotation_euler = (math.radians(35.0), 0.0, 0.0)
-    scene.collection.objects.link(sun)
+    scenes.sun("sun", (35.0, 0.0, 0.0), 3.0, angle_deg=20.0)
     scenes.camera("Camera", (0.0, 2.6, 2.9), (25.0, 0.0, 180.0), lens=20.0)  # looking -Y
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
@@ -53,12 +48,9 @@ def test_the_sun_soft_shadow_at_rest_converges_to_cycles(browser, tmp_path, arti
         page.wait_for_function(f"window.__gimap.state.samples < {SAMPLES}", timeout=30000)
         page.evaluate("""(() => { const g = window.__gimap;
             g.controls.target.x -= 0.05; g.controls.update(); })()""")
-        settled(page)
         again = screenshot(page)
         # Without refinement: each frame is the moving frame (the soft-shadow estimate).
-        page.evaluate("window.__gimap.state.refine = false")
-        settled(page)
-        moving = screenshot(page)
+        moving = moving_frame(page)
     cv2.imwrite(str(artifacts / "accumulation_cycles_rest_moving.png"),
                 np.concatenate([cycles, rest, moving], 1).astype(np.uint8))
     assert np.abs(rest - again).max() <= 2  # the same samples give the same mean
@@ -94,11 +86,7 @@ def chrome_tubes_scene(path):
         tube.data.materials.append(chrome)
         bpy.ops.object.shade_smooth()
     scenes.box("floor", (-2, -1, -0.1), (2, 3, 0.0), matte)
-    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    sun.data.energy = 3.0
-    sun.data.angle = math.radians(2.0)
-    sun.rotation_euler = (math.radians(-50.0), 0.0, math.radians(10.0))  # from +Y and above
-    scene.collection.objects.link(sun)
+    scenes.sun("sun", (-50.0, 0.0, 10.0), 3.0, angle_deg=2.0)  # from +Y and above
     scenes.camera("Camera", (0.0, 1.6, 1.14), (90.0, 0.0, 180.0), lens=35.0)  # looking -Y
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
@@ -111,9 +99,7 @@ def test_a_sun_highlight_on_thin_chrome_at_rest_is_as_bright_as_cycles(browser, 
     widening would make a thin tube's highlight too bright."""
     with direct_light(chrome_tubes_scene, browser, tmp_path) as (cycles, page):
         rest = screenshot(page)
-        page.evaluate("window.__gimap.state.refine = false")
-        settled(page)
-        moving = screenshot(page)
+        moving = moving_frame(page)
     cv2.imwrite(str(artifacts / "accumulation_tubes_cycles_rest_moving.png"),
                 np.concatenate([cycles, rest, moving], 1).astype(np.uint8))
     ref, ours_rest, ours_moving = grey(cycles, rest, moving)

@@ -2,8 +2,6 @@
 orbits about the scene camera's own up, so a camera looking straight down, or one turned on its
 side, is not turned about by the world's up."""
 
-import math
-
 import cv2
 import numpy as np
 import pytest
@@ -29,10 +27,7 @@ def floor_scene(path, location, rotation_deg):
     scenes.box("tall", (-1.6, 0.6, 0.0), (-0.8, 1.2, 1.5), white)
     scenes.box("low", (0.9, -1.3, 0.0), (1.5, -0.9, 0.3), white)
     scenes.box("mast", (-2.9, -2.9, 0.0), (-2.8, -2.8, 4.3), grey_mat)  # the bounds reach the camera
-    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    sun.data.energy = 3.0
-    sun.rotation_euler = (math.radians(30.0), 0.0, math.radians(40.0))
-    scene.collection.objects.link(sun)
+    scenes.sun("sun", (30.0, 0.0, 40.0), 3.0)
     scenes.camera("Camera", location, rotation_deg, lens=18.0)
     scene.render.resolution_x, scene.render.resolution_y = SIZE
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
