@@ -16,7 +16,9 @@ its disc (viewer/src/accumulate.js); the screenshot is taken once they are in. W
 lies: Cycles renders the lamps' direct light alone too (no bounce, the world seen by the camera
 only; 1024 samples, denoised), and the viewer gives its frame without GI; each side's frame
 minus that is "the rest" (GI, the sky's light, reflections). Mixing one side's direct light with
-the other's rest, through the same table, says how far each term holds the SSIM back.
+the other's rest, through the same table, says how far each term holds the SSIM back. The
+viewer's GI term alone (its "GI only" view) lets near_nodes measure a proposal: GI from the
+leaves near each point instead of from the camera's node.
 """
 
 from __future__ import annotations
@@ -46,6 +48,13 @@ REFERENCE_SAMPLES = 1024
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
+#: A proposal measured beside the check (not built): GI from the nodes near each shaded point,
+#: every leaf of a tree of these depths, instead of from the camera's node (near_nodes).
+NEAR_DEPTHS = (2, 3)
+near_bake = lambda depth: ("--depth", str(depth), "--levels", str(depth), "--res", "32",  # noqa: E731
+                           "--samples", "128", "--bounds", "RoomBounds")
+#: Blends of the nearest nodes that see the point (1 / distance^2 weights), and their counts.
+NEAR_COUNTS = (1, 8)
 
 
 def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
@@ -120,13 +129,20 @@ def viewer_frame(store: Path, out: Path) -> dict:
 
         converged()
         page.screenshot(path=str(out))
-        linear = {}
-        for mode in ("warp", "off"):
-            page.evaluate(f"window.__gimap.setMode('{mode}')")
+
+        def resting():
             converged()
             r = page.evaluate("window.__gimap.restingFrame()")
             a = np.frombuffer(base64.b64decode(r["data"]), np.float32)
-            linear[mode] = a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
+            return a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
+
+        # The warp's GI term alone, then the frames with and without GI.
+        page.evaluate("window.__gimap.setView('GI only')")
+        linear = {"gi": resting()}
+        page.evaluate("window.__gimap.setView('final')")
+        for mode in ("warp", "off"):
+            page.evaluate(f"window.__gimap.setMode('{mode}')")
+            linear[mode] = resting()
         browser.close()
     return linear
 
@@ -139,8 +155,93 @@ def grey_ssim(a, b) -> float:
                                        data_range=1.0))
 
 
-def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict) -> dict:
-    """SSIMs of mixed frames through the store's view table (module docstring)."""
+def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
+    """World position and Cycles' Diffuse Color of the surface at each pixel's centre of the
+    scene camera (SIZE; NaN where the pixel sees nothing)."""
+    import bpy
+    import OpenEXR
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    scene = bpy.context.scene
+    r, cam = scene.render, scene.camera
+    r.engine, r.resolution_percentage, r.use_compositing = "CYCLES", 100, False
+    r.resolution_x, r.resolution_y = SIZE
+    scene.cycles.samples, scene.cycles.use_denoising = 16, False
+    scene.cycles.filter_width = 0.01  # every sample at the pixel's centre: one point per pixel
+    layer = bpy.context.view_layer
+    layer.use_pass_z = layer.use_pass_diffuse_color = True
+    im = r.image_settings
+    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
+    out = WORK / "classroom_points.exr"
+    r.filepath = str(out)
+    bpy.ops.render.render(write_still=True)
+    channels = {}
+    for part in OpenEXR.File(str(out), separate_channels=True).parts:
+        channels.update({k.split(".", 1)[1]: v.pixels for k, v in part.channels.items()})
+    z = channels["Depth.Z"].astype(np.float64)
+    colour = np.stack([channels[f"Diffuse Color.{c}"] for c in "RGB"], -1).astype(np.float64)
+    if cam.data.shift_x or cam.data.shift_y or cam.data.type != "PERSP":
+        raise SystemExit("camera_points: a shifted or non-perspective camera is not handled")
+    w, h = SIZE
+    half = cam.data.sensor_width / cam.data.lens  # horizontal sensor fit: x in [-half/2, half/2]
+    rows, cols = np.mgrid[0:h, 0:w]
+    local = np.stack([((cols + 0.5) / w - 0.5) * half * z,
+                      (0.5 - (rows + 0.5) / h) * half * h / w * z, -z], -1)
+    m = np.array(cam.matrix_world)
+    points = local @ m[:3, :3].T + m[:3, 3]
+    points[z >= 1e9] = np.nan
+    return points, colour
+
+
+def near_nodes(blend: Path, linear: dict, depth: int) -> dict:
+    """The proposal (near_bake): each point's GI from the nearest leaves that see it, blended by
+    1 / distance^2 (the numpy warp's depth-tested sample of each leaf), put in the viewer's frame
+    in place of its own GI term: rest + Diffuse Color x (GI near - the viewer's GI). Only the GI
+    term changes; three.js's layering of it is taken as Cycles' Diffuse Color."""
+    from addon.core import warp
+    from addon.core.exr import read_cube_exr_bytes
+    from addon.core.store import Store
+    store, bake = WORK / f"classroom_near_store_{depth}", near_bake(depth)
+    baked = store / "bench_bake.json"
+    if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(bake)):
+        shutil.rmtree(store, ignore_errors=True)
+        t0 = time.perf_counter()
+        run_farm("bake", blend, "--out", store, *bake, check=True, timeout=3600)
+        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(bake)}))
+    points, colour = camera_points(blend)
+    p = points.reshape(-1, 3)
+    seen = np.all(np.isfinite(p), axis=1)
+    with Store(store) as st:
+        light = st.meta["light_key"]
+        nodes = [n for n in st.nodes() if n.level == st.tree.depth and st.is_baked(n.key, light)]
+        refs = []
+        for n in nodes:
+            maps = read_cube_exr_bytes(st.map_bytes(n.key, light))
+            refs.append(warp.RefCube(np.asarray(n.centre), maps.gi.astype(np.float32), maps.depth))
+    gi = np.zeros((len(refs), len(p), 3), np.float32)
+    dist = np.full((len(refs), len(p)), np.inf)
+    idx = np.flatnonzero(seen)
+    for i, ref in enumerate(refs):
+        values, ok = warp.sample_cube(ref, p[idx])
+        gi[i, idx[ok]] = values[ok]
+        dist[i, idx[ok]] = np.linalg.norm(p[idx[ok]] - ref.centre, axis=1)
+    order = np.argsort(dist, axis=0)
+    ours = linear["gi"].reshape(-1, 3)
+    frames = {}  # count -> what the viewer's frame gains
+    for count in NEAR_COUNTS:
+        d = np.take_along_axis(dist, order[:count], 0)
+        w = np.where(np.isfinite(d), 1.0 / np.maximum(d, 1e-6) ** 2, 0.0)
+        total = w.sum(0)
+        blend_gi = (w[..., None] * np.take_along_axis(gi, order[:count, :, None], 0)).sum(0)
+        near = np.where(total[:, None] > 0, blend_gi / np.maximum(total, 1e-30)[:, None], ours)
+        frames[count] = colour * (near - ours).reshape(colour.shape)
+    return {"frames": frames, "nodes": len(refs), "unseen": float(1 - (dist < np.inf).any(0)[seen].mean()),
+            "bake_seconds": json.loads(baked.read_text())["seconds"]}
+
+
+def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict,
+                  near: dict | None = None) -> dict:
+    """SSIMs of mixed frames through the store's view table (module docstring); with ``near``
+    (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each point."""
     from addon.core import view_lut
     table = cv2.imread(str(store / VIEW_NAME))[..., ::-1]
     shown = lambda x: view_lut.apply(table, x)  # noqa: E731
@@ -148,11 +249,25 @@ def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, lin
     cycles_rest = cycles - cycles_lamps
     truth = shown(cycles)
     lum = lambda x: float((x @ [0.2126, 0.7152, 0.0722]).mean())  # noqa: E731
-    return {"linear_frames": grey_ssim(shown(linear["warp"]), truth),
+    parts = {"linear_frames": grey_ssim(shown(linear["warp"]), truth),
             "ours_lamps_cycles_rest": grey_ssim(shown(ours_lamps + cycles_rest), truth),
             "cycles_lamps_ours_rest": grey_ssim(shown(cycles_lamps + ours_rest), truth),
             "lamps_luminance_ratio": lum(ours_lamps) / lum(cycles_lamps),
             "rest_luminance_ratio": lum(ours_rest) / lum(cycles_rest)}
+    if near is not None:
+        parts["near"] = {}
+        for depth, run in near.items():
+            change = run.pop("frames")
+            parts["near"][depth] = {
+                "ssim": {c: grey_ssim(shown(cycles_lamps + ours_rest + d), truth)
+                         for c, d in change.items()},
+                "frame_ssim": {c: grey_ssim(shown(linear["warp"] + d), truth)
+                               for c, d in change.items()}, **run}
+            if depth == max(near):
+                cv2.imwrite(str(RESULTS / "classroom_near.png"), np.concatenate(
+                    [truth, shown(linear["warp"]), shown(linear["warp"] + change[max(change)])],
+                    axis=1)[..., ::-1])
+    return parts
 
 
 def one_sun(index: int, turn) -> dict:
@@ -181,8 +296,9 @@ def one_sun(index: int, turn) -> dict:
     if not lamps_path.with_suffix(".exr").is_file():
         cycles_reference(blend, lamps_path, lamps_only=True)
     linear = viewer_frame(store, view_path)
+    near = {d: near_nodes(blend, linear, d) for d in NEAR_DEPTHS} if index == 0 else None
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
-                          read_exr(lamps_path.with_suffix(".exr")), linear)
+                          read_exr(lamps_path.with_suffix(".exr")), linear, near)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
     grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
     grey = [grey_of(ref), grey_of(view)]
@@ -198,6 +314,31 @@ def one_sun(index: int, turn) -> dict:
         run["reference_against_itself"] = float(structural_similarity(
             grey[0], grey_of(cv2.imread(str(again))), data_range=1.0))
     return run
+
+
+def near_lines(where: dict) -> list[str]:
+    """The report's section on the proposal (near_nodes), for the file's sun."""
+    rows = [["the viewer's (the camera's node)", "-", f"{where['cycles_lamps_ours_rest']:.3f}",
+             f"{where['linear_frames']:.3f}"]]
+    for depth, run in where["near"].items():
+        tree = f"depth {depth}: {run['nodes']} leaves, {run['bake_seconds']:.0f} s"
+        rows += [["the nearest leaf that sees the point" if c == 1 else
+                  f"the {c} nearest leaves that see it, blended", tree, f"{run['ssim'][c]:.3f}",
+                  f"{run['frame_ssim'][c]:.3f}"] for c in NEAR_COUNTS]
+    unseen = max(run["unseen"] for run in where["near"].values())
+    return ["A proposal, measured and not built: each point's GI from the leaves near it instead "
+            "of from the camera's node, every leaf of a tree baked as `" + " ".join(near_bake("D"))
+            + "`. Each leaf's cube is sampled at the point with the warp's depth test "
+            "(addon/core/warp.py); the nearest that accept it are blended by 1 / distance^2. That "
+            "GI replaces the viewer's GI term in its own frame (times Cycles' Diffuse Color); the "
+            f"point is where the pixel's centre ray meets the scene. At most {unseen:.1%} of the "
+            "points, which no leaf sees, keep the viewer's GI. SSIM against Cycles, with Cycles' "
+            "direct light, and the viewer's own frame with that GI:", "",
+            *table(["GI term", "leaves", "Cycles' direct light + the rest",
+                    "the viewer's frame"], rows), "",
+            f"Left to right: Cycles, the viewer, the viewer with GI from the "
+            f"{max(NEAR_COUNTS)} leaves near each point (depth {max(where['near'])}); "
+            f"{CREDIT}:", "", "![the proposal](classroom_near.png)", ""]
 
 
 def main() -> dict:
@@ -229,6 +370,7 @@ def main() -> dict:
                       f"{w['cycles_lamps_ours_rest']:.3f}", f"{w['lamps_luminance_ratio']:.2f}",
                       f"{w['rest_luminance_ratio']:.2f}"]
                      for name, w in ((n, r["where"]) for n, r in runs.items())]), "",
+             *near_lines(runs[FILE_SUN]["where"]),
              "![Cycles and the viewer, side by side](classroom.png)", "",
              f"Scene: {CREDIT}."]
     write("classroom", result, lines)
