@@ -194,7 +194,7 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def near_nodes(blend: Path, linear: dict, depth: int) -> dict:
     """The proposal (near_bake): each point's GI from the nearest leaves that see it, blended by
-    1 / distance^2 (the numpy warp's depth-tested sample of each leaf), put in the viewer's frame
+    1 / distance^2 (warp.blend_nearest, the numpy warp's depth test per leaf), put in the viewer's frame
     in place of its own GI term: rest + Diffuse Color x (GI near - the viewer's GI). Only the GI
     term changes; three.js's layering of it is taken as Cycles' Diffuse Color."""
     from addon.core import warp
@@ -217,24 +217,13 @@ def near_nodes(blend: Path, linear: dict, depth: int) -> dict:
         for n in nodes:
             maps = read_cube_exr_bytes(st.map_bytes(n.key, light))
             refs.append(warp.RefCube(np.asarray(n.centre), maps.gi.astype(np.float32), maps.depth))
-    gi = np.zeros((len(refs), len(p), 3), np.float32)
-    dist = np.full((len(refs), len(p)), np.inf)
-    idx = np.flatnonzero(seen)
-    for i, ref in enumerate(refs):
-        values, ok = warp.sample_cube(ref, p[idx])
-        gi[i, idx[ok]] = values[ok]
-        dist[i, idx[ok]] = np.linalg.norm(p[idx[ok]] - ref.centre, axis=1)
-    order = np.argsort(dist, axis=0)
     ours = linear["gi"].reshape(-1, 3)
     frames = {}  # count -> what the viewer's frame gains
     for count in NEAR_COUNTS:
-        d = np.take_along_axis(dist, order[:count], 0)
-        w = np.where(np.isfinite(d), 1.0 / np.maximum(d, 1e-6) ** 2, 0.0)
-        total = w.sum(0)
-        blend_gi = (w[..., None] * np.take_along_axis(gi, order[:count, :, None], 0)).sum(0)
-        near = np.where(total[:, None] > 0, blend_gi / np.maximum(total, 1e-30)[:, None], ours)
+        gi, accepted = warp.blend_nearest(p, refs, count)
+        near = np.where(accepted[:, None], gi, ours)
         frames[count] = colour * (near - ours).reshape(colour.shape)
-    return {"frames": frames, "nodes": len(refs), "unseen": float(1 - (dist < np.inf).any(0)[seen].mean()),
+    return {"frames": frames, "nodes": len(refs), "unseen": float(1 - accepted[seen].mean()),
             "bake_seconds": json.loads(baked.read_text())["seconds"]}
 
 
