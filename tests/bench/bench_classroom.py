@@ -179,24 +179,28 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
         channels.update({k.split(".", 1)[1]: v.pixels for k, v in part.channels.items()})
     z = channels["Depth.Z"].astype(np.float64)
     colour = np.stack([channels[f"Diffuse Color.{c}"] for c in "RGB"], -1).astype(np.float64)
-    if cam.data.shift_x or cam.data.shift_y or cam.data.type != "PERSP":
-        raise SystemExit("camera_points: a shifted or non-perspective camera is not handled")
     w, h = SIZE
-    half = cam.data.sensor_width / cam.data.lens  # horizontal sensor fit: x in [-half/2, half/2]
+    if (cam.data.shift_x or cam.data.shift_y or cam.data.type != "PERSP"
+            or cam.data.sensor_fit == "VERTICAL" or w < h):
+        raise SystemExit("camera_points: only an unshifted perspective camera whose sensor fits "
+                         "the frame's width is handled")
+    width = cam.data.sensor_width / cam.data.lens  # the frame's width at unit distance
     rows, cols = np.mgrid[0:h, 0:w]
-    local = np.stack([((cols + 0.5) / w - 0.5) * half * z,
-                      (0.5 - (rows + 0.5) / h) * half * h / w * z, -z], -1)
+    local = np.stack([((cols + 0.5) / w - 0.5) * width * z,
+                      (0.5 - (rows + 0.5) / h) * width * h / w * z, -z], -1)
     m = np.array(cam.matrix_world)
     points = local @ m[:3, :3].T + m[:3, 3]
     points[z >= 1e9] = np.nan
     return points, colour
 
 
-def near_nodes(blend: Path, linear: dict, depth: int) -> dict:
+def near_nodes(blend: Path, linear: dict, depth: int, points: np.ndarray,
+               colour: np.ndarray) -> dict:
     """The proposal (near_bake): each point's GI from the nearest leaves that see it, blended by
     1 / distance^2 (warp.blend_nearest, the numpy warp's depth test per leaf), put in the viewer's frame
     in place of its own GI term: rest + Diffuse Color x (GI near - the viewer's GI). Only the GI
-    term changes; three.js's layering of it is taken as Cycles' Diffuse Color."""
+    term changes; three.js's layering of it is taken as Cycles' Diffuse Color. ``points`` and
+    ``colour``: camera_points. The first run bakes the tree (depth 3: about 30 minutes here)."""
     from addon.core import warp
     from addon.core.exr import read_cube_exr_bytes
     from addon.core.store import Store
@@ -207,7 +211,6 @@ def near_nodes(blend: Path, linear: dict, depth: int) -> dict:
         t0 = time.perf_counter()
         run_farm("bake", blend, "--out", store, *bake, check=True, timeout=3600)
         baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(bake)}))
-    points, colour = camera_points(blend)
     p = points.reshape(-1, 3)
     seen = np.all(np.isfinite(p), axis=1)
     with Store(store) as st:
@@ -230,7 +233,8 @@ def near_nodes(blend: Path, linear: dict, depth: int) -> dict:
 def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict,
                   near: dict | None = None) -> dict:
     """SSIMs of mixed frames through the store's view table (module docstring); with ``near``
-    (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each point."""
+    (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each point,
+    and the viewer's frame with it; the picture of the deepest tree's to classroom_near.png."""
     from addon.core import view_lut
     table = cv2.imread(str(store / VIEW_NAME))[..., ::-1]
     shown = lambda x: view_lut.apply(table, x)  # noqa: E731
@@ -285,7 +289,10 @@ def one_sun(index: int, turn) -> dict:
     if not lamps_path.with_suffix(".exr").is_file():
         cycles_reference(blend, lamps_path, lamps_only=True)
     linear = viewer_frame(store, view_path)
-    near = {d: near_nodes(blend, linear, d) for d in NEAR_DEPTHS} if index == 0 else None
+    near = None
+    if index == 0:
+        points = camera_points(blend)
+        near = {d: near_nodes(blend, linear, d, *points) for d in NEAR_DEPTHS}
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
                           read_exr(lamps_path.with_suffix(".exr")), linear, near)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
