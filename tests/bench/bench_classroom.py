@@ -49,8 +49,9 @@ REFERENCE_SAMPLES = 1024
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
 #: A proposal measured beside the check (not built): GI from the nodes near each shaded point,
-#: every leaf of a tree of these depths, instead of from the camera's node (near_nodes).
-NEAR_DEPTHS = (2, 3)
+#: every leaf of a tree of these depths, instead of from the camera's node (near_nodes); per sun
+#: (depth 3 bakes 512 leaves, about 30 minutes here: the file's sun only).
+NEAR_DEPTHS = ((2, 3), (2,))
 near_bake = lambda depth: ("--depth", str(depth), "--levels", str(depth), "--res", "32",  # noqa: E731
                            "--samples", "128", "--bounds", "RoomBounds")
 #: Blends of the nearest nodes that see the point (1 / distance^2 weights), and their counts.
@@ -194,17 +195,17 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
     return points, colour
 
 
-def near_nodes(blend: Path, linear: dict, depth: int, points: np.ndarray,
+def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.ndarray,
                colour: np.ndarray) -> dict:
     """The proposal (near_bake): each point's GI from the nearest leaves that see it, blended by
     1 / distance^2 (warp.blend_nearest, the numpy warp's depth test per leaf), put in the viewer's frame
     in place of its own GI term: rest + Diffuse Color x (GI near - the viewer's GI). Only the GI
     term changes; three.js's layering of it is taken as Cycles' Diffuse Color. ``points`` and
-    ``colour``: camera_points. The first run bakes the tree (depth 3: about 30 minutes here)."""
+    ``colour``: camera_points. The first run bakes the tree for sun ``index``."""
     from addon.core import warp
     from addon.core.exr import read_cube_exr_bytes
     from addon.core.store import Store
-    store, bake = WORK / f"classroom_near_store_{depth}", near_bake(depth)
+    store, bake = WORK / f"classroom_near_store_{index}_{depth}", near_bake(depth)
     baked = store / "bench_bake.json"
     if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(bake)):
         shutil.rmtree(store, ignore_errors=True)
@@ -231,10 +232,10 @@ def near_nodes(blend: Path, linear: dict, depth: int, points: np.ndarray,
 
 
 def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict,
-                  near: dict | None = None) -> dict:
-    """SSIMs of mixed frames through the store's view table (module docstring); with ``near``
-    (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each point,
-    and the viewer's frame with it; the picture of the deepest tree's to classroom_near.png."""
+                  near: dict, picture: Path | None = None) -> dict:
+    """SSIMs of mixed frames through the store's view table (module docstring); per tree in
+    ``near`` (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each
+    point, and of the viewer's frame with it; the deepest tree's picture to ``picture``."""
     from addon.core import view_lut
     table = cv2.imread(str(store / VIEW_NAME))[..., ::-1]
     shown = lambda x: view_lut.apply(table, x)  # noqa: E731
@@ -247,19 +248,18 @@ def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, lin
             "cycles_lamps_ours_rest": grey_ssim(shown(cycles_lamps + ours_rest), truth),
             "lamps_luminance_ratio": lum(ours_lamps) / lum(cycles_lamps),
             "rest_luminance_ratio": lum(ours_rest) / lum(cycles_rest)}
-    if near is not None:
-        parts["near"] = {}
-        for depth, run in near.items():
-            change = run.pop("frames")
-            parts["near"][depth] = {
-                "ssim": {c: grey_ssim(shown(cycles_lamps + ours_rest + d), truth)
-                         for c, d in change.items()},
-                "frame_ssim": {c: grey_ssim(shown(linear["warp"] + d), truth)
-                               for c, d in change.items()}, **run}
-            if depth == max(near):
-                cv2.imwrite(str(RESULTS / "classroom_near.png"), np.concatenate(
-                    [truth, shown(linear["warp"]), shown(linear["warp"] + change[max(change)])],
-                    axis=1)[..., ::-1])
+    parts["near"] = {}
+    for depth, run in near.items():
+        change = run.pop("frames")
+        parts["near"][depth] = {
+            "ssim": {c: grey_ssim(shown(cycles_lamps + ours_rest + d), truth)
+                     for c, d in change.items()},
+            "frame_ssim": {c: grey_ssim(shown(linear["warp"] + d), truth)
+                           for c, d in change.items()}, **run}
+        if picture is not None and depth == max(near):
+            cv2.imwrite(str(picture), np.concatenate(
+                [truth, shown(linear["warp"]), shown(linear["warp"] + change[max(change)])],
+                axis=1)[..., ::-1])
     return parts
 
 
@@ -289,12 +289,11 @@ def one_sun(index: int, turn) -> dict:
     if not lamps_path.with_suffix(".exr").is_file():
         cycles_reference(blend, lamps_path, lamps_only=True)
     linear = viewer_frame(store, view_path)
-    near = None
-    if index == 0:
-        points = camera_points(blend)
-        near = {d: near_nodes(blend, linear, d, *points) for d in NEAR_DEPTHS}
+    points = camera_points(blend)
+    near = {d: near_nodes(blend, index, linear, d, *points) for d in NEAR_DEPTHS[index]}
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
-                          read_exr(lamps_path.with_suffix(".exr")), linear, near)
+                          read_exr(lamps_path.with_suffix(".exr")), linear, near,
+                          RESULTS / "classroom_near.png" if index == 0 else None)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
     grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
     grey = [grey_of(ref), grey_of(view)]
@@ -312,28 +311,32 @@ def one_sun(index: int, turn) -> dict:
     return run
 
 
-def near_lines(where: dict) -> list[str]:
-    """The report's section on the proposal (near_nodes), for the file's sun."""
-    rows = [["the viewer's (the camera's node)", "-", f"{where['cycles_lamps_ours_rest']:.3f}",
-             f"{where['linear_frames']:.3f}"]]
-    for depth, run in where["near"].items():
-        tree = f"depth {depth}: {run['nodes']} leaves, {run['bake_seconds']:.0f} s"
-        rows += [["the nearest leaf that sees the point" if c == 1 else
-                  f"the {c} nearest leaves that see it, blended", tree, f"{run['ssim'][c]:.3f}",
-                  f"{run['frame_ssim'][c]:.3f}"] for c in NEAR_COUNTS]
-    unseen = max(run["unseen"] for run in where["near"].values())
+def near_lines(runs: dict) -> list[str]:
+    """The report's section on the proposal (near_nodes)."""
+    rows = []
+    for name, run in runs.items():
+        where = run["where"]
+        rows.append([name, "the viewer's (the camera's node)", "-",
+                     f"{where['cycles_lamps_ours_rest']:.3f}", f"{where['linear_frames']:.3f}"])
+        for depth, tree in where["near"].items():
+            leaves = f"depth {depth}: {tree['nodes']} leaves, {tree['bake_seconds']:.0f} s"
+            rows += [[name, "the nearest leaf that sees the point" if c == 1 else
+                      f"the {c} nearest leaves that see it, blended", leaves,
+                      f"{tree['ssim'][c]:.3f}", f"{tree['frame_ssim'][c]:.3f}"] for c in NEAR_COUNTS]
+    unseen = max(t["unseen"] for r in runs.values() for t in r["where"]["near"].values())
+    deepest = max(runs[FILE_SUN]["where"]["near"])
     return ["A proposal, measured and not built: each point's GI from the leaves near it instead "
             "of from the camera's node, every leaf of a tree baked as `" + " ".join(near_bake("D"))
             + "`. Each leaf's cube is sampled at the point with the warp's depth test "
-            "(addon/core/warp.py); the nearest that accept it are blended by 1 / distance^2. That "
+            "(warp.blend_nearest); the nearest that accept it are blended by 1 / distance^2. That "
             "GI replaces the viewer's GI term in its own frame (times Cycles' Diffuse Color); the "
             f"point is where the pixel's centre ray meets the scene. At most {unseen:.1%} of the "
             "points, which no leaf sees, keep the viewer's GI. SSIM against Cycles, with Cycles' "
             "direct light, and the viewer's own frame with that GI:", "",
-            *table(["GI term", "leaves", "Cycles' direct light + the rest",
+            *table(["sun", "GI term", "leaves", "Cycles' direct light + the rest",
                     "the viewer's frame"], rows), "",
             f"Left to right: Cycles, the viewer, the viewer with GI from the "
-            f"{max(NEAR_COUNTS)} leaves near each point (depth {max(where['near'])}); "
+            f"{max(NEAR_COUNTS)} leaves near each point (the file's sun, depth {deepest}); "
             f"{CREDIT}:", "", "![the proposal](classroom_near.png)", ""]
 
 
@@ -366,7 +369,7 @@ def main() -> dict:
                       f"{w['cycles_lamps_ours_rest']:.3f}", f"{w['lamps_luminance_ratio']:.2f}",
                       f"{w['rest_luminance_ratio']:.2f}"]
                      for name, w in ((n, r["where"]) for n, r in runs.items())]), "",
-             *near_lines(runs[FILE_SUN]["where"]),
+             *near_lines(runs),
              "![Cycles and the viewer, side by side](classroom.png)", "",
              f"Scene: {CREDIT}."]
     write("classroom", result, lines)
