@@ -251,6 +251,8 @@ def blend_nearest(points, refs, count: int = 8):
     refs : iterable of RefCube, e.g. every leaf of one level
     Returns (gi (m, 3) float64, seen (m,) bool: some reference accepts the point).
     """
+    if count < 1:
+        raise ValueError(f"blend_nearest needs count >= 1, got {count}")
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     visible = np.all(np.isfinite(p), axis=1)
     dist = np.full((count, len(p)), np.inf)   # the accepted so far, per point: a running top-k

@@ -141,5 +141,8 @@ def test_blend_nearest_weights_the_references_that_see_a_point_by_inverse_square
     assert_array_equal(warp.blend_nearest(points, refs[:1], count=2)[1],
                        [True, True, False, False, False])
     assert np.all(gi[3:] == 0)
-    # count=1: the nearer reference's GI alone
+    # count=1: the nearer reference's GI alone; more slots than references use what there is
     assert_allclose(warp.blend_nearest(points[:2], refs, count=1)[0][:, 0], 1.0)
+    assert_allclose(warp.blend_nearest(points, refs, count=8)[0], gi)
+    with pytest.raises(ValueError, match="count >= 1"):
+        warp.blend_nearest(points, refs, count=0)
