@@ -24,6 +24,7 @@ leaves near each point instead of from the camera's node.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from pathlib import Path
@@ -161,6 +162,8 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
     scene camera (SIZE; NaN where the pixel sees nothing)."""
     import bpy
     import OpenEXR
+    from addon.core import warp
+    from addon.core.tolerances import CYCLES_BACKGROUND_DEPTH
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
     r, cam = scene.render, scene.camera
@@ -178,21 +181,18 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
     channels = {}
     for part in OpenEXR.File(str(out), separate_channels=True).parts:
         channels.update({k.split(".", 1)[1]: v.pixels for k, v in part.channels.items()})
-    z = channels["Depth.Z"].astype(np.float64)
+    depth = channels["Depth.Z"].astype(np.float64)
+    depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
     colour = np.stack([channels[f"Diffuse Color.{c}"] for c in "RGB"], -1).astype(np.float64)
     w, h = SIZE
     if (cam.data.shift_x or cam.data.shift_y or cam.data.type != "PERSP"
             or cam.data.sensor_fit == "VERTICAL" or w < h):
         raise SystemExit("camera_points: only an unshifted perspective camera whose sensor fits "
                          "the frame's width is handled")
-    width = cam.data.sensor_width / cam.data.lens  # the frame's width at unit distance
-    rows, cols = np.mgrid[0:h, 0:w]
-    local = np.stack([((cols + 0.5) / w - 0.5) * width * z,
-                      (0.5 - (rows + 0.5) / h) * width * h / w * z, -z], -1)
-    m = np.array(cam.matrix_world)
-    points = local @ m[:3, :3].T + m[:3, 3]
-    points[z >= 1e9] = np.nan
-    return points, colour
+    fov_x = 2.0 * math.atan(0.5 * cam.data.sensor_width / cam.data.lens)
+    view = warp.Camera(np.array(cam.matrix_world.translation),
+                       np.array(cam.matrix_world.to_3x3().normalized()), fov_x, w, h)
+    return view.positions_from_depth(depth), colour
 
 
 def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.ndarray,
@@ -205,13 +205,8 @@ def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.nda
     from addon.core import warp
     from addon.core.exr import read_cube_exr_bytes
     from addon.core.store import Store
-    store, bake = WORK / f"classroom_near_store_{index}_{depth}", near_bake(depth)
-    baked = store / "bench_bake.json"
-    if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(bake)):
-        shutil.rmtree(store, ignore_errors=True)
-        t0 = time.perf_counter()
-        run_farm("bake", blend, "--out", store, *bake, check=True, timeout=3600)
-        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(bake)}))
+    store = WORK / f"classroom_near_store_{index}_{depth}"
+    bake_s = baked_once(blend, store, near_bake(depth))
     p = points.reshape(-1, 3)
     seen = np.all(np.isfinite(p), axis=1)
     with Store(store) as st:
@@ -228,7 +223,7 @@ def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.nda
         near = np.where(accepted[:, None], gi, ours)
         frames[count] = colour * (near - ours).reshape(colour.shape)
     return {"frames": frames, "nodes": len(refs), "unseen": float(1 - accepted[seen].mean()),
-            "bake_seconds": json.loads(baked.read_text())["seconds"]}
+            "bake_seconds": bake_s}
 
 
 def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict,
@@ -263,20 +258,26 @@ def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, lin
     return parts
 
 
+def baked_once(blend: Path, store: Path, bake, also: str | None = None) -> float:
+    """``store`` baked from ``blend`` with the bake arguments ``bake``: baked again only when
+    those changed (or the store lacks the file ``also``). Returns the bake's time, kept with the
+    store it made (bench_bake.json)."""
+    baked = store / "bench_bake.json"
+    if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(bake)
+            and (also is None or (store / also).is_file())):
+        shutil.rmtree(store, ignore_errors=True)
+        t0 = time.perf_counter()
+        run_farm("bake", blend, "--out", store, *bake, check=True, timeout=3600)
+        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(bake)}))
+    return json.loads(baked.read_text())["seconds"]
+
+
 def one_sun(index: int, turn) -> dict:
     from skimage.metrics import structural_similarity
     blend = with_bounds_box(WORK / f"classroom_box_{index}.blend", turn)
     store = WORK / f"classroom_store_{index}"
-    baked = store / "bench_bake.json"  # the bake's time, kept with the store it made
-    # Baked again when the bake changed, or for a store made before the bake wrote the view
-    # transform's table.
-    if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(BAKE)
-            and (store / VIEW_NAME).is_file()):
-        shutil.rmtree(store, ignore_errors=True)
-        t0 = time.perf_counter()
-        run_farm("bake", blend, "--out", store, *BAKE, check=True)
-        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(BAKE)}))
-    bake_s = json.loads(baked.read_text())["seconds"]
+    # Also baked again for a store made before the bake wrote the view transform's table.
+    bake_s = baked_once(blend, store, BAKE, also=VIEW_NAME)
     ref_path, view_path = WORK / f"classroom_cycles_{index}.png", WORK / f"classroom_viewer_{index}.png"
     # The reference depends on the file, the sun and the samples only: rendered once (7 min).
     timing = ref_path.with_suffix(".json")

@@ -182,12 +182,13 @@ vec3 giReflect(sampler2D cube, sampler2D radiance, vec3 c, float n, vec3 P, vec3
   const int STEPS = ${REFLECT_STEPS};
   float z;
   // Start where the ray leaves P's own texel and its bilinear neighbours, as seen from the node
-  // (which sees P's surface there): 1.5 texels across the node's line of sight to P. A ray
-  // along that line stays in P's texel and would meet P's own surface at once.
+  // (which sees P's surface there): the depth test's slope tolerance (1.5 texels) across the
+  // node's line of sight to P. A ray along that line stays in P's texel and would meet P's own
+  // surface at once.
   float dist = length(P - c);
   vec3 sight = (P - c) / max(dist, 1e-12);
   float across = length(R - dot(R, sight) * sight);
-  float start = clamp(1.5 * 2.0 * dist / n / max(across, 1e-3), 0.002 * reach, 0.5 * reach);
+  float start = clamp(GI_DEPTH_TEXEL_TOL * 2.0 * dist / n / max(across, 1e-3), 0.002 * reach, 0.5 * reach);
   float before = start, t = start, wall = 0.0;
   bool hit = false;
   for (int i = 0; i <= STEPS; i++) {
