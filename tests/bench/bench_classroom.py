@@ -16,7 +16,8 @@ its disc (viewer/src/accumulate.js); the screenshot is taken once they are in. W
 lies: Cycles renders the lamps' direct light alone too (no bounce, the world seen by the camera
 only; 1024 samples, denoised), and the viewer gives its frame without GI; each side's frame
 minus that is "the rest" (GI, the sky's light, reflections). Mixing one side's direct light with
-the other's rest, through the same table, says how far each term holds the SSIM back. The
+the other's rest, through the same table, says how far each term holds the SSIM back; so does
+swapping the GI terms alone (cycles_gi renders Cycles' for the camera's pixels). The
 viewer's GI term alone (its "GI only" view) lets near_nodes measure a proposal: GI from the
 leaves near each point instead of from the camera's node.
 """
@@ -46,6 +47,8 @@ BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--b
 FILE_SUN = "the file's sun"
 SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
 REFERENCE_SAMPLES = 1024
+#: Samples of Cycles' GI term of the scene camera (cycles_gi): denoised, as the bake's are.
+GI_SAMPLES = 256
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
@@ -99,6 +102,52 @@ def cycles_reference(blend: Path, out: Path, lamps_only: bool = False, seed: int
     im.media_type, im.file_format, im.color_depth = "IMAGE", "OPEN_EXR", "32"
     result.save_render(str(out.with_suffix(".exr")), scene=scene)
     return seconds
+
+
+def cycles_gi(blend: Path, out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Cycles' own GI term at the scene camera's pixels, as a bake defines a GI map's texels
+    (addon/blender/render.py): Diffuse Indirect, denoised with the bake's compositor tree, plus
+    the Diffuse Direct light of the world (the lamps hidden, no bounce; denoised alike). Returns
+    it and Cycles' Diffuse Color (SIZE, linear); both kept in ``out`` (.npz)."""
+    if out.is_file():
+        saved = np.load(out)
+        return saved["gi"], saved["colour"]
+    import bpy
+    import OpenEXR
+    from addon.blender import render
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    scene, layer = bpy.context.scene, bpy.context.view_layer
+    r = scene.render
+    r.engine, r.resolution_percentage = "CYCLES", 100
+    r.resolution_x, r.resolution_y = SIZE
+    scene.cycles.samples, scene.cycles.use_denoising = GI_SAMPLES, False
+    layer.use_pass_diffuse_indirect = layer.use_pass_diffuse_direct = True
+    layer.use_pass_diffuse_color = layer.use_pass_normal = True
+    tree = render._denoise_tree(scene, layer)
+    scene.compositing_node_group, r.use_compositing = tree, True
+    im = r.image_settings
+    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
+
+    def rendered(name: str) -> dict:
+        r.filepath = str(WORK / f"classroom_gi_{name}.exr")
+        bpy.ops.render.render(write_still=True)
+        channels = {}
+        for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
+            channels.update({k: v.pixels for k, v in part.channels.items()})
+        Path(r.filepath).unlink()
+        rgb = lambda name: np.stack([channels[f"{name}.{c}"] for c in "RGB"], -1)  # noqa: E731
+        return {"denoised": rgb("Composite.Combined").astype(np.float64),
+                "colour": rgb(f"{layer.name}.Diffuse Color").astype(np.float64)}
+
+    indirect = rendered("indirect")
+    for o in scene.objects:
+        if o.type == "LIGHT":
+            o.hide_render = True
+    scene.cycles.max_bounces = 0
+    render._denoise_input(tree, "Diffuse Direct")
+    gi = indirect["denoised"] + rendered("world")["denoised"]
+    np.savez(out, gi=gi, colour=indirect["colour"])
+    return gi, indirect["colour"]
 
 
 def read_exr(path: Path) -> np.ndarray:
@@ -227,10 +276,11 @@ def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.nda
 
 
 def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict,
-                  near: dict, picture: Path | None = None) -> dict:
-    """SSIMs of mixed frames through the store's view table (module docstring); per tree in
-    ``near`` (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each
-    point, and of the viewer's frame with it; the deepest tree's picture to ``picture``."""
+                  near: dict, cycles_gi_term: tuple, picture: Path | None = None) -> dict:
+    """SSIMs of mixed frames through the store's view table (module docstring); of each side's
+    frame with the other's GI term (``cycles_gi_term``: cycles_gi); per tree in ``near``
+    (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each point,
+    and of the viewer's frame with it; the deepest tree's picture to ``picture``."""
     from addon.core import view_lut
     table = cv2.imread(str(store / VIEW_NAME))[..., ::-1]
     shown = lambda x: view_lut.apply(table, x)  # noqa: E731
@@ -243,6 +293,12 @@ def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, lin
             "cycles_lamps_ours_rest": grey_ssim(shown(cycles_lamps + ours_rest), truth),
             "lamps_luminance_ratio": lum(ours_lamps) / lum(cycles_lamps),
             "rest_luminance_ratio": lum(ours_rest) / lum(cycles_rest)}
+    # The GI terms swapped, each times Cycles' Diffuse Color (the light a diffuse surface sends
+    # back): the viewer's frame with Cycles' GI is what a perfect bake and warp would give it.
+    gi, colour = cycles_gi_term
+    swap = colour * (gi - linear["gi"])
+    parts["ours_with_cycles_gi"] = grey_ssim(shown(linear["warp"] + swap), truth)
+    parts["cycles_with_our_gi"] = grey_ssim(shown(cycles - swap), truth)
     parts["near"] = {}
     for depth, run in near.items():
         change = run.pop("frames")
@@ -292,8 +348,10 @@ def one_sun(index: int, turn) -> dict:
     linear = viewer_frame(store, view_path)
     points = camera_points(blend)
     near = {d: near_nodes(blend, index, linear, d, *points) for d in NEAR_DEPTHS[index]}
+    # Depends on the file, the sun and the samples only: rendered once (3 min).
+    gi_term = cycles_gi(blend, WORK / f"classroom_gi_{index}_{GI_SAMPLES}.npz")
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
-                          read_exr(lamps_path.with_suffix(".exr")), linear, near,
+                          read_exr(lamps_path.with_suffix(".exr")), linear, near, gi_term,
                           RESULTS / "classroom_near.png" if index == 0 else None)
     ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
     grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
@@ -369,6 +427,16 @@ def main() -> dict:
                     [[name, f"{w['linear_frames']:.3f}", f"{w['ours_lamps_cycles_rest']:.3f}",
                       f"{w['cycles_lamps_ours_rest']:.3f}", f"{w['lamps_luminance_ratio']:.2f}",
                       f"{w['rest_luminance_ratio']:.2f}"]
+                     for name, w in ((n, r["where"]) for n, r in runs.items())]), "",
+             "The GI term alone: each side's frame with the other's GI term in place of its own, "
+             "each times Cycles' Diffuse Color. Cycles' GI term is the one a bake puts in a GI "
+             "map (Diffuse Indirect, plus the world's Diffuse Direct light; denoised), rendered "
+             f"for the camera's own pixels ({GI_SAMPLES} samples). The viewer's frame with it is "
+             "what a perfect bake and warp would give the viewer: the most any GI term can.", "",
+             *table(["sun", "the viewer's frame", "the viewer's frame with Cycles' GI term",
+                     "Cycles' frame with the viewer's GI term"],
+                    [[name, f"{w['linear_frames']:.3f}", f"{w['ours_with_cycles_gi']:.3f}",
+                      f"{w['cycles_with_our_gi']:.3f}"]
                      for name, w in ((n, r["where"]) for n, r in runs.items())]), "",
              *near_lines(runs),
              "![Cycles and the viewer, side by side](classroom.png)", "",
