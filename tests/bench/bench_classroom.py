@@ -346,6 +346,7 @@ def one_sun(index: int, turn) -> dict:
     if not lamps_path.with_suffix(".exr").is_file():
         cycles_reference(blend, lamps_path, lamps_only=True)
     linear = viewer_frame(store, view_path)
+    np.savez_compressed(WORK / f"classroom_linear_{index}.npz", **linear)  # for diagnoses
     points = camera_points(blend)
     near = {d: near_nodes(blend, index, linear, d, *points) for d in NEAR_DEPTHS[index]}
     # Depends on the file, the sun and the samples only: rendered once (3 min).
