@@ -135,7 +135,7 @@ def cycles_gi(blend: Path, out: Path) -> tuple[np.ndarray, np.ndarray]:
         for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
             channels.update({k: v.pixels for k, v in part.channels.items()})
         Path(r.filepath).unlink()
-        rgb = lambda name: np.stack([channels[f"{name}.{c}"] for c in "RGB"], -1)  # noqa: E731
+        rgb = lambda part: np.stack([channels[f"{part}.{c}"] for c in "RGB"], -1)  # noqa: E731
         return {"denoised": rgb("Composite.Combined").astype(np.float64),
                 "colour": rgb(f"{layer.name}.Diffuse Color").astype(np.float64)}
 
@@ -433,7 +433,7 @@ def main() -> dict:
              "each times Cycles' Diffuse Color. Cycles' GI term is the one a bake puts in a GI "
              "map (Diffuse Indirect, plus the world's Diffuse Direct light; denoised), rendered "
              f"for the camera's own pixels ({GI_SAMPLES} samples). The viewer's frame with it is "
-             "what a perfect bake and warp would give the viewer: the most any GI term can.", "",
+             "what a perfect bake and warp would give the viewer.", "",
              *table(["sun", "the viewer's frame", "the viewer's frame with Cycles' GI term",
                      "Cycles' frame with the viewer's GI term"],
                     [[name, f"{w['linear_frames']:.3f}", f"{w['ours_with_cycles_gi']:.3f}",
