@@ -33,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import bench_warp_quality as quality
 from common import RESULTS, WORK, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
 from addon.core.store import VIEW_NAME
@@ -47,8 +48,6 @@ BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--b
 FILE_SUN = "the file's sun"
 SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
 REFERENCE_SAMPLES = 1024
-#: Samples of Cycles' GI term of the scene camera (cycles_gi): denoised, as the bake's are.
-GI_SAMPLES = 256
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
@@ -106,48 +105,17 @@ def cycles_reference(blend: Path, out: Path, lamps_only: bool = False, seed: int
 
 def cycles_gi(blend: Path, out: Path) -> tuple[np.ndarray, np.ndarray]:
     """Cycles' own GI term at the scene camera's pixels, as a bake defines a GI map's texels
-    (addon/blender/render.py): Diffuse Indirect, denoised with the bake's compositor tree, plus
-    the Diffuse Direct light of the world (the lamps hidden, no bounce; denoised alike). Returns
-    it and Cycles' Diffuse Color (SIZE, linear); both kept in ``out`` (.npz)."""
+    (bench_warp_quality.render_ground_truth), and Cycles' Diffuse Color (SIZE, linear); both
+    kept in ``out`` (.npz)."""
     if out.is_file():
         saved = np.load(out)
         return saved["gi"], saved["colour"]
     import bpy
-    import OpenEXR
-    from addon.blender import render
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
-    scene, layer = bpy.context.scene, bpy.context.view_layer
-    r = scene.render
-    r.engine, r.resolution_percentage = "CYCLES", 100
-    r.resolution_x, r.resolution_y = SIZE
-    scene.cycles.samples, scene.cycles.use_denoising = GI_SAMPLES, False
-    layer.use_pass_diffuse_indirect = layer.use_pass_diffuse_direct = True
-    layer.use_pass_diffuse_color = layer.use_pass_normal = True
-    tree = render._denoise_tree(scene, layer)
-    scene.compositing_node_group, r.use_compositing = tree, True
-    im = r.image_settings
-    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
-
-    def rendered(name: str) -> dict:
-        r.filepath = str(WORK / f"classroom_gi_{name}.exr")
-        bpy.ops.render.render(write_still=True)
-        channels = {}
-        for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
-            channels.update({k: v.pixels for k, v in part.channels.items()})
-        Path(r.filepath).unlink()
-        rgb = lambda part: np.stack([channels[f"{part}.{c}"] for c in "RGB"], -1)  # noqa: E731
-        return {"denoised": rgb("Composite.Combined").astype(np.float64),
-                "colour": rgb(f"{layer.name}.Diffuse Color").astype(np.float64)}
-
-    indirect = rendered("indirect")
-    for o in scene.objects:
-        if o.type == "LIGHT":
-            o.hide_render = True
-    scene.cycles.max_bounces = 0
-    render._denoise_input(tree, "Diffuse Direct")
-    gi = indirect["denoised"] + rendered("world")["denoised"]
-    np.savez(out, gi=gi, colour=indirect["colour"])
-    return gi, indirect["colour"]
+    scene = bpy.context.scene
+    (frame,) = quality.render_ground_truth(scene, [scene_view(scene.camera)])
+    np.savez(out, gi=frame["gi"], colour=frame["albedo"])
+    return frame["gi"], frame["albedo"]
 
 
 def read_exr(path: Path) -> np.ndarray:
@@ -211,7 +179,6 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
     scene camera (SIZE; NaN where the pixel sees nothing)."""
     import bpy
     import OpenEXR
-    from addon.core import warp
     from addon.core.tolerances import CYCLES_BACKGROUND_DEPTH
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
@@ -233,15 +200,20 @@ def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
     depth = channels["Depth.Z"].astype(np.float64)
     depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
     colour = np.stack([channels[f"Diffuse Color.{c}"] for c in "RGB"], -1).astype(np.float64)
+    return scene_view(cam).positions_from_depth(depth), colour
+
+
+def scene_view(cam):
+    """The Blender camera ``cam`` as a warp.Camera of SIZE."""
+    from addon.core import warp
     w, h = SIZE
     if (cam.data.shift_x or cam.data.shift_y or cam.data.type != "PERSP"
             or cam.data.sensor_fit == "VERTICAL" or w < h):
-        raise SystemExit("camera_points: only an unshifted perspective camera whose sensor fits "
-                         "the frame's width is handled")
+        raise SystemExit("bench_classroom: only an unshifted perspective camera whose sensor "
+                         "fits the frame's width is handled")
     fov_x = 2.0 * math.atan(0.5 * cam.data.sensor_width / cam.data.lens)
-    view = warp.Camera(np.array(cam.matrix_world.translation),
+    return warp.Camera(np.array(cam.matrix_world.translation),
                        np.array(cam.matrix_world.to_3x3().normalized()), fov_x, w, h)
-    return view.positions_from_depth(depth), colour
 
 
 def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.ndarray,
@@ -349,8 +321,8 @@ def one_sun(index: int, turn) -> dict:
     np.savez_compressed(WORK / f"classroom_linear_{index}.npz", **linear)  # for diagnoses
     points = camera_points(blend)
     near = {d: near_nodes(blend, index, linear, d, *points) for d in NEAR_DEPTHS[index]}
-    # Depends on the file, the sun and the samples only: rendered once (3 min).
-    gi_term = cycles_gi(blend, WORK / f"classroom_gi_{index}_{GI_SAMPLES}.npz")
+    # Depends on the file, the sun and the samples only: rendered once (9 min).
+    gi_term = cycles_gi(blend, WORK / f"classroom_gt_{index}_{quality.GT_SAMPLES}.npz")
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
                           read_exr(lamps_path.with_suffix(".exr")), linear, near, gi_term,
                           RESULTS / "classroom_near.png" if index == 0 else None)
@@ -432,7 +404,8 @@ def main() -> dict:
              "The GI term alone: each side's frame with the other's GI term in place of its own, "
              "each times Cycles' Diffuse Color. Cycles' GI term is the one a bake puts in a GI "
              "map (Diffuse Indirect, plus the world's Diffuse Direct light; denoised), rendered "
-             f"for the camera's own pixels ({GI_SAMPLES} samples). The viewer's frame with it is "
+             f"for the camera's own pixels ({quality.GT_SAMPLES} samples, no adaptive stopping; "
+             "bench_warp_quality's ground truth). The viewer's frame with it is "
              "what a perfect bake and warp would give the viewer.", "",
              *table(["sun", "the viewer's frame", "the viewer's frame with Cycles' GI term",
                      "Cycles' frame with the viewer's GI term"],
