@@ -64,3 +64,12 @@ SPLIT_TOLERANCE = 0.2
 #: Default light-change tolerance: a baked node is re-rendered after a light change when its
 #: probes under the old and the new light state differ by more than this relative RMS.
 LIGHT_CHANGE_TOLERANCE = 0.05
+
+#: The blended warp's depth test made soft (DESIGN.md, "Warping in the viewer", step 2): a tap is
+#: accepted whole within the depth tolerance and fades linearly to nothing at this many times it,
+#: so a corner's weight never jumps where a surface leaves a node's sight.
+SOFT_DEPTH_SCALE = 2.0
+
+#: The blend's wrap term for the normal, ((dot(to the node, n) + 1) / 2)^2 + WRAP_FLOOR: a node
+#: behind the surface still counts a little (its depth test decides whether it sees P at all).
+WRAP_FLOOR = 0.2

@@ -1,0 +1,194 @@
+"""The blended warp: each point's GI from the nodes around it (DESIGN.md, "Warping in the viewer").
+
+The single-node warp (warp.py) takes a fragment's GI from the camera's node, whose texels are
+coarse far from it: on the classroom that caps the frame at SSIM 0.79 against Cycles. Here, per
+surface point P with normal n:
+
+1. **The nodes around P.** The lattice of level-L cell centres; the eight lattice points around
+   P (a corner beyond the root's outermost centres is clamped to it, as DDGI clamps its probe
+   grid) and, for each, the node serving that cell: the deepest node with maps on its root path
+   (an ancestor where the leaf is skipped or not rendered; one node may serve several corners).
+   Trilinear weights use the nominal lattice, whatever a node's capture point.
+2. **Each node's cube at P.** Bilinear taps as in warp.sample_cube, each accepted to the degree
+   its stored depth matches P's: whole within warp.depth_tolerance, fading linearly to nothing at
+   SOFT_DEPTH_SCALE times it. The cube's acceptance of P is the bilinear weight its accepted taps
+   carry (0 .. 1), its GI their renormalised mean.
+3. **Blend.** weight = trilinear x wrap x acceptance, wrap = ((dot(normalize(c - P), n) + 1) /
+   2)^2 + WRAP_FLOOR with c the node's capture point (where it saw from: the side of the surface
+   it is on); GI = the weighted mean over the corners. This is DDGI's structure with a per-texel
+   depth test in place of its distance moments.
+4. **Fallback.** Where no corner accepts P: the single-node warp of the paper's ranked
+   references, its hole fill and the parent cube (warp.warp).
+
+The paper's equation 1 names a node by (level, i, j, k) packed into one number that collides
+across levels; nodes here are octree.py's locational codes, which do not.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from . import octree as oct
+from . import warp
+from .tolerances import SOFT_DEPTH_SCALE, WRAP_FLOOR
+
+#: Code of the per-pixel "used" map beside warp.py's: GI blended from the nodes around P.
+BLENDED = 5
+
+#: The eight corners of a lattice cell, (8, 3) int64 offsets, x fastest (the shader's order).
+CORNER_OFFSETS = np.array([(c & 1, (c >> 1) & 1, (c >> 2) & 1) for c in range(8)], np.int64)
+
+
+def lattice_corners(tree: oct.Octree, level: int, points):
+    """Cells at ``level`` of the eight lattice points around each point, and their trilinear
+    weights on the nominal lattice (cell centres).
+
+    points : (m, 3) float64 finite
+    Returns (cells (m, 8) int64 node keys of level ``level``, tri (m, 8) float64 summing to 1).
+    Along an axis of zero thickness there is one cell and its corners coincide.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = 1 << level
+    cell = tree.size / n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(cell > 0, (p - tree.min) / np.where(cell > 0, cell, 1.0) - 0.5, 0.0)
+    base = np.floor(u)
+    frac = u - base
+    base = base.astype(np.int64)
+    idx = np.clip(base[:, None, :] + CORNER_OFFSETS[None], 0, n - 1)       # (m, 8, 3)
+    tri = np.prod(np.where(CORNER_OFFSETS[None] == 1, frac[:, None, :], 1 - frac[:, None, :]),
+                  axis=2)
+    cells = oct.encode_keys(level, idx.reshape(-1, 3)).reshape(-1, 8)
+    return cells, tri
+
+
+def serving_keys(cells, has_maps) -> np.ndarray:
+    """The node serving each cell: the deepest node on its root path with maps, 0 for none.
+
+    cells : (...) int64 node keys
+    has_maps : callable key -> bool, or a container of keys with maps
+    """
+    test = has_maps if callable(has_maps) else has_maps.__contains__
+    cells = np.asarray(cells, dtype=np.int64)
+    found = {}
+    for cell in np.unique(cells):
+        key = int(cell)
+        while key and not test(key):
+            key = oct.parent_key(key) if key > 1 else 0
+        found[int(cell)] = key
+    return np.vectorize(found.__getitem__, otypes=[np.int64])(cells) if cells.size \
+        else cells.copy()
+
+
+def soft_acceptance(stored, z, tol) -> np.ndarray:
+    """How far a tap is accepted: 1 within ``tol`` of ``z``, 0 beyond SOFT_DEPTH_SCALE x tol."""
+    with np.errstate(invalid="ignore"):
+        a = (SOFT_DEPTH_SCALE * tol - np.abs(np.asarray(stored, np.float64) - z)) \
+            / ((SOFT_DEPTH_SCALE - 1.0) * tol)
+    return np.clip(np.nan_to_num(a, nan=0.0, neginf=0.0), 0.0, 1.0)
+
+
+def sample_cube_soft(ref: warp.RefCube, points):
+    """warp.sample_cube with the depth test made soft (module docstring, step 2).
+
+    points : (m, 3) float64 finite
+    Returns (gi (m, 3) float64, acceptance (m,) float64 in 0 .. 1).
+    """
+    n = ref.resolution
+    face, row, col, z, nonzero = warp._locate(ref, points)
+    v, u = row - 0.5, col - 0.5
+    r0, c0 = np.floor(v), np.floor(u)
+    fv, fu = v - r0, u - c0
+    r0, c0 = r0.astype(np.int64), c0.astype(np.int64)
+    tol = warp.depth_tolerance(z, n)
+    total = np.zeros((len(face), 3))
+    weight = np.zeros(len(face))
+    for dr, dc, w in ((0, 0, (1 - fv) * (1 - fu)), (0, 1, (1 - fv) * fu),
+                      (1, 0, fv * (1 - fu)), (1, 1, fv * fu)):
+        rr, cc = np.clip(r0 + dr, 0, n - 1), np.clip(c0 + dc, 0, n - 1)
+        w = w * soft_acceptance(ref.depth[face, rr, cc], z, tol) * nonzero
+        total += w[:, None] * ref.gi[face, rr, cc]
+        weight += w
+    ok = weight > 0
+    total[ok] /= weight[ok, None]
+    return total, weight
+
+
+def wrap_weight(centres, points, normals) -> np.ndarray:
+    """The blend's wrap term of nodes at ``centres`` for points with ``normals`` (broadcast,
+    (..., 3)); 1 where a normal is not given (zero or NaN)."""
+    to = np.asarray(centres, np.float64) - np.asarray(points, np.float64)
+    to = to / np.maximum(np.linalg.norm(to, axis=-1, keepdims=True), 1e-12)
+    n = np.nan_to_num(np.asarray(normals, np.float64))
+    cos = np.sum(to * n, axis=-1)
+    w = ((cos + 1.0) * 0.5) ** 2 + WRAP_FLOOR
+    return np.where(np.any(n != 0, axis=-1), w, 1.0)
+
+
+def corner_weights(points, normals, tree: oct.Octree, level: int,
+                   cubes: Mapping[int, warp.RefCube]):
+    """Per point and lattice corner: the serving node, its blend weight and its GI at the point.
+
+    points : (m, 3) float64 finite; normals : (m, 3) unit normals or None (no wrap term)
+    cubes : node key -> RefCube, the nodes with maps (ancestors serve what is not there)
+    Returns (keys (m, 8) int64, 0 where no node serves; weights (m, 8) float64; gi (m, 8, 3)).
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    normals = np.zeros_like(p) if normals is None else np.asarray(normals, np.float64).reshape(-1, 3)
+    cells, tri = lattice_corners(tree, level, p)
+    keys = serving_keys(cells, cubes)
+    weights = np.zeros(keys.shape)
+    gi = np.zeros(keys.shape + (3,))
+    # One sampling per node and point, shared by the corners it serves (vectorised over the
+    # points; the loop is over the few nodes the points' corners name).
+    for key in np.unique(keys[keys != 0]):
+        ref = cubes[int(key)]
+        rows = np.flatnonzero(np.any(keys == key, axis=1))
+        values, accept = sample_cube_soft(ref, p[rows])
+        wrap = wrap_weight(ref.centre, p[rows], normals[rows])
+        mine = keys[rows] == key
+        weights[rows[:, None], np.arange(8)] += np.where(mine, tri[rows] * (wrap * accept)[:, None], 0)
+        gi[rows[:, None], np.arange(8)] = np.where(mine[..., None], values[:, None, :],
+                                                    gi[rows[:, None], np.arange(8)])
+    return keys, weights, gi
+
+
+def blended_warp(positions, normals, tree: oct.Octree, level: int,
+                 cubes: Mapping[int, warp.RefCube], refs=(), fill: bool = True,
+                 fallback: warp.RefCube | None = None):
+    """The blended warp of a target view (module docstring).
+
+    Parameters
+    ----------
+    positions : (H, W, 3) float64, NaN or inf where the pixel sees nothing
+    normals : (H, W, 3) float64 unit surface normals, or None (no wrap term)
+    tree : the store's octree; level : L, the lattice's level (the camera's served level)
+    cubes : node key -> RefCube for every node with maps that may serve a corner
+    refs, fill, fallback : the fallback where no corner accepts P (warp.warp's arguments)
+
+    Returns
+    -------
+    gi : (H, W, 3) float32
+    used : (H, W) int8, BLENDED where the corners gave the GI, else warp.warp's codes
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    shape = positions.shape[:-1]
+    p = positions.reshape(-1, 3)
+    visible = np.all(np.isfinite(p), axis=1)
+    gi = np.zeros((len(p), 3))
+    used = np.full(len(p), warp.BACKGROUND, dtype=np.int8)
+    rows = np.flatnonzero(visible)
+    nrm = None if normals is None else np.asarray(normals, np.float64).reshape(-1, 3)[rows]
+    _, weights, values = corner_weights(p[rows], nrm, tree, level, cubes)
+    total = weights.sum(axis=1)
+    ok = total > 0
+    gi[rows[ok]] = np.einsum("mc,mck->mk", weights[ok], values[ok]) / total[ok, None]
+    used[rows[ok]] = BLENDED
+    rest = rows[~ok]
+    if len(rest):
+        fb_gi, fb_used = warp.warp(p[rest].reshape(-1, 1, 3), refs, fill=fill, fallback=fallback)
+        gi[rest] = fb_gi.reshape(-1, 3)
+        used[rest] = fb_used.reshape(-1)
+    return gi.reshape(shape + (3,)).astype(np.float32), used.reshape(shape)
