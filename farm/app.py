@@ -314,12 +314,25 @@ def map_url(key: int, light: str, version: str | None, encoding: str = enc.DEFAU
     return f"{API}/nodes/{key}/maps?light={light}&encoding={encoding}"
 
 
+def _served_json(served) -> dict | None:
+    if served is None:
+        return None
+    return {**asdict(served), "url": map_url(served.key, served.light_key, served.version)}
+
+
+def around_json(answer: Answer, level: int, cells: dict) -> dict:
+    """The body of an around answer: the locate answer, the level and the cells' nodes."""
+    nodes, index = [], {}
+    for served in cells.values():
+        if served is not None and served not in index:
+            index[served] = len(nodes)
+            nodes.append(_served_json(served))
+    return {**_answer_json(answer), "level": level, "nodes": nodes,
+            "cells": [[cell, index[s] if s is not None else -1] for cell, s in cells.items()]}
+
+
 def _answer_json(answer: Answer) -> dict:
-    served = None
-    if answer.served is not None:
-        served = {**asdict(answer.served), "url": map_url(answer.served.key,
-                                                          answer.served.light_key,
-                                                          answer.served.version)}
+    served = _served_json(answer.served)
     return {"leaf": answer.leaf, "light_key": answer.light_key, "served": served,
             "is_leaf": answer.is_leaf, "pending": answer.pending,
             "from_heat_table": answer.from_heat_table, "blocked": answer.blocked}
@@ -412,6 +425,25 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
         except ValueError as err:
             _bad(422, "query.x", str(err))
         return Response(locate_response(farm, answer), media_type="application/json")
+
+    @app.get(f"{API}/around", tags=["viewer"],
+             summary="The camera's node and the nodes serving the cells around it")
+    async def around(x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
+                     light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None,
+                     level: Annotated[int | None, Query(ge=0, le=tree.depth, description=(
+                         "level L of the lattice the viewer blends (default: the level of "
+                         "the node serving the camera)"))] = None):
+        """One batch for the blended warp (DESIGN.md, "Farm request flow", step 1): the
+        locate answer for the camera (one visit), plus ``cells``: [cell key, index into
+        ``nodes`` or -1] for the level-L cells within 1.5 cell diagonals of the camera and the
+        coarser rings around them (addon/core/neighbourhood.py), and ``nodes``: the served
+        nodes, as in a locate answer. Neighbours are not visits; missing nodes are queued."""
+        try:
+            answer, lv, cells = farm.maptree.around((x, y, z), light, level)
+        except ValueError as err:
+            _bad(422, "query.x", str(err))
+        return Response(json.dumps(around_json(answer, lv, cells)).encode(),
+                        media_type="application/json")
 
     @app.get(f"{API}/nodes/{{key}}/maps", tags=["viewer"], summary="A node's encoded maps",
              responses={200: {"content": {"image/png": {}, "image/x-exr": {}}},

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from addon.core import neighbourhood
 from addon.core import octree as oct
 from addon.core import render_task as rt
 from addon.core.lightkey import light_key as light_key_of
@@ -55,6 +56,9 @@ HOT_SPLIT_HEAT = 200
 #: A (node, light key) whose renders failed this often is blocklisted: never queued again for
 #: that light state (a later light state, or a successful bake, clears it).
 BLOCK_AFTER_FAILURES = 3
+#: A node asked for as a neighbour (the cells around a camera) weighs this much of the camera's
+#: own at equal heat and distance: what the camera stands in comes first.
+NEIGHBOUR_PRIORITY = 0.5
 
 
 @dataclass(frozen=True)
@@ -234,28 +238,12 @@ class MapTree:
         if hot is not None:  # the common case: no lock, the visit is folded in later
             self._visits.append((self.clock(), p, leaf))
             return hot.answer
-        tasks = []
         with self._lock:
             self._visit(self.clock(), p, leaf, 1)
             self.counters["locates"] += 1
             path = oct.path_keys(leaf)
-            # A skipped-not-needed node's parent serves its whole subtree: the path ends there.
-            cut = next((i for i, k in enumerate(path) if self._skipped.get(k) == "not-needed"),
-                       None)
-            path = path[:cut]
-            fresh = next((k for k in reversed(path) if self.has_maps(k, light)), None)
-            stale = next((k for k in reversed(path) if self._maps.get(k)), None)
-            if stale is not None and (fresh is None or oct.key_level(stale) > oct.key_level(fresh)):
-                served = self._served(stale, self.latest_light(stale), False)
-                tasks.append(self._task(stale, light, p, leaf, previous=self.latest_light(stale)))
-            elif fresh is not None:
-                served = self._served(fresh, light, True)
-            else:
-                served = None
-            start = oct.key_level(served.key) + 1 if served else 0
-            below = next((k for k in path[start:] if k not in self._skipped), None)
-            if below is not None and not (served and not served.fresh):
-                tasks.append(self._task(below, light, p, leaf))
+            served, wanted = self._serve_path(path, light)
+            tasks = [self._task(k, light, p, leaf, previous=prev) for k, prev in wanted]
             blocked = [k for k in path if self.blocked(k, light)]
             heat = self.heat[leaf]
         self.heat_table.miss()  # outside the map tree's lock: the heat table has its own
@@ -269,6 +257,58 @@ class MapTree:
             hot_answer = Answer(leaf, light, served, True, from_heat_table=True)
             self.heat_table.offer(leaf, heat, light, HotLeaf(hot_answer))
         return answer
+
+    def _serve_path(self, path: list[int], light: str):
+        """What serves the cell at the end of a root path, and what to render for it (under
+        the lock): (Served or None, [(key, previous light key or None)]).
+
+        The deepest node with maps for ``light``; a deeper one with older maps is served stale
+        and re-rendered; the next node below what is served is rendered. A skipped-not-needed
+        node's parent serves its whole subtree: the path ends there."""
+        cut = next((i for i, k in enumerate(path) if self._skipped.get(k) == "not-needed"), None)
+        path = path[:cut]
+        fresh = next((k for k in reversed(path) if self.has_maps(k, light)), None)
+        stale = next((k for k in reversed(path) if self._maps.get(k)), None)
+        wanted = []
+        if stale is not None and (fresh is None or oct.key_level(stale) > oct.key_level(fresh)):
+            served = self._served(stale, self.latest_light(stale), False)
+            wanted.append((stale, self.latest_light(stale)))
+        elif fresh is not None:
+            served = self._served(fresh, light, True)
+        else:
+            served = None
+        start = oct.key_level(served.key) + 1 if served else 0
+        below = next((k for k in path[start:] if k not in self._skipped), None)
+        if below is not None and not (served and not served.fresh):
+            wanted.append((below, None))
+        return served, wanted
+
+    def around(self, position, light: str | None = None, level: int | None = None):
+        """The camera's answer (:meth:`locate`, one visit) and the nodes serving the cells
+        around it (addon/core/neighbourhood.py: level ``level``, by default the level of the
+        node serving the camera, and its coarser rings): (Answer, level, {cell key: Served or
+        None}). Missing nodes below the cells are queued by their subtree's heat, then by
+        nearness to the camera; a neighbour is never counted as a visit."""
+        answer = self.locate(position, light)
+        light = answer.light_key
+        if level is None:
+            level = answer.served.level if answer.served else 0
+        level = max(0, min(int(level), self.tree.depth))
+        p = np.asarray(position, dtype=np.float64).reshape(3)
+        rings = neighbourhood.around(self.tree, p, level)
+        cells, wanted = {}, {}
+        with self._lock:
+            for keys in rings:
+                for cell in keys.tolist():
+                    cells[cell], more = self._serve_path(oct.path_keys(cell), light)
+                    wanted.update(more)  # cells share ancestors: each node once
+            tasks = [self._task(k, light, p, None, previous=prev) for k, prev in wanted.items()]
+            self.counters["around"] += 1
+        tasks = [t for t in tasks if t is not None]
+        for task in tasks:  # outside the map tree's lock: the queue has its own
+            self.queue.put(task)
+        self._queued_marks.extend((t.key, t.light_key) for t in tasks)
+        return answer, level, cells
 
     def _visit(self, now: float, p, leaf: int, visits: int) -> None:
         """Count visits of a leaf from position ``p`` (under the lock)."""
@@ -301,14 +341,18 @@ class MapTree:
         return Served(key, oct.key_level(key), self.centre(key), light, fresh,
                       self.version(key, light))
 
-    def priority(self, key: int, position, leaf: int) -> float:
-        """Hotter leaves and nodes nearer the requesting camera first; coarse levels first."""
+    def priority(self, key: int, position, leaf: int | None) -> float:
+        """Hotter leaves and nodes nearer the requesting camera first; coarse levels first.
+        A neighbour (``leaf`` None: a node around the camera, not its own) weighs the visits
+        below it, and comes after the camera's own nodes of the same heat and distance."""
         diag = self.tree.node_diagonal(key) or 1.0
         dist = float(np.linalg.norm(np.asarray(self.centre(key)) - position)) / diag
-        return (1.0 + math.log1p(self.heat[leaf])) / (1.0 + dist) + (oct.MAX_LEVEL
-                                                                   - oct.key_level(key)) * 1e-3
+        heat = self.heat[leaf] if leaf is not None else self.subtree_heat(key)
+        own = 1.0 if leaf is not None else NEIGHBOUR_PRIORITY
+        return own * (1.0 + math.log1p(heat)) / (1.0 + dist) + (oct.MAX_LEVEL
+                                                               - oct.key_level(key)) * 1e-3
 
-    def _task(self, key: int, light: str, position, leaf: int,
+    def _task(self, key: int, light: str, position, leaf: int | None,
               previous: str | None = None) -> Task | None:
         """The task for a node a visitor needs, or None when it must not be queued."""
         if key in self._skipped or self.blocked(key, light) or len(self.queue) >= MAX_QUEUED:

@@ -13,7 +13,7 @@
   cross-site`` without one) to the API or the WebSocket is refused with 403 unless its origin
   is allowed; allowed origins get CORS answers and preflights (Starlette's CORSMiddleware).
   Published maps (``/maps/``) stay readable from anywhere, like any static file.
-- Rate limits. Per client address, token buckets: ``locate`` and writes; past them a 429 with
+- Rate limits. Per client address, token buckets: ``locate`` and ``around`` (one bucket) and writes; past them a 429 with
   Retry-After. (Behind a proxy every visitor has the proxy's address: raise the limits there.)
 - Timeouts. A connection must send its request headers within ``header_timeout`` seconds and
   its body within ``body_timeout`` of them (:class:`GuardedHttpTools`); idle keep-alive
@@ -191,7 +191,9 @@ class FarmGuard:
                         "token (Authorization: Bearer TOKEN)", "unauthorized",
                         [(b"www-authenticate", b'Bearer realm="gimap"')])
             wait = self.policy.write_rate.retry_after(client)
-        elif scope["path"] == f"{API}/locate":
+        elif scope["path"] in (f"{API}/locate", f"{API}/around"):
+            # A batch of the cells around a camera is one request of the bucket (its maps,
+            # fetched next, are static files that no bucket limits).
             wait = self.policy.locate_rate.retry_after(client)
         else:
             wait = 0.0

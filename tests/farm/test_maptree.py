@@ -259,3 +259,39 @@ def test_a_light_change_queues_tasks_that_know_the_old_light_key(store):
     assert all(t.previous_light == old and t.light_key == new for t in tasks)
     stale = mt.locate(P)  # served stale; the re-render it asks for knows the old key too
     assert stale.served.light_key == old and not stale.served.fresh
+
+
+def test_around_serves_each_cell_from_its_deepest_node_and_counts_one_visit(store):
+    """The batch for the blended warp: the camera's own answer (one visit), and per cell of the
+    rings around it the deepest node with maps on its path; the next missing node below each is
+    queued, nearer and hotter first, and no neighbour becomes a visit."""
+    from addon.core import neighbourhood
+    level1 = [int(k) for k in TREE.level_keys(1)]
+    bake(store, [1, *level1, PATH[-1]])
+    mt = MapTree(store)
+    answer, level, cells = mt.around(P)
+    assert answer.served.key == PATH[-1] and level == 2  # the camera's served level
+    rings = neighbourhood.around(TREE, P, 2)
+    assert set(cells) == {int(k) for ring in rings for k in ring}
+    assert len(rings[0]) > 1
+    for cell, served in cells.items():
+        path = oct.path_keys(cell)
+        expected = cell if cell == PATH[-1] else path[min(len(path) - 1, 1)]
+        assert served.key == expected and served.fresh, (cell, served)
+    # One visit (the camera's leaf); the missing leaves around it are queued, each once.
+    assert sum(mt.heat.values()) == 1 and mt.heat[PATH[-1]] == 1
+    queued = {t.key for t in mt.queue.pending()}
+    assert queued == {c for c in rings[0].tolist() if c != PATH[-1]}
+    near, far = sorted(rings[0].tolist()[1:], key=lambda c: np.linalg.norm(TREE.node_centre(c) - P))[::len(rings[0]) - 2]
+    assert mt.queue.get_task((near, answer.light_key)).priority \
+        > mt.queue.get_task((far, answer.light_key)).priority
+    # A level asked for explicitly; the camera's neighbourhood at the root is the root.
+    _, level, cells = mt.around(P, level=0)
+    assert level == 0 and list(cells) == [1] and cells[1].key == 1
+
+
+def test_around_with_nothing_baked_queues_the_root(store):
+    mt = MapTree(store)
+    answer, level, cells = mt.around(P)
+    assert answer.served is None and level == 0 and cells == {1: None}
+    assert [t.key for t in mt.queue.pending()] == [1]

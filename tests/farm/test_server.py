@@ -108,6 +108,27 @@ def test_maps_are_served_with_cache_headers_and_decode(farm):
     assert exr.status_code == 200 and exr.content[:4] == b"\x76\x2f\x31\x01"
 
 
+def test_around_answers_the_cells_around_a_camera_with_their_nodes(farm):
+    """The blended warp's batch over HTTP: the camera's locate answer, the level, every cell of
+    the rings with the index of the node serving it, and maps each node's URL gives."""
+    from addon.core import neighbourhood
+    from addon.core.octree import Octree
+    manifest = httpx.get(f"{farm.base}{API}/scene", timeout=10).json()
+    tree = Octree(manifest["bounds"]["min"], manifest["bounds"]["max"], manifest["depth"])
+    x, y, z = POSITION
+    answer = httpx.get(f"{farm.base}{API}/around", params={"x": x, "y": y, "z": z},
+                       timeout=10).json()
+    assert answer["leaf"] == locate(farm).json()["leaf"]
+    level = answer["level"]
+    assert level == (answer["served"]["level"] if answer["served"] else 0)
+    rings = neighbourhood.around(tree, POSITION, level)
+    assert [c for c, _ in answer["cells"]] == [int(k) for r in rings for k in r]
+    assert all(-1 <= i < len(answer["nodes"]) for _, i in answer["cells"])
+    for node in answer["nodes"]:
+        r = httpx.get(f"{farm.base}{node['url']}", timeout=10)
+        assert r.status_code == 200 and r.content[:4] == b"\x89PNG"
+
+
 def test_manifest_and_glb(farm):
     m = httpx.get(f"{farm.base}{API}/scene").json()
     assert m["depth"] == 1 and m["resolution"] == 16 and m["rendering"]
@@ -192,6 +213,9 @@ BAD_REQUESTS = [
     ("get", "/locate", {"x": 50.0, "y": 0, "z": 0}, 422, "x"),
     ("get", "/locate", {"x": 0, "y": 0}, 422, "z"),
     ("get", "/locate", {"x": 0, "y": 0, "z": 1, "light": "../../etc/passwd"}, 422, "light"),
+    ("get", "/around", {"x": "nan", "y": 0, "z": 0}, 422, "x"),
+    ("get", "/around", {"x": 0, "y": 0, "z": 1, "level": 99}, 422, "level"),
+    ("get", "/around", {"x": 0, "y": 0, "z": 1, "level": -1}, 422, "level"),
     ("get", "/nodes/0/maps", {"light": "0" * 16}, 422, "key"),
     ("get", "/nodes/2/maps", {"light": "0" * 16}, 404, "key"),  # no level tag: no such node
     ("get", "/nodes/abc/maps", {"light": "0" * 16}, 422, "key"),

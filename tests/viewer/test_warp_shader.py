@@ -1,9 +1,11 @@
-"""The viewer's warp shader in real headless Chromium against the numpy reference warp.
+"""The viewer's warp shader in real headless Chromium against the numpy reference warps.
 
 The shader chunk (viewer/src/shaders/gi_warp.glsl.js) runs as a full-screen pass over the same
-world positions the numpy warp gets, into a float render target that is read back. The cubes
-reach the page as the farm sends them (rgbe8 PNGs, +inf background) and are decoded there by the
-viewer's own decoder; the numpy warp gets the same maps decoded in Python.
+world positions the numpy warps get (addon/core/blend.py, and warp.py for the fallback), into a
+float render target that is read back. The cubes reach the page as the farm sends them (rgbe8
+PNGs, +inf background), are decoded there by the viewer's own decoder and live in the resident
+set's half-float texture array (viewer/src/gi/nodes.js); the numpy warps get the same maps
+decoded in Python.
 """
 
 import base64
@@ -11,7 +13,8 @@ import base64
 import numpy as np
 import pytest
 
-from addon.core import warp
+from addon.core import blend, warp
+from addon.core import octree as oct
 from addon.core.exr import CubeMaps
 from farm import encoding as enc
 from support.geometry import view_positions
@@ -31,16 +34,41 @@ def pack(ref):
     return {"centre": ref.centre.tolist(), "png": base64.b64encode(png).decode()}
 
 
-def run_shader(page, positions, refs, fallback, fill, blend=None, view=0):
+def run_shader(page, positions, refs, fallback, fill, view=0, fades=None, lattice=None,
+               normals=None, extra=()):
+    """The shader's (gi, code) per pixel. refs and fallback: the paper's references (slots 0..,
+    the fallback after them); extra: cubes in the next slots that are no reference; fades:
+    {slot: (previous slot, fade)}; lattice: (tree, level, {node key: RefCube}) for the blend,
+    whose cubes take the slots after those."""
     h, w = positions.shape[:2]
     valid = np.all(np.isfinite(positions), axis=-1)
     pos = np.concatenate([np.nan_to_num(positions), valid[..., None]], axis=-1).astype(np.float32)
+    cubes = list(refs) + ([fallback] if fallback else []) + list(extra)
     spec = {"width": w, "height": h, "positions": pos.reshape(-1).tolist(), "fill": fill,
-            "refs": [pack(r) for r in refs], "fallback": pack(fallback) if fallback else None,
-            "view": view}
-    if blend:
-        spec["blend"] = {"refs": [pack(r) for r in blend["refs"]], "fallback": None,
-                         "fade": blend["fade"]}
+            "refs": list(range(len(refs))), "parent": len(refs) if fallback else -1,
+            "view": view, "lattice": None, "normals": None}
+    if normals is not None:
+        nrm = np.concatenate([np.nan_to_num(normals), np.zeros((h, w, 1))], axis=-1)
+        spec["normals"] = nrm.astype(np.float32).reshape(-1).tolist()
+    if lattice is not None:
+        tree, level, by_key = lattice
+        keys = list(by_key)
+        slot_of = {k: len(cubes) + i for i, k in enumerate(keys)}
+        cubes += [by_key[k] for k in keys]
+        per = 2 ** level
+        cells = []
+        for k in range(per):
+            for j in range(per):
+                for i in range(per):
+                    cell = oct.encode_key(level, i, j, k)
+                    served = int(blend.serving_keys(np.array([cell]), by_key)[0])
+                    cells.append(slot_of.get(served, -1))
+        spec["lattice"] = {"bounds": {"min": list(tree.bounds_min), "max": list(tree.bounds_max)},
+                           "level": level, "cells": cells}
+    nodes = [pack(c) for c in cubes]
+    for slot, (previous, fade) in (fades or {}).items():
+        nodes[slot].update(previous=previous, fade=fade)
+    spec["nodes"] = nodes
     out = np.array(page.evaluate("spec => window.runWarp(spec)", spec), np.float32)
     return out.reshape(h, w, 4)
 
@@ -118,10 +146,10 @@ def test_background_texels_arrive_as_inf_and_are_never_accepted(page):
     assert np.isfinite(out[..., :3]).all()
 
 
-def test_a_cross_fade_never_darkens_where_one_set_has_a_hole(page, artifacts):
-    """Fading from set B (another cube; faded out with its best reference alone, no fill) to set
-    A: where both accept, the GI is mixed; where one has a hole, the other's GI is used whole (it
-    used to be mixed with the hole's 0)."""
+def test_a_node_fading_in_never_darkens_where_its_predecessor_or_it_has_a_hole(page, artifacts):
+    """A node replacing another fades in per node (the slot table's fade and previous slot):
+    where both accept P, their GI is mixed; where one has a hole, the other's GI is used whole
+    (never mixed with the hole's 0)."""
     mesh = room_with_pillar()
     a = wire(textured_cube(mesh, (0.0, 0.0, 0.0), 32, seed=1))
     b = wire(textured_cube(mesh, (0.0, -1.5, 0.3), 32, seed=2))
@@ -131,7 +159,7 @@ def test_a_cross_fade_never_darkens_where_one_set_has_a_hole(page, artifacts):
     gi_a, used_a = warp.warp(positions, [a], fill=False)
     gi_b, used_b = warp.warp(positions, [b], fill=False)
     fade = 0.3
-    out = run_shader(page, positions, [a], None, False, blend={"refs": [b], "fade": fade})
+    out = run_shader(page, positions, [a], None, False, fades={0: (1, fade)}, extra=[b])
     ok_a, ok_b = used_a >= 0, used_b >= 0
     only_b, only_a, both = ok_b & ~ok_a, ok_a & ~ok_b, ok_a & ok_b
     assert only_b.sum() > 20 and both.sum() > 0.3 * both.size  # the case has both kinds
@@ -178,3 +206,49 @@ def test_debug_views_show_exactly_what_the_warp_did(page, view, n_refs, fill):
         assert len(np.unique(used[seen])) >= 2  # more than one kind on screen
     match = np.all(np.abs(out[..., :3] - expected) < 1e-3, axis=-1)
     assert match[seen].mean() >= 0.99, f"{view}: {match[seen].mean():.4f} of pixels right"
+
+
+def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
+    """The blend (blend.blended_warp) over a depth-2 tree in the room with the pillar, one leaf
+    skipped (its parent serves it) and the capture points moved off the lattice: the shader's
+    corners, soft depth test, wrap term and fallback give numpy's GI within 1% where both blend,
+    and the same codes."""
+    mesh = room_with_pillar()
+    tree = oct.Octree((-4.0, -3.0, -2.0), (4.0, 3.0, 2.0), 2)
+    rng = np.random.default_rng(11)
+    skipped = int(tree.locate_keys(np.array([[0.5, -1.0, -1.5]]), 2)[0])
+    cubes = {int(k): wire(textured_cube(mesh, tree.node_centre(int(k)) + rng.uniform(-0.2, 0.2, 3),
+                                        16, seed=int(k)))
+             for k in tree.level_keys(2) if int(k) != skipped}
+    parent = oct.parent_key(skipped)
+    cubes[parent] = wire(textured_cube(mesh, tree.node_centre(parent), 16, seed=5))
+    # The camera's node and its parent as the fallback's references.
+    ref = cubes[int(tree.locate_keys(np.array([[0.0, -1.2, 0.0]]), 2)[0])]
+    cam = warp.Camera(np.array([0.0, -1.2, 0.0]), warp.look_at_rotation((1, 0.35, -0.2)),
+                      np.radians(75), 96, 64)
+    positions = view_positions(mesh, cam)
+    # Face normals of what each pixel sees, facing the camera.
+    rays = cam.rays().reshape(-1, 3)
+    tri, ray = mesh.ray.intersects_id(np.broadcast_to(cam.position, rays.shape), rays,
+                                      multiple_hits=False)[:2]
+    normals = np.zeros_like(rays)
+    normals[ray] = mesh.face_normals[tri]
+    flip = np.sum(normals * rays, axis=1) > 0
+    normals[flip] *= -1
+    normals = normals.reshape(positions.shape)
+    expected, used = blend.blended_warp(positions, normals, tree, 2, cubes, refs=[ref],
+                                        fill=True, fallback=cubes[1] if 1 in cubes else None)
+    assert (used == blend.BLENDED).mean() > 0.9
+    out = run_shader(page, positions, [ref], None, True, lattice=(tree, 2, cubes),
+                     normals=normals)
+    codes = np.rint(out[..., 3]).astype(int)
+    agree = codes == used
+    assert agree.mean() >= 0.99, f"codes agree on {agree.mean():.4f} of pixels"
+    both = agree & (used == blend.BLENDED)
+    rel = np.abs(out[..., :3] - expected) / np.maximum(np.abs(expected), 1e-6)
+    assert np.mean(rel[both] <= 0.01) >= 0.995, f"largest relative error {rel[both].max():.4f}"
+    import cv2
+    from support.preview import tonemap
+    row = np.concatenate([tonemap(expected), tonemap(out[..., :3])], axis=1)
+    cv2.imwrite(str(artifacts / "blend_shader_vs_numpy.png"),
+                cv2.resize(row[..., ::-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))

@@ -6,10 +6,10 @@ import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
 import { GIClient } from './gi/client.js';
-import { assignReflection, assignSet, reflectionUniforms, setUniforms } from './gi/cubes.js';
+import { assignReflection, reflectionUniforms } from './gi/cubes.js';
 import { addManifestLights, applyParams } from './lights.js';
 import { base64Of, linearFrame } from './readback.js';
-import { fadingCall, functions, setCall, setUniforms as setDecl, VIEWS } from './shaders/gi_warp.glsl.js';
+import { functions, VIEWS } from './shaders/gi_warp.glsl.js';
 import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
 import { skyBox } from './sky.js';
 import { loadViewTable, ViewTransformPass } from './view_transform.js';
@@ -27,7 +27,8 @@ const timing = {};
 const mark = (name) => { if (!(name in timing)) timing[name] = performance.now(); };
 window.__gimap = { state, timing };
 
-const giUniforms = { ...setUniforms('A'), ...setUniforms('B'), ...reflectionUniforms(), uGiFade: { value: 1 },
+// The resident nodes' uniforms (gi/nodes.js) join these once the manifest says their size.
+const giUniforms = { ...reflectionUniforms(),
                      uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiAtRest: { value: false }, uGiCamera: { value: new THREE.Vector3() },
                      uGiToBlender: { value: new THREE.Matrix4() } }; // the manifest's, inverted
 
@@ -41,6 +42,8 @@ function patchMaterial(material) {
       .replace('#include <common>', '#include <common>\nout vec3 vGiWorld;')
       .replace('#include <project_vertex>',
                '#include <project_vertex>\nvGiWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;');
+    // The blend's wrap term wants the surface's normal in Blender space: three's normal (view
+    // space, after normal maps), back to world, then through the manifest's matrix.
     shader.fragmentShader = shader.fragmentShader
       .replace('#include <shadowmap_pars_fragment>', softShadowChunk())
       // three.js adds to the roughness how fast the normal turns across a pixel (its specular
@@ -52,32 +55,28 @@ function patchMaterial(material) {
         .replace(/(material\.\w*[rR]oughness) \+= geometryRoughness;/g, 'if (!uGiAtRest) $1 += geometryRoughness;'))
       .replace('#include <common>', `#include <common>
 in vec3 vGiWorld;
-uniform float uGiFade;
-uniform int uGiMode, uGiView;
+uniform int uGiMode, uGiView, uGiReflSlot;
 uniform vec3 uGiCamera;
 uniform mat4 uGiToBlender;
-uniform sampler2D uGiRefl, uGiReflCube, uGiSky;
-uniform vec3 uGiReflCentre;
-uniform float uGiReflN, uGiReach, uGiSkyN;
+uniform sampler2D uGiRefl, uGiSky;
+uniform float uGiReach, uGiSkyN;
 uniform bool uGiHasRefl, uGiHasSky, uGiAtRest;
-${setDecl('A')}${setDecl('B')}${functions}`)
+${functions}`)
       .replace('#include <lights_fragment_end>', `
 vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
+vec3 giNormal = normalize(mat3(uGiToBlender) * inverseTransformDirection(normal, viewMatrix));
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
-if (uGiMode == 2 && uGiCountA > 0) {
-  giA = ${setCall('A', 'giP', 'true')};
-  if (uGiFade < 1.0 && uGiCountB > 0) {
-    giA = giBlend(${fadingCall('B', 'giP')}, giA, uGiFade);
-  }
-} else if (uGiMode == 1 && uGiCountA > 0) {
-  giA = vec4(giCopy(uGiRef0A, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, uGiN0A, giP), 0.0);
+if (uGiMode == 2 && (uGiBlendOn || uGiRefCount > 0)) {
+  giA = giAt(giP, giNormal, true);
+} else if (uGiMode == 1 && uGiRefCount > 0) {
+  giA = vec4(giCopy(uGiRefSlots.x, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, giP), 0.0);
 }
 // Reflections from the node's radiance cube, into three.js's own indirect specular (its
 // Fresnel and roughness terms), where the specular lobe is worth a march; a rougher lobe sees
 // about the cosine-weighted mean of what arrives, the GI itself.
 if (uGiHasRefl && uGiMode == 2 && (material.metalness > 0.01 || material.roughness < 0.5)) {
   vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
-  radiance += giReflect(uGiReflCube, uGiRefl, uGiReflCentre, uGiReflN, giP, giR, uGiReach,
+  radiance += giReflect(uGiReflSlot, uGiRefl, giP, giR, uGiReach,
                         material.roughness, uGiHasSky, uGiSky, uGiSkyN);
 } else {
   radiance += giA.rgb;
@@ -91,7 +90,7 @@ iblIrradiance += PI * giA.rgb;
       .replace('#include <opaque_fragment>', `#include <opaque_fragment>
 if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb);`);
   };
-  material.customProgramCacheKey = () => 'gimap-gi-v7';
+  material.customProgramCacheKey = () => 'gimap-gi-v8';
   material.needsUpdate = true;
 }
 
@@ -100,6 +99,8 @@ async function main() {
   mark('manifest');
   const client = new GIClient(manifest); // its Space is the one Blender <-> three.js conversion
   const { space } = client;
+  Object.assign(giUniforms, client.ensureResident(manifest.resolution).uniforms);
+  state.residentBytes = client.resident.bytes;
   giUniforms.uGiToBlender.value.set(...space.inverseElements());
   const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
@@ -297,7 +298,7 @@ async function main() {
   let lightsVersion = 0;
   const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
                            giUniforms.uGiMode.value, giUniforms.uGiView.value, client.fade,
-                           client.current && client.current.url, lightsVersion].join();
+                           client.current && client.current.url, client.cellsVersion, lightsVersion].join();
   // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
   // shades one of its samples (uGiAtRest).
   const restSample = (k) => { giUniforms.uGiAtRest.value = k >= 1; };
@@ -325,12 +326,9 @@ async function main() {
     camera.getWorldDirection(forward);
     const camB = space.toBlender(camera.position.toArray());
     const fwdB = space.directionToBlender(forward.toArray());
-    const a = client.references(camB, fwdB, 'current');
-    assignSet(giUniforms, 'A', a.refs, a.fallback);
-    const b = client.references(camB, fwdB, 'previous');
-    assignSet(giUniforms, 'B', b.refs, b.fallback);
+    const a = client.references(camB, fwdB);
+    client.resident.setReferences(a.refs.map((r) => r.slot), a.fallback ? a.fallback.slot : -1);
     assignReflection(giUniforms, a.refs.find((r) => r.radiance) || null);
-    giUniforms.uGiFade.value = client.fade;
     giUniforms.uGiCamera.value.copy(camera.position);
     showBox(boxes.used, client.current && client.current.key);
     showBox(boxes.leaf, client.leaf);

@@ -3,7 +3,7 @@ import * as THREE from 'three';
 
 import { decodePng } from './gi/client.js';
 import { cubeTexture } from './gi/cubes.js';
-import { functions } from './shaders/gi_warp.glsl.js';
+import { faceFunctions } from './shaders/gi_warp.glsl.js';
 
 // The world (sky) behind everything: the farm's world cube (rgbe8, the maps' face layout),
 // looked up by view direction in Blender space with the warp's own face maths, tone-mapped like
@@ -24,7 +24,7 @@ export async function skyBox(url, giToBlender) {
         gl_Position = p.xyww; // on the far plane: behind everything
       }`,
     fragmentShader: /* glsl */ `
-      ${functions}
+      ${faceFunctions}
       varying vec3 vSkyDir;
       uniform sampler2D uSky;
       uniform float uSkyN;

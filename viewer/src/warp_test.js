@@ -1,38 +1,50 @@
 // Test page: runs the viewer's warp shader (gi_warp.glsl.js) as a full-screen pass over given
-// world positions and returns the float result, to compare with the numpy reference warp.
+// world positions and normals and returns the float result, to compare with the numpy
+// reference (addon/core/blend.py and warp.py).
 import * as THREE from 'three';
 
 import { decodePng } from './gi/client.js';
-import { assignSet, cubeTexture, setUniforms } from './gi/cubes.js';
-import { fadingCall, functions, setCall, setUniforms as setDecl } from './shaders/gi_warp.glsl.js';
+import { ResidentNodes } from './gi/nodes.js';
+import { functions } from './shaders/gi_warp.glsl.js';
 
 const renderer = new THREE.WebGLRenderer({ antialias: false });
 
-// A reference as the farm sends it: {centre, png: base64 of the rgbe8 PNG}, decoded by the
-// viewer's own decoder (+inf background included).
-async function load(r) {
-  const bytes = Uint8Array.from(atob(r.png), (c) => c.charCodeAt(0));
-  const { n, data } = await decodePng(new Blob([bytes], { type: 'image/png' }));
-  return { centre: r.centre, n, texture: cubeTexture(n, data) };
-}
+const floatTexture = (data, width, height) => {
+  const tex = new THREE.DataTexture(new Float32Array(data), width, height, THREE.RGBAFormat,
+                                    THREE.FloatType);
+  tex.minFilter = tex.magFilter = THREE.NearestFilter;
+  tex.needsUpdate = true;
+  return tex;
+};
 
-// spec: {width, height, positions: flat xyzw (w = 1 where a surface is seen), fill,
-//        refs: [reference], fallback: reference or null,
-//        blend: optional {refs, fallback, fade}: a second set faded out as in the viewer,
+// spec: {width, height, positions: flat xyzw (w = 1 where a surface is seen), normals: flat
+//        xyzw or null, fill,
+//        nodes: [{centre, png: base64 of the rgbe8 PNG as the farm sends it, fade, previous}]
+//          (slot i is nodes[i], decoded by the viewer's own decoder, +inf background included),
+//        refs: [slot] best first, parent: slot or -1 (the fallback),
+//        lattice: null or {bounds: {min, max}, level, cells: slot per cell (i fastest)},
 //        view: optional debug view (VIEWS) drawn over a grey 0.5 "final" colour}
 window.runWarp = async (spec) => {
   const { width, height } = spec;
-  const positions = new THREE.DataTexture(new Float32Array(spec.positions), width, height,
-                                          THREE.RGBAFormat, THREE.FloatType);
-  positions.minFilter = positions.magFilter = THREE.NearestFilter;
-  positions.needsUpdate = true;
-  const uniforms = { uPositions: { value: positions }, uFade: { value: spec.blend ? spec.blend.fade : 1 },
-                     uView: { value: spec.view || 0 },
-                     ...setUniforms('A'), ...setUniforms('B') };
-  const set = async (s, refs, fallback) => assignSet(uniforms, s, await Promise.all(refs.map(load)),
-                                                     fallback ? await load(fallback) : null);
-  await set('A', spec.refs, spec.fallback);
-  await set('B', spec.blend ? spec.blend.refs : [], spec.blend ? spec.blend.fallback : null);
+  const decoded = await Promise.all(spec.nodes.map(async (node) => {
+    const bytes = Uint8Array.from(atob(node.png), (c) => c.charCodeAt(0));
+    return decodePng(new Blob([bytes], { type: 'image/png' }));
+  }));
+  const resident = new ResidentNodes(decoded.length ? decoded[0].n : 1, Math.max(1, decoded.length));
+  decoded.forEach((d, slot) => {
+    resident.upload(slot, d.data);
+    const node = spec.nodes[slot];
+    resident.setEntry(slot, node.centre, node.fade ?? 1, node.previous ?? -1);
+  });
+  resident.setReferences(spec.refs, spec.parent ?? -1);
+  if (spec.lattice) {
+    const per = 2 ** spec.lattice.level;
+    resident.setLattice(spec.lattice.bounds, spec.lattice.level, [0, 0, 0],
+                        (i, j, k) => spec.lattice.cells[(k * per + j) * per + i]);
+  }
+  const uniforms = { uPositions: { value: floatTexture(spec.positions, width, height) },
+                     uNormals: { value: floatTexture(spec.normals || new Array(width * height * 4).fill(0), width, height) },
+                     uView: { value: spec.view || 0 }, ...resident.uniforms };
   const fill = spec.fill ? 'true' : 'false';
   const material = new THREE.RawShaderMaterial({
     glslVersion: THREE.GLSL3,
@@ -44,17 +56,16 @@ window.runWarp = async (spec) => {
       precision highp float;
       precision highp int;
       precision highp sampler2D;
-      uniform sampler2D uPositions;
-      uniform float uFade;
+      precision highp sampler2DArray;
+      precision highp sampler3D;
+      uniform sampler2D uPositions, uNormals;
       uniform int uView;
-      ${setDecl('A')}${setDecl('B')}
       ${functions}
       out vec4 outColor;
       void main() {
         vec4 p = texelFetch(uPositions, ivec2(gl_FragCoord.xy), 0);
         if (p.w < 0.5) { outColor = vec4(0.0, 0.0, 0.0, -2.0); return; }
-        outColor = ${setCall('A', 'p.xyz', fill)};
-        if (uGiCountB > 0) outColor = giBlend(${fadingCall('B', 'p.xyz')}, outColor, uFade);
+        outColor = giAt(p.xyz, texelFetch(uNormals, ivec2(gl_FragCoord.xy), 0).xyz, ${fill});
         if (uView != 0) outColor = vec4(giDebugView(uView, outColor, vec3(0.5)), outColor.a);
       }`,
   });
@@ -68,6 +79,9 @@ window.runWarp = async (spec) => {
   const out = new Float32Array(width * height * 4);
   renderer.readRenderTargetPixels(target, 0, 0, width, height, out);
   renderer.setRenderTarget(null);
+  resident.dispose();
+  target.dispose();
+  material.dispose();
   return Array.from(out);
 };
 window.warpReady = true;

@@ -1,18 +1,23 @@
-// The GI client: asks the farm for the node to use, keeps a swap chain of node buffers
-// (current, standby), prefetches the node it is heading to, upgrades on node-ready events with
-// a cross-fade, and keeps stale maps after a light change until fresh ones arrive.
+// The GI client: asks the farm for the camera's node and the nodes serving the cells around it
+// (one batch, GET /api/v1/around), keeps them resident on the GPU under a memory budget
+// (gi/nodes.js: one texture array, least recently used out first), maps every level-L cell
+// of the blended warp to the deepest resident node serving it, prefetches the neighbourhood it
+// is heading to, fades each node in as it replaces another (per node, on node-ready events
+// too), and keeps stale maps after a light change until fresh ones arrive.
 //
-// Requests: at most one locate in flight per purpose. The current node's locates run one after
+// Requests: at most one batch in flight per purpose. The camera's batches run one after
 // another (asks made meanwhile collapse into one, for the latest position), and an answer is
 // shown only if it is newer than what is shown (a sequence number), so a late answer can never
-// swap the view back. A prefetch goes out once per target node while that node stays the
-// target. Positions come in three.js space and are turned into Blender's by the manifest's
+// swap the view back. A node is replaced only once its successor has arrived: a cell points at
+// what is resident until then. A prefetch goes out once per target node while that node stays
+// the target. Positions come in three.js space and are turned into Blender's by the manifest's
 // matrix (the one the store records).
 import { decodeRgbe8 } from '../core/encoding.js';
-import { Octree, parentKey } from '../core/octree.js';
+import { encodeKey, keyLevel, Octree, parentKey } from '../core/octree.js';
 import { rankReferences } from '../core/similarity.js';
 import { Space } from '../core/space.js';
 import { cubeTexture } from './cubes.js';
+import { ResidentNodes } from './nodes.js';
 
 // A leaf is kept while the camera stays within this share of the leaf's size along each axis
 // outside its box: float32 noise on a boundary never flips nodes (hysteresis).
@@ -22,7 +27,10 @@ export const NEAR_BOUNDARY = 0.15;
 // Look this far ahead (seconds at the current velocity) for the node to prefetch.
 export const LOOKAHEAD_S = 0.6;
 export const FADE_S = 0.35;
-const CACHE_NODES = 24;
+// GPU memory for the resident nodes (the texture array): 8 MiB, 170 nodes at 32 px faces.
+export const GPU_BUDGET_BYTES = 8 * 2 ** 20;
+// Map downloads in flight at once (a batch names up to a few hundred nodes, nearest first).
+const DOWNLOADS = 6;
 
 // The farm's rgbe8 PNG (a Blob) as {n, data: Float32Array RGBA}, GI in rgb, depth in a.
 export async function decodePng(blob) {
@@ -36,30 +44,43 @@ export async function decodePng(blob) {
 }
 
 export class GIClient {
-  constructor(manifest, base = '') {
+  constructor(manifest, base = '', budgetBytes = GPU_BUDGET_BYTES) {
     this.base = base;
     this.space = new Space(manifest.three_matrix);
     this.tree = new Octree(manifest.bounds.min, manifest.bounds.max, manifest.depth);
+    this.bounds = manifest.bounds;
     this.lightKey = manifest.light_key;
-    this.cache = new Map(); // map URL (key, light key, version) -> {key, lightKey, centre, n, texture}
-    this.current = null;    // the buffer in use
+    this.budgetBytes = budgetBytes;
+    this.resident = null;   // ResidentNodes, made with the first map (its face resolution)
+    this.cache = new Map(); // map URL (key, light key, version) -> resident buffer
+    this.free = [];         // slots without a node
+    this.current = null;    // the camera's node
     this.standby = null;    // the prefetched buffer for the node we are heading to
-    this.previous = null;   // faded out over FADE_S after a swap
-    this.fade = 1;
+    this.parent = null;     // the current node's parent (the fallback cube)
     this.leaf = 0;
     this.served = null;     // the farm's last answer for our leaf
-    this.stats = { bytes: 0, latencyMs: 0, requests: 0, fresh: true, events: 0 };
+    this.level = 0;         // L, the lattice the blend works at
+    this.around = new Map(); // cell key -> served (the last batch's answer, the camera's rings)
+    this.cellsDirty = false;
+    this.fading = new Map(); // slot -> fade (0..1) of a node fading in
+    this.shownIn = new Map(); // cell key -> the buffer the cell last showed
+    this.byKey = new Map();   // node key -> its best resident buffer
+    this.frame = 0;
+    this.stats = { bytes: 0, latencyMs: 0, requests: 0, fresh: true, events: 0, resident: 0,
+                   residentBytes: 0, evicted: 0 };
     this.inflight = new Map();  // map URL -> its download in flight
-    this.locating = null;       // the current node's locate loop, while it runs
+    this.queue = [];            // served nodes of a batch waiting for a download
+    this.downloading = 0;
+    this.locating = null;       // the camera's batch loop, while it runs
     this.wanted = null;         // the latest position asked for while it runs
-    this.asked = 0;             // sequence of the current node's locates
+    this.asked = 0;             // sequence of the camera's batches
     this.shown = 0;             // sequence of the answer shown
     this.prefetching = null;    // target leaf of the prefetch in flight
     this.prefetched = new Set(); // target leaves asked for since the leaf last changed
     this.readyAt = new Map();  // node key -> when its node-ready event arrived (ms)
     this.upgrades = [];        // {key, ms}: node-ready event to the first frame using the node
     this.listeners = new Set();
-    this.marks = {};           // first locate sent, first answer, first map shown (ms)
+    this.marks = {};           // first batch sent, first answer, first map shown (ms)
     // Resolves when a node's maps are first shown.
     this.firstShown = new Promise((resolve) => { this.resolveFirstShown = resolve; });
   }
@@ -68,6 +89,13 @@ export class GIClient {
 
   onChange(fn) { this.listeners.add(fn); }
   emit() { for (const fn of this.listeners) fn(this); }
+
+  // 1 when no node is fading in, else the least faded (the benchmarks wait for 1).
+  get fade() {
+    let f = 1;
+    for (const v of this.fading.values()) f = Math.min(f, v);
+    return f;
+  }
 
   connect() {
     const url = new URL(`${this.base}/api/v1/events`, location.href);
@@ -93,8 +121,20 @@ export class GIClient {
       const refined = this.current && this.current.key === event.key && event.url
                       && this.current.url !== event.url;
       const better = !this.current || !this.stats.fresh || level > this.current.level || refined;
-      if (onPath && better) this.relocate();
+      if ((onPath && better) || this.servesBetter(event)) this.relocate();
     }
+  }
+
+  // Whether a ready node is deeper than what serves some cell around us, or a new version of
+  // a node serving one: a new batch then brings it.
+  servesBetter(event) {
+    for (const [cell, served] of this.around) {
+      const up = keyLevel(cell) - event.level;
+      if (up < 0 || Math.floor(cell / 8 ** up) !== event.key) continue;
+      if (!served || served.level < event.level || !served.fresh
+          || (served.key === event.key && event.url && served.url !== event.url)) return true;
+    }
+    return false;
   }
 
   // The leaf for a Blender-space position, with hysteresis around the current leaf's box.
@@ -114,7 +154,15 @@ export class GIClient {
 
   // Called every frame with the camera position and velocity in three.js space.
   update(cameraThree, velocityThree, dt) {
-    if (this.fade < 1) this.fade = Math.min(1, this.fade + dt / FADE_S);
+    this.frame++;
+    if (this.resident && this.fading.size) {
+      for (const [slot, f] of this.fading) {
+        const next = Math.min(1, f + dt / FADE_S);
+        this.resident.setFade(slot, next);
+        if (next >= 1) this.fading.delete(slot); else this.fading.set(slot, next);
+      }
+    }
+    if (this.cellsDirty) this.buildCells();
     const p = this.space.toBlender(cameraThree);
     const leaf = this.leafFor(p);
     if (!leaf) return;
@@ -131,14 +179,45 @@ export class GIClient {
     }
   }
 
+  // One batch: the camera's node and the nodes serving the cells around p.
   async locate(p) {
     const t0 = performance.now();
     const q = new URLSearchParams({ x: p[0], y: p[1], z: p[2], light: this.lightKey });
-    const r = await fetch(`${this.base}/api/v1/locate?${q}`);
+    const r = await fetch(`${this.base}/api/v1/around?${q}`);
     this.stats.latencyMs = performance.now() - t0;
     this.stats.requests++;
-    if (!r.ok) throw new Error(`locate: ${r.status}`);
+    if (!r.ok) throw new Error(`around: ${r.status}`);
     return r.json();
+  }
+
+  ensureResident(n) {
+    if (this.resident) return this.resident;
+    const slotBytes = n * 6 * n * 4 * 2;
+    const slots = Math.max(8, Math.min(254, Math.floor(this.budgetBytes / slotBytes)));
+    this.resident = new ResidentNodes(n, slots);
+    this.free = Array.from({ length: slots }, (_, i) => slots - 1 - i);
+    this.stats.residentBytes = this.resident.bytes;
+    return this.resident;
+  }
+
+  // A slot for a new node: a free one, else the least recently used node's that nothing shows
+  // (no cell, reference or fade uses it); null when every slot is in use.
+  takeSlot() {
+    if (this.free.length) return this.free.pop();
+    const busy = new Set([this.current, this.standby, this.parent, ...this.shownIn.values()]);
+    const fadingFrom = new Set();
+    for (const slot of this.fading.keys()) fadingFrom.add(this.resident.table[4 * (this.resident.slots + slot)] - 1);
+    let victim = null;
+    for (const buf of this.cache.values()) {
+      if (busy.has(buf) || fadingFrom.has(buf.slot)) continue;
+      if (!victim || buf.lastUsed < victim.lastUsed) victim = buf;
+    }
+    if (!victim) return null;
+    this.cache.delete(victim.url);
+    if (victim.radiance) victim.radiance.dispose();
+    this.stats.evicted++;
+    this.cellsDirty = true;
+    return victim.slot;
   }
 
   async buffer(served) {
@@ -154,31 +233,42 @@ export class GIClient {
         const blob = await r.blob();
         this.stats.bytes += blob.size;
         const { n, data, radiance } = await decodePng(blob);
+        const resident = this.ensureResident(n);
+        if (n !== resident.n) throw new Error(`maps ${served.key}: ${n} px faces, the set holds ${resident.n}`);
+        const slot = this.takeSlot();
+        if (slot === null) throw new Error(`maps ${served.key}: every slot is in use`);
+        resident.upload(slot, data);
+        resident.setEntry(slot, centre);
         const buf = { key: served.key, level: served.level, lightKey: served.light_key,
-                      url: served.url, centre, n, texture: cubeTexture(n, data),
+                      url: served.url, centre, n, slot, lastUsed: this.frame,
                       radiance: radiance ? cubeTexture(n, radiance) : null,
                       fresh: served.fresh };
         this.cache.set(id, buf);
-        if (this.cache.size > CACHE_NODES) this.evict();
+        this.stats.resident = this.cache.size;
+        this.cellsDirty = true;
         return buf;
       })().finally(() => this.inflight.delete(id)));
     }
     return this.inflight.get(id);
   }
 
-  evict() {
-    const keep = new Set([this.current, this.standby, this.previous, this.parent]);
-    for (const [id, buf] of this.cache) {
-      if (this.cache.size <= CACHE_NODES) break;
-      if (!keep.has(buf)) {
-        buf.texture.dispose();
-        if (buf.radiance) buf.radiance.dispose();
-        this.cache.delete(id);
+  // Downloads of a batch's nodes, nearest first, DOWNLOADS at a time.
+  fetchAll(nodes) {
+    const known = new Set(this.queue.map((s) => s.url));
+    for (const s of nodes) if (s && !this.cache.has(s.url) && !known.has(s.url)) this.queue.push(s);
+    const pump = () => {
+      while (this.downloading < DOWNLOADS && this.queue.length) {
+        const served = this.queue.shift();
+        if (this.cache.has(served.url)) continue;
+        this.downloading++;
+        this.buffer(served).catch((err) => console.warn(err))
+          .finally(() => { this.downloading--; pump(); });
       }
-    }
+    };
+    pump();
   }
 
-  // Ask for the current node at p (default: the last position). While a locate is in flight
+  // Ask for the current node at p (default: the last position). While a batch is in flight
   // the ask is remembered (the latest position wins) and made when it returns.
   relocate(p = this.position) {
     if (!p) return Promise.resolve();
@@ -207,19 +297,32 @@ export class GIClient {
   // Show an answer unless a newer one is shown already; its maps download meanwhile.
   async apply(seq, answer) {
     if (seq < this.shown) return false;
-    if (!answer.served) { this.shown = seq; this.served = answer; this.emit(); return true; }
+    if (answer.cells) {
+      // The cells' nodes start downloading at once; a cell points at them once they are in.
+      this.queue = [];
+      this.fetchAll(answer.nodes);
+    }
+    if (!answer.served) { this.shown = seq; this.served = answer; this.setAround(answer); this.emit(); return true; }
     const buf = await this.buffer(answer.served);
     this.mark('firstMap');
     if (seq < this.shown) return false; // a newer answer was shown while these maps came
     this.shown = seq;
     this.served = answer;
     this.stats.fresh = answer.served.fresh;
+    this.setAround(answer);
     this.swapTo(buf);
     this.loadParent(answer.served);
     return true;
   }
 
-  // Prefetch the node at p (in target leaf ``leaf``): one in flight, once per target.
+  setAround(answer) {
+    if (!answer.cells) return;
+    this.level = answer.level;
+    this.around = new Map(answer.cells.map(([cell, i]) => [cell, i >= 0 ? answer.nodes[i] : null]));
+    this.cellsDirty = true;
+  }
+
+  // Prefetch the nodes around p (in target leaf ``leaf``): one in flight, once per target.
   async prefetch(p, leaf) {
     if (this.prefetching !== null || this.prefetched.has(leaf)
         || (this.standby && this.standby.leaf === leaf)) return;
@@ -227,6 +330,7 @@ export class GIClient {
     this.prefetched.add(leaf);
     try {
       const answer = await this.locate(p);
+      if (answer.nodes) this.fetchAll(answer.nodes);
       if (answer.served) {
         const buf = await this.buffer(answer.served);
         buf.leaf = leaf;
@@ -251,34 +355,103 @@ export class GIClient {
     this.emit();
   }
 
-  // Swap chain: the new buffer becomes current; the old one fades out.
+  // The camera's node: the new buffer becomes current (the blend fades its cells per node).
   swapTo(buf) {
     if (buf === this.current) { this.emit(); return; }
     if (this.standby === buf) this.standby = this.current;
-    this.previous = this.current;
     this.current = buf;
     this.resolveFirstShown();
-    this.fade = this.previous ? 0 : 1;
     this.emit();
+  }
+
+  // The deepest resident buffer serving a cell: the batch's node for the cell or its nearest
+  // answered ancestor cell, else (not yet arrived, evicted, outside the rings) the deepest
+  // resident node on the cell's root path, fresh maps before stale ones.
+  residentFor(cell) {
+    for (let c = cell; c >= 1; c = parentKey(c)) {
+      if (!this.around.has(c)) continue;
+      const served = this.around.get(c);
+      const buf = served && this.cache.get(served.url);
+      if (buf) return buf;
+      break;
+    }
+    for (let c = cell; c >= 1; c = parentKey(c)) {
+      const buf = this.byKey.get(c);
+      if (buf) return buf;
+    }
+    return null;
+  }
+
+  // The cell window of the blend: each level-L cell's slot; a cell whose node changed fades the
+  // new node in from the old one (per node).
+  buildCells() {
+    this.cellsDirty = false;
+    this.cellsVersion = (this.cellsVersion || 0) + 1;
+    if (!this.resident) return;
+    this.byKey = new Map();
+    for (const buf of this.cache.values()) {
+      const had = this.byKey.get(buf.key);
+      const rank = (b) => (b.lightKey === this.lightKey ? 2 : 0) + (b.fresh ? 1 : 0);
+      if (!had || rank(buf) > rank(had)) this.byKey.set(buf.key, buf);
+    }
+    const level = this.level;
+    const per = 2 ** level;
+    const camera = this.position ? this.tree.locate(this.position, level) : [0, 0, 0];
+    const shown = new Map();
+    this.resident.setLattice(this.bounds, level, camera || [0, 0, 0], (i, j, k) => {
+      const cell = encodeKey(level, i, j, k);
+      const buf = this.residentFor(cell);
+      if (!buf) return -1;
+      buf.lastUsed = this.frame;
+      shown.set(cell, buf);
+      const before = this.shownIn.get(cell);
+      if (before && before !== buf && before.slot !== buf.slot && !buf.shownOnce
+          && this.cache.get(before.url) === before) {
+        buf.fadeFrom = before.slot;
+      }
+      return buf.slot;
+    });
+    for (const buf of new Set(shown.values())) {
+      if (buf.shownOnce) continue;
+      buf.shownOnce = true;
+      if (buf.fadeFrom !== undefined) {
+        this.resident.setEntry(buf.slot, buf.centre, 0, buf.fadeFrom);
+        this.fading.set(buf.slot, 0);
+      }
+    }
+    this.shownIn = shown;
+    if (per && shown.size) this.resolveFirstShown();
   }
 
   // Called after each rendered frame: records how long upgrades took to show.
   frameShown(now) {
-    const key = this.current && this.current.key;
-    if (key && this.readyAt.has(key)) {
-      this.upgrades.push({ key, ms: now - this.readyAt.get(key) });
-      this.readyAt.delete(key);
+    for (const buf of [this.current, ...(this.shownIn ? this.shownIn.values() : [])]) {
+      const key = buf && buf.key;
+      if (key && this.readyAt.has(key)) {
+        this.upgrades.push({ key, ms: now - this.readyAt.get(key) });
+        this.readyAt.delete(key);
+      }
     }
   }
 
   // Up to 3 references for a camera (Blender space): current node, its parent, the standby
   // (the nearest ready neighbour), ranked by camera similarity; and the fallback (parent).
-  references(cameraPos, cameraForward, set = 'current') {
-    const head = set === 'current' ? this.current : this.previous;
+  references(cameraPos, cameraForward) {
+    const head = this.current;
     if (!head) return { refs: [], fallback: null };
-    const candidates = [head, this.standby, this.parent].filter((b, i, a) => b && a.indexOf(b) === i);
+    const candidates = [head, this.standby, this.parent]
+      .filter((b, i, a) => b && a.indexOf(b) === i && this.cache.get(b.url) === b);
     const order = rankReferences(cameraPos, cameraForward, candidates.map((b) => b.centre),
                                  this.tree.nodeDiagonal(head.key));
-    return { refs: order.map((i) => candidates[i]), fallback: this.parent };
+    for (const b of candidates) b.lastUsed = this.frame;
+    const parent = this.parent && this.cache.get(this.parent.url) === this.parent ? this.parent : null;
+    return { refs: order.map((i) => candidates[i]), fallback: parent };
+  }
+
+  dispose() {
+    if (this.ws) { this.ws.onclose = null; this.ws.close(); }
+    for (const buf of this.cache.values()) if (buf.radiance) buf.radiance.dispose();
+    this.cache.clear();
+    if (this.resident) this.resident.dispose();
   }
 }

@@ -1,0 +1,129 @@
+// The resident nodes on the GPU (shaders/gi_warp.glsl.js, "declarations"): one half-float
+// texture array whose layers ("slots") hold the nodes' maps, a slot table (capture point, fade,
+// the slot a node replaced) and a 3D texture mapping the level-L cells around the camera to the
+// slot serving each. WebGL2 gives a fragment shader 16 texture units: the whole resident set
+// takes three, however many nodes it holds.
+import * as THREE from 'three';
+
+// Slots in the array by default: at 32 px faces, 48 KiB a slot, 6 MiB in all.
+export const DEFAULT_SLOTS = 128;
+// The edge of the cell window, in cells: the whole lattice up to level 5, beyond it a window
+// around the camera (cells outside it take the fallback).
+export const MAX_WINDOW = 32;
+
+const HALF_INF = 0x7c00;
+
+// Float32 RGBA texels to half floats (+inf stays +inf: background depth).
+export function toHalf(data, out = new Uint16Array(data.length)) {
+  for (let i = 0; i < data.length; i++) {
+    const v = data[i];
+    out[i] = v === Infinity ? HALF_INF : THREE.DataUtils.toHalfFloat(Math.min(v, 65504));
+  }
+  return out;
+}
+
+export class ResidentNodes {
+  // n: face resolution of every node; slots: how many nodes the array holds.
+  constructor(n, slots = DEFAULT_SLOTS) {
+    this.n = n;
+    this.slots = slots;
+    const layer = n * 6 * n * 4;
+    this.layerSize = layer;
+    this.texture = new THREE.DataArrayTexture(new Uint16Array(layer * slots), n, 6 * n, slots);
+    Object.assign(this.texture, { format: THREE.RGBAFormat, type: THREE.HalfFloatType,
+                                  minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
+                                  generateMipmaps: false, flipY: false, unpackAlignment: 1 });
+    this.texture.needsUpdate = true;
+    this.table = new Float32Array(slots * 2 * 4);
+    this.slotTexture = new THREE.DataTexture(this.table, slots, 2, THREE.RGBAFormat, THREE.FloatType);
+    Object.assign(this.slotTexture, { minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
+                                      generateMipmaps: false, flipY: false });
+    this.slotTexture.needsUpdate = true;
+    this.setWindow(1);
+    this.uniforms = {
+      uGiNodes: { value: this.texture }, uGiSlots: { value: this.slotTexture },
+      uGiCells: { value: this.cellTexture }, uGiN: { value: n },
+      uGiLatticeMin: { value: new THREE.Vector3() }, uGiCellSize: { value: new THREE.Vector3() },
+      uGiWindowOrigin: { value: new THREE.Vector3() }, uGiWindow: { value: 1 },
+      uGiCellsPerAxis: { value: 1 }, uGiBlendOn: { value: false },
+      uGiRefSlots: { value: new THREE.Vector4(-1, -1, -1, -1) }, uGiRefCount: { value: 0 },
+    };
+  }
+
+  // GPU memory of the set, in bytes: the array, the slot table and the cell window.
+  get bytes() {
+    return this.layerSize * 2 * this.slots + this.table.byteLength + this.cells.byteLength;
+  }
+
+  setWindow(w) {
+    if (this.cells && this.window === w) return;
+    if (this.cellTexture) this.cellTexture.dispose();
+    this.window = w;
+    this.cells = new Uint8Array(w * w * w);
+    this.cellTexture = new THREE.Data3DTexture(this.cells, w, w, w);
+    Object.assign(this.cellTexture, { format: THREE.RedFormat, type: THREE.UnsignedByteType,
+                                      minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
+                                      generateMipmaps: false, flipY: false, unpackAlignment: 1 });
+    this.cellTexture.needsUpdate = true;
+    if (this.uniforms) this.uniforms.uGiCells.value = this.cellTexture;
+  }
+
+  // A node's maps (Float32Array RGBA, N x 6N, rgb GI, a depth) into a slot.
+  upload(slot, data) {
+    const at = slot * this.layerSize;
+    toHalf(data, this.texture.image.data.subarray(at, at + this.layerSize));
+    this.texture.addLayerUpdate(slot);
+    this.texture.needsUpdate = true;
+  }
+
+  // A slot's capture point (Blender space), fade (0..1) and the slot it fades from (-1: none).
+  setEntry(slot, centre, fade = 1, previous = -1) {
+    this.table.set([centre[0], centre[1], centre[2], fade], 4 * slot);
+    this.table.set([previous + 1, 0, 0, 0], 4 * (this.slots + slot));
+    this.slotTexture.needsUpdate = true;
+  }
+
+  setFade(slot, fade) {
+    this.table[4 * slot + 3] = fade;
+    this.slotTexture.needsUpdate = true;
+  }
+
+  // The lattice of level ``level`` over the root box and the slot of each cell in the window:
+  // slotOf(i, j, k) -> slot or -1. The window is the whole lattice when it fits MAX_WINDOW,
+  // else MAX_WINDOW cells a side centred on ``around`` (cell indices).
+  setLattice(bounds, level, around, slotOf) {
+    const per = 2 ** level;
+    const w = Math.min(per, MAX_WINDOW);
+    this.setWindow(w);
+    const origin = [0, 1, 2].map((a) => Math.max(0, Math.min(per - w, around[a] - (w >> 1))));
+    for (let k = 0; k < w; k++) {
+      for (let j = 0; j < w; j++) {
+        for (let i = 0; i < w; i++) {
+          const s = slotOf(origin[0] + i, origin[1] + j, origin[2] + k);
+          this.cells[(k * w + j) * w + i] = s + 1;
+        }
+      }
+    }
+    this.cellTexture.needsUpdate = true;
+    const u = this.uniforms;
+    u.uGiLatticeMin.value.fromArray(bounds.min);
+    u.uGiCellSize.value.fromArray(bounds.max.map((v, a) => (v - bounds.min[a]) / per));
+    u.uGiWindowOrigin.value.fromArray(origin);
+    u.uGiWindow.value = w;
+    u.uGiCellsPerAxis.value = per;
+    u.uGiBlendOn.value = true;
+  }
+
+  // The paper's references for the fallback: slots best first, and the parent's (or -1).
+  setReferences(slots, parent = -1) {
+    const r = slots.slice(0, 3);
+    this.uniforms.uGiRefSlots.value.set(r[0] ?? -1, r[1] ?? -1, r[2] ?? -1, parent);
+    this.uniforms.uGiRefCount.value = r.length;
+  }
+
+  dispose() {
+    this.texture.dispose();
+    this.slotTexture.dispose();
+    this.cellTexture.dispose();
+  }
+}
