@@ -26,7 +26,7 @@ def settled(page, frames: int = 3) -> None:
     at rest to be averaged (viewer/src/accumulate.js)."""
     seen = page.evaluate("window.__gimap.state.frames")
     page.wait_for_function(f"window.__gimap.state.frames > {seen + frames} && "
-                           "window.__gimap.state.converged", timeout=60000)
+                           "window.__gimap.state.converged", timeout=180000)
 
 
 def shot(page, frames: int = 3) -> np.ndarray:

@@ -1,9 +1,10 @@
 """The viewer's requests, counted in headless Chromium against a real farm (issue 14).
 
 A scripted walk drives the real frame loop (the camera moved each frame): along a node boundary
-the client sends at most one locate per node change (plus one prefetch per target node), asks
-made while a locate is in flight collapse into one for the latest position, and an answer older
-than the one shown is never shown.
+the client sends at most one batch (GET /api/v1/around: the camera's node and the nodes around
+it, for the blended warp) per node change (plus one prefetch per target node), asks made while a
+batch is in flight collapse into one for the latest position, and an answer older than the one
+shown is never shown. The client sends no plain locate at all.
 """
 
 import time
@@ -19,7 +20,8 @@ Y_THREE, Z_PATH = 0.7, (0.2, 0.6)  # Blender z = 0.7 (three y), Blender y from -
 def page(browser, viewer_farm):
     page = browser.new_page(viewport={"width": 320, "height": 200})
     page.locates = []
-    page.on("request", lambda r: page.locates.append(r.url) if "/api/v1/locate" in r.url else None)
+    page.on("request", lambda r: page.locates.append(r.url)
+            if "/api/v1/locate" in r.url or "/api/v1/around" in r.url else None)
     page.goto(f"{viewer_farm.base}/")
     page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || window.__gimap.error)",
                            timeout=90000)
@@ -84,7 +86,7 @@ def test_asks_during_a_slow_locate_collapse_and_a_late_answer_is_never_shown(pag
             time.sleep(1.5)
         route.continue_()
 
-    page.route("**/api/v1/locate*", slow_first)
+    page.route("**/api/v1/around*", slow_first)
     before = len(page.locates)
     result = page.evaluate("""async () => {
         const g = window.__gimap, c = g.client;
@@ -102,7 +104,8 @@ def test_asks_during_a_slow_locate_collapse_and_a_late_answer_is_never_shown(pag
         return { leaf: c.served.leaf, shownKey, keyAfter: c.current.key, applied,
                  expected: c.tree.locateKey(c.space.toBlender([0.5, 1.5, -0.5])) };
     }""")
-    page.unroute("**/api/v1/locate*")
+    page.unroute("**/api/v1/around*")
     assert len(page.locates) - before == 2, page.locates[before:]  # three asks, two requests
+    assert all("/api/v1/around" in u for u in page.locates[before:])
     assert result["leaf"] == result["expected"], result
     assert result["applied"] is False and result["keyAfter"] == result["shownKey"]

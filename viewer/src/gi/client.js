@@ -386,8 +386,8 @@ export class GIClient {
   // new node in from the old one (per node).
   buildCells() {
     this.cellsDirty = false;
-    this.cellsVersion = (this.cellsVersion || 0) + 1;
     if (!this.resident) return;
+    const before = this.resident.cells.slice();
     this.byKey = new Map();
     for (const buf of this.cache.values()) {
       const had = this.byKey.get(buf.key);
@@ -421,6 +421,11 @@ export class GIClient {
     }
     this.shownIn = shown;
     if (per && shown.size) this.resolveFirstShown();
+    // What the frame shows changed (the frame at rest starts again) only where a cell did.
+    const now = this.resident.cells;
+    if (now.length !== before.length || now.some((v, i) => v !== before[i])) {
+      this.cellsVersion = (this.cellsVersion || 0) + 1;
+    }
   }
 
   // Called after each rendered frame: records how long upgrades took to show.

@@ -71,6 +71,22 @@ uniform ivec4 uGiRefSlots;             // the paper's references, best first, an
 uniform int uGiRefCount;
 `;
 
+// The corners of giBlendCorners: slot s<c> and trilinear weight t<c> of corner c (x fastest);
+// a slot met at an earlier corner adds its weight there and is dropped (-1).
+function cornerCode() {
+  const lines = [];
+  for (let c = 0; c < 8; c++) {
+    const o = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+    const w = ['x', 'y', 'z'].map((a, i) => `${o[i] ? 'f' : 'g'}.${a}`).join(' * ');
+    lines.push(`  int s${c} = giCellSlot(base + ivec3(${o.join(', ')}));`);
+    lines.push(`  float t${c} = ${w};`);
+    for (let k = 0; k < c; k++) {
+      lines.push(`  if (s${c} >= 0 && s${c} == s${k}) { t${k} += t${c}; s${c} = -1; }`);
+    }
+  }
+  return lines.join('\n');
+}
+
 export const functions = /* glsl */ `
 ${declarations}
 ${faceFunctions}
@@ -126,8 +142,7 @@ vec4 giSampleNode(int slot, vec3 centre, vec3 P, int test) {
 // A slot's sample with its fade: a node that replaced another (the slot table's previous slot)
 // is mixed with it where both accept; where one rejects, the other is used whole (a hole
 // never darkens the picture).
-vec4 giSampleSlot(int slot, vec3 P, int test) {
-  vec4 entry = texelFetch(uGiSlots, ivec2(slot, 0), 0);
+vec4 giSampleEntry(int slot, vec4 entry, vec3 P, int test) {
   vec4 r = giSampleNode(slot, entry.xyz, P, test);
   if (entry.w >= 1.0) return r;
   int prev = int(texelFetch(uGiSlots, ivec2(slot, 1), 0).x + 0.5) - 1;
@@ -135,6 +150,10 @@ vec4 giSampleSlot(int slot, vec3 P, int test) {
   vec4 q = giSampleNode(prev, giSlotCentre(prev), P, test);
   if (r.a > 0.0 && q.a > 0.0) return mix(q, r, entry.w);
   return r.a > 0.0 ? r : q;
+}
+
+vec4 giSampleSlot(int slot, vec3 P, int test) {
+  return giSampleEntry(slot, texelFetch(uGiSlots, ivec2(slot, 0), 0), P, test);
 }
 
 // The slot serving a level-L cell (clamped into the lattice), -1 for none or outside the window.
@@ -147,37 +166,34 @@ int giCellSlot(ivec3 cell) {
 // The blended warp (blend.py): the eight lattice corners around P, each corner's serving slot
 // sampled with the soft depth test, weighted by trilinear x wrap x acceptance. A slot serving
 // several corners is sampled once. rgb = GI, a = the total weight (0: no corner accepts P).
+// The eight corners are written out (cornerCode) rather than looped over arrays: SwiftShader
+// keeps dynamically indexed arrays in memory, and the loop cost a CPU-rendered frame 1.7 times
+// the single-node warp's.
+void giAddCorner(int slot, float tri, vec3 P, vec3 nrm, inout vec3 total, inout float weight) {
+  if (slot < 0 || tri <= 0.0) return;
+  vec4 entry = texelFetch(uGiSlots, ivec2(slot, 0), 0);
+  vec4 s = giSampleEntry(slot, entry, P, 2);
+  if (s.a <= 0.0) return;
+  vec3 to = entry.xyz - P;
+  float cosine = dot(to, nrm) / max(length(to), 1e-12);
+  float half1 = 0.5 * (cosine + 1.0);
+  float wrap = dot(nrm, nrm) > 0.0 ? half1 * half1 + GI_WRAP_FLOOR : 1.0;
+  float w = tri * wrap * s.a;
+  total += w * s.rgb;
+  weight += w;
+}
+
 vec4 giBlendCorners(vec3 P, vec3 nrm) {
   vec3 u = vec3(uGiCellSize.x > 0.0 ? (P.x - uGiLatticeMin.x) / uGiCellSize.x - 0.5 : 0.0,
                 uGiCellSize.y > 0.0 ? (P.y - uGiLatticeMin.y) / uGiCellSize.y - 0.5 : 0.0,
                 uGiCellSize.z > 0.0 ? (P.z - uGiLatticeMin.z) / uGiCellSize.z - 0.5 : 0.0);
   vec3 b = floor(u);
-  vec3 f = u - b;
+  vec3 f = u - b, g = 1.0 - f;
   ivec3 base = ivec3(b);
-  int slots[8];
-  float tri[8];
-  for (int c = 0; c < 8; c++) {
-    ivec3 o = ivec3(c & 1, (c >> 1) & 1, (c >> 2) & 1);
-    vec3 w = mix(1.0 - f, f, vec3(o));
-    tri[c] = w.x * w.y * w.z;
-    slots[c] = giCellSlot(base + o);
-    for (int k = 0; k < c; k++) {
-      if (slots[k] == slots[c]) { tri[k] += tri[c]; slots[c] = -1; break; }
-    }
-  }
+${cornerCode()}
   vec3 total = vec3(0.0);
   float weight = 0.0;
-  for (int c = 0; c < 8; c++) {
-    if (slots[c] < 0 || tri[c] <= 0.0) continue;
-    vec4 s = giSampleSlot(slots[c], P, 2);
-    if (s.a <= 0.0) continue;
-    vec3 to = giSlotCentre(slots[c]) - P;
-    float cosine = dot(to, nrm) / max(length(to), 1e-12);
-    float wrap = dot(nrm, nrm) > 0.0 ? (0.5 * (cosine + 1.0)) * (0.5 * (cosine + 1.0)) + GI_WRAP_FLOOR : 1.0;
-    float w = tri[c] * wrap * s.a;
-    total += w * s.rgb;
-    weight += w;
-  }
+${[0, 1, 2, 3, 4, 5, 6, 7].map((c) => `  giAddCorner(s${c}, t${c}, P, nrm, total, weight);`).join('\n')}
   return weight > 0.0 ? vec4(total / weight, weight) : vec4(0.0);
 }
 
