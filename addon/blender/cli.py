@@ -277,9 +277,12 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
                 raise InputError(f"nodes {bad} are deeper than the tree's depth {depth}")
             keys = args.nodes
         else:
-            keys = [] if args.no_prebake else planning.plan_prebake(tree, args.levels, starts)
+            # An adaptive bake keeps levels 0..K and the camera's path; its split test decides
+            # the rest, the camera's rings too.
+            keys = [] if args.no_prebake else planning.plan_prebake(
+                tree, args.levels, starts, rings=not args.adaptive)
         print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"
-              f"{', camera path' if starts else ''}), {settings.resolution}px faces, "
+              f"{', camera path and rings' if starts else ''}), {settings.resolution}px faces, "
               f"{settings.samples} samples, light key {light}, device {used_device}", file=sys.stderr)
         progress = _progress_json if args.progress == "json" else _progress_line
         if args.adaptive:

@@ -53,7 +53,8 @@ def scene_tree(context) -> Octree:
 def planned_nodes(context) -> list[int]:
     g, scene = context.scene.gimap, context.scene
     starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
-    return planning.plan_prebake(scene_tree(context), min(g.prebake_levels, g.max_depth), starts)
+    return planning.plan_prebake(scene_tree(context), min(g.prebake_levels, g.max_depth), starts,
+                                 rings=not g.adaptive)
 
 
 def bake_command(blend: Path, out: Path, args: list[str], context=None) -> tuple[list, dict]:

@@ -4,14 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import neighbourhood
 from . import octree as oct
 from .tolerances import VALIDITY_RAYS
 
 
-def plan_prebake(tree: oct.Octree, levels: int, start_points=()) -> list[int]:
+def plan_prebake(tree: oct.Octree, levels: int, start_points=(), rings: bool = True) -> list[int]:
     """Keys to prebake, coarse to fine: every node of levels 0 .. ``levels``, and the path from
     the root to the leaf of each start point (the paper prebakes the start leaf and its parent;
     we take the whole path so the viewer never starts without a map).
+
+    ``rings``: also the cells around each start point that the blended warp's first frame
+    there needs (neighbourhood.around at the leaf level, with their root paths): the scene
+    camera's first frame is then complete, every lattice corner served at the level the viewer
+    works at (an adaptive bake leaves them to its split test).
 
     Start points outside the bounds are ignored (a scene camera may stand outside the tree).
     """
@@ -22,9 +28,14 @@ def plan_prebake(tree: oct.Octree, levels: int, start_points=()) -> list[int]:
     for level in range(levels + 1):
         keys.update(int(k) for k in tree.level_keys(level))
     pts = np.asarray(start_points, dtype=np.float64).reshape(-1, 3)
-    for leaf in tree.locate_keys(pts) if len(pts) else []:
-        if leaf:
-            keys.update(oct.path_keys(int(leaf)))
+    for p, leaf in zip(pts, tree.locate_keys(pts) if len(pts) else []):
+        if not leaf:
+            continue
+        keys.update(oct.path_keys(int(leaf)))
+        if rings:
+            for ring in neighbourhood.around(tree, p, tree.depth):
+                for cell in ring.tolist():
+                    keys.update(oct.path_keys(cell))
     return sorted(keys, key=lambda k: (oct.key_level(k), k))
 
 

@@ -21,9 +21,8 @@ square rings of growing radius around the point's texel in the best cube and ave
 that pass a looser depth test; then, if a fallback cube (the parent) is given, samples it without
 a depth test; what remains is a hole.
 
-blend_nearest is the same depth test over any number of references (every leaf of a level):
-each point's GI from the nearest that accept it, blended by 1 / distance^2. The viewer does not
-use it; the classroom benchmark measures it as a proposal (tests/bench/bench_classroom.py).
+The viewer's GI is the blended warp (blend.py: the nodes around each point, blended); this
+single-node warp is its fallback where no node around a point sees it.
 """
 
 from __future__ import annotations
@@ -239,36 +238,3 @@ def warp(positions, refs, fill: bool = True, fallback: RefCube | None = None):
         gi[pending[ok]] = values[ok]
         used[pending[ok]] = FALLBACK
     return gi.reshape(shape + (3,)).astype(np.float32), used.reshape(shape)
-
-
-def blend_nearest(points, refs, count: int = 8):
-    """GI at points from the ``count`` references nearest to each point that accept it
-    (sample_cube's depth test), blended by 1 / distance^2: probes around a point, each with its
-    own visibility. With count=1 it is warp's rule of step 4 (the nearest accepting reference)
-    over any number of references, without fill.
-
-    points : (m, 3) float64, NaN or inf where there is no surface
-    refs : iterable of RefCube, e.g. every leaf of one level
-    Returns (gi (m, 3) float64, seen (m,) bool: some reference accepts the point).
-    """
-    if count < 1:
-        raise ValueError(f"blend_nearest needs count >= 1, got {count}")
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    visible = np.all(np.isfinite(p), axis=1)
-    dist = np.full((count, len(p)), np.inf)   # the accepted so far, per point: a running top-k
-    values = np.zeros((count, len(p), 3))
-    every = np.arange(len(p))
-    for ref in refs:
-        d = np.linalg.norm(p - np.asarray(ref.centre, np.float64), axis=1)
-        worst = np.argmax(dist, axis=0)  # the slot a nearer accepting reference replaces
-        idx = np.flatnonzero(visible & (d < dist[worst, every]))
-        gi, ok = sample_cube(ref, p[idx])
-        idx = idx[ok]
-        dist[worst[idx], idx] = d[idx]
-        values[worst[idx], idx] = gi[ok]
-    weight = np.where(np.isfinite(dist), 1.0 / np.maximum(dist, 1e-12) ** 2, 0.0)
-    total = weight.sum(axis=0)
-    seen = total > 0
-    out = np.zeros((len(p), 3))
-    out[seen] = (weight[:, seen, None] * values[:, seen]).sum(axis=0) / total[seen, None]
-    return out, seen

@@ -17,9 +17,12 @@ lies: Cycles renders the lamps' direct light alone too (no bounce, the world see
 only; 1024 samples, denoised), and the viewer gives its frame without GI; each side's frame
 minus that is "the rest" (GI, the sky's light, reflections). Mixing one side's direct light with
 the other's rest, through the same table, says how far each term holds the SSIM back; so does
-swapping the GI terms alone (cycles_gi renders Cycles' for the camera's pixels). The
-viewer's GI term alone (its "GI only" view) lets near_nodes measure a proposal: GI from the
-leaves near each point instead of from the camera's node.
+swapping the GI terms alone (cycles_gi renders Cycles' for the camera's pixels).
+
+The viewer's GI is the blended warp (DESIGN.md, "Warping in the viewer": each fragment's GI
+from the nodes serving the eight lattice corners around it); the same page, same run, also
+gives its frame with the single-node warp it replaced (GI mode "single node": the paper's
+ranked references, the camera's node first), so the two stand side by side.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ import numpy as np
 import bench_warp_quality as quality
 from common import RESULTS, WORK, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
-from addon.core.store import VIEW_NAME
+from addon.core.store import VIEW_NAME, Store
 from support.bpy_scenes import box_object
 
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
@@ -51,16 +54,6 @@ REFERENCE_SAMPLES = 1024
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
-#: A proposal measured beside the check (not built): GI from the nodes near each shaded point,
-#: every leaf of a tree of these depths, instead of from the camera's node (near_nodes); per sun
-#: (depth 3 bakes 512 leaves, about 30 minutes here: the file's sun only).
-NEAR_DEPTHS = ((2, 3), (2,))
-near_bake = lambda depth: ("--depth", str(depth), "--levels", str(depth), "--res", "32",  # noqa: E731
-                           "--samples", "128", "--bounds", "RoomBounds")
-#: Blends of the nearest nodes that see the point (1 / distance^2 weights), and their counts.
-NEAR_COUNTS = (1, 8)
-
-
 def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     import bpy
     bpy.ops.wm.open_mainfile(filepath=str(CLASSROOM), use_scripts=False)
@@ -155,13 +148,17 @@ def viewer_frame(store: Path, out: Path) -> dict:
             a = np.frombuffer(base64.b64decode(r["data"]), np.float32)
             return a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
 
-        # The warp's GI term alone, then the frames with and without GI.
+        # The warp's GI term alone, then the frames with and without GI, and with the
+        # single-node warp (its screenshot too).
         page.evaluate("window.__gimap.setView('GI only')")
         linear = {"gi": resting()}
         page.evaluate("window.__gimap.setView('final')")
-        for mode in ("warp", "off"):
+        for mode in ("warp", "off", "single node"):
             page.evaluate(f"window.__gimap.setMode('{mode}')")
             linear[mode] = resting()
+        page.screenshot(path=str(out.with_name(out.stem + "_single.png")))
+        linear["resident_bytes"] = np.array(page.evaluate("window.__gimap.state.residentBytes"))
+        linear["nodes"] = np.array(page.evaluate("window.__gimap.client.cache.size"))
         browser.close()
     return linear
 
@@ -172,35 +169,6 @@ def grey_ssim(a, b) -> float:
          for x in (a, b)]
     return float(structural_similarity(g[0].astype(np.float64), g[1].astype(np.float64),
                                        data_range=1.0))
-
-
-def camera_points(blend: Path) -> tuple[np.ndarray, np.ndarray]:
-    """World position and Cycles' Diffuse Color of the surface at each pixel's centre of the
-    scene camera (SIZE; NaN where the pixel sees nothing)."""
-    import bpy
-    import OpenEXR
-    from addon.core.tolerances import CYCLES_BACKGROUND_DEPTH
-    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
-    scene = bpy.context.scene
-    r, cam = scene.render, scene.camera
-    r.engine, r.resolution_percentage, r.use_compositing = "CYCLES", 100, False
-    r.resolution_x, r.resolution_y = SIZE
-    scene.cycles.samples, scene.cycles.use_denoising = 16, False
-    scene.cycles.filter_width = 0.01  # every sample at the pixel's centre: one point per pixel
-    layer = bpy.context.view_layer
-    layer.use_pass_z = layer.use_pass_diffuse_color = True
-    im = r.image_settings
-    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
-    out = WORK / "classroom_points.exr"
-    r.filepath = str(out)
-    bpy.ops.render.render(write_still=True)
-    channels = {}
-    for part in OpenEXR.File(str(out), separate_channels=True).parts:
-        channels.update({k.split(".", 1)[1]: v.pixels for k, v in part.channels.items()})
-    depth = channels["Depth.Z"].astype(np.float64)
-    depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
-    colour = np.stack([channels[f"Diffuse Color.{c}"] for c in "RGB"], -1).astype(np.float64)
-    return scene_view(cam).positions_from_depth(depth), colour
 
 
 def scene_view(cam):
@@ -216,43 +184,11 @@ def scene_view(cam):
                        np.array(cam.matrix_world.to_3x3().normalized()), fov_x, w, h)
 
 
-def near_nodes(blend: Path, index: int, linear: dict, depth: int, points: np.ndarray,
-               colour: np.ndarray) -> dict:
-    """The proposal (near_bake): each point's GI from the nearest leaves that see it, blended by
-    1 / distance^2 (warp.blend_nearest, the numpy warp's depth test per leaf), put in the viewer's frame
-    in place of its own GI term: rest + Diffuse Color x (GI near - the viewer's GI). Only the GI
-    term changes; three.js's layering of it is taken as Cycles' Diffuse Color. ``points`` and
-    ``colour``: camera_points. The first run bakes the tree for sun ``index``."""
-    from addon.core import warp
-    from addon.core.exr import read_cube_exr_bytes
-    from addon.core.store import Store
-    store = WORK / f"classroom_near_store_{index}_{depth}"
-    bake_s = baked_once(blend, store, near_bake(depth))
-    p = points.reshape(-1, 3)
-    seen = np.all(np.isfinite(p), axis=1)
-    with Store(store) as st:
-        light = st.meta["light_key"]
-        nodes = [n for n in st.nodes() if n.level == st.tree.depth and st.is_baked(n.key, light)]
-        refs = []
-        for n in nodes:
-            maps = read_cube_exr_bytes(st.map_bytes(n.key, light))
-            refs.append(warp.RefCube(np.asarray(n.centre), maps.gi.astype(np.float32), maps.depth))
-    ours = linear["gi"].reshape(-1, 3)
-    frames = {}  # count -> what the viewer's frame gains
-    for count in NEAR_COUNTS:
-        gi, accepted = warp.blend_nearest(p, refs, count)
-        near = np.where(accepted[:, None], gi, ours)
-        frames[count] = colour * (near - ours).reshape(colour.shape)
-    return {"frames": frames, "nodes": len(refs), "unseen": float(1 - accepted[seen].mean()),
-            "bake_seconds": bake_s}
-
-
 def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, linear: dict,
-                  near: dict, cycles_gi_term: tuple, picture: Path | None = None) -> dict:
-    """SSIMs of mixed frames through the store's view table (module docstring); of each side's
-    frame with the other's GI term (``cycles_gi_term``: cycles_gi); per tree in ``near``
-    (near_nodes), of Cycles' direct light and the rest with GI from the nodes near each point,
-    and of the viewer's frame with it; the deepest tree's picture to ``picture``."""
+                  cycles_gi_term: tuple) -> dict:
+    """SSIMs of mixed frames through the store's view table (module docstring), of each side's
+    frame with the other's GI term (``cycles_gi_term``: cycles_gi), and of the single-node
+    warp's frame."""
     from addon.core import view_lut
     table = cv2.imread(str(store / VIEW_NAME))[..., ::-1]
     shown = lambda x: view_lut.apply(table, x)  # noqa: E731
@@ -261,28 +197,17 @@ def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, lin
     truth = shown(cycles)
     lum = lambda x: float((x @ [0.2126, 0.7152, 0.0722]).mean())  # noqa: E731
     parts = {"linear_frames": grey_ssim(shown(linear["warp"]), truth),
-            "ours_lamps_cycles_rest": grey_ssim(shown(ours_lamps + cycles_rest), truth),
-            "cycles_lamps_ours_rest": grey_ssim(shown(cycles_lamps + ours_rest), truth),
-            "lamps_luminance_ratio": lum(ours_lamps) / lum(cycles_lamps),
-            "rest_luminance_ratio": lum(ours_rest) / lum(cycles_rest)}
+             "single_node": grey_ssim(shown(linear["single node"]), truth),
+             "ours_lamps_cycles_rest": grey_ssim(shown(ours_lamps + cycles_rest), truth),
+             "cycles_lamps_ours_rest": grey_ssim(shown(cycles_lamps + ours_rest), truth),
+             "lamps_luminance_ratio": lum(ours_lamps) / lum(cycles_lamps),
+             "rest_luminance_ratio": lum(ours_rest) / lum(cycles_rest)}
     # The GI terms swapped, each times Cycles' Diffuse Color (the light a diffuse surface sends
     # back): the viewer's frame with Cycles' GI is what a perfect bake and warp would give it.
     gi, colour = cycles_gi_term
     swap = colour * (gi - linear["gi"])
     parts["ours_with_cycles_gi"] = grey_ssim(shown(linear["warp"] + swap), truth)
     parts["cycles_with_our_gi"] = grey_ssim(shown(cycles - swap), truth)
-    parts["near"] = {}
-    for depth, run in near.items():
-        change = run.pop("frames")
-        parts["near"][depth] = {
-            "ssim": {c: grey_ssim(shown(cycles_lamps + ours_rest + d), truth)
-                     for c, d in change.items()},
-            "frame_ssim": {c: grey_ssim(shown(linear["warp"] + d), truth)
-                           for c, d in change.items()}, **run}
-        if picture is not None and depth == max(near):
-            cv2.imwrite(str(picture), np.concatenate(
-                [truth, shown(linear["warp"]), shown(linear["warp"] + change[max(change)])],
-                axis=1)[..., ::-1])
     return parts
 
 
@@ -319,20 +244,24 @@ def one_sun(index: int, turn) -> dict:
         cycles_reference(blend, lamps_path, lamps_only=True)
     linear = viewer_frame(store, view_path)
     np.savez_compressed(WORK / f"classroom_linear_{index}.npz", **linear)  # for diagnoses
-    points = camera_points(blend)
-    near = {d: near_nodes(blend, index, linear, d, *points) for d in NEAR_DEPTHS[index]}
     # Depends on the file, the sun and the samples only: rendered once (9 min).
     gi_term = cycles_gi(blend, WORK / f"classroom_gt_{index}_{quality.GT_SAMPLES}.npz")
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
-                          read_exr(lamps_path.with_suffix(".exr")), linear, near, gi_term,
-                          RESULTS / "classroom_near.png" if index == 0 else None)
-    ref, view = cv2.imread(str(ref_path)), cv2.imread(str(view_path))
+                          read_exr(lamps_path.with_suffix(".exr")), linear, gi_term)
+    single_path = view_path.with_name(view_path.stem + "_single.png")
+    ref, view, single = (cv2.imread(str(p)) for p in (ref_path, view_path, single_path))
     grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
-    grey = [grey_of(ref), grey_of(view)]
+    grey = [grey_of(ref), grey_of(view), grey_of(single)]
     ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
+    single_ssim = float(structural_similarity(grey[0], grey[2], data_range=1.0))
     lum = float(grey[1].mean() / grey[0].mean())
-    run = {"ssim": ssim, "luminance_ratio": lum, "bake_seconds": bake_s,
-           "reference_seconds": ref_s, "where": parts, "pair": np.concatenate([ref, view], axis=1)}
+    with Store(store) as st:
+        nodes = sum(1 for n in st.nodes() if st.is_baked(n.key, st.meta["light_key"]))
+    run = {"ssim": ssim, "single_node_ssim": single_ssim, "luminance_ratio": lum,
+           "bake_seconds": bake_s, "baked_nodes": nodes,
+           "reference_seconds": ref_s, "where": parts,
+           "resident_bytes": int(linear["resident_bytes"]), "resident_nodes": int(linear["nodes"]),
+           "pair": np.concatenate([ref, single, view], axis=1)}
     if index == 0:
         # The reference's own noise: the same render with another seed, compared alike (once, 7 min).
         again = WORK / f"classroom_cycles_seed{OTHER_SEED}_{index}.png"
@@ -343,52 +272,32 @@ def one_sun(index: int, turn) -> dict:
     return run
 
 
-def near_lines(runs: dict) -> list[str]:
-    """The report's section on the proposal (near_nodes)."""
-    rows = []
-    for name, run in runs.items():
-        where = run["where"]
-        rows.append([name, "the viewer's (the camera's node)", "-",
-                     f"{where['cycles_lamps_ours_rest']:.3f}", f"{where['linear_frames']:.3f}"])
-        for depth, tree in where["near"].items():
-            leaves = f"depth {depth}: {tree['nodes']} leaves, {tree['bake_seconds']:.0f} s"
-            rows += [[name, "the nearest leaf that sees the point" if c == 1 else
-                      f"the {c} nearest leaves that see it, blended", leaves,
-                      f"{tree['ssim'][c]:.3f}", f"{tree['frame_ssim'][c]:.3f}"] for c in NEAR_COUNTS]
-    unseen = max(t["unseen"] for r in runs.values() for t in r["where"]["near"].values())
-    deepest = max(runs[FILE_SUN]["where"]["near"])
-    return ["A proposal, measured and not built: each point's GI from the leaves near it instead "
-            "of from the camera's node, every leaf of a tree baked as `" + " ".join(near_bake("D"))
-            + "`. Each leaf's cube is sampled at the point with the warp's depth test "
-            "(warp.blend_nearest); the nearest that accept it are blended by 1 / distance^2. That "
-            "GI replaces the viewer's GI term in its own frame (times Cycles' Diffuse Color); the "
-            f"point is where the pixel's centre ray meets the scene. At most {unseen:.1%} of the "
-            "points, which no leaf sees, keep the viewer's GI. SSIM against Cycles, with Cycles' "
-            "direct light, and the viewer's own frame with that GI:", "",
-            *table(["sun", "GI term", "leaves", "Cycles' direct light + the rest",
-                    "the viewer's frame"], rows), "",
-            f"Left to right: Cycles, the viewer, the viewer with GI from the "
-            f"{max(NEAR_COUNTS)} leaves near each point (the file's sun, depth {deepest}); "
-            f"{CREDIT}:", "", "![the proposal](classroom_near.png)", ""]
-
-
 def main() -> dict:
     WORK.mkdir(parents=True, exist_ok=True)
     runs = {name: one_sun(i, turn) for i, (name, turn) in enumerate(SUNS.items())}
     pair = np.concatenate([r.pop("pair") for r in runs.values()], axis=0)
     pair = cv2.copyMakeBorder(pair, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
-    cv2.putText(pair, f"Cycles {REFERENCE_SAMPLES} spp (left) | viewer, GI warp (right) | "
-                      f"{CREDIT}", (6, pair.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(pair, f"Cycles {REFERENCE_SAMPLES} spp | viewer, single-node warp | viewer, "
+                      f"blended warp | {CREDIT}", (6, pair.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX,
+                0.4, (0, 0, 0), 1, cv2.LINE_AA)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(RESULTS / "classroom.png"), pair)
     result = {"suns": runs, "size": SIZE, "bake": list(BAKE)}
-    rows = [[name, f"{r['ssim']:.3f}", f"{r['luminance_ratio']:.2f}", f"{r['bake_seconds']:.0f} s",
+    rows = [[name, f"**{r['ssim']:.3f}**", f"{r['single_node_ssim']:.3f}",
+             f"{r['where']['ours_with_cycles_gi']:.3f}",
+             f"{r['ssim'] / r['where']['ours_with_cycles_gi']:.3f}",
+             f"{r['luminance_ratio']:.2f}",
+             f"{r['bake_seconds']:.0f} s, {r['baked_nodes']} nodes",
+             f"{r['resident_nodes']} nodes, {r['resident_bytes'] / 2 ** 20:.1f} MiB",
              f"{r['reference_seconds']:.0f} s"] for name, r in runs.items()]
     lines = ["# A real scene: the viewer against Cycles", "", __doc__.strip(), "",
              "Bake: `" + " ".join(BAKE) + "`.", "",
-             *table(["sun", "SSIM, viewer against Cycles", "mean luminance, viewer / Cycles",
-                     "bake", f"Cycles reference ({REFERENCE_SAMPLES} spp)"], rows), "",
+             *table(["sun", "SSIM, viewer (blended warp) against Cycles",
+                     "SSIM, viewer with the single-node warp",
+                     "SSIM, viewer with Cycles' own GI term (a perfect GI term)",
+                     "blended / perfect", "mean luminance, viewer / Cycles", "bake",
+                     "resident set (GPU)", f"Cycles reference ({REFERENCE_SAMPLES} spp)"],
+                    rows), "",
              f"Cycles against itself (the file's sun, seed {OTHER_SEED} against the file's seed, "
              f"compared alike): SSIM {runs[FILE_SUN]['reference_against_itself']:.3f}; what "
              "the reference's own noise costs.", "",
@@ -412,7 +321,8 @@ def main() -> dict:
                     [[name, f"{w['linear_frames']:.3f}", f"{w['ours_with_cycles_gi']:.3f}",
                       f"{w['cycles_with_our_gi']:.3f}"]
                      for name, w in ((n, r["where"]) for n, r in runs.items())]), "",
-             *near_lines(runs),
+             "Left to right: Cycles, the viewer with the single-node warp, the viewer with the "
+             "blended warp; one row per sun.", "",
              "![Cycles and the viewer, side by side](classroom.png)", "",
              f"Scene: {CREDIT}."]
     write("classroom", result, lines)

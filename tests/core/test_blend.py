@@ -241,3 +241,26 @@ def test_serving_walks_up_to_the_deepest_node_with_maps(level):
         got = blend.serving_keys(np.array([cell]), set(path[:have + 1]))
         assert got[0] == path[have]
     assert blend.serving_keys(np.array([cell]), set())[0] == 0
+
+
+def test_the_prebake_completes_the_scene_cameras_first_frame():
+    """Prebaked with the camera's rings, every lattice corner of the camera's first frame is
+    served by a node of the level it asks for: the finest ring's cells by their own leaves,
+    the rest by the coarser rings' nodes (neighbourhood.around), never by a fallback."""
+    from addon.core import neighbourhood, planning
+    tree = oct.Octree((-4.6, -6.1, -0.05), (4.6, 6.1, 3.15), 3)  # the classroom's bounds box
+    camera = np.array([3.4, -5.2, 1.3])
+    baked = set(planning.plan_prebake(tree, 1, [camera]))
+    plain = set(planning.plan_prebake(tree, 1, [camera], rings=False))
+    assert plain < baked and len(baked) < 8 ** 3 // 4  # a neighbourhood, not the tree
+    rings = neighbourhood.around(tree, camera, 3)
+    assert {int(k) for r in rings for k in r} <= baked
+    # Points the camera sees near it (within the finest ring's radius, less a cell) have all
+    # eight corners served by leaves.
+    rng = np.random.default_rng(0)
+    near = camera + rng.uniform(-1.0, 1.0, (500, 3)) * [1.2, 1.2, 0.6]
+    near = near[np.all((near > tree.min) & (near < tree.min + tree.size), axis=1)]
+    cells, _ = blend.lattice_corners(tree, 3, near)
+    keys = blend.serving_keys(cells, baked)
+    assert np.mean(keys == cells) > 0.95
+    assert np.all(keys > 0)

@@ -111,38 +111,3 @@ def test_ranking_puts_the_cube_near_the_camera_first():
     assert order[0] == 1 and len(order) == 3
 
 
-def test_blend_nearest_of_one_is_the_nearest_accepting_reference():
-    mesh, n = room_with_pillar(), 48
-    refs = [textured_cube(mesh, c, n, seed=i)
-            for i, c in enumerate([(0.0, 0.0, 0.0), (0.0, -1.5, 0.0), (-2.0, 1.0, 0.5)])]
-    cam = warp.Camera(np.array([0.0, -1.2, 0.0]), warp.look_at_rotation((1, 0.25, 0)),
-                      np.radians(70), 96, 64)
-    positions = view_positions(mesh, cam)
-    gi, used = warp.warp(positions, refs, fill=False)
-    blended, seen = warp.blend_nearest(positions, refs, count=1)
-    assert_array_equal(seen, (used >= 0).reshape(-1))
-    assert_allclose(blended.reshape(gi.shape), gi, rtol=1e-5, atol=1e-6)
-
-
-def test_blend_nearest_weights_the_references_that_see_a_point_by_inverse_square_distance():
-    mesh, n = room_with_pillar(), 32
-    near, far = (0.0, 1.0, 0.0), (0.0, -2.0, 0.0)
-    refs = [warp.RefCube(np.asarray(c, float), np.full((6, n, n, 3), v, np.float32),
-                         textured_cube(mesh, c, n).depth) for c, v in ((near, 1.0), (far, 3.0))]
-    # Two points on the wall at x = -4, seen by both; one on the wall at x = 4 behind the
-    # pillar from the near capture point only; one in the air, on no surface; none.
-    points = np.array([[-4.0, 0.0, 0.0], [-4.0, 1.5, 1.0], [4.0, -1.0, 0.0], [3.5, 0.0, 0.0],
-                       [np.nan] * 3])
-    gi, seen = warp.blend_nearest(points, refs, count=2)
-    w = 1.0 / np.linalg.norm(points[:2, None] - np.array([near, far]), axis=2) ** 2
-    assert_allclose(gi[:2, 0], (w * [1.0, 3.0]).sum(1) / w.sum(1), rtol=1e-6)
-    assert_array_equal(seen, [True, True, True, False, False])
-    assert_allclose(gi[2], 3.0)  # the near one does not see it: no weight
-    assert_array_equal(warp.blend_nearest(points, refs[:1], count=2)[1],
-                       [True, True, False, False, False])
-    assert np.all(gi[3:] == 0)
-    # count=1: the nearer reference's GI alone; more slots than references use what there is
-    assert_allclose(warp.blend_nearest(points[:2], refs, count=1)[0][:, 0], 1.0)
-    assert_allclose(warp.blend_nearest(points, refs, count=8)[0], gi)
-    with pytest.raises(ValueError, match="count >= 1"):
-        warp.blend_nearest(points, refs, count=0)

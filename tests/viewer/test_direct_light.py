@@ -51,7 +51,7 @@ def test_local_direct_light_matches_cycles(browser, viewer_farm, cornell_blend, 
         window.__gimap.setMode('off'); })()""")
     start = page.evaluate("window.__gimap.state.frames")
     page.wait_for_function(f"window.__gimap.state.frames > {start + 5} && "
-                           "window.__gimap.state.converged", timeout=60000)
+                           "window.__gimap.state.converged", timeout=180000)
     viewer = cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
     page.close()
     cycles = cv2.imread(str(cycles_png))

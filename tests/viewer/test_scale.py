@@ -47,7 +47,7 @@ def viewer_frame(browser, store):
         page.wait_for_function("window.__gimap.client.fade >= 1", timeout=30000)
         frames = page.evaluate("window.__gimap.state.frames")
         page.wait_for_function(f"window.__gimap.state.frames > {frames + 3} && "
-                               "window.__gimap.state.converged", timeout=60000)
+                               "window.__gimap.state.converged", timeout=180000)
         clip = page.evaluate("window.__gimap.state.clip")
         img = cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
         page.close()

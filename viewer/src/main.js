@@ -14,7 +14,9 @@ import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
 import { skyBox } from './sky.js';
 import { loadViewTable, ViewTransformPass } from './view_transform.js';
 
-const MODES = { off: 0, copy: 1, warp: 2 };
+// GI modes: off, copy (the paper's baseline without parallax), warp (the blended warp) and
+// single node (the paper's ranked references alone, the warp before the blend: for comparison).
+const MODES = { off: 0, copy: 1, warp: 2, 'single node': 3 };
 const WORLD_UP = new THREE.Vector3(0, 1, 0); // three.js's +Y, Blender's +Z (walking stays level)
 // How long the first frame waits for the first GI map (then it renders without).
 const FIRST_MAP_WAIT_MS = 1500;
@@ -68,13 +70,15 @@ vec3 giNormal = normalize(mat3(uGiToBlender) * inverseTransformDirection(normal,
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 if (uGiMode == 2 && (uGiBlendOn || uGiRefCount > 0)) {
   giA = giAt(giP, giNormal, true);
+} else if (uGiMode == 3 && uGiRefCount > 0) {
+  giA = giWarp(giP, uGiRefCount, true, uGiRefSlots);
 } else if (uGiMode == 1 && uGiRefCount > 0) {
   giA = vec4(giCopy(uGiRefSlots.x, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, giP), 0.0);
 }
 // Reflections from the node's radiance cube, into three.js's own indirect specular (its
 // Fresnel and roughness terms), where the specular lobe is worth a march; a rougher lobe sees
 // about the cosine-weighted mean of what arrives, the GI itself.
-if (uGiHasRefl && uGiMode == 2 && (material.metalness > 0.01 || material.roughness < 0.5)) {
+if (uGiHasRefl && (uGiMode == 2 || uGiMode == 3) && (material.metalness > 0.01 || material.roughness < 0.5)) {
   vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
   radiance += giReflect(uGiReflSlot, uGiRefl, giP, giR, uGiReach,
                         material.roughness, uGiHasSky, uGiSky, uGiSkyN);
