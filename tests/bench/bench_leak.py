@@ -26,17 +26,18 @@ import math
 import cv2
 import numpy as np
 
+from addon.core import octree as oct
 from addon.core import warp
 from addon.core.octree import Octree
 
 from common import RESULTS, WORK, table, write
-from bench_warp_quality import (bake_nodes, copy_lookup, forward_splat, render_ground_truth,
-                                viewer_references)
+from bench_warp_quality import (bake_nodes, batch_cells, blended, copy_lookup, forward_splat,
+                                render_ground_truth, viewer_references)
 import bench_warp_quality as quality
 
 DEPTHS = (2, 3)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(90)
-METHODS = ("copy", "3D image warping", "texture warp, 3 refs + fill")
+METHODS = ("copy", "3D image warping", "texture warp, 3 refs + fill", "blended warp")
 GRID_SPACINGS = (0.5, 1.0)  # metres between LightProbeGrid probes
 ALBEDO = 0.8  # the two rooms' one material
 TARGET = 0.01
@@ -83,6 +84,8 @@ def main() -> dict:
         needed = set()
         for cam in cams:
             needed.update(tree.leaf_path(cam.position))
+            for cell in batch_cells(tree, cam.position):  # the blended warp's batch
+                needed.update(oct.path_keys(cell))
         cubes, summary, seconds = bake_nodes(scene, tree, needed, WORK / f"leak_d{depth}")
         dark = {m: [] for m in METHODS}
         peak = {m: [] for m in METHODS}
@@ -94,7 +97,8 @@ def main() -> dict:
             gi = {"copy": copy_lookup(served, cam, positions),
                   "3D image warping": forward_splat(served, cam, positions),
                   "texture warp, 3 refs + fill": warp.warp(positions, ranked, fill=True,
-                                                           fallback=parent)[0]}
+                                                           fallback=parent)[0],
+                  "blended warp": blended(tree, cubes, cam.position, frame, ranked, parent)}
             for m, g in gi.items():
                 (dark if room == "dark" else lit)[m].append(luminance(g))
                 if room == "dark":

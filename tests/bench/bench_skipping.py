@@ -76,13 +76,19 @@ def load_cubes(root, light):
 
 
 def warp_walk(tree, cubes, cams, frames):
-    """Mean SSIM/PSNR of the viewer's method along the walk, with the leaf-ready tree."""
+    """Mean SSIM/PSNR of the viewer's method along the walk, with the leaf-ready tree: the
+    blended warp (addon/core/blend.py) at the level serving the camera, every baked node
+    available (a skipped node's ancestor serves its cells), the paper's references as its
+    fallback."""
+    from addon.core import blend
     from bench_warp_quality import scores, viewer_references
     rows = []
     for i, (cam, frame) in enumerate(zip(cams, frames)):
         ahead = cams[min(i + 1, len(cams) - 1)].position
         _, ranked, parent = viewer_references(tree, cubes, cam, cam.position, ahead)
-        gi, _ = warp.warp(frame["positions"], ranked, fill=True, fallback=parent)
+        level = max(oct.key_level(k) for k in tree.leaf_path(cam.position) if k in cubes)
+        gi, _ = blend.blended_warp(frame["positions"], frame.get("normals"), tree, level, cubes,
+                                   refs=ranked, fill=True, fallback=parent)
         rows.append(scores(np.asarray(gi, np.float64), frame))
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 

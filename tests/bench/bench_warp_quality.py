@@ -17,6 +17,10 @@ the camera itself. Methods side by side on the same maps:
 - texture warp, 1 ref: our depth-tested warp with the served node only, no hole fill;
 - texture warp, 3 refs + fill: served node, its parent and the next node on the walk, ranked by
   equation 3, hole fill and the parent as fallback (what the viewer does);
+- blended warp: each point's GI from the nodes serving the eight lattice corners around it
+  (addon/core/blend.py, what the viewer does now), with the served node's references as its
+  fallback; the nodes it has are those a batch (neighbourhood.around at the served level) at
+  t - latency brought;
 - three.js LightProbeGrid, the peer a web developer would pick today (its own table).
 
 SSIM and PSNR on Reinhard-tone-mapped images, of the GI term and of the composite
@@ -53,7 +57,8 @@ DEPTHS = (2, 3, 4)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(75)
 GT_SAMPLES = 1024  # no adaptive stopping: every pixel gets them all
 BAKE = BakeSettings(resolution=48, samples=64, noise_threshold=0.02, max_bounces=4, denoise=True)
-METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 refs + fill")
+METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 refs + fill",
+           "blended warp")
 #: three.js LightProbeGrid spacings (metres). Our depth-3 maps take 2.2 MB, a 0.15 m grid as
 #: much, but LightProbeGridWebGL bakes at most MAX_TEXTURE_SIZE probes (8192 on SwiftShader,
 #: 16384 on most GPUs): 0.3 m (5040 probes) is the densest that bakes here.
@@ -116,6 +121,7 @@ def render_ground_truth(scene, cams, seed: int = 0):
         depth[depth >= 1e9] = np.inf
         frames.append({"gi": np.stack([ch[f"Composite.Combined.{c}"] for c in "RGB"], -1),
                        "direct": get("Diffuse Direct"), "albedo": get("Diffuse Color"),
+                       "normals": get("Normal").astype(np.float64),
                        "positions": cam.positions_from_depth(depth)})
     if render.unrendered_sources(scene):
         # Their direct light: the same cameras with every lamp hidden and no bounce, moved from
@@ -361,6 +367,10 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dic
             for lat in (0, *LATENCIES_MS):
                 for when in (t - lat / 1000, t - lat / 1000 + lookahead):
                     needed.update(tree.leaf_path(walk.at(max(when, 0))[0]))
+        # What the blended warp's batches name along the walk (their rings at the leaf level).
+        for t in times:
+            for cell in batch_cells(tree, walk.at(t)[0]):
+                needed.update(oct.path_keys(cell))
         work = WORK / (f"quality_d{depth}" if label == "demo" else f"quality_{label}_d{depth}")
         cubes, summary, seconds = bake_nodes(scene, tree, needed, work, bounds)
         result["bake"][depth] = {"nodes": len(needed), "baked": summary.baked,
@@ -382,6 +392,7 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dic
                     "texture warp, 1 ref": warp.warp(positions, [served], fill=False)[0],
                     "texture warp, 3 refs + fill": warp.warp(positions, ranked, fill=True,
                                                              fallback=parent)[0],
+                    "blended warp": blended(tree, cubes, walk.at(then)[0], frame, ranked, parent),
                 }
                 for m, gi in results.items():
                     rows[m].append(scores(np.asarray(gi, np.float64), frame))
@@ -524,13 +535,36 @@ def viewer_references(tree, cubes, cam, here, ahead):
     return served, [candidates[i] for i in order], parent
 
 
+def batch_cells(tree, position) -> list[int]:
+    """The cells a viewer at ``position`` asks the farm for (neighbourhood.around at the leaf
+    level: the camera's served level once its leaf is in)."""
+    from addon.core import neighbourhood
+    return [int(k) for ring in neighbourhood.around(tree, position, tree.depth) for k in ring]
+
+
+def blended(tree, cubes, position, frame, ranked, parent):
+    """The blended warp of ``frame`` with the nodes a batch at ``position`` brought (the cells'
+    serving nodes and their ancestors among ``cubes``), the paper's references as fallback."""
+    from addon.core import blend
+    have = set()
+    for cell in batch_cells(tree, position):
+        have.update(k for k in oct.path_keys(cell) if k in cubes)
+    return blend.blended_warp(frame["positions"], frame.get("normals"), tree, tree.depth,
+                              {k: cubes[k] for k in have}, refs=ranked, fill=True,
+                              fallback=parent)[0]
+
+
 def warp_order(cam, candidates, diagonal):
     from addon.core.similarity import rank_references
     return rank_references(cam.position, cam.forward, [c.centre for c in candidates], diagonal)
 
 
-#: Issue 15's targets for ours (3 refs + fill) at 4 updates/s: GI SSIM per scene, composite.
-TARGET_GI = {"demo": 0.95, "classroom": 0.90}
+#: What ours (the blended warp) is held against: the baselines a user would otherwise run (the
+#: single-node texture warps are ours, shown beside it).
+BASELINES = ("copy", "3D image warping")
+#: Issue 15's targets for ours at 4 updates/s: GI SSIM per scene, composite (issue 26 asks the
+#: classroom for 0.80).
+TARGET_GI = {"demo": 0.95, "classroom": 0.80}
 TARGET_COMPOSITE = 0.95
 
 
@@ -551,11 +585,11 @@ def report(results: dict, out: Path = RESULTS) -> dict:
     for label, r in results.items():
         depth = max(r["depths"])
         m = r["depths"][depth]["250"]
-        base = max((x for x in METHODS[:-1]), key=lambda x: m[x]["ssim_gi"])
+        base = max(BASELINES, key=lambda x: m[x]["ssim_gi"])
         grid = max(r["probe_grid"].values(), key=lambda g: g["ssim_gi"])
         target = TARGET_GI.get(label)
         ahead = all(r["depths"][d][lat][ours]["ssim_gi"] > max(
-            [r["depths"][d][lat][x]["ssim_gi"] for x in METHODS[:-1]] + [grid["ssim_gi"]])
+            [r["depths"][d][lat][x]["ssim_gi"] for x in BASELINES] + [grid["ssim_gi"]])
             for d in r["depths"] for lat in r["depths"][d])
         met = (target is None or m[ours]["ssim_gi"] >= target) and \
             m[ours]["ssim_composite"] >= TARGET_COMPOSITE and ahead
