@@ -23,7 +23,8 @@ from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
 
 ROUNDS, FRAMES = 4, 5
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
-#: A small prebake (the root and the camera's path): the first map is what is measured.
+#: A small prebake (the root, the camera's path and its rings): the first map is what is
+#: measured.
 FIRST_BAKE = ("--depth", "2", "--levels", "0", "--res", "16", "--samples", "8", "--no-denoise")
 
 
@@ -44,9 +45,54 @@ def first_frames(name: str, blend: Path) -> dict:
         page.wait_for_function("window.__gimap.timing && window.__gimap.timing.firstGi",
                                timeout=300000)
         timing = page.evaluate("window.__gimap.timing")
+        timing["walk"] = walk(page)
         browser.close()
     timing["glb_bytes"] = (store / "scene.glb").stat().st_size
     return timing
+
+
+#: The walk of walk(): this many seconds, from the scene camera along its view, level.
+WALK_S, WALK_SPEED = 10.0, 0.8
+
+
+def walk(page) -> dict:
+    """Walk the camera WALK_S seconds at WALK_SPEED m/s along its view (level), through the
+    frame loop: the bytes of maps fetched a second, the batches sent, the nodes resident and
+    their GPU memory; and the nodes the walk asks the farm for, the blended warp's batches
+    (neighbourhood.around at each frame's position) against the camera's root path alone (the
+    single-node design before it)."""
+    from addon.core import neighbourhood
+    from addon.core import octree as oct
+    out = page.evaluate("""async ([seconds, speed]) => {
+      const g = window.__gimap, c = g.client;
+      const frame = () => new Promise((r) => requestAnimationFrame(() => r()));
+      const dir = new g.camera.position.constructor();
+      g.camera.getWorldDirection(dir); dir.y = 0; dir.normalize();
+      const start = g.camera.position.clone(), bytes0 = c.stats.bytes, asked0 = c.asked;
+      const t0 = performance.now(), path = [];
+      while (performance.now() - t0 < seconds * 1000) {
+        const t = (performance.now() - t0) / 1000;
+        const p = start.clone().addScaledVector(dir, speed * t);
+        const target = p.clone().add(dir);
+        g.camera.position.copy(p); g.controls.target.copy(target); g.controls.update();
+        path.push(c.space.toBlender(p.toArray()));
+        await frame();
+      }
+      const s = (performance.now() - t0) / 1000;
+      return { seconds: s, bytesPerSecond: (c.stats.bytes - bytes0) / s, batches: c.asked - asked0,
+               resident: c.cache.size, residentBytes: c.resident.bytes, path,
+               bounds: c.bounds, depth: c.tree.depth };
+    }""", [WALK_S, WALK_SPEED])
+    tree = oct.Octree(out["bounds"]["min"], out["bounds"]["max"], out["depth"])
+    inside = [p for p in out.pop("path") if tree.locate_point_key(p)]
+    single, blended = set(), set()
+    for p in inside:
+        single.update(tree.leaf_path(p))
+        for ring in neighbourhood.around(tree, p, tree.depth):
+            for cell in ring.tolist():
+                blended.update(oct.path_keys(cell))
+    out.update(nodes_single=len(single), nodes_blended=len(blended))
+    return out
 
 
 def main() -> dict:
@@ -97,11 +143,26 @@ def main() -> dict:
              "A fresh browser at 1280 x 720, milliseconds from navigation start: the manifest, "
              "scene.glb fetched and parsed, the first lit frame (direct light, shaders "
              "compiled), the first frame with GI (the first map fetched and decoded). Stores "
-             "with a small prebake (root and camera path, 16 px). The classroom is \"Japanese "
+             "with a small prebake (root, camera path and the cells around it, 16 px). The "
+             "classroom is \"Japanese "
              "Classroom\" by NovaZeeke (CC-BY 3.0).", "",
              *table(["scene", "scene.glb", "manifest ms", "glb parsed ms", "first lit frame ms",
                      "first locate answered ms", "first map decoded ms", "first GI frame ms"],
                     first_rows), "",
+             "## A walk", "",
+             f"From the first GI frame, the camera walks {WALK_S:.0f} s at {WALK_SPEED} m/s along "
+             "its view, level, through the frame loop (the farm renders what the batches queue "
+             "meanwhile): bytes of maps fetched a second, batches sent, resident nodes and "
+             "their GPU memory (the texture array), and the nodes the walk asks for: the "
+             "blended warp's batches (the cells around each position, with their root paths) "
+             "against the camera's root path alone (the single-node design).", "",
+             *table(["scene", "seconds", "maps fetched", "batches", "resident nodes",
+                     "resident set (GPU)", "nodes asked for, blended", "nodes asked for, single node"],
+                    [[name, f"{t['walk']['seconds']:.1f}", f"{t['walk']['bytesPerSecond'] / 1024:.0f} KiB/s",
+                      t["walk"]["batches"], t["walk"]["resident"],
+                      f"{t['walk']['residentBytes'] / 2 ** 20:.1f} MiB",
+                      t["walk"]["nodes_blended"], t["walk"]["nodes_single"]]
+                     for name, t in firsts.items()]), "",
              "The viewer asks for the camera's node before its first frame and waits up to "
              "1.5 s for the maps, so the first lit frame has GI and its shaders are compiled "
              "once. Before that change the first frame had no GI and the frame that first bound "
