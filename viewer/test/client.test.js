@@ -44,3 +44,60 @@ test('the hysteresis band is per axis: flat bounds keep thin margins in z', () =
   assert.notEqual(client.leafFor(p), client.leaf);
   assert.equal(client.leafFor([50.3, 50.3, z + 0.5 * HYSTERESIS * cell[2]]), client.leaf);
 });
+
+// The resident set's bookkeeping without a GPU (three's textures are plain objects until drawn).
+function residentClient() {
+  const client = new GIClient({ ...manifest, depth: 2 }, '', 10 * 2 * 6 * 2 * 4 * 2); // 10 slots of 2 px
+  client.ensureResident(2);
+  return client;
+}
+
+function addBuffer(client, key, level, lightKey = client.lightKey) {
+  const slot = client.takeSlot();
+  const url = `/maps/${lightKey}/${level}/${key}.png`;
+  const buf = { key, level, lightKey, url, centre: client.tree.nodeCentre(key), n: 2, slot,
+                lastUsed: client.frame, fresh: true };
+  client.cache.set(url, buf);
+  return buf;
+}
+
+test('each cell points at the deepest resident node serving it, an ancestor until its own arrives', () => {
+  const client = residentClient();
+  const root = addBuffer(client, 1, 0);
+  const level1 = [8, 9, 10, 11, 12, 13, 14, 15].map((k) => addBuffer(client, k, 1));
+  // The batch says every level-2 cell is served by its leaf; only one leaf has arrived.
+  const cells = [];
+  for (let k = 64; k < 128; k++) cells.push([k, cells.length]);
+  const nodes = cells.map(([k]) => ({ key: k, level: 2, url: `/maps/${client.lightKey}/2/${k}.png`, fresh: true }));
+  client.setAround({ level: 2, cells, nodes });
+  const leaf = addBuffer(client, 64, 2);
+  client.position = client.tree.nodeCentre(64);
+  client.buildCells();
+  const { cells: window } = client.resident;
+  assert.equal(client.resident.window, 4);
+  assert.equal(window[0] - 1, leaf.slot);               // cell (0, 0, 0): its leaf
+  assert.equal(window[1] - 1, level1[0].slot);          // cell (1, 0, 0): its parent, node 8
+  assert.equal(window[2] - 1, level1[1].slot);          // cell (2, 0, 0): node 9
+  assert.ok(window.every((v) => v > 0));                // nothing without a node
+  assert.ok(root.slot >= 0);
+  // A new node fades in from what the cell showed before.
+  const next = addBuffer(client, 65, 2);                // cell (1, 0, 0)'s own leaf arrives
+  client.buildCells();
+  assert.equal(window[1] - 1, next.slot);
+  assert.equal(client.fading.get(next.slot), 0);
+  assert.equal(client.resident.table[4 * (client.resident.slots + next.slot)] - 1, level1[0].slot);
+});
+
+test('a full set evicts the least recently used node that nothing shows, never a shown one', () => {
+  const client = residentClient();
+  const bufs = [];
+  for (let i = 0; i < 10; i++) bufs.push(addBuffer(client, 64 + i, 2));
+  client.shownIn = new Map([[64, bufs[0]], [65, bufs[1]]]);
+  bufs.forEach((b, i) => { b.lastUsed = 100 - i; });   // the last added is the least recent
+  const slot = client.takeSlot();
+  assert.equal(slot, bufs[9].slot);
+  assert.ok(!client.cache.has(bufs[9].url) && client.cache.has(bufs[0].url));
+  for (let i = 2; i < 9; i++) client.takeSlot();        // every node not shown goes
+  assert.equal(client.takeSlot(), null);                // then nothing: the shown ones stay
+  assert.ok(client.cache.has(bufs[0].url) && client.cache.has(bufs[1].url));
+});
