@@ -121,7 +121,8 @@ def render_ground_truth(scene, cams, seed: int = 0):
         depth[depth >= 1e9] = np.inf
         frames.append({"gi": np.stack([ch[f"Composite.Combined.{c}"] for c in "RGB"], -1),
                        "direct": get("Diffuse Direct"), "albedo": get("Diffuse Color"),
-                       "normals": get("Normal").astype(np.float64),
+                       "normals": np.stack([ch[f"{vl.name}.Normal.{c}"] for c in "XYZ"],
+                                           -1).astype(np.float64),
                        "positions": cam.positions_from_depth(depth)})
     if render.unrendered_sources(scene):
         # Their direct light: the same cameras with every lamp hidden and no bounce, moved from
