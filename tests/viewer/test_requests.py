@@ -26,6 +26,9 @@ def page(browser, viewer_farm):
     page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || window.__gimap.error)",
                            timeout=90000)
     assert page.evaluate("window.__gimap.error || ''") == ""
+    # The counts are of the requests the camera's moves cause: node-ready and light events from
+    # renders that other tests queued on the shared farm would add upgrades at random moments.
+    page.evaluate("window.__gimap.client.onEvent = () => {}")
     yield page
     page.close()
 
