@@ -14,7 +14,14 @@ VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
 VIEWER_SOURCES := $(shell find viewer/src -type f) viewer/index.html viewer/warp_test.html viewer/probe_grid.html \
 	viewer/vite.config.js viewer/package-lock.json
 
-.PHONY: setup viewer chromium demo test bench extension clean
+# Every Blender the extension claims besides the main venv's 5.0: each LTS release's bpy module
+# in its own venv, for the tests marked every_blender (tests/blender/test_blender_versions.py).
+OTHER_BLENDERS := 4.2.23 4.5.18
+BLENDER_TEST_PACKAGES := numpy==1.26.4 OpenEXR==3.5.3 zstandard==0.26.0 pytest==9.2.0 \
+	httpx==0.29.0 trimesh==5.2.0 rtree==1.4.1 opencv-contrib-python-headless==4.10.0.84
+BLENDER_VENVS := $(foreach v,$(OTHER_BLENDERS),.venvs/blender-$(basename $(v))/.installed)
+
+.PHONY: setup viewer chromium blenders demo test bench extension clean
 
 setup: $(VENV)/.installed
 
@@ -22,6 +29,15 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+blenders: $(BLENDER_VENVS)
+
+.venvs/blender-%/.installed: Makefile
+	test -x .venvs/blender-$*/bin/python || $(PYTHON) -m venv .venvs/blender-$*
+	.venvs/blender-$*/bin/python -m pip install -q --upgrade pip
+	.venvs/blender-$*/bin/python -m pip install -q bpy==$(filter $*.%,$(OTHER_BLENDERS)) \
+	  $(BLENDER_TEST_PACKAGES)
 	touch $@
 
 viewer: viewer/dist/index.html
@@ -42,7 +58,7 @@ demo: setup viewer
 	test $$rc -eq 0
 	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS) --split-tolerance 0.2
 
-test: setup viewer chromium
+test: setup viewer chromium blenders
 	cd viewer && node --test test/
 	$(PY) -m pytest
 

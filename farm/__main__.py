@@ -130,6 +130,7 @@ def serve_main(argv) -> int:
     import uvicorn
     from addon.core.store import StoreError
     from .app import Farm, asgi_app
+    from .backends import blender_refusal
     from . import security
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -150,6 +151,12 @@ def serve_main(argv) -> int:
         print(f"python -m farm serve: error: scene file {args.blend} does not exist",
               file=sys.stderr)
         return 2
+    if farm.rendering:
+        # One line and exit 2, never workers that fail to open the file, again and again.
+        why = blender_refusal(farm.blend)
+        if why:
+            print(f"python -m farm serve: error: cannot render {why}", file=sys.stderr)
+            return 2
     try:
         farm.connect()
     except Exception as err:  # Ray's errors are many kinds; each is one line here
@@ -208,4 +215,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if "bpy" in sys.modules:  # bake and scene: the bpy module's exit can crash (see there)
+        from addon.blender.compat import exit_process
+        exit_process(code)
+    sys.exit(code)

@@ -17,12 +17,13 @@ from __future__ import annotations
 import hashlib
 import logging
 import multiprocessing as mp
+import re
 import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from addon.core import render_task as rt, tempdirs
+from addon.core import blendfile, render_task as rt, tempdirs
 
 log = logging.getLogger("gimap.farm.backends")
 SPAWN = mp.get_context("spawn")
@@ -58,6 +59,23 @@ class SceneFile:
         if hashlib.sha256(data).hexdigest() != self.hash:
             raise WorkerLost(f"{self.path} changed since the farm started; restart the farm")
         return data
+
+
+def blender_refusal(blend) -> str | None:
+    """Why this machine's workers must not render the scene file ``blend`` (saved by a newer
+    Blender than the bpy module they import), or None. Read from the file's header and the
+    installed module's version: the server process never imports bpy."""
+    from importlib import metadata
+    try:
+        installed = metadata.version("bpy")
+    except metadata.PackageNotFoundError:
+        return "the bpy module is not installed here (pip install -e . installs it)"
+    this = tuple(int(part) for part in re.findall(r"\d+", installed)[:3])
+    try:
+        why = blendfile.refusal(blendfile.saved_version(blend), this)
+    except (OSError, blendfile.BlendFileError) as err:
+        return str(err)
+    return f"{blend}: {why}" if why else None
 
 
 # -- local --------------------------------------------------------------------------------------
@@ -177,7 +195,8 @@ class RayWorker:
         except ray.exceptions.RayError as err:
             self.close()
             reason = _first_line(err)
-            kind = WorkerCannotStart if "DeviceError" in str(err) else WorkerLost
+            cannot = any(name in str(err) for name in ("DeviceError", "SceneTooNew"))
+            kind = WorkerCannotStart if cannot else WorkerLost
             raise kind(f"actor failed to start: {reason}") from None
         self.node, self.pid, self.device = info["node"], info["pid"], info["device"]
         self.ident = f"actor pid {self.pid} on node {self.node[:8]} ({self.device})"

@@ -19,11 +19,15 @@ import tempfile
 
 import psutil
 
-from addon.core import render_task as rt, tempdirs
+from addon.core import blendfile, render_task as rt, tempdirs
 
 
 class SceneMismatch(RuntimeError):
     pass
+
+
+class SceneTooNew(RuntimeError):
+    """The scene was saved by a newer Blender than this worker's (a retry cannot cure it)."""
 
 
 class WorkerCore:
@@ -50,6 +54,9 @@ class WorkerCore:
         """Open the scene from its bytes (scripts never run)."""
         path = self._dir / f"{scene_hash[:16]}.blend"
         path.write_bytes(blend)
+        why = blendfile.refusal(blendfile.saved_version(path), self.bpy.app.version)
+        if why:  # a Ray node with an older bpy than the farm's: say so, never render it wrong
+            raise SceneTooNew(f"this worker cannot render the scene: {why}")
         self.bpy.ops.wm.open_mainfile(filepath=str(path), use_scripts=False)
         scene = self.bpy.context.scene
         scene.render.use_persistent_data = True
@@ -119,7 +126,11 @@ def _local_worker(conn, max_renders: int, memory_limit_mb: float, device: str) -
         if msg[0] == "stop":
             return
         if msg[0] == "scene":
-            core.load(msg[1], msg[2])
+            try:
+                core.load(msg[1], msg[2])
+            except SceneTooNew as err:
+                conn.send(("error", f"{type(err).__name__}: {err}"))
+                return
             conn.send(("loaded", msg[1]))
             continue
         for result in core.run(msg[1]):

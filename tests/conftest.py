@@ -29,3 +29,20 @@ def cornell_store(cornell_blend, tmp_path_factory):
     out = tmp_path_factory.mktemp("stores") / "cornell"
     proc = run_farm("bake", cornell_blend, "--out", out, *TINY_BAKE, "--json", check=True)
     return out, json.loads(proc.stdout)
+
+
+_EXIT_STATUS = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS["status"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """A run that imported the bpy module in-process leaves without the module's exit handlers,
+    which crash on Blender 4.2 after a glTF export (addon.blender.compat.exit_process)."""
+    import sys
+    if "bpy" in sys.modules and "status" in _EXIT_STATUS:
+        from addon.blender.compat import exit_process
+        exit_process(_EXIT_STATUS["status"])

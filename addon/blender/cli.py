@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..core import octree as oct, planning, tempdirs
+from ..core import blendfile, octree as oct, planning, tempdirs
 from ..core.octree import Octree
 from ..core.settings import DEVICE_CHOICES, BakeSettings, SettingsError, check_depth
 from ..core.store import Store, StoreError
@@ -115,6 +115,12 @@ def _open_blend(path: Path) -> None:
         raise InputError(f"scene file {path} does not exist")
     if not os.access(path, os.R_OK):
         raise InputError(f"scene file {path} cannot be read")
+    try:
+        why = blendfile.refusal(blendfile.saved_version(path), bpy.app.version)
+    except (OSError, blendfile.BlendFileError) as err:
+        raise InputError(f"cannot open {path} as a .blend file: {err}") from None
+    if why:
+        raise InputError(f"cannot bake {path}: {why}")
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
     try:
         bpy.ops.wm.open_mainfile(filepath=str(path), use_scripts=False)
@@ -268,6 +274,10 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         # The farm renders missing nodes from this file: the artist's own (the add-on bakes the
         # saved file itself, never a temporary copy).
         store.set_meta("blend_path", str(Path(bpy.data.filepath).resolve()))
+        # Which Blender the farm must run to render missing nodes from it (README, "Blender
+        # versions"): the file's, or newer.
+        store.set_meta("blender", {"file_saved_by": blendfile.version_text(bpy.data.version[:2]),
+                                   "baked_with": bpy.app.version_string})
         store.set_meta("device", used_device)
         store.set_meta("excluded_objects", excluded)
         starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []

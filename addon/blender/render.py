@@ -31,7 +31,7 @@ from ..core.exr import CubeMaps
 from ..core.settings import BakeSettings
 from ..core.tolerances import CYCLES_BACKGROUND_DEPTH
 from ..core import tempdirs
-from . import device
+from . import compat, device
 from .scene_query import scene_diagonal, view_layer_of
 
 
@@ -77,26 +77,9 @@ def saved_state(scene, view_layer):
     return restored(_settings_targets(scene, view_layer))
 
 
-def _denoise_tree(scene, view_layer):
-    """Compositor tree: OpenImageDenoise on the Diffuse Indirect pass (with normals) to the output.
-
-    Cycles' own denoiser only touches the Combined pass; the GI pass needs its own Denoise node.
-    """
-    tree = bpy.data.node_groups.new("gimap_denoise", "CompositorNodeTree")
-    layers = tree.nodes.new("CompositorNodeRLayers")
-    layers.scene = scene
-    layers.layer = view_layer.name
-    denoise = tree.nodes.new("CompositorNodeDenoise")
-    out = tree.nodes.new("NodeGroupOutput")
-    tree.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
-    tree.links.new(layers.outputs["Diffuse Indirect"], denoise.inputs["Image"])
-    tree.links.new(layers.outputs["Normal"], denoise.inputs["Normal"])
-    tree.links.new(denoise.outputs[0], out.inputs[0])
-    return tree
-
-
-#: The denoise compositor tree of the render_setup in progress, per scene name.
-_DENOISE_TREES: dict = {}
+#: The denoise compositor (compat.DenoiseCompositor) of the render_setup in progress, per scene
+#: name.
+_DENOISERS: dict = {}
 #: Per scene name, while render_setup runs: whether faces get the direct light of the world and
 #: emissive surfaces added (unrendered_sources found some).
 _ADD_DIRECT: dict = {}
@@ -160,7 +143,7 @@ def render_setup(scene, settings: BakeSettings):
     tmpdir = tempdirs.new("faces")
     cam_data = bpy.data.cameras.new("gimap_face_camera")
     cam = bpy.data.objects.new("gimap_face_camera", cam_data)
-    tree = None
+    denoiser = None
     with saved_state(scene, view_layer):
         try:
             scene.collection.objects.link(cam)
@@ -181,8 +164,7 @@ def render_setup(scene, settings: BakeSettings):
             r.use_motion_blur = False
             r.use_multiview = False
             im = r.image_settings
-            im.media_type = "MULTI_LAYER_IMAGE"
-            im.file_format = "OPEN_EXR_MULTILAYER"
+            compat.set_file_format(im, "OPEN_EXR_MULTILAYER")
             im.color_depth = "32"
             im.exr_codec = "NONE"
             c.use_denoising = False
@@ -192,23 +174,23 @@ def render_setup(scene, settings: BakeSettings):
             # Made whatever the settings: probe cubes are always denoised. The render layer node
             # has a Normal socket only while the pass is on.
             view_layer.use_pass_normal = True
-            # Before the tree: its render layer node has a socket per pass that is on.
+            # Before the compositor: its render layer node has a socket per pass that is on.
             _ADD_DIRECT[scene.name] = bool(unrendered_sources(scene))
             view_layer.use_pass_diffuse_direct = _ADD_DIRECT[scene.name]
-            tree = _denoise_tree(scene, view_layer)
-            _DENOISE_TREES[scene.name] = tree
+            denoiser = compat.DenoiseCompositor(scene, view_layer, "Diffuse Indirect")
+            _DENOISERS[scene.name] = denoiser
             configure(scene, settings)
             scene.camera = cam
             r.filepath = str(tmpdir / "face.exr")
             yield cam, tmpdir, view_layer.name
         finally:
-            _DENOISE_TREES.pop(scene.name, None)
+            _DENOISERS.pop(scene.name, None)
             _ADD_DIRECT.pop(scene.name, None)
             scene.camera = None
             bpy.data.objects.remove(cam)
             bpy.data.cameras.remove(cam_data)
-            if tree is not None:
-                bpy.data.node_groups.remove(tree)
+            if denoiser is not None:
+                denoiser.remove()
             shutil.rmtree(tmpdir, ignore_errors=True)
 
 
@@ -227,11 +209,7 @@ def configure(scene, settings: BakeSettings) -> None:
     # glossy surfaces in the viewer; Cycles' own denoiser cleans the Combined pass.
     c.use_denoising = settings.glossy and settings.denoise
     view_layer.use_pass_normal = settings.denoise
-    if settings.denoise:
-        scene.compositing_node_group = _DENOISE_TREES[scene.name]
-        r.use_compositing = True
-    else:
-        scene.compositing_node_group = None
+    _DENOISERS[scene.name].use(settings.denoise)
 
 
 # -- one node --------------------------------------------------------------------------------
@@ -241,8 +219,10 @@ def _read_face(path: Path, layer: str, settings: BakeSettings, light_pass="Diffu
     channels = {}
     for part in exr.parts:
         channels.update({name: ch.pixels for name, ch in part.channels.items()})
-    prefix = "Composite.Combined." if settings.denoise else f"{layer}.{light_pass}."
-    gi = np.stack([channels[prefix + c] for c in "RGB"], axis=-1)
+    if settings.denoise:
+        gi = np.stack([channels[f"Composite.Combined.{c}"] for c in "RGB"], axis=-1)
+    else:
+        gi = np.stack(compat.pass_channels(channels, layer, light_pass, "RGB"), axis=-1)
     depth = channels[f"{layer}.Depth.Z"].astype(np.float32)
     depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
     glossy = None
@@ -285,13 +265,13 @@ def render_unrendered_direct(scene, cam, outdir: Path, layer: str, centre, face:
     lamps = [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
     c = scene.cycles
     bounces, denoise_combined = c.max_bounces, c.use_denoising
-    tree = _DENOISE_TREES[scene.name]
+    denoiser = _DENOISERS[scene.name]
     try:
         for o in lamps:
             o.hide_render = True
         c.max_bounces = 0
         c.use_denoising = False
-        _denoise_input(tree, "Diffuse Direct")
+        denoiser.feed("Diffuse Direct")
         direct, _, _ = render_face(scene, cam, outdir, layer, centre, face,
                                    dataclasses.replace(settings, glossy=False),
                                    light_pass="Diffuse Direct")
@@ -299,15 +279,8 @@ def render_unrendered_direct(scene, cam, outdir: Path, layer: str, centre, face:
         for o in lamps:
             o.hide_render = False
         c.max_bounces, c.use_denoising = bounces, denoise_combined
-        _denoise_input(tree, "Diffuse Indirect")
+        denoiser.feed("Diffuse Indirect")
     return direct
-
-
-def _denoise_input(tree, light_pass: str) -> None:
-    """Feed the denoise tree's Denoise node from ``light_pass`` of the render layer."""
-    layers = next(n for n in tree.nodes if n.type == "R_LAYERS")
-    denoise = next(n for n in tree.nodes if n.type == "DENOISE")
-    tree.links.new(layers.outputs[light_pass], denoise.inputs["Image"])
 
 
 def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSettings,

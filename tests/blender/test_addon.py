@@ -20,6 +20,10 @@ from addon.core.store import BAKED, Store  # noqa: E402
 from helpers import TINY_BAKE, run_farm  # noqa: E402
 
 
+#: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
+pytestmark = pytest.mark.every_blender
+
+
 @pytest.fixture
 def scene(cornell_blend, tmp_path):
     # The artist's own file, in this test's folder: the bake saves it when it has changes.
@@ -102,6 +106,7 @@ def test_the_store_records_the_artists_own_file_saved_first(scene, tmp_path):
     assert Path(bpy.data.filepath) == artist  # saved in place, not as a copy
     with Store(tmp_path / "store") as store:
         assert Path(store.meta["blend_path"]) == artist.resolve()
+    pytest.importorskip("fastapi", reason="the farm runs on its own Python, not in every Blender")
     from farm.app import Farm
     farm = Farm(tmp_path / "store", workers=1)
     assert farm.rendering and farm.blend == artist.resolve() and farm.not_rendering is None

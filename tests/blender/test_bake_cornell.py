@@ -7,6 +7,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import OpenEXR
 
 from addon.core import cube
@@ -15,6 +16,10 @@ from support.geometry import cube_depth, load_scene
 from support.preview import write_preview
 
 from helpers import ROOT, TINY_BAKE, run_farm
+
+#: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
+pytestmark = pytest.mark.every_blender
+
 
 TALL_BLOCK_NODE = 11  # level 1, (i, j, k) = (1, 1, 0): its centre is inside the tall block
 TALL_BLOCK = ((0.2, 0.2, 0.0), (0.9, 0.9, 1.2))

@@ -9,6 +9,10 @@ import pytest
 from helpers import ROOT, TINY_BAKE, run_farm
 
 
+#: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
+pytestmark = pytest.mark.every_blender
+
+
 @pytest.fixture
 def garbage_blend(tmp_path):
     path = tmp_path / "garbage.blend"
@@ -53,8 +57,8 @@ def test_blender_door_bakes_the_open_file_like_the_module_door(cornell_blend, tm
     code = ("import sys, bpy\n"
             f"bpy.ops.wm.open_mainfile(filepath={str(cornell_blend)!r}, use_scripts=False)\n"
             "import addon\naddon.register()\n"
-            "from addon.blender import cli\n"
-            "sys.exit(cli.gimap_command(sys.argv[1:]))\n")
+            "from addon.blender import cli, compat\n"
+            "compat.exit_process(cli.gimap_command(sys.argv[1:]))\n")
     proc = subprocess.run([sys.executable, "-c", code, "bake", "--out", str(tmp_path / "s"),
                            *TINY_BAKE, "--json"], cwd=ROOT, capture_output=True, text=True,
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, timeout=300)

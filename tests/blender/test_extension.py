@@ -8,6 +8,10 @@ import pytest
 
 from helpers import ROOT
 
+#: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
+pytestmark = pytest.mark.every_blender
+
+
 INSTALL = r'''
 import sys, bpy, addon_utils
 zip_path = sys.argv[1]

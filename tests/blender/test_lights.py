@@ -12,6 +12,10 @@ from mathutils import Euler, Matrix, Vector  # noqa: E402
 from addon.blender import lights, render  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
 
+#: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
+pytestmark = pytest.mark.every_blender
+
+
 TINY = BakeSettings(resolution=8, samples=32, denoise=False)
 #: Where the light goes: off-centre and tilted towards the red wall, in world space.
 TARGET_LOCATION = (-0.45, 0.3, 1.7)

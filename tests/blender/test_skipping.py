@@ -12,6 +12,10 @@ from addon.core.octree import Octree  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
 from addon.core.store import BAKED, SKIPPED_INVALID, SKIPPED_NOT_NEEDED, Store  # noqa: E402
 
+#: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
+pytestmark = pytest.mark.every_blender
+
+
 TINY = BakeSettings(resolution=8, samples=4, denoise=True)
 
 

@@ -1,4 +1,5 @@
-"""addon.core stays pure: numpy and the standard library only (OpenEXR in exr.py), never bpy."""
+"""addon.core stays pure: numpy and the standard library only (OpenEXR in exr.py, zstandard in
+blendfile.py), never bpy."""
 
 import ast
 import subprocess
@@ -9,7 +10,8 @@ from helpers import ROOT
 
 CORE = ROOT / "addon" / "core"
 ALLOWED = {"numpy"}
-ALLOWED_PER_MODULE = {"exr.py": {"OpenEXR"}}
+# OpenEXR comes with the extension as wheels; zstandard ships with Blender's Python.
+ALLOWED_PER_MODULE = {"exr.py": {"OpenEXR"}, "blendfile.py": {"zstandard"}}
 
 
 def top_level_imports(path: Path) -> set[str]:

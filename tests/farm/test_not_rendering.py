@@ -47,3 +47,22 @@ def test_workers_asked_for_a_missing_device_say_so(cornell_store, tmp_path):
     assert why and f"no {missing.upper()} device here" in why, why
     log = (store / f"serve_{server.port}.log").read_text()
     assert "NOT RENDERING: a local worker cannot start" in log and "Traceback" not in log
+
+
+def test_a_scene_saved_by_a_newer_blender_stops_the_farm_with_one_line(cornell_store, tmp_path):
+    """The farm's workers would open the file with data lost (Blender 4.5 opening a 5.0 file) or
+    not at all (4.2): it says which Blender the file needs and exits 2 before any worker starts."""
+    import subprocess
+    import sys
+    from helpers import ROOT
+    store = copy(cornell_store, tmp_path)
+    future = tmp_path / "future.blend"
+    future.write_bytes(b"BLENDER17-01v0900" + bytes(64))  # the 5.0 header, Blender 9.0
+    proc = subprocess.run([sys.executable, "-m", "farm", "serve", "--store", str(store),
+                           "--blend", str(future), "--port", "1"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("python -m farm serve: error: cannot render"), \
+        proc.stderr
+    assert "saved by Blender 9.0" in lines[0] and "bpy==9.0.*" in lines[0]
