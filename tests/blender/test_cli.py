@@ -80,3 +80,27 @@ def test_help_lists_the_options():
     for option in ("--out", "--depth", "--levels", "--res", "--samples", "--bounds",
                    "--denoise", "--json"):
         assert option in proc.stdout
+
+
+def test_an_adaptive_bake_splits_only_where_it_pays(cornell_blend, tmp_path):
+    """``--adaptive``: the children the root predicts within the tolerance are skipped as not
+    needed (a loose tolerance), all of them are baked at a tight one; the store says which."""
+    from addon.core.store import BAKED, SKIPPED_NOT_NEEDED, Store
+    runs = {}
+    for tolerance in (0.05, 0.5):
+        out = tmp_path / f"store_{tolerance}"
+        proc = run_farm("bake", cornell_blend, "--out", out, "--adaptive", "--depth", "1",
+                        "--levels", "0", "--res", "8", "--samples", "4", "--no-denoise",
+                        "--split-tolerance", tolerance, "--json", check=True)
+        summary = json.loads(proc.stdout)
+        with Store(out) as store:
+            light = store.meta["light_key"]
+            statuses = [store.status(n.key, light) for n in store.nodes()]
+            assert store.meta["split_tolerance"] == tolerance
+        assert summary["failed"] == 0 and summary["probes"] >= 7
+        assert statuses.count(BAKED) == summary["baked"]
+        assert statuses.count(SKIPPED_NOT_NEEDED) == summary["skipped_not_needed"]
+        runs[tolerance] = summary
+    assert runs[0.05]["baked"] == 9 and runs[0.05]["skipped_not_needed"] == 0
+    # The root and the camera's node are kept whatever their probes say.
+    assert runs[0.5]["baked"] >= 2 and runs[0.5]["skipped_not_needed"] >= 5
