@@ -155,7 +155,7 @@ def serve_main(argv) -> int:
         # One line and exit 2, never workers that fail to open the file, again and again.
         why = blender_refusal(farm.blend)
         if why:
-            print(f"python -m farm serve: error: cannot render {why}", file=sys.stderr)
+            print(f"python -m farm serve: error: NOT RENDERING: {why}", file=sys.stderr)
             return 2
     try:
         farm.connect()

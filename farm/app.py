@@ -18,6 +18,7 @@ import json
 import logging
 import math
 import re
+import sqlite3
 import threading
 import time
 from dataclasses import asdict
@@ -38,13 +39,13 @@ from addon.core import render_task as rt, tempdirs
 from addon.core.exr import read_cube_exr
 from addon.core.settings import BakeSettings
 from addon.core import view_lut
-from addon.core.store import GLTF_NAME, VIEW_NAME, WORLD_NAME, Store
+from addon.core.store import GLTF_NAME, VIEW_NAME, WORLD_NAME, Store, StoreError
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 from . import encoding as enc
 from . import published
 from .backends import LocalBackend, RayBackend, SceneFile
-from .maptree import Answer, MapTree
+from .maptree import Answer, MapTree, UnknownLight
 from .metrics import metrics_text
 from .workers import Supervisor
 from .writer import Writer
@@ -62,6 +63,9 @@ LIGHT_REACH = 2.0
 MAX_ENERGY = 1e7
 #: Event messages a WebSocket subscriber may fall behind by before events are dropped for it.
 EVENT_BACKLOG = 1024
+#: How long an operator's change (a light, the blocklist) waits for the store to record it,
+#: behind the writer's queue.
+STORE_WAIT_SECONDS = 30.0
 
 
 def light_update_model(tree) -> type[BaseModel]:
@@ -101,7 +105,8 @@ class ErrorBody(BaseModel):
 ERRORS = {status: {"model": ErrorBody, "description": what} for status, what in (
     (400, "Bad request (a Host that is not allowed among them)"), (404, "Not found"),
     (403, "A page of an origin that is not allowed"), (413, "Body too large"),
-    (422, "Validation error"), (429, "Too many requests: see Retry-After"))}
+    (422, "Validation error"), (429, "Too many requests: see Retry-After"),
+    (503, "The store cannot record a change now (nothing changed)"))}
 #: The operator's token (farm/security.py checks it; declared here for the API's users).
 OPERATOR = HTTPBearer(auto_error=False, scheme_name="operator token",
                       description="the operator's token: `--token` or GIMAP_FARM_TOKEN")
@@ -145,24 +150,31 @@ class BodyLimit:
         declared = dict(scope.get("headers") or []).get(b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > self.limit):
             return await _too_large(send, self.limit)
-        seen = 0
+        seen, answered = 0, False
 
         async def limited():
-            nonlocal seen
+            # A streamed (chunked) body past the limit: answered here, and the app is told the
+            # client went (an exception raised into it would become its own 400 or 500).
+            nonlocal seen, answered
+            if answered:
+                return {"type": "http.disconnect"}
             message = await receive()
             seen += len(message.get("body", b""))
             if seen > self.limit:
-                raise _TooLarge()
+                answered = True
+                await _too_large(send, self.limit)
+                return {"type": "http.disconnect"}
             return message
 
+        async def unless_answered(message):
+            if not answered:
+                await send(message)
+
         try:
-            await self.app(scope, limited, send)
-        except _TooLarge:
-            await _too_large(send, self.limit)
-
-
-class _TooLarge(Exception):
-    pass
+            await self.app(scope, limited, unless_answered)
+        except Exception:
+            if not answered:
+                raise  # the app's own error; after our 413 its complaint about the body is moot
 
 
 async def _too_large(send, limit):
@@ -192,14 +204,23 @@ class Farm:
                  max_light_states: int = 32, device: str = "auto"):
         self.root = Path(store_root)
         with Store(self.root) as store:
-            self.meta = store.meta
-            self.resolution = store.resolution
-            self.maptree = MapTree(store, heat_capacity=heat_capacity)
+            try:
+                self.meta = store.meta
+                self.resolution = store.resolution
+                self.maptree = MapTree(store, heat_capacity=heat_capacity)
+                settings = self.meta.get("bake_settings") or {"resolution": self.resolution}
+                self.settings = BakeSettings(**settings)
+            except (KeyError, TypeError, ValueError) as err:  # SettingsError is a ValueError
+                raise StoreError(f"the store at {self.root} has damaged metadata "
+                                 f"({type(err).__name__}: {err})") from None
         if split_tolerance is not None:  # else the store's (an adaptive bake sets it)
             self.maptree.split_tolerance = split_tolerance or None
         self.events = EventHub()
-        settings = self.meta.get("bake_settings") or {"resolution": self.resolution}
-        self.settings = BakeSettings(**settings)
+        #: One light change at a time, from the answer's state to its event (change_light).
+        self._light_lock = threading.Lock()
+        #: The last light change made: what a viewer that (re)connects is told first.
+        self.light_announced = {"seq": 0, "light_key": self.maptree.light_key,
+                                "lights": self.maptree.lights}
         recorded = self.meta.get("blend_path")
         blend = blend or recorded
         self.blend = Path(blend) if blend and Path(blend).is_file() else None
@@ -290,6 +311,36 @@ class Farm:
                 except Exception:
                     log.exception("could not write heat to the store")
 
+    def change_light(self, name: str, changes: dict) -> dict:
+        """Change one dynamic light for every visitor; returns the light_changed event.
+
+        One change at a time: the new state is recorded in the store first (when that fails,
+        nothing changed: memory, events and renders keep the old state), then made current,
+        then announced with a sequence number, so viewers get changes in the order they were
+        made and each answer's key and lights are one state. KeyError for no such light;
+        OSError, sqlite3.Error or TimeoutError when the store cannot record it.
+        """
+        with self._light_lock:
+            key, lights = self.maptree.changed_lights(name, changes)
+            self.writer.persist_light(key, lights).result(STORE_WAIT_SECONDS)
+            self.maptree.set_lights(lights)
+            event = {"type": "light_changed", "seq": self.light_announced["seq"] + 1,
+                     "light_key": key, "lights": lights}
+            self.light_announced = {k: event[k] for k in ("seq", "light_key", "lights")}
+            self.events.publish(event)
+        try:  # made and announced; the cap's deletions are the store's housekeeping
+            self.writer.cap_light_states().result(STORE_WAIT_SECONDS)
+        except Exception:
+            log.exception("could not delete the light states past the cap")
+        return event
+
+    def clear_failures(self, key: int | None = None) -> list[tuple[int, str]]:
+        """Clear the blocklist (of node ``key``, or all of it), in memory and in the store;
+        the pairs cleared."""
+        pairs = self.maptree.clear_failures(key)
+        self.writer.clear_failures(pairs).result(STORE_WAIT_SECONDS)
+        return pairs
+
     def _on_stored(self, result: rt.RenderResult, version: str | None) -> None:
         if result.outcome not in (rt.BAKED, rt.CARRIED_OVER):
             return
@@ -374,6 +425,40 @@ def _bad(status: int, field: str, message: str, kind: str = "value_error"):
                                          "type": kind}])
 
 
+def _operation_ids_per_method(app: FastAPI) -> None:
+    """One operationId per operation: FastAPI names a GET-and-HEAD route's operations after
+    one of its methods, the same id twice (and warns). Each gets its own method's name."""
+    import warnings
+    make = app.openapi
+
+    def openapi():
+        if app.openapi_schema is None:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Duplicate Operation ID")
+                schema = make()
+            for ops in schema["paths"].values():
+                for method, op in ops.items():
+                    if isinstance(op, dict) and "operationId" in op:
+                        stem = re.sub(r"_(get|head|put|post|delete|patch|options)$", "",
+                                      op["operationId"])
+                        op["operationId"] = f"{stem}_{method}"
+            app.openapi_schema = schema
+        return app.openapi_schema
+    app.openapi = openapi
+
+
+def allowed_methods(app, scope) -> list[str]:
+    """The methods of every route whose path matches the request's (one path may have a
+    route per method: GET and DELETE /failures)."""
+    from starlette.routing import Match
+    methods = set()
+    for route in app.router.routes:
+        if getattr(route, "methods", None) and route.matches(
+                {**scope, "method": next(iter(route.methods))})[0] == Match.FULL:
+            methods |= route.methods
+    return sorted(methods)
+
+
 def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app):
@@ -388,6 +473,7 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                   openapi_url=f"{API}/openapi.json", docs_url=None, redoc_url=None,
                   responses=ERRORS)
     _offline_docs(app)
+    _operation_ids_per_method(app)
     app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     tree = farm.maptree.tree
     lo, hi = tree.min, tree.min + tree.size
@@ -422,6 +508,8 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
                      light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None):
         try:
             answer = farm.maptree.locate((x, y, z), light)
+        except UnknownLight as err:
+            _bad(404, "query.light", err.args[0], "not_found")
         except ValueError as err:
             _bad(422, "query.x", str(err))
         return Response(locate_response(farm, answer), media_type="application/json")
@@ -440,6 +528,8 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
         nodes, as in a locate answer. Neighbours are not visits; missing nodes are queued."""
         try:
             answer, lv, cells = farm.maptree.around((x, y, z), light, level)
+        except UnknownLight as err:
+            _bad(404, "query.light", err.args[0], "not_found")
         except ValueError as err:
             _bad(422, "query.x", str(err))
         return Response(json.dumps(around_json(answer, lv, cells)).encode(),
@@ -497,12 +587,27 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
         changes = {k: list(v) if isinstance(v, tuple) else v
                    for k, v in update.model_dump(exclude_none=True).items()}
         try:
-            key, lights = farm.maptree.update_light(name, changes)
+            event = farm.change_light(name, changes)
         except KeyError:
             _bad(404, "path.name", f"no dynamic light named {name!r}", "not_found")
-        farm.writer.persist_light(key, lights).result(30)
-        farm.events.publish({"type": "light_changed", "light_key": key, "lights": lights})
-        return {"light_key": key, "lights": lights}
+        except (OSError, sqlite3.Error, StoreError, TimeoutError) as err:
+            log.error("light change of %s not made: the store cannot record it: %s", name, err)
+            _bad(503, "path.name", f"the store cannot record the light change ({err}); "
+                 "nothing changed", "service_unavailable")
+        return {k: event[k] for k in ("seq", "light_key", "lights")}
+
+    @app.delete(f"{API}/failures", tags=["operator"], summary="Clear the blocklist",
+                **secured)
+    def clear_failures():
+        """Forget every recorded failure: blocklisted nodes are rendered again when asked
+        for (after the cause, a bad material, a missing texture, is fixed)."""
+        return {"cleared": [{"key": k, "light_key": lk} for k, lk in farm.clear_failures()]}
+
+    @app.delete(f"{API}/failures/{{key}}", tags=["operator"],
+                summary="Clear one node's failures", **secured)
+    def clear_node_failures(key: Annotated[int, PathParam(ge=1, le=MAX_KEY)]):
+        """Forget the failures recorded for one node, for every light key."""
+        return {"cleared": [{"key": k, "light_key": lk} for k, lk in farm.clear_failures(key)]}
 
     @app.get(f"{API}/failures", tags=["operator"], summary="Blocklisted nodes")
     def failures():
@@ -529,7 +634,7 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
         q: asyncio.Queue = asyncio.Queue(maxsize=EVENT_BACKLOG)
         farm.events.queues.add(q)
         try:
-            await ws.send_json({"type": "hello", "light_key": farm.maptree.light_key})
+            await ws.send_json({"type": "hello", **farm.light_announced})
             while True:
                 await ws.send_json(await q.get())
         except (WebSocketDisconnect, RuntimeError):
@@ -597,8 +702,10 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
     async def http_error(request, exc: StarletteHTTPException):
         detail = exc.detail if isinstance(exc.detail, list) else \
             [{"loc": [], "msg": str(exc.detail), "type": "http_error"}]
-        return JSONResponse({"detail": detail}, status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+        headers = dict(getattr(exc, "headers", None) or {})
+        if exc.status_code == 405:  # every method of the path, not only its first route's
+            headers["Allow"] = ", ".join(allowed_methods(app, request.scope))
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request, exc: RequestValidationError):
@@ -668,7 +775,7 @@ class FastLocate:
         try:
             answer = self.farm.maptree.locate(p, light.decode() if light else None)
             return locate_response(self.farm, answer)
-        except ValueError:
+        except (ValueError, UnknownLight):
             return None  # the route says why
 
 

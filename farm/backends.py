@@ -262,7 +262,9 @@ class RayBackend:
         if self._started_ray:
             _reachable(address)
             t0 = time.perf_counter()
-            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+            # No address: a Ray of our own, "local", never one nobody named (RAY_ADDRESS, or a
+            # cluster someone started on this machine, which ray.init would join by itself).
+            ray.init(address=address or "local", include_dashboard=False, log_to_driver=False,
                      configure_logging=False)
             log.info("Ray %s in %.1fs: %s", "joined" if address else "started",
                      time.perf_counter() - t0, ray.cluster_resources())

@@ -61,6 +61,11 @@ BLOCK_AFTER_FAILURES = 3
 NEIGHBOUR_PRIORITY = 0.5
 
 
+class UnknownLight(LookupError):
+    """A light key that names no light state of the farm: nothing may be queued for it (a
+    visitor with random keys would fill the queue with tasks nobody renders)."""
+
+
 @dataclass(frozen=True)
 class Served:
     key: int
@@ -190,6 +195,16 @@ class MapTree:
             return sorted((k, lk, n) for (k, lk), n in self._failures.items()
                           if n >= BLOCK_AFTER_FAILURES)
 
+    def clear_failures(self, key: int | None = None) -> list[tuple[int, str]]:
+        """Forget the failures counted for every node (or for node ``key``, every light key):
+        a blocklisted node is rendered again when asked for. Returns the (key, light key)
+        pairs cleared (the writer clears them in the store: Farm.clear_failures)."""
+        with self._lock:
+            pairs = sorted(i for i in self._failures if key is None or i[0] == key)
+            for ident in pairs:
+                del self._failures[ident]
+        return pairs
+
     def subtree_heat(self, key: int) -> int:
         """Visits of the leaves below (or at) a node: O(1), kept up to date per visit."""
         return self._subtree_heat.get(key, 0)
@@ -230,6 +245,8 @@ class MapTree:
     def locate(self, position, light: str | None = None) -> Answer:
         """Answer a viewer at ``position`` (Blender world space, (3,) finite) for ``light``."""
         light = light or self.light_key
+        if light not in self.light_states:
+            raise UnknownLight(f"no light state with key {light}")
         p = np.asarray(position, dtype=np.float64).reshape(3)
         leaf = self.tree.locate_point_key(p)
         if leaf == 0:
@@ -380,18 +397,16 @@ class MapTree:
 
     # -- lights ----------------------------------------------------------------------------
 
-    def update_light(self, name: str, changes: dict) -> tuple[str, dict]:
-        """Change one dynamic light (read, change and switch as one step, so concurrent
-        changes of different lights all land); returns (light key, light state)."""
+    def changed_lights(self, name: str, changes: dict) -> tuple[str, dict]:
+        """The light state (its key, its lights) that changing the dynamic light ``name`` by
+        ``changes`` would make; nothing switches (Farm.change_light records it first).
+        KeyError when there is no such light."""
         with self._lock:
             if name not in self.lights:
                 raise KeyError(name)
             lights = {k: dict(v) for k, v in self.lights.items()}
-            lights[name].update(changes)
-            changed = self._switch(lights)
-        if changed:
-            self._after_switch()
-        return self.light_key, lights
+        lights[name].update(changes)
+        return light_key_of(lights), lights
 
     def set_lights(self, lights: dict) -> str:
         """Switch to a new dynamic light state; returns its light key."""

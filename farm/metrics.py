@@ -59,6 +59,11 @@ class FarmCollector:
                       "workers replaced after failing several tasks in a row",
                       ws.replaced_for_failures if ws else 0)
         yield counter("worker_recycles_total", "workers recycled", ws.recycles if ws else 0)
+        yield counter("worker_losses_total", "render attempts lost to a worker that died, hung "
+                      "or went (never counted against the node)", ws.worker_losses if ws else 0)
+        yield counter("server_errors_total", "render attempts lost to the server (building the "
+                      "task, storing the result); the worker is kept",
+                      ws.server_errors if ws else 0)
         yield gauge("workers_busy", "workers rendering now", ws.busy if ws else 0)
         yield counter("light_changes_total", "light changes", mt.counters["light_changes"])
         yield gauge("light_states", "light states known (capped by --max-light-states)",

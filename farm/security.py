@@ -22,11 +22,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import ipaddress
 import json
 import logging
 import math
+import re
 import secrets
 import time
 from dataclasses import dataclass, field
@@ -45,10 +47,14 @@ MAX_CLIENTS = 10000
 
 
 def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` keeps the farm to this machine's one user at a desk: localhost,
+    127.0.0.1 and ::1 only. Other loopback addresses (127.0.0.2, 127.1.2.3) are often given to
+    containers or other users' services: treated as beyond loopback, so they get a token."""
     if host in ("localhost", ""):
         return True
     try:
-        return ipaddress.ip_address(host).is_loopback
+        return ipaddress.ip_address(host) in (ipaddress.ip_address("127.0.0.1"),
+                                              ipaddress.ip_address("::1"))
     except ValueError:
         return False
 
@@ -232,9 +238,21 @@ def guard(app, policy: Policy, routes=()):
     return FarmGuard(app, policy, routes)
 
 
+#: A request's line and headers, in all (uvicorn has no cap: a 16 MB header was answered 200).
+MAX_HEADER_BYTES = 64 * 1024
+_HOST = re.compile(rb"^(?:[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                   rb"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?"
+                   rb"|\[[0-9A-Fa-f:.]+\])(?::[0-9]{1,5})?$")
+
+
+class _Refused(Exception):
+    """Raised in a parser callback once the request has been answered: parsing stops."""
+
+
 class GuardedHttpTools(HttpToolsProtocol):
     """uvicorn's httptools protocol with a deadline for a request's headers and for its body
-    (uvicorn has none: a client sending a byte a minute held a connection for good)."""
+    (uvicorn has none: a client sending a byte a minute held a connection for good), a cap on
+    the headers' size (431), and one well-formed Host header per request (else 400)."""
 
     header_timeout = 10.0
     body_timeout = 30.0
@@ -242,13 +260,56 @@ class GuardedHttpTools(HttpToolsProtocol):
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
         self._deadline = None
+        self._header_bytes = 0  # of the request whose headers are coming (None: none is)
+        self._answered = False
         self._arm(self.header_timeout)
+
+    def data_received(self, data: bytes) -> None:
+        # Counted as they arrive, before the parser buffers them: a huge header never fills
+        # memory. (A body arriving in the same packet counts too: a request with small headers
+        # and its 16 KiB body is still far below the cap.)
+        if self._header_bytes is not None and not self._answered:
+            self._header_bytes += len(data)
+            if self._header_bytes > MAX_HEADER_BYTES:
+                self._answer(431, "Request Header Fields Too Large", ["header"],
+                             f"request line and headers over {MAX_HEADER_BYTES} bytes",
+                             "too_large")
+        if self._answered:
+            return
+        with contextlib.suppress(_Refused):
+            super().data_received(data)
 
     def on_message_begin(self) -> None:
         super().on_message_begin()
+        self._header_bytes = 0
         self._arm(self.header_timeout)
 
+    def _answer(self, status: int, reason: str, loc: list, msg: str, kind: str) -> None:
+        """Answer with a JSON error and close the connection."""
+        body = json.dumps({"detail": [{"loc": loc, "msg": msg, "type": kind}]}).encode()
+        self.transport.write(
+            f"HTTP/1.1 {status} {reason}\r\ncontent-type: application/json\r\n"
+            f"content-length: {len(body)}\r\nconnection: close\r\n\r\n".encode() + body)
+        self._answered = True
+        self._disarm()
+        self.transport.close()
+
+    def _refuse(self, *answer) -> None:
+        """Inside a parser callback: answer, and stop parsing."""
+        self._answer(*answer)
+        raise _Refused()
+
+    def send_400_response(self, msg: str) -> None:
+        if not self._answered:  # uvicorn's answer to a parser error, unless ours went out
+            super().send_400_response(msg)
+
     def on_headers_complete(self) -> None:
+        hosts = [v for n, v in self.headers if n == b"host"]
+        if len(hosts) > 1 or (hosts and not _HOST.match(hosts[0])):
+            self._refuse(400, "Bad Request", ["header", "host"],
+                         "one Host header, a host name or address with an optional port",
+                         "value_error")
+        self._header_bytes = None
         super().on_headers_complete()
         if self.parser.should_upgrade():  # a WebSocket: its own protocol takes the transport
             self._disarm()

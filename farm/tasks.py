@@ -1,8 +1,11 @@
 """Render tasks: the state machine of one (node, light key) render, and the priority queue.
 
-States: queued -> running -> done, or running -> queued again (retried after a worker died or
-hung or the render failed, at most MAX_RETRIES times, each retry later than the one before) ->
-failed. A task is identified by (node key, light key): asking again for a queued task merges
+States: queued -> running -> done, or running -> queued again (retried, each retry later than
+the one before) -> failed. Two counts decide: ``attempts``, renders that failed (the node's
+fault: at most MAX_RETRIES retries, then failed, and the map tree blocklists a node that failed
+too often), and ``losses``, attempts lost to no fault of the node (its worker died, hung past the
+timeout or its Ray node went; the server could not build the task or store the result): at most
+MAX_LOSSES, then failed for now, never blocklisted (a later visit asks for it again). A task is identified by (node key, light key): asking again for a queued task merges
 into it (its priority can only rise).
 
 The queue owns its condition variable and never calls out while holding it: ``take`` pops the
@@ -20,6 +23,10 @@ from dataclasses import dataclass, field
 
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 MAX_RETRIES = 2
+#: Attempts a task may lose to workers or the server before it is given up for now.
+MAX_LOSSES = 5
+#: A lost attempt's backoff never grows past this.
+MAX_BACKOFF_SECONDS = 30.0
 #: A retried task waits this long, doubled at each further retry (a flaky node backs off).
 RETRY_BACKOFF_SECONDS = 0.5
 
@@ -38,6 +45,8 @@ class Task:
     centre: tuple
     state: str = QUEUED
     attempts: int = 0
+    #: Attempts lost to a worker or to the server, not to the node (see the module docstring).
+    losses: int = 0
     error: str | None = None
     #: True for work asked for by a position (dropped when nobody is near any more); False for
     #: work that a light change queued (kept while its light key is current).
@@ -70,10 +79,20 @@ class Task:
         """After a failed attempt: back to queued (later, backing off) while retries remain,
         else failed."""
         self.attempts += 1
-        self.move(QUEUED if self.attempts <= MAX_RETRIES else FAILED, error)
+        return self._retry(self.attempts <= MAX_RETRIES, self.attempts, error, now)
+
+    def retry_after_loss(self, error: str, now: float | None = None) -> str:
+        """After an attempt lost to a worker or the server: back to queued (elsewhere, later)
+        while MAX_LOSSES allows, else failed for now."""
+        self.losses += 1
+        return self._retry(self.losses <= MAX_LOSSES, self.losses, error, now)
+
+    def _retry(self, again: bool, count: int, error: str, now: float | None) -> str:
+        self.move(QUEUED if again else FAILED, error)
         if self.state == QUEUED:
             now = time.monotonic() if now is None else now
-            self.ready_at = now + RETRY_BACKOFF_SECONDS * 2 ** (self.attempts - 1)
+            self.ready_at = now + min(MAX_BACKOFF_SECONDS,
+                                      RETRY_BACKOFF_SECONDS * 2 ** (count - 1))
         return self.state
 
 

@@ -25,6 +25,7 @@ from addon.core.store import map_relpath
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
 
 from .backends import WorkerCannotStart, WorkerLost
+from .writer import StorageError
 from .maptree import BLOCK_AFTER_FAILURES
 from .tasks import DONE, FAILED, QUEUED, Task
 
@@ -43,6 +44,10 @@ class WorkerStats:
     restarts: int = 0
     recycles: int = 0
     replaced_for_failures: int = 0
+    #: Attempts lost to workers (died, hung, gone) and to the server (could not build the task
+    #: or store the result): never a node's failure.
+    worker_losses: int = 0
+    server_errors: int = 0
     render_seconds: float = 0.0
     busy: int = 0
 
@@ -163,9 +168,21 @@ class Supervisor:
             task = self.maptree.queue.take(keep=self.maptree.wanted, timeout=0.5)
             if task is None:
                 continue
+            try:
+                payload = self.task_payload(task)
+            except Exception as err:  # the server's (a map file it cannot read): keep the worker
+                log.exception("slot %d: cannot build the task for node %d", slot, task.key)
+                self.stats.server_errors += 1
+                self._lost(task, f"the server could not build the task: {err}")
+                continue
             self.stats.busy += 1
             try:
-                outcome = self._render(worker, task)
+                outcome = self._render(worker, task, payload)
+            except StorageError as err:  # the server's disk: the worker did its part
+                log.error("slot %d: %s", slot, err)
+                self.stats.server_errors += 1
+                self._lost(task, str(err))
+                continue
             except Exception as err:  # WorkerLost, or anything unforeseen: the same remedy
                 if self._stop.is_set():
                     return
@@ -179,7 +196,8 @@ class Supervisor:
                 self._drop_worker(slot, worker)
                 worker = None
                 self.stats.restarts += 1
-                self._failed(task, str(err))
+                self.stats.worker_losses += 1
+                self._lost(task, str(err))
                 continue
             finally:
                 self.stats.busy -= 1
@@ -207,14 +225,23 @@ class Supervisor:
                     self.stats.recycles += 1
                 worker = None
 
-    def _render(self, worker, task: Task) -> rt.RenderResult:
-        """Render ``task`` on ``worker``; every result goes to the writer; the last as stored."""
-        payload = self.task_payload(task)
+    def _render(self, worker, task: Task, payload: rt.RenderTask) -> rt.RenderResult:
+        """Render ``task`` on ``worker``; every result goes to the writer; the last as stored.
+        StorageError when the writer could not store one (the worker's further results are
+        read all the same: it stays in step for its next task)."""
         started = time.perf_counter()
-        stored = None
+        stored, storage_error = None, None
         for result in worker.render(payload, self.task_timeout):
-            stored = self.writer.store_result(result).result()
+            if storage_error is not None:
+                continue
+            try:
+                stored = self.writer.store_result(result).result()
+            except StorageError as err:
+                storage_error = err
+                continue
             self._count(stored, worker)
+        if storage_error is not None:
+            raise storage_error
         if stored is None:
             raise WorkerLost("the worker returned no result")
         self.stats.render_seconds += time.perf_counter() - started
@@ -235,6 +262,17 @@ class Supervisor:
                 oct.key_level(result.key), result.light_key[:8], result.outcome,
                 f" ({result.quality})" if result.outcome == rt.BAKED else "", result.seconds,
                 worker.ident, f": {result.reason}" if result.reason else "")
+
+    def _lost(self, task: Task, error: str) -> None:
+        """An attempt lost to a worker or the server: not the node's failure (nothing is
+        recorded against it, it is never blocklisted for it); retried elsewhere, backing off,
+        and given up for now after MAX_LOSSES (a later visit asks for it again)."""
+        if task.retry_after_loss(error) == QUEUED:
+            self.maptree.queue.requeue(task)
+            return
+        log.error("node %d (light %s): given up for now after %d lost attempts: %s", task.key,
+                  task.light_key[:8], task.losses, error.splitlines()[0] if error else "")
+        self.maptree.queue.finish(task)
 
     def _failed(self, task: Task, error: str, recorded: bool = False) -> None:
         """A failed attempt: recorded (never over good maps; a FAILED result the writer has

@@ -28,6 +28,11 @@ from . import published
 log = logging.getLogger("gimap.farm.writer")
 
 
+class StorageError(RuntimeError):
+    """The store (its disk) could not record something: the server's fault, never a node's or a
+    worker's."""
+
+
 class Writer:
     """Owns the store for writing. Methods submit a job and return its Future.
 
@@ -69,16 +74,25 @@ class Writer:
         return self._pool.submit(self._store_result, result)
 
     def persist_light(self, light: str, state: dict) -> Future:
-        """Record a light state, and the map tree's current one as the store's (jobs of
-        concurrent changes may run in any order: the last one to run records the newest)."""
+        """Record a light state as the store's current one. Called before the map tree switches
+        to it (Farm.change_light): a change the store cannot record is not made, and a restart
+        comes back to the last change that was made."""
         def job():
             self.store.put_light_state(state)
-            current = self.maptree.light_key
-            self.store.put_light_state(self.maptree.light_state(current))
-            self.store.set_meta("light_key", current)
-            self.store.touch_light_state(current)
-            self._cap_light_states(current)
+            self.store.set_meta("light_key", light)
+            self.store.touch_light_state(light)
         return self._pool.submit(job)
+
+    def clear_failures(self, pairs) -> Future:
+        """Delete the recorded failures of (key, light key) ``pairs``."""
+        def job():
+            for key, light in pairs:
+                self.store.clear_failure(key, light)
+        return self._pool.submit(job)
+
+    def cap_light_states(self) -> Future:
+        """Delete the light states past the cap (after a light change)."""
+        return self._pool.submit(lambda: self._cap_light_states(self.maptree.light_key))
 
     def _cap_light_states(self, current: str) -> None:
         """Delete the least recently used light states (and their maps) past the cap, never
@@ -143,7 +157,10 @@ class Writer:
         try:
             self.store.put_light_state(self.maptree.light_state(result.light_key))
             maps = self.store.apply_result(result)
-        except (rt.InvalidResult, KeyError, OSError, ValueError, sqlite3.Error) as err:
+        except (OSError, sqlite3.Error) as err:  # the disk's, not the result's: nothing recorded
+            raise StorageError(f"the store cannot record the result for node {result.key}: "
+                               f"{err}") from None
+        except (rt.InvalidResult, KeyError, ValueError) as err:
             self.refused += 1
             log.error("refused the result for node %d (light %s): %s", result.key,
                       result.light_key, err)
@@ -152,12 +169,15 @@ class Writer:
             self.store.apply_result(result)
             maps = None
         version = None
-        if result.outcome == rt.BAKED:
-            version = BakeSettings.from_json(result.settings_json).hash
-            self._publish(result.key, result.light_key, version, maps)
-        elif result.outcome == rt.CARRIED_OVER:
-            version = self.store.map_info(result.key, result.light_key)["settings_hash"]
-            self._carry_published(result.key, result.from_light, result.light_key, version)
+        try:
+            if result.outcome == rt.BAKED:
+                version = BakeSettings.from_json(result.settings_json).hash
+                self._publish(result.key, result.light_key, version, maps)
+            elif result.outcome == rt.CARRIED_OVER:
+                version = self.store.map_info(result.key, result.light_key)["settings_hash"]
+                self._carry_published(result.key, result.from_light, result.light_key, version)
+        except (OSError, sqlite3.Error) as err:  # the maps are stored; published on demand later
+            raise StorageError(f"cannot publish the maps of node {result.key}: {err}") from None
         self.maptree.record_result(result, version)
         self.on_stored(result, version)
         return result

@@ -41,9 +41,10 @@ def free_port() -> int:
 class FarmServer:
     """``python -m farm serve`` on a free loopback port, as a subprocess (real server, workers)."""
 
-    def __init__(self, store, *extra, workers=1, timeout=60, env=None):
+    def __init__(self, store, *extra, workers=1, timeout=60, env=None, preexec_fn=None):
         self.store, self.extra, self.workers = store, [str(e) for e in extra], workers
         self.env = env or {}
+        self.preexec_fn = preexec_fn  # run in the server's process before it starts (limits)
         self.timeout = timeout
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
@@ -57,7 +58,7 @@ class FarmServer:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "farm", "serve", "--store", str(self.store), "--port",
              str(self.port), "--workers", str(self.workers), *self.extra], cwd=ROOT, env=env,
-            stdout=self.log, stderr=subprocess.STDOUT)
+            stdout=self.log, stderr=subprocess.STDOUT, preexec_fn=self.preexec_fn)
         deadline = time.time() + (timeout or self.timeout)
         while time.time() < deadline:
             if self.proc.poll() is not None:

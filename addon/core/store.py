@@ -111,6 +111,22 @@ class NodeRecord:
     heat: int
 
 
+def _check_index(index: Path) -> None:
+    """Refuse, without writing to it, an index that is not a store's: an empty file, another
+    kind of file, a SQLite database without the store's tables."""
+    if index.stat().st_size == 0:
+        raise StoreError(f"{index} is empty: not a store index (restore it or bake again)")
+    try:
+        with contextlib.closing(sqlite3.connect(f"{index.resolve().as_uri()}?mode=ro",
+                                                uri=True)) as db:
+            tables = {row[0] for row in db.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+    except sqlite3.Error as err:
+        raise StoreError(f"{index} is not a store index: {err}") from None
+    if not {"meta", "nodes", "maps"} <= tables:
+        raise StoreError(f"{index} is not a store index (it has no store tables)")
+
+
 class Store:
     """An open store folder. Cheap to open; one SQLite connection per Store, which may move
     between threads but must be used by one thread at a time (the farm holds a lock)."""
@@ -120,6 +136,8 @@ class Store:
         index = self.root / INDEX_NAME
         if not _create and not index.is_file():
             raise StoreError(f"no store at {self.root} (missing {INDEX_NAME}); bake one first")
+        if not _create:
+            _check_index(index)  # before anything is written into it
         try:
             self.db = sqlite3.connect(index, timeout=30.0, isolation_level=None,
                                       check_same_thread=False)
@@ -169,7 +187,14 @@ class Store:
         return store
 
     def _meta(self) -> dict:
-        return {k: json.loads(v) for k, v in self.db.execute("SELECT name, value FROM meta")}
+        meta = {}
+        for name, value in self.db.execute("SELECT name, value FROM meta"):
+            try:
+                meta[name] = json.loads(value)
+            except json.JSONDecodeError:
+                raise StoreError(f"the store at {self.root} has damaged metadata: {name!r} "
+                                 "is not JSON") from None
+        return meta
 
     def _check_version(self) -> None:
         version = self._meta().get("schema_version")

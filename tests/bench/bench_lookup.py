@@ -134,7 +134,7 @@ def per_request(tree, hot, rng, root):
         table.offer(k, heat, mt.light_key, None)
     out["heat table offer at capacity"] = (time.perf_counter() - t0) / len(offers) * 1e6
     t0 = time.perf_counter()
-    mt.update_light("lamp", {"energy": 2.0})
+    mt.set_lights(mt.changed_lights("lamp", {"energy": 2.0})[1])
     out["light change, every node baked (ms)"] = (time.perf_counter() - t0) * 1e3
     out["tasks queued by the light change"] = len(mt.queue)
     store.close()

@@ -86,6 +86,18 @@ def test_outside_positions_are_refused(store):
         MapTree(store).locate((9.0, 0.0, 0.0))
 
 
+def test_light_keys_of_no_light_state_are_refused_and_queue_nothing(store):
+    from farm.maptree import UnknownLight
+    mt = MapTree(store)
+    with pytest.raises(UnknownLight):
+        mt.locate(P, "0123456789abcdef")
+    with pytest.raises(UnknownLight):
+        mt.around(P, "0123456789abcdef")
+    assert len(mt.queue) == 0 and mt.counters["locates"] == 0
+    mt.locate(P, mt.light_key)  # the farm's own key is known
+    assert len(mt.queue) == 1
+
+
 def test_light_change_serves_stale_and_requeues_hottest_first(store):
     bake(store, PATH)
     mt = MapTree(store)

@@ -4,6 +4,7 @@ import shutil
 import time
 
 import httpx
+import pytest
 
 from addon.core.store import Store
 
@@ -63,6 +64,58 @@ def test_a_scene_saved_by_a_newer_blender_stops_the_farm_with_one_line(cornell_s
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("python -m farm serve: error: cannot render"), \
-        proc.stderr
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("python -m farm serve: error: NOT RENDERING: "), proc.stderr
     assert "saved by Blender 9.0" in lines[0] and "bpy==9.0.*" in lines[0]
+
+
+def serve_once(store, *extra):
+    """``farm serve`` that must refuse to start: (exit code, stderr lines)."""
+    import subprocess
+    import sys
+    from helpers import ROOT
+    proc = subprocess.run([sys.executable, "-m", "farm", "serve", "--store", str(store),
+                           "--port", "1", *map(str, extra)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+    return proc.returncode, proc.stderr.strip().splitlines()
+
+
+def damage(store, case):
+    import sqlite3
+    index = store / "store.sqlite"
+    if case == "empty index":
+        index.write_bytes(b"")
+    elif case == "not sqlite":
+        index.write_bytes(b"these are not the tables you are looking for" * 100)
+    else:
+        value = {"meta not json": "not json", "bad bake settings": '{"bogus": 1}'}[case]
+        with sqlite3.connect(index) as db:
+            db.execute("UPDATE meta SET value = ? WHERE name = 'bake_settings'", (value,))
+        db.close()
+    return index
+
+
+@pytest.mark.parametrize("case, says", [
+    ("empty index", "is empty: not a store index"), ("not sqlite", "is not a store index"),
+    ("meta not json", "'bake_settings' is not JSON"), ("bad bake settings", "damaged metadata"),
+])
+def test_a_damaged_store_is_one_line_and_exit_2_and_stays_as_it_was(cornell_store, tmp_path,
+                                                                    case, says):
+    store = copy(cornell_store, tmp_path)
+    for extra in store.glob("store.sqlite-*"):
+        extra.unlink()  # the WAL files: the index alone is what is damaged
+    index = damage(store, case)
+    before = index.read_bytes()
+    code, lines = serve_once(store)
+    assert code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith("python -m farm serve: error: ") and says in lines[0], lines
+    assert index.read_bytes() == before  # never rewritten
+
+
+def test_a_scene_file_that_is_not_a_blend_is_one_line_and_exit_2(cornell_store, tmp_path):
+    store = copy(cornell_store, tmp_path)
+    garbage = tmp_path / "garbage.blend"
+    garbage.write_bytes(b"not a blend file" * 64)
+    code, lines = serve_once(store, "--blend", garbage)
+    assert code == 2 and len(lines) == 1, lines
+    assert "NOT RENDERING: " in lines[0] and "is not a .blend file" in lines[0], lines

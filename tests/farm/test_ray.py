@@ -40,7 +40,10 @@ def metric(server, name) -> float:
 
 def test_a_farm_with_the_ray_backend_renders_through_actors(cornell_blend, tmp_path):
     out = bake_cold(cornell_blend, tmp_path / "store", "--samples", "8")
-    with FarmServer(out, "--backend", "ray", timeout=180) as farm:
+    # Without --ray-address the farm starts a Ray of its own: it never joins a cluster nobody
+    # named on its command line (RAY_ADDRESS would make ray.init try this dead one).
+    with FarmServer(out, "--backend", "ray", timeout=180,
+                    env={"RAY_ADDRESS": f"127.0.0.1:{free_port()}"}) as farm:
         assert httpx.get(f"{farm.base}{API}/scene").json()["backend"] == "ray"
         with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
             events.recv(timeout=10)

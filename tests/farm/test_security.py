@@ -183,3 +183,64 @@ def test_schemathesis_finds_nothing_on_a_farm_with_a_token(store, tmp_path):
             capture_output=True, text=True, timeout=600, cwd=tmp_path)
         assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
         assert lights(farm) == before
+
+
+def raw_request(farm, data: bytes, timeout=10) -> bytes:
+    """Send ``data`` on one connection; everything the server answers before it closes."""
+    with socket.create_connection(("127.0.0.1", farm.port), timeout=timeout) as s:
+        try:
+            s.sendall(data)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the server answered and closed before all of it went
+        got = b""
+        try:
+            while chunk := s.recv(65536):
+                got += chunk
+        except (ConnectionResetError, socket.timeout):
+            pass
+    return got
+
+
+def test_oversized_headers_are_431_and_cost_no_memory(farm):
+    import psutil
+    server = psutil.Process(farm.proc.pid)
+    before = server.memory_info().rss
+    for size in (70 * 1024, 16 * 1024 * 1024):
+        got = raw_request(farm, b"GET /api/v1/scene HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Pad: "
+                          + b"a" * size + b"\r\n\r\n")
+        assert got.startswith(b"HTTP/1.1 431 "), got[:200]
+        assert b'"too_large"' in got
+    assert server.memory_info().rss - before < 32 * 1024 * 1024
+    many = b"".join(b"X-H%d: %s\r\n" % (i, b"b" * 1000) for i in range(80))  # 80 KB in all
+    got = raw_request(farm, b"GET /api/v1/scene HTTP/1.1\r\nHost: 127.0.0.1\r\n" + many + b"\r\n")
+    assert got.startswith(b"HTTP/1.1 431 ")
+    assert httpx.get(f"{farm.base}{API}/scene").status_code == 200  # the server is fine
+
+
+@pytest.mark.parametrize("hosts", [
+    [b"127.0.0.1", b"127.0.0.1"], [b"127.0.0.1", b"evil.example"], [b"exa mple"],
+    [b"127.0.0.1:8000:9"], [b"ex\x01ample"], [b"[::1"],
+])
+def test_two_or_malformed_host_headers_are_400(farm, hosts):
+    request = b"GET /api/v1/scene HTTP/1.1\r\n" + b"".join(b"Host: %s\r\n" % h for h in hosts) \
+        + b"\r\n"
+    got = raw_request(farm, request)
+    assert got.startswith(b"HTTP/1.1 400 "), got[:200]
+
+
+def test_a_chunked_body_over_the_limit_is_413_like_a_sized_one(farm):
+    chunk = b"x" * 4096
+    body = b"".join(b"%x\r\n%s\r\n" % (len(chunk), chunk) for _ in range(5)) + b"0\r\n\r\n"
+    got = raw_request(farm, b"PUT /api/v1/lights/ceiling_light HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                      b"Authorization: Bearer " + TOKEN.encode() + b"\r\n"
+                      b"Content-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\n"
+                      + body)
+    assert got.startswith(b"HTTP/1.1 413 "), got[:300]
+
+
+def test_only_127_0_0_1_and_localhost_count_as_loopback_for_the_token():
+    from farm import security
+    assert security.is_loopback("127.0.0.1") and security.is_loopback("::1")
+    assert security.is_loopback("localhost")
+    for host in ("127.0.0.2", "127.1.2.3", "0.0.0.0", "::", "192.0.2.1"):
+        assert not security.is_loopback(host), host

@@ -213,6 +213,8 @@ BAD_REQUESTS = [
     ("get", "/locate", {"x": 50.0, "y": 0, "z": 0}, 422, "x"),
     ("get", "/locate", {"x": 0, "y": 0}, 422, "z"),
     ("get", "/locate", {"x": 0, "y": 0, "z": 1, "light": "../../etc/passwd"}, 422, "light"),
+    ("get", "/locate", {"x": 0, "y": 0, "z": 1, "light": "0123456789abcdef"}, 404, "light"),
+    ("get", "/around", {"x": 0, "y": 0, "z": 1, "light": "0123456789abcdef"}, 404, "light"),
     ("get", "/around", {"x": "nan", "y": 0, "z": 0}, 422, "x"),
     ("get", "/around", {"x": 0, "y": 0, "z": 1, "level": 99}, 422, "level"),
     ("get", "/around", {"x": 0, "y": 0, "z": 1, "level": -1}, 422, "level"),
@@ -233,6 +235,22 @@ def test_bad_queries_get_a_4xx_naming_the_field(farm, method, path, params, stat
     assert r.status_code == status, r.text
     locs = [str(part) for d in r.json()["detail"] for part in d["loc"]]
     assert any(field in part for part in locs), r.text
+
+
+def test_random_light_keys_queue_nothing(farm):
+    """A visitor asking for light keys the farm never had cannot fill the render queue (issue
+    27: 12,000 such calls once filled it and real visitors got nothing queued)."""
+    import secrets
+    before = metric(farm, "queue_depth")
+    with httpx.Client(base_url=farm.base, timeout=10) as client:
+        for i in range(200):
+            light = secrets.token_hex(8)
+            x, y, z = POSITION
+            for path in ("locate", "around"):
+                r = client.get(f"{API}/{path}", params={"x": x + i * 1e-4, "y": y, "z": z,
+                                                       "light": light})
+                assert r.status_code == 404 and r.json()["detail"][0]["type"] == "not_found"
+    assert metric(farm, "queue_depth") <= before
 
 
 @pytest.mark.parametrize("name, body, status, field", [
@@ -289,22 +307,26 @@ def test_workers_are_recycled_after_max_renders(farm):
     assert metric(farm, "worker_recycles_total") >= 1
 
 
-def test_a_task_that_always_times_out_fails_after_two_retries(cornell_blend, tmp_path):
+def test_a_task_that_always_times_out_is_given_up_for_now_never_blocklisted(cornell_blend,
+                                                                           tmp_path):
+    """A timeout is the worker's loss, not the node's failure (issue 27): retried elsewhere,
+    given up for now after MAX_LOSSES, never blocklisted; the next visit asks again."""
+    from farm.tasks import MAX_LOSSES
     out = tmp_path / "store"
     run_farm("bake", cornell_blend, "--out", out, *SETTINGS, "--no-prebake", check=True)
     with FarmServer(out, "--task-timeout", "0.01") as server:
         assert locate(server).json()["pending"] == [1]
-        deadline = time.time() + 120
-        while metric(server, "render_failures_total") < 1 and time.time() < deadline:
+        deadline = time.time() + 150
+        while metric(server, "worker_losses_total") < MAX_LOSSES + 1 and time.time() < deadline:
             time.sleep(0.5)
-        assert metric(server, "worker_restarts_total") >= 3  # three attempts, each killed
-        assert httpx.get(f"{server.base}{API}/failures").json()["blocked"][0]["key"] == 1
-        assert metric(server, "blocked_nodes") == 1
-        assert locate(server).json()["pending"] == []  # blocklisted: not queued again
+        assert metric(server, "worker_losses_total") == MAX_LOSSES + 1  # each attempt killed
+        assert metric(server, "worker_restarts_total") >= MAX_LOSSES + 1
+        assert metric(server, "render_failures_total") == 0
+        assert httpx.get(f"{server.base}{API}/failures").json()["blocked"] == []
+        assert metric(server, "blocked_nodes") == 0
+        assert locate(server).json()["pending"] == [1]  # asked for again
     with Store(out) as store:
-        failure = store.failure(1, store.meta["light_key"])
-        assert store.status(1, store.meta["light_key"]) == "failed"
-    assert failure["attempts"] == 3 and "timed out" in failure["error"]
+        assert store.failure(1, store.meta["light_key"]) is None  # nothing against the node
 
 
 def test_stats_are_prometheus_text(farm):
@@ -325,6 +347,14 @@ def test_schemathesis_finds_no_server_error(farm, tmp_path):
          "--generation-deterministic", "--request-timeout", "20"],
         capture_output=True, text=True, timeout=600, cwd=tmp_path)  # its cache stays out of the tree
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+
+
+def test_every_operation_has_its_own_operation_id(farm):
+    spec = httpx.get(f"{farm.base}{API}/openapi.json", timeout=10).json()
+    ids = [op["operationId"] for ops in spec["paths"].values() for op in ops.values()
+           if isinstance(op, dict) and "operationId" in op]
+    assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)
+    assert "scene_api_v1_scene_head" in ids and "scene_api_v1_scene_get" in ids
 
 
 def test_killed_server_restarts_with_maps_and_heat_intact(cold_store, farm):

@@ -161,7 +161,7 @@ def test_a_light_change_with_many_baked_nodes_queues_in_bounded_batches(tmp_path
                 "(?, ?, 'baked', ?, 1.0)", [(k, light, SETTINGS.hash) for k in keys])
         mt = MapTree(store)
     t0 = time.perf_counter()
-    mt.update_light("lamp", {"energy": 2.0})
+    mt.set_lights(mt.changed_lights("lamp", {"energy": 2.0})[1])
     seconds = time.perf_counter() - t0
     assert len(mt.queue) == REFILL_HIGH  # bounded; refilled as it drains
     assert mt.queue.take(timeout=0).key == 1  # coarse first among equally cold nodes

@@ -152,3 +152,30 @@ def test_screenshot_matches_the_expected_image(viewer, artifacts):
         cv2.imwrite(str(artifacts / "screenshot_expected.png"), expected)
         cv2.imwrite(str(artifacts / "screenshot_diff.png"), np.clip(diff * 4, 0, 255).astype(np.uint8))
     assert bad <= 0.01, f"{bad:.2%} of pixels differ by more than 12 levels"
+
+
+def test_a_light_change_by_one_visitor_reaches_every_open_viewer(viewer, viewer_farm, browser):
+    """Issue 27: a second viewer gets the new direct light (the `lights` of the event, not only
+    its key) and ends on fresh GI for the new light key."""
+    other = browser.new_page(viewport=VIEWPORT)
+    other.goto(f"{viewer_farm.base}/")
+    other.wait_for_function("window.__gimap && window.__gimap.state.giReady", timeout=90000)
+    lamp = "window.__gimap.state.lights.ceiling_light"
+    energy = other.evaluate(f"{lamp}.userData.blender.energy")
+    before = other.evaluate(f"{lamp}.intensity")
+    try:
+        viewer.evaluate(f"window.__gimap.setLight('ceiling_light', {{energy: {2 * energy}}})")
+        other.wait_for_function(f"Math.abs({lamp}.intensity - {2 * before}) < 1e-3 * {before}",
+                                timeout=30000)
+        key = httpx.get(f"{viewer_farm.base}/api/v1/lights").json()["light_key"]
+        other.wait_for_function(f"window.__gimap.client.lightKey === {key!r} && "
+                                "window.__gimap.client.stats.fresh && "
+                                f"window.__gimap.client.current.lightKey === {key!r}",
+                                timeout=120000)
+        # Its light holds the new parameters (what its panel shows).
+        assert other.evaluate(f"{lamp}.userData.blender.energy") == pytest.approx(2 * energy)
+    finally:  # the farm is shared by the module's tests: put the lamp back
+        viewer.evaluate(f"window.__gimap.setLight('ceiling_light', {{energy: {energy}}})")
+        other.wait_for_function(f"Math.abs({lamp}.intensity - {before}) < 1e-3 * {before}",
+                                timeout=30000)
+        other.close()

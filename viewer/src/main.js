@@ -241,12 +241,28 @@ async function main() {
     pending.set(name, setTimeout(() => sendLight(name, update), 150));
   }
   window.__gimap.setLight = setLight;
+  // Every visitor sees the same light: a change any visitor made (and the farm's state on
+  // connecting) sets the direct lights and the panel here too, the GI follows in the client.
+  const panels = new Map(); // light name -> the panel's values
+  client.onLights((lights) => {
+    for (const [name, params] of Object.entries(lights)) {
+      if (!state.lights[name]) continue;
+      applyParams(state.lights[name], params);
+      const p = panels.get(name);
+      if (p) Object.assign(p, { x: params.location[0], y: params.location[1], z: params.location[2],
+                                color: params.color.slice(), energy: params.energy, on: params.on });
+    }
+    lightsVersion++;
+    renderer.shadowMap.needsUpdate = true;
+    gui.controllersRecursive().forEach((c) => c.updateDisplay());
+  });
   window.__gimap.setMode = (m) => { state.mode = m; giUniforms.uGiMode.value = MODES[m]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   window.__gimap.setView = (v) => { state.view = v; giUniforms.uGiView.value = VIEWS[v]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   for (const [name, params] of Object.entries(manifest.lights)) {
     const folder = gui.addFolder(`light: ${name}`);
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],
                 color: params.color.slice(), energy: params.energy, on: params.on };
+    panels.set(name, p);
     const loc = () => setLight(name, { location: [p.x, p.y, p.z] });
     // Slider ranges a half diagonal beyond the bounds, in steps of a power of ten near a
     // thousandth of the diagonal, with ends on whole steps (lil-gui snaps from the minimum).

@@ -101,3 +101,61 @@ test('a full set evicts the least recently used node that nothing shows, never a
   assert.equal(client.takeSlot(), null);                // then nothing: the shown ones stay
   assert.ok(client.cache.has(bufs[0].url) && client.cache.has(bufs[1].url));
 });
+
+test('light changes apply in the farm\'s order; a hello re-syncs whatever was missed', () => {
+  const client = new GIClient(manifest);
+  const seen = [];
+  client.onLights((lights, key) => seen.push([key, lights.lamp.energy]));
+  let relocated = 0;
+  client.relocate = () => { relocated++; return Promise.resolve(); };
+  const change = (seq, key, energy) => client.onEvent(
+    { type: 'light_changed', seq, light_key: key, lights: { lamp: { energy } } });
+  client.onEvent({ type: 'hello', seq: 0, light_key: '0'.repeat(16),
+                   lights: { lamp: { energy: 10 } } });
+  change(2, 'b'.repeat(16), 30);
+  change(1, 'a'.repeat(16), 20); // made before the one above, arriving after it: ignored
+  assert.deepEqual(seen, [['0'.repeat(16), 10], ['b'.repeat(16), 30]]);
+  assert.equal(client.lightKey, 'b'.repeat(16));
+  assert.equal(relocated, 1); // the hello's key was the manifest's: nothing to fetch for it
+  // A reconnect to a restarted farm (its numbers start again) takes the farm's state as it is.
+  client.onEvent({ type: 'hello', seq: 0, light_key: 'c'.repeat(16),
+                   lights: { lamp: { energy: 40 } } });
+  change(1, 'd'.repeat(16), 50);
+  assert.deepEqual(seen.slice(2), [['c'.repeat(16), 40], ['d'.repeat(16), 50]]);
+  assert.equal(client.lightKey, 'd'.repeat(16));
+  // A listener added later gets the state it missed at once.
+  const late = [];
+  client.onLights((lights, key) => late.push(key));
+  assert.deepEqual(late, ['d'.repeat(16)]);
+});
+
+test('a failed map download is asked for again, once however many failed', async () => {
+  const client = new GIClient(manifest);
+  const realFetch = globalThis.fetch;
+  globalThis.fetch = async () => ({ ok: false, status: 503 });
+  let relocated = 0;
+  client.relocate = () => { relocated++; return Promise.resolve(); };
+  try {
+    const served = (key) => ({ key, level: 1, light_key: client.lightKey, url: `/maps/${key}`,
+                               centre: [1, 1, 1], fresh: true });
+    assert.equal(await client.apply(1, { served: served(8), pending: [], nodes: [served(9), served(10)], cells: [] }), false);
+    await new Promise((resolve) => { setTimeout(resolve, 50); });
+    assert.equal(client.stats.failedDownloads, 3);
+    assert.equal(relocated, 0); // not at once: the farm gets a moment
+    await new Promise((resolve) => { setTimeout(resolve, 1100); });
+    assert.equal(relocated, 1);
+  } finally {
+    globalThis.fetch = realFetch;
+    clearTimeout(client.retryTimer);
+  }
+});
+
+test('a light change drops what was fetched ahead for the old state', () => {
+  const client = new GIClient(manifest);
+  client.relocate = () => Promise.resolve();
+  client.standby = { key: 9, lightKey: client.lightKey, leaf: 77 };
+  client.prefetched.add(77);
+  client.onEvent({ type: 'light_changed', seq: 1, light_key: 'e'.repeat(16), lights: {} });
+  assert.equal(client.standby, null);
+  assert.equal(client.prefetched.size, 0);
+});

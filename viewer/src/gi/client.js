@@ -31,6 +31,8 @@ export const FADE_S = 0.35;
 export const GPU_BUDGET_BYTES = 8 * 2 ** 20;
 // Map downloads in flight at once (a batch names up to a few hundred nodes, nearest first).
 const DOWNLOADS = 6;
+// A map download that failed (the network, a farm restarting) is asked for again after this.
+export const RETRY_MS = 1000;
 
 // The farm's rgbe8 PNG (a Blob) as {n, data: Float32Array RGBA}, GI in rgb, depth in a.
 export async function decodePng(blob) {
@@ -50,6 +52,9 @@ export class GIClient {
     this.tree = new Octree(manifest.bounds.min, manifest.bounds.max, manifest.depth);
     this.bounds = manifest.bounds;
     this.lightKey = manifest.light_key;
+    this.lightSeq = -1;        // sequence number of the last light change applied (-1: none yet)
+    this.lightListeners = new Set();
+    this.lights = null;        // the farm's dynamic lights (name -> parameters), once told
     this.budgetBytes = budgetBytes;
     this.resident = null;   // ResidentNodes, made with the first map (its face resolution)
     this.cache = new Map(); // map URL (key, light key, version) -> resident buffer
@@ -88,6 +93,12 @@ export class GIClient {
   mark(name) { if (!(name in this.marks)) this.marks[name] = performance.now(); }
 
   onChange(fn) { this.listeners.add(fn); }
+  // fn(lights, lightKey) whenever the farm's light state changes (any visitor's change, or the
+  // state found on (re)connecting): the app sets its direct lights from it.
+  onLights(fn) {
+    this.lightListeners.add(fn);
+    if (this.lights) fn(this.lights, this.lightKey); // the state a hello already brought
+  }
   emit() { for (const fn of this.listeners) fn(this); }
 
   // 1 when no node is fading in, else the least faded (the benchmarks wait for 1).
@@ -108,10 +119,8 @@ export class GIClient {
 
   onEvent(event) {
     this.stats.events++;
-    if (event.type === 'light_changed') {
-      this.lightKey = event.light_key; // keep the current (now stale) maps until fresh ones
-      this.stats.fresh = false;
-      this.relocate();
+    if (event.type === 'hello' || event.type === 'light_changed') {
+      this.applyLightState(event);
     } else if (event.type === 'node_ready' && event.light_key === this.lightKey && this.leaf) {
       this.readyAt.set(event.key, performance.now());
       // Upgrade when the ready node is on our path and better than what we show.
@@ -123,6 +132,25 @@ export class GIClient {
       const better = !this.current || !this.stats.fresh || level > this.current.level || refined;
       if ((onPath && better) || this.servesBetter(event)) this.relocate();
     }
+  }
+
+  // A light state from the farm: `hello` (on every (re)connect: the farm's state then, whatever
+  // was missed) or `light_changed` (numbered in the order the farm made the changes: an older
+  // one arriving late is ignored). The direct lights follow at once, the GI with fresh maps.
+  applyLightState(event) {
+    if (event.type === 'light_changed' && event.seq <= this.lightSeq) return;
+    this.lightSeq = event.seq;
+    if (event.lights) {
+      this.lights = event.lights;
+      for (const fn of this.lightListeners) fn(event.lights, event.light_key);
+    }
+    if (event.light_key === this.lightKey) return;
+    this.lightKey = event.light_key; // keep the current (now stale) maps until fresh ones
+    // What was fetched ahead for the old state is not fed to the shader any more.
+    this.standby = null;
+    this.prefetched.clear();
+    this.stats.fresh = false;
+    this.relocate();
   }
 
   // Whether a ready node is deeper than what serves some cell around us, or a new version of
@@ -261,7 +289,7 @@ export class GIClient {
         const served = this.queue.shift();
         if (this.cache.has(served.url)) continue;
         this.downloading++;
-        this.buffer(served).catch((err) => console.warn(err))
+        this.buffer(served).catch((err) => this.downloadFailed(err))
           .finally(() => { this.downloading--; pump(); });
       }
     };
@@ -303,7 +331,13 @@ export class GIClient {
       this.fetchAll(answer.nodes);
     }
     if (!answer.served) { this.shown = seq; this.served = answer; this.setAround(answer); this.emit(); return true; }
-    const buf = await this.buffer(answer.served);
+    let buf;
+    try {
+      buf = await this.buffer(answer.served);
+    } catch (err) {
+      this.downloadFailed(err);
+      return false;
+    }
     this.mark('firstMap');
     if (seq < this.shown) return false; // a newer answer was shown while these maps came
     this.shown = seq;
@@ -311,8 +345,17 @@ export class GIClient {
     this.stats.fresh = answer.served.fresh;
     this.setAround(answer);
     this.swapTo(buf);
-    this.loadParent(answer.served);
+    this.loadParent(answer.served, answer.nodes);
     return true;
+  }
+
+  // A download failed: the batch is asked for again soon (once, however many failed), so the
+  // node's maps come when the farm can give them; what is resident meanwhile serves.
+  downloadFailed(err) {
+    console.warn(err);
+    this.stats.failedDownloads = (this.stats.failedDownloads || 0) + 1;
+    if (this.retryTimer) return;
+    this.retryTimer = setTimeout(() => { this.retryTimer = null; this.relocate(); }, RETRY_MS);
   }
 
   setAround(answer) {
@@ -343,15 +386,24 @@ export class GIClient {
     }
   }
 
-  async loadParent(served) {
+  // The fallback cube: the served node's parent. Its URL is the versioned one of the batch
+  // where the batch served it (so a preview upgrades to the final maps), else the node's current
+  // maps; only the latest call sets it (an older download finishing late does not).
+  async loadParent(served, nodes = []) {
+    const seq = this.parentSeq = (this.parentSeq || 0) + 1;
     if (served.level === 0) { this.parent = null; return; }
     const key = parentKey(served.key);
-    const url = `/api/v1/nodes/${key}/maps?light=${served.light_key}&encoding=rgbe8`;
+    const known = (nodes || []).find((n) => n && n.key === key && n.light_key === served.light_key);
+    const url = known ? known.url
+      : `/api/v1/nodes/${key}/maps?light=${served.light_key}&encoding=rgbe8`;
+    let parent = null;
     try {
-      this.parent = await this.buffer({ key, level: served.level - 1, url,
-                                        light_key: served.light_key,
-                                        centre: this.tree.nodeCentre(key), fresh: served.fresh });
-    } catch { this.parent = null; } // not baked: no fallback cube
+      parent = await this.buffer(known || { key, level: served.level - 1, url,
+                                            light_key: served.light_key,
+                                            centre: this.tree.nodeCentre(key), fresh: served.fresh });
+    } catch { parent = null; } // not baked: no fallback cube
+    if (seq !== this.parentSeq) return;
+    this.parent = parent;
     this.emit();
   }
 

@@ -1,0 +1,76 @@
+"""Failures that heal (issue 27): an operator clears the blocklist, and the server's own
+storage errors (a full disk) never replace a healthy worker. Real servers and workers."""
+
+import time
+
+import httpx
+
+from addon.core.store import Store
+
+from helpers import FarmServer, run_farm
+
+API = "/api/v1"
+SETTINGS = ("--depth", "1", "--res", "16", "--samples", "8", "--no-denoise")
+
+
+def metric(server, name) -> float:
+    text = httpx.get(f"{server.base}{API}/stats").text
+    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
+
+
+def cold_store(cornell_blend, tmp_path):
+    out = tmp_path / "store"
+    run_farm("bake", cornell_blend, "--out", out, *SETTINGS, "--no-prebake", check=True)
+    return out
+
+
+def test_the_operator_clears_the_blocklist_and_the_node_renders_again(cornell_blend, tmp_path):
+    store = cold_store(cornell_blend, tmp_path)
+    with Store(store) as s:  # the root failed three times (a missing texture, say)
+        light = s.meta["light_key"]
+        for _ in range(3):
+            s.record_failure(1, light, "render failed: a texture is missing")
+    with FarmServer(store, "--token", "sesame", workers=0) as server:
+        blocked = httpx.get(f"{server.base}{API}/failures").json()["blocked"]
+        assert [b["key"] for b in blocked] == [1]
+        assert httpx.get(f"{server.base}{API}/locate",
+                         params={"x": 0, "y": 0, "z": 1}).json()["pending"] == []
+        assert httpx.delete(f"{server.base}{API}/failures/1").status_code == 401  # the token
+        r = httpx.delete(f"{server.base}{API}/failures/1",
+                         headers={"authorization": "Bearer sesame"})
+        assert r.status_code == 200 and r.json()["cleared"] == [{"key": 1, "light_key": light}]
+        assert httpx.get(f"{server.base}{API}/failures").json()["blocked"] == []
+        assert httpx.get(f"{server.base}{API}/locate",
+                         params={"x": 0, "y": 0, "z": 1}).json()["pending"] == [1]
+        r = httpx.delete(f"{server.base}{API}/failures", headers={"authorization": "Bearer sesame"})
+        assert r.status_code == 200 and r.json()["cleared"] == []
+    with Store(store) as s:
+        assert s.failure(1, light) is None  # and in the store: a restart keeps it cleared
+
+
+def test_a_storage_error_is_the_servers_and_keeps_the_worker(cornell_blend, tmp_path):
+    """The server cannot write the published files of the light key (a file stands where their
+    folder goes: a real OSError from the file system, as a full or read-only disk gives). Each
+    result it cannot store is a server error; the worker that rendered it stays, and no node is
+    blamed (issue 27: a full disk once cost 18 worker restarts in 50 s)."""
+    store = cold_store(cornell_blend, tmp_path)
+    with Store(store) as s:
+        light = s.meta["light_key"]
+    (store / "published").mkdir(exist_ok=True)
+    (store / "published" / light).write_text("not a folder")
+    with FarmServer(store, "--heat-flush-seconds", "3600", "--locate-rate", "0",
+                    timeout=120) as server:
+        deadline = time.time() + 150
+        pids = None
+        while time.time() < deadline and metric(server, "server_errors_total") < 2:
+            httpx.get(f"{server.base}{API}/locate", params={"x": -0.5, "y": -0.5, "z": 0.5})
+            pids = pids or server.worker_pids()
+            time.sleep(0.5)
+        assert metric(server, "server_errors_total") >= 2
+        assert metric(server, "worker_restarts_total") == 0
+        assert metric(server, "worker_replaced_for_failures_total") == 0
+        assert metric(server, "render_failures_total") == 0
+        assert server.worker_pids() == pids  # the same worker all along
+        assert httpx.get(f"{server.base}{API}/failures").json()["blocked"] == []
+    log = next(store.glob("serve_*.log")).read_text()
+    assert "cannot publish the maps of node 1" in log and "Traceback" not in log
