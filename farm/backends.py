@@ -183,6 +183,7 @@ class RayWorker:
         import ray
         self._ray = ray
         self.recycle: str | None = None
+        self._died = False
         self.actor = backend.actor_class.remote(
             backend.scene.hash, backend.scene_ref, backend.max_renders, backend.memory_limit_mb,
             backend.device, backend.threads)
@@ -211,6 +212,7 @@ class RayWorker:
                 self.close()
                 raise WorkerLost(f"task timed out after {timeout:.0f}s") from None
             except ray.exceptions.RayError as err:
+                self._died = True
                 raise WorkerLost(f"actor died: {_first_line(err)}") from None
             if kind == "done":
                 self.recycle = value
@@ -218,11 +220,14 @@ class RayWorker:
             yield value
             ref = self.actor.next.remote()
 
-    def close(self) -> None:
+    def close(self) -> bool:
+        """Kill the actor; True when it had died before (its node went, someone killed it),
+        as LocalWorker.close says."""
         try:
             self._ray.kill(self.actor, no_restart=True)
         except Exception:  # already gone with its node
             pass
+        return self._died
 
 
 def _reachable(address: str | None, timeout: float = 5.0) -> None:

@@ -195,6 +195,18 @@ class MapTree:
             return sorted((k, lk, n) for (k, lk), n in self._failures.items()
                           if n >= BLOCK_AFTER_FAILURES)
 
+    def discard_maps(self, key: int, light: str) -> None:
+        """(key, light)'s maps turned out damaged (the writer discarded them): nothing serves
+        them any more, the failure counts, and the next visit queues a render."""
+        with self._lock:
+            rest = {lk: v for lk, v in self._maps.get(key, {}).items() if lk != light}
+            if rest:
+                self._maps[key] = rest
+            else:
+                self._maps.pop(key, None)
+            self._failures[(key, light)] += 1
+        self.heat_table.drop(key)
+
     def clear_failures(self, key: int | None = None) -> list[tuple[int, str]]:
         """Forget the failures counted for every node (or for node ``key``, every light key):
         a blocklisted node is rendered again when asked for. Returns the (key, light key)

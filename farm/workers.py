@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 from addon.core import octree as oct
@@ -50,6 +50,13 @@ class WorkerStats:
     server_errors: int = 0
     render_seconds: float = 0.0
     busy: int = 0
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def add(self, **counts) -> None:
+        """Add to counters: every slot thread counts, so ``+=`` alone could lose counts."""
+        with self._lock:
+            for name, n in counts.items():
+                setattr(self, name, getattr(self, name) + n)
 
 
 class Supervisor:
@@ -120,14 +127,14 @@ class Supervisor:
         try:
             worker = self.backend.start_worker(slot)
         except WorkerCannotStart as err:
-            self.stats.restarts += 1
+            self.stats.add(restarts=1)
             self.cannot_start = str(err)
             log.error("slot %d: NOT RENDERING: a %s worker cannot start: %s", slot,
                       self.backend.name, err)
             self._stop.wait(60.0)  # no use retrying at once; the operator must change something
             return None
         except WorkerLost as err:
-            self.stats.restarts += 1
+            self.stats.add(restarts=1)
             log.error("slot %d: could not start a %s worker: %s (trying again in 2 s)", slot,
                       self.backend.name, err)
             self._stop.wait(2.0)
@@ -152,7 +159,7 @@ class Supervisor:
                 self._slot_loop(slot)
             except Exception:
                 log.exception("slot %d: unexpected error; the slot starts again", slot)
-                self.stats.restarts += 1
+                self.stats.add(restarts=1)
                 self._stop.wait(1.0)
 
     def _slot_loop(self, slot: int) -> None:
@@ -172,15 +179,15 @@ class Supervisor:
                 payload = self.task_payload(task)
             except Exception as err:  # the server's (a map file it cannot read): keep the worker
                 log.exception("slot %d: cannot build the task for node %d", slot, task.key)
-                self.stats.server_errors += 1
+                self.stats.add(server_errors=1)
                 self._lost(task, f"the server could not build the task: {err}")
                 continue
-            self.stats.busy += 1
+            self.stats.add(busy=1)
             try:
                 outcome = self._render(worker, task, payload)
             except StorageError as err:  # the server's disk: the worker did its part
                 log.error("slot %d: %s", slot, err)
-                self.stats.server_errors += 1
+                self.stats.add(server_errors=1)
                 self._lost(task, str(err))
                 continue
             except Exception as err:  # WorkerLost, or anything unforeseen: the same remedy
@@ -195,19 +202,18 @@ class Supervisor:
                     err = f"{type(err).__name__}: {err}"
                 self._drop_worker(slot, worker)
                 worker = None
-                self.stats.restarts += 1
-                self.stats.worker_losses += 1
+                self.stats.add(restarts=1, worker_losses=1)
                 self._lost(task, str(err))
                 continue
             finally:
-                self.stats.busy -= 1
+                self.stats.add(busy=-1)
             if outcome.outcome == rt.FAILED:
                 failed_in_a_row += 1
                 self._failed(task, outcome.reason or "render failed", recorded=True)
                 if failed_in_a_row >= BLOCK_AFTER_FAILURES:
                     log.error("slot %d: %s failed %d tasks in a row; replacing it", slot,
                               worker.ident, failed_in_a_row)
-                    self.stats.replaced_for_failures += 1
+                    self.stats.add(replaced_for_failures=1)
                     self._drop_worker(slot, worker)
                     worker = None
                 continue
@@ -218,11 +224,11 @@ class Supervisor:
                 if self._drop_worker(slot, worker):  # killed while it finished: not a recycle
                     log.warning("slot %d: %s died as it recycled; replacing it", slot,
                                 worker.ident)
-                    self.stats.restarts += 1
+                    self.stats.add(restarts=1)
                 else:
                     log.info("slot %d: recycled %s after %s", slot, worker.ident,
                              worker.recycle)
-                    self.stats.recycles += 1
+                    self.stats.add(recycles=1)
                 worker = None
 
     def _render(self, worker, task: Task, payload: rt.RenderTask) -> rt.RenderResult:
@@ -244,19 +250,17 @@ class Supervisor:
             raise storage_error
         if stored is None:
             raise WorkerLost("the worker returned no result")
-        self.stats.render_seconds += time.perf_counter() - started
+        self.stats.add(render_seconds=time.perf_counter() - started)
         return stored
 
     def _count(self, result: rt.RenderResult, worker) -> None:
-        s = self.stats
-        s.probes += result.probes
-        if result.outcome == rt.BAKED and result.quality == rt.PREVIEW:
-            s.previews += 1
-        elif result.outcome == rt.BAKED:
-            s.renders += 1
-        s.carried_over += result.outcome == rt.CARRIED_OVER
-        s.not_needed += result.outcome == rt.NOT_NEEDED
-        s.invalid += result.outcome == rt.SKIPPED_INVALID
+        baked = result.outcome == rt.BAKED
+        self.stats.add(probes=result.probes,
+                       previews=int(baked and result.quality == rt.PREVIEW),
+                       renders=int(baked and result.quality != rt.PREVIEW),
+                       carried_over=int(result.outcome == rt.CARRIED_OVER),
+                       not_needed=int(result.outcome == rt.NOT_NEEDED),
+                       invalid=int(result.outcome == rt.SKIPPED_INVALID))
         level = logging.WARNING if result.outcome == rt.FAILED else logging.INFO
         log.log(level, "node %d (level %d, light %s): %s%s in %.2fs on %s%s", result.key,
                 oct.key_level(result.key), result.light_key[:8], result.outcome,
@@ -286,7 +290,7 @@ class Supervisor:
         elif task.retry_or_fail(error) == QUEUED:
             self.maptree.queue.requeue(task)
             return
-        self.stats.failures += 1
+        self.stats.add(failures=1)
         log.error("node %d (light %s) failed after %d attempts: %s", task.key,
                   task.light_key[:8], task.attempts, error.splitlines()[0] if error else "")
         self.maptree.queue.finish(task)

@@ -134,7 +134,15 @@ class Writer:
             version = info["settings_hash"]
             if not all((self._published_dir / published.relpath(light, key, version, e))
                        .is_file() for e in published.EXTENSIONS):
-                self._publish(key, light, version, self.store.read_map(key, light))
+                try:
+                    maps = self.store.read_map(key, light)
+                except ValueError as err:  # damaged or empty: the node's failure, not a 500
+                    log.error("node %d (light %s): its map file is damaged, rendering it again: "
+                              "%s", key, light, err)
+                    self.store.discard_map(key, light, f"damaged map file: {err}")
+                    self.maptree.discard_maps(key, light)
+                    return None
+                self._publish(key, light, version, maps)
             return version
         return self._pool.submit(job)
 

@@ -501,6 +501,13 @@ class Store:
             "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, 0.0, ?, NULL, ?)",
             (int(key), new_light, info["settings_hash"], float(difference), time.time()))
 
+    def discard_map(self, key: int, light: str, reason: str) -> None:
+        """A map file that cannot be read (damaged, empty): its row and file go and the failure
+        is recorded, so the node is rendered again (and blocklisted if it keeps failing)."""
+        self.db.execute("DELETE FROM maps WHERE key = ? AND light_key = ?", (int(key), light))
+        (self.root / map_relpath(light, key)).unlink(missing_ok=True)
+        self.record_failure(key, light, reason)
+
     def read_map(self, key: int, light: str) -> CubeMaps:
         if not self.is_baked(key, light):
             raise KeyError(f"node {key} has no baked map for light key {light}")
@@ -510,11 +517,13 @@ class Store:
         """Number of registered nodes per status for a light key."""
         rows = self.db.execute(
             "SELECT CASE WHEN n.skip = 'invalid' THEN ? WHEN n.skip = 'not-needed' THEN ? "
-            "WHEN m.status IS NOT NULL THEN m.status WHEN f.key IS NOT NULL THEN ? "
+            # As status(): a queued node with a recorded failure counts as failed.
+            "WHEN m.status IS NOT NULL AND NOT (m.status = ? AND f.key IS NOT NULL) "
+            "THEN m.status WHEN f.key IS NOT NULL THEN ? "
             "ELSE ? END AS s, COUNT(*) FROM nodes n "
             "LEFT JOIN maps m ON m.key = n.key AND m.light_key = ? "
             "LEFT JOIN failures f ON f.key = n.key AND f.light_key = ? GROUP BY s",
-            (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, FAILED, MISSING, light, light))
+            (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, QUEUED, FAILED, MISSING, light, light))
         return dict(rows.fetchall())
 
     def node_centre(self, key: int) -> np.ndarray:

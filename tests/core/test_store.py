@@ -77,6 +77,18 @@ def test_skipped_nodes_report_their_kind_for_every_light(store):
     assert store.node(8).skip_reason == "inside a wall"
 
 
+def test_status_and_counts_agree_on_a_queued_node_with_a_failure(store):
+    """The panel (counts) and the overlay (status) say the same of every node (issue 27)."""
+    light = store.put_light_state({})
+    store.add_nodes([1, 8, 9, 10])
+    store.mark_queued([(8, light), (9, light)])
+    store.record_failure(9, light, "render failed")   # queued again after a failure
+    store.record_failure(10, light, "render failed")  # failed, not queued
+    statuses = [store.status(k, light) for k in (1, 8, 9, 10)]
+    assert statuses == [MISSING, QUEUED, FAILED, FAILED]
+    assert store.counts(light) == {s: statuses.count(s) for s in set(statuses)}
+
+
 def test_store_for_another_tree_is_refused(tmp_path):
     Store.create(tmp_path, "a", TREE, 4).close()
     with pytest.raises(StoreError, match="another tree"):

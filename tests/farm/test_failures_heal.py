@@ -1,6 +1,8 @@
-"""Failures that heal (issue 27): an operator clears the blocklist, and the server's own
-storage errors (a full disk) never replace a healthy worker. Real servers and workers."""
+"""Failures that heal (issue 27): an operator clears the blocklist, the server's own storage
+errors (a full disk) never replace a healthy worker, and a damaged map file is rendered again.
+Real servers and workers."""
 
+import shutil
 import time
 
 import httpx
@@ -72,5 +74,40 @@ def test_a_storage_error_is_the_servers_and_keeps_the_worker(cornell_blend, tmp_
         assert metric(server, "render_failures_total") == 0
         assert server.worker_pids() == pids  # the same worker all along
         assert httpx.get(f"{server.base}{API}/failures").json()["blocked"] == []
-    log = next(store.glob("serve_*.log")).read_text()
+        log = (store / f"serve_{server.port}.log").read_text()  # this server's, while it runs
     assert "cannot publish the maps of node 1" in log and "Traceback" not in log
+
+
+def test_a_damaged_map_file_is_the_nodes_failure_and_is_rendered_again(cornell_store,
+                                                                         tmp_path):
+    """A truncated EXR in a CLI-baked store (nothing published yet): a JSON 404, never a 500
+    forever; the failure is logged and recorded, and the next visit renders the node again."""
+    import json
+    from websockets.sync.client import connect
+    from helpers import wait_for
+    store = tmp_path / "store"
+    shutil.copytree(cornell_store[0], store)
+    shutil.rmtree(store / "published", ignore_errors=True)
+    with Store(store) as s:
+        light = s.meta["light_key"]
+        key = 9
+        centre = s.tree.node_centre(key)
+    damaged = next(store.glob(f"maps/{light}/1/{key}.exr"))
+    damaged.write_bytes(damaged.read_bytes()[:100])
+    with FarmServer(store) as server, \
+            connect(server.base.replace("http", "ws") + f"{API}/events") as events:
+        json.loads(events.recv(timeout=10))
+        for _ in range(2):  # the first discovers it; neither is a 500
+            r = httpx.get(f"{server.base}{API}/nodes/{key}/maps",
+                          params={"light": light, "encoding": "rgbe8"})
+            assert r.status_code == 404 and r.json()["detail"][0]["type"] == "not_found", r.text
+        x, y, z = centre
+        answer = httpx.get(f"{server.base}{API}/locate", params={"x": x, "y": y, "z": z}).json()
+        assert answer["pending"] == [key], answer  # its parent serves while it renders
+        wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == key, 120)
+        r = httpx.get(f"{server.base}{API}/nodes/{key}/maps",
+                      params={"light": light, "encoding": "rgbe8"})
+        assert r.status_code == 200
+        log = (store / f"serve_{server.port}.log").read_text()  # this server's, while it runs
+    assert f"node {key} (light {light}): its map file is damaged" in log
+    assert "Traceback" not in log

@@ -212,8 +212,13 @@ async function main() {
   // changes the lights in this view (direct light at once; the GI stays the farm's).
   const access = { token: null, localOnly: false };
   window.__gimap.access = access;
+  const sending = new Set(); // lights whose change is on its way to the farm
   async function sendLight(name, update) {
     if (access.localOnly) return;
+    sending.add(name);
+    try { await putLight(name, update); } finally { sending.delete(name); }
+  }
+  async function putLight(name, update) {
     const put = () => fetch(`api/v1/lights/${encodeURIComponent(name)}`, {
       method: 'PUT', body: JSON.stringify(update),
       headers: { 'content-type': 'application/json',
@@ -231,22 +236,28 @@ async function main() {
       }
       if (r.status === 401) access.token = null; // a wrong token: asked again next time
     }
-    if (!r.ok) console.warn('light update refused', await r.text());
+    if (!r.ok) {
+      console.warn('light update refused', await r.text());
+      sending.delete(name);
+      if (client.lights) showFarmLights(client.lights); // back to what every visitor sees
+    }
   }
   function setLight(name, update) { // also what tests call
     applyParams(state.lights[name], update);
     lightsVersion++;
     renderer.shadowMap.needsUpdate = true;
     clearTimeout(pending.get(name));
-    pending.set(name, setTimeout(() => sendLight(name, update), 150));
+    pending.set(name, setTimeout(() => { pending.delete(name); sendLight(name, update); }, 150));
   }
   window.__gimap.setLight = setLight;
   // Every visitor sees the same light: a change any visitor made (and the farm's state on
   // connecting) sets the direct lights and the panel here too, the GI follows in the client.
   const panels = new Map(); // light name -> the panel's values
-  client.onLights((lights) => {
+  function showFarmLights(lights) {
     for (const [name, params] of Object.entries(lights)) {
-      if (!state.lights[name]) continue;
+      // A light this visitor is moving keeps what they set while their change is on its way
+      // (an earlier change's event arriving mid-drag must not pull the slider back).
+      if (!state.lights[name] || pending.has(name) || sending.has(name)) continue;
       applyParams(state.lights[name], params);
       const p = panels.get(name);
       if (p) Object.assign(p, { x: params.location[0], y: params.location[1], z: params.location[2],
@@ -255,7 +266,8 @@ async function main() {
     lightsVersion++;
     renderer.shadowMap.needsUpdate = true;
     gui.controllersRecursive().forEach((c) => c.updateDisplay());
-  });
+  }
+  client.onLights(showFarmLights);
   window.__gimap.setMode = (m) => { state.mode = m; giUniforms.uGiMode.value = MODES[m]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   window.__gimap.setView = (v) => { state.view = v; giUniforms.uGiView.value = VIEWS[v]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   for (const [name, params] of Object.entries(manifest.lights)) {
