@@ -73,7 +73,8 @@ class Served:
     centre: tuple
     light_key: str
     fresh: bool
-    #: Settings hash of the maps: a preview and its full-quality replacement differ in it.
+    #: Content hash of the maps (Store.content_hash): what their published names are made of;
+    #: a preview and its full-quality replacement, or a re-bake, differ in it.
     version: str | None = None
 
 
@@ -157,7 +158,7 @@ class MapTree:
             if node.heat:
                 self._add_heat(node.key, node.heat)
         rows = store.db.execute(
-            "SELECT key, light_key, updated, settings_hash FROM maps WHERE status = ?", (BAKED,))
+            "SELECT key, light_key, updated, content_hash FROM maps WHERE status = ?", (BAKED,))
         for key, light, updated, version in rows:
             self._maps.setdefault(key, {})[light] = MapVersion(version, updated)
         for key, light, attempts, _ in store.failures():

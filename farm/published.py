@@ -22,8 +22,9 @@ import anyio
 
 from addon.core import octree as oct
 from addon.core.lightkey import is_light_key
+from addon.core.store import PUBLISHED_NAME
 
-FOLDER = "published"
+FOLDER = PUBLISHED_NAME
 PREFIX = "/maps/"
 EXTENSIONS = {"rgbe8": "png", "exr-half": "exr"}
 MEDIA_TYPES = {"png": b"image/png", "exr": b"image/x-exr"}

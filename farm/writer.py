@@ -19,7 +19,6 @@ from pathlib import Path
 from addon.core import render_task as rt
 from addon.core.atomic import atomic_path
 from addon.core.exr import CubeMaps
-from addon.core.settings import BakeSettings
 from addon.core.store import Store
 
 from . import encoding as enc
@@ -131,7 +130,7 @@ class Writer:
             info = self.store.map_info(key, light)
             if info is None or info["status"] != "baked":
                 return None
-            version = info["settings_hash"]
+            version = info["content_hash"]
             if not all((self._published_dir / published.relpath(light, key, version, e))
                        .is_file() for e in published.EXTENSIONS):
                 try:
@@ -179,10 +178,10 @@ class Writer:
         version = None
         try:
             if result.outcome == rt.BAKED:
-                version = BakeSettings.from_json(result.settings_json).hash
+                version = self.store.map_info(result.key, result.light_key)["content_hash"]
                 self._publish(result.key, result.light_key, version, maps)
             elif result.outcome == rt.CARRIED_OVER:
-                version = self.store.map_info(result.key, result.light_key)["settings_hash"]
+                version = self.store.map_info(result.key, result.light_key)["content_hash"]
                 self._carry_published(result.key, result.from_light, result.light_key, version)
         except (OSError, sqlite3.Error) as err:  # the maps are stored; published on demand later
             raise StorageError(f"cannot publish the maps of node {result.key}: {err}") from None

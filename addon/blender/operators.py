@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import shutil
 import subprocess
 import sys
 import threading
@@ -32,7 +31,7 @@ from bpy.props import BoolProperty, StringProperty
 
 from ..core import overlay as core_overlay, planning
 from ..core.octree import Octree
-from ..core.store import GLTF_NAME, INDEX_NAME
+from ..core.store import INDEX_NAME, StoreError, clear_store
 from . import export, lights, preferences, render, runner, scene_query
 
 PROGRESS_PREFIX = "GIMAP_PROGRESS "
@@ -319,12 +318,11 @@ class GIMAP_OT_clear(bpy.types.Operator):
 
     def execute(self, context):
         out = output_dir(context)
-        if not (out / INDEX_NAME).is_file():  # never delete a folder that is not a store
-            self.report({"ERROR"}, f"{out} is not a GI Tree store")
+        try:
+            clear_store(out)  # the maps and their published files go together
+        except StoreError as err:
+            self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
-        shutil.rmtree(out / "maps", ignore_errors=True)
-        for name in (INDEX_NAME, INDEX_NAME + "-wal", INDEX_NAME + "-shm", GLTF_NAME):
-            (out / name).unlink(missing_ok=True)
         self.report({"INFO"}, f"Cleared the store at {out}")
         return {"FINISHED"}
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import json
 import os
 import shutil
@@ -47,6 +48,8 @@ GLTF_NAME = "scene.glb"
 WORLD_NAME = "world.exr"
 #: The scene's view transform as a table of display colours (addon/core/view_lut.py).
 VIEW_NAME = "view.png"
+#: The farm's published encodings of the maps (farm/published.py writes them).
+PUBLISHED_NAME = "published"
 
 MISSING, QUEUED, BAKED, FAILED = "missing", "queued", "baked", "failed"
 SKIPPED_INVALID, SKIPPED_NOT_NEEDED = "skipped-invalid", "skipped-not-needed"
@@ -77,6 +80,7 @@ CREATE TABLE IF NOT EXISTS maps (
     error_estimate REAL,
     error TEXT,
     updated REAL NOT NULL,
+    content_hash TEXT,
     PRIMARY KEY (key, light_key));
 CREATE INDEX IF NOT EXISTS maps_by_light ON maps (light_key, status);
 CREATE TABLE IF NOT EXISTS failures (
@@ -109,6 +113,28 @@ class NodeRecord:
     skip: str | None
     skip_reason: str | None
     heat: int
+
+
+def clear_store(root) -> None:
+    """Delete what a bake and a farm wrote into a store folder (the index, the maps, their
+    published encodings, the scene and the world and view tables), nothing else in it.
+    StoreError when the folder holds no store index (never delete a folder that is not a
+    store)."""
+    root = Path(root)
+    if not (root / INDEX_NAME).is_file():
+        raise StoreError(f"{root} is not a GI Tree store (no {INDEX_NAME})")
+    for folder in ("maps", PUBLISHED_NAME):
+        shutil.rmtree(root / folder, ignore_errors=True)
+    for name in (INDEX_NAME, INDEX_NAME + "-wal", INDEX_NAME + "-shm", GLTF_NAME, WORLD_NAME,
+                 VIEW_NAME):
+        (root / name).unlink(missing_ok=True)
+
+
+def content_hash(data: bytes) -> str:
+    """A map's version: a hash of its EXR's bytes. Published files are named by it, so a name
+    never stands for other bytes (a re-bake with equal settings, a preview and its final maps,
+    a retried render: each new content is a new name a CDN may cache for ever)."""
+    return hashlib.sha256(data).hexdigest()[:16]
 
 
 def _check_index(index: Path) -> None:
@@ -155,6 +181,15 @@ class Store:
         columns = {row[1] for row in self.db.execute("PRAGMA table_info(light_states)")}
         if "used" not in columns:  # when a light state was last made current
             self.db.execute("ALTER TABLE light_states ADD COLUMN used REAL")
+        columns = {row[1] for row in self.db.execute("PRAGMA table_info(maps)")}
+        if "content_hash" not in columns:  # what a map's published names are made from
+            self.db.execute("ALTER TABLE maps ADD COLUMN content_hash TEXT")
+        for key, light in self.db.execute("SELECT key, light_key FROM maps WHERE status = "
+                                          "'baked' AND content_hash IS NULL").fetchall():
+            path = self.root / map_relpath(light, key)
+            if path.is_file():  # older stores: once, from the map files
+                self.db.execute("UPDATE maps SET content_hash = ? WHERE key = ? AND "
+                                "light_key = ?", (content_hash(path.read_bytes()), key, light))
 
     # -- creation and metadata -------------------------------------------------------------
 
@@ -348,12 +383,13 @@ class Store:
 
     def map_info(self, key: int, light: str) -> dict | None:
         cur = self.db.execute("SELECT status, settings_hash, bake_seconds, error_estimate, error, "
-                              "updated FROM maps WHERE key = ? AND light_key = ?", (int(key), light))
+                              "updated, content_hash FROM maps WHERE key = ? AND light_key = ?",
+                              (int(key), light))
         row = cur.fetchone()
         if row is None:
             return None
         return dict(zip(("status", "settings_hash", "bake_seconds", "error_estimate", "error",
-                         "updated"), row))
+                         "updated", "content_hash"), row))
 
     def is_baked(self, key: int, light: str, settings_hash: str | None = None) -> bool:
         """True when the node has a complete map for the light key (with these settings)."""
@@ -458,7 +494,8 @@ class Store:
         elif result.outcome == rt.BAKED:
             with atomic_path(self.root / map_relpath(light, key)) as tmp:
                 tmp.write_bytes(result.maps)
-            self._record_baked(key, light, settings, result.seconds, result.measured)
+            self._record_baked(key, light, settings, result.seconds, result.measured,
+                               content_hash(result.maps))
             self.clear_failure(key, light)
         return maps
 
@@ -470,17 +507,20 @@ class Store:
         path = self.root / map_relpath(light, key)
         report = write_cube_exr(path, maps, header={"gimap_light_key": light,
                                                      "gimap_node_key": str(int(key))})
-        self._record_baked(key, light, settings, bake_seconds, error_estimate)
+        self._record_baked(key, light, settings, bake_seconds, error_estimate,
+                           content_hash(path.read_bytes()))
         return report
 
     def _record_baked(self, key: int, light: str, settings: BakeSettings, seconds: float,
-                      error_estimate: float | None) -> None:
-        """The map row of maps now under their final name (after the rename, never before)."""
+                      error_estimate: float | None, content: str) -> None:
+        """The map row of maps now under their final name (after the rename, never before);
+        ``content``: their content_hash."""
         self.db.execute(
             "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, bake_seconds, "
-            "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, ?, ?, NULL, ?)",
+            "error_estimate, error, updated, content_hash) "
+            "VALUES (?, ?, 'baked', ?, ?, ?, NULL, ?, ?)",
             (int(key), light, self.put_settings(settings), float(seconds), error_estimate,
-             time.time()))
+             time.time(), content))
 
     def adopt_map(self, key: int, old_light: str, new_light: str, difference: float) -> None:
         """Carry a node's maps over to a new light key without a render (its GI did not change
@@ -498,8 +538,10 @@ class Store:
                 shutil.copyfile(src, tmp)
         self.db.execute(
             "INSERT OR REPLACE INTO maps (key, light_key, status, settings_hash, bake_seconds, "
-            "error_estimate, error, updated) VALUES (?, ?, 'baked', ?, 0.0, ?, NULL, ?)",
-            (int(key), new_light, info["settings_hash"], float(difference), time.time()))
+            "error_estimate, error, updated, content_hash) "
+            "VALUES (?, ?, 'baked', ?, 0.0, ?, NULL, ?, ?)",
+            (int(key), new_light, info["settings_hash"], float(difference), time.time(),
+             info["content_hash"] or content_hash(dst.read_bytes())))
 
     def discard_map(self, key: int, light: str, reason: str) -> None:
         """A map file that cannot be read (damaged, empty): its row and file go and the failure

@@ -177,8 +177,13 @@ def test_clear_deletes_only_a_store(scene, tmp_path):
     bpy.ops.gimap.bake()
     out = tmp_path / "store"
     assert (out / "store.sqlite").is_file()
+    (out / "published").mkdir(exist_ok=True)  # what a farm on the store published
+    (out / "published" / "a.png").write_bytes(b"x")
+    (out / "notes.txt").write_text("the artist's")
     assert bpy.ops.gimap.clear() == {"FINISHED"}
     assert not (out / "store.sqlite").exists() and not (out / "maps").exists()
+    assert not (out / "published").exists()  # no stale published file outlives its maps
+    assert (out / "notes.txt").read_text() == "the artist's"  # nothing else in the folder
     assert not operators.GIMAP_OT_clear.poll(bpy.context)
 
 

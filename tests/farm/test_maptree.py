@@ -201,7 +201,10 @@ def test_maps_are_published_once_and_served_immutable_under_their_version(store)
     with TestClient(asgi_app(farm)) as client:
         answer = client.get("/api/v1/locate", params=dict(zip("xyz", P))).json()
         url = answer["served"]["url"]
-        version = BakeSettings(resolution=4).hash
+        # Named by content: the hash of the node's map file, never of its settings alone.
+        from addon.core.store import content_hash, map_relpath
+        version = content_hash((store.root / map_relpath(answer["light_key"], PATH[-1]))
+                               .read_bytes())
         assert url == f"/maps/{answer['light_key']}/2/{PATH[-1]}-{version}.png"
         # A store baked by the CLI: its maps are published on first use.
         r = client.get(url)
