@@ -1,8 +1,10 @@
 """The extension package: build with Blender's tooling, install into a fresh user repository,
 enable, disable, enable again; nothing left behind."""
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,6 +45,9 @@ print("EXTENSION_OK", sys.modules[mod].__file__)
 
 @pytest.fixture(scope="module")
 def extension_zip():
+    given = os.environ.get("GIMAP_EXTENSION_ZIP")  # built once for runs on several Blenders
+    if given:
+        return Path(given)
     proc = subprocess.run(["make", "extension"], cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
