@@ -200,13 +200,18 @@ class MapTree:
         """(key, light)'s maps turned out damaged (the writer discarded them): nothing serves
         them any more, the failure counts, and the next visit queues a render."""
         with self._lock:
-            rest = {lk: v for lk, v in self._maps.get(key, {}).items() if lk != light}
-            if rest:
-                self._maps[key] = rest
-            else:
-                self._maps.pop(key, None)
+            self._drop_map(key, light)
             self._failures[(key, light)] += 1
         self.heat_table.drop(key)
+
+    def _drop_map(self, key: int, light: str) -> None:
+        """Forget that (key, light) has maps (under the lock; the dict is replaced, never
+        changed in place: lock-free readers may hold it)."""
+        rest = {lk: v for lk, v in self._maps.get(key, {}).items() if lk != light}
+        if rest:
+            self._maps[key] = rest
+        else:
+            self._maps.pop(key, None)
 
     def clear_failures(self, key: int | None = None) -> list[tuple[int, str]]:
         """Forget the failures counted for every node (or for node ``key``, every light key):
@@ -436,11 +441,7 @@ class MapTree:
                 raise ValueError("the current light state cannot be forgotten")
             self.light_states.pop(light, None)
             for key in [k for k, m in self._maps.items() if light in m]:
-                rest = {lk: v for lk, v in self._maps[key].items() if lk != light}
-                if rest:
-                    self._maps[key] = rest
-                else:
-                    del self._maps[key]
+                self._drop_map(key, light)
             for ident in [i for i in self._failures if i[1] == light]:
                 del self._failures[ident]
 

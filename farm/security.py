@@ -22,7 +22,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import hmac
 import ipaddress
 import json
@@ -246,7 +245,8 @@ _HOST = re.compile(rb"^(?:[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
 
 
 class _Refused(Exception):
-    """Raised in a parser callback once the request has been answered: parsing stops."""
+    """Raised in a parser callback once the request has been answered: the parser stops, and
+    uvicorn's answer to a parser error (send_400_response) sees ours went out."""
 
 
 class GuardedHttpTools(HttpToolsProtocol):
@@ -274,9 +274,7 @@ class GuardedHttpTools(HttpToolsProtocol):
                 self._answer(431, "Request Header Fields Too Large", ["header"],
                              f"request line and headers over {MAX_HEADER_BYTES} bytes",
                              "too_large")
-        if self._answered:
-            return
-        with contextlib.suppress(_Refused):
+        if not self._answered:
             super().data_received(data)
 
     def on_message_begin(self) -> None:

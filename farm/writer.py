@@ -177,11 +177,11 @@ class Writer:
             maps = None
         version = None
         try:
-            if result.outcome == rt.BAKED:
+            if result.outcome in (rt.BAKED, rt.CARRIED_OVER):
                 version = self.store.map_info(result.key, result.light_key)["content_hash"]
+            if result.outcome == rt.BAKED:
                 self._publish(result.key, result.light_key, version, maps)
             elif result.outcome == rt.CARRIED_OVER:
-                version = self.store.map_info(result.key, result.light_key)["content_hash"]
                 self._carry_published(result.key, result.from_light, result.light_key, version)
         except (OSError, sqlite3.Error) as err:  # the maps are stored; published on demand later
             raise StorageError(f"cannot publish the maps of node {result.key}: {err}") from None

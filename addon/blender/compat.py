@@ -66,6 +66,9 @@ class _GroupCompositor:
         self.tree.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
         self.output = self.tree.nodes.new("NodeGroupOutput").inputs[0]
 
+    def new(self, kind: str):
+        return self.tree.nodes.new(kind)  # removed with the group
+
     def use(self, on: bool) -> None:
         self.scene.compositing_node_group = self.tree if on else None
         if on:
@@ -134,8 +137,7 @@ class DenoiseCompositor:
             raise
 
     def _build(self, scene, view_layer, pass_name: str) -> None:
-        tree = self._impl.tree
-        new = getattr(self._impl, "new", tree.nodes.new)
+        tree, new = self._impl.tree, self._impl.new
         self.layers = new("CompositorNodeRLayers")
         self.layers.scene = scene
         self.layers.layer = view_layer.name

@@ -183,13 +183,18 @@ class Store:
             self.db.execute("ALTER TABLE light_states ADD COLUMN used REAL")
         columns = {row[1] for row in self.db.execute("PRAGMA table_info(maps)")}
         if "content_hash" not in columns:  # what a map's published names are made from
-            self.db.execute("ALTER TABLE maps ADD COLUMN content_hash TEXT")
-        for key, light in self.db.execute("SELECT key, light_key FROM maps WHERE status = "
-                                          "'baked' AND content_hash IS NULL").fetchall():
-            path = self.root / map_relpath(light, key)
-            if path.is_file():  # older stores: once, from the map files
-                self.db.execute("UPDATE maps SET content_hash = ? WHERE key = ? AND "
-                                "light_key = ?", (content_hash(path.read_bytes()), key, light))
+            # Once, for a store made before it, from its map files: with the column, in one
+            # transaction (every map written since records its own hash).
+            with self.transaction():
+                self.db.execute("ALTER TABLE maps ADD COLUMN content_hash TEXT")
+                rows = self.db.execute("SELECT key, light_key FROM maps WHERE status = "
+                                       "'baked'").fetchall()
+                for key, light in rows:
+                    path = self.root / map_relpath(light, key)
+                    if path.is_file():
+                        self.db.execute("UPDATE maps SET content_hash = ? WHERE key = ? AND "
+                                        "light_key = ?",
+                                        (content_hash(path.read_bytes()), key, light))
 
     # -- creation and metadata -------------------------------------------------------------
 

@@ -112,6 +112,17 @@ def test_reopen_sees_the_same_rows_and_heat(tmp_path):
         assert s.node(8).heat == 5 and s.node(1).heat == 0
 
 
+def test_a_store_older_than_content_hashes_gains_them_once_on_open(tmp_path):
+    from addon.core.store import content_hash, map_relpath
+    with Store.create(tmp_path, "a", TREE, 4) as s:
+        light = s.put_light_state({})
+        s.write_map(8, light, maps(), BakeSettings(resolution=4), 0.1)
+        s.db.execute("ALTER TABLE maps DROP COLUMN content_hash")  # as a store of before
+    with Store(tmp_path) as s:
+        want = content_hash((tmp_path / map_relpath(light, 8)).read_bytes())
+        assert s.map_info(8, light)["content_hash"] == want
+
+
 def test_failed_write_leaves_no_file_under_the_final_name(store, monkeypatch):
     light = store.put_light_state({})
 

@@ -72,7 +72,9 @@ export class GIClient {
     this.byKey = new Map();   // node key -> its best resident buffer
     this.frame = 0;
     this.stats = { bytes: 0, latencyMs: 0, requests: 0, fresh: true, events: 0, resident: 0,
-                   residentBytes: 0, evicted: 0 };
+                   residentBytes: 0, evicted: 0, failedDownloads: 0 };
+    this.retryTimer = null;     // the batch asked again after a failed download, while pending
+    this.parentSeq = 0;         // sequence of the fallback cube's loads
     this.inflight = new Map();  // map URL -> its download in flight
     this.queue = [];            // served nodes of a batch waiting for a download
     this.downloading = 0;
@@ -353,7 +355,7 @@ export class GIClient {
   // node's maps come when the farm can give them; what is resident meanwhile serves.
   downloadFailed(err) {
     console.warn(err);
-    this.stats.failedDownloads = (this.stats.failedDownloads || 0) + 1;
+    this.stats.failedDownloads++;
     if (this.retryTimer) return;
     this.retryTimer = setTimeout(() => { this.retryTimer = null; this.relocate(); }, RETRY_MS);
   }
@@ -390,12 +392,11 @@ export class GIClient {
   // where the batch served it (so a preview upgrades to the final maps), else the node's current
   // maps; only the latest call sets it (an older download finishing late does not).
   async loadParent(served, nodes = []) {
-    const seq = this.parentSeq = (this.parentSeq || 0) + 1;
+    const seq = ++this.parentSeq;
     if (served.level === 0) { this.parent = null; return; }
     const key = parentKey(served.key);
     const known = (nodes || []).find((n) => n && n.key === key && n.light_key === served.light_key);
-    const url = known ? known.url
-      : `/api/v1/nodes/${key}/maps?light=${served.light_key}&encoding=rgbe8`;
+    const url = `/api/v1/nodes/${key}/maps?light=${served.light_key}&encoding=rgbe8`;
     let parent = null;
     try {
       parent = await this.buffer(known || { key, level: served.level - 1, url,
