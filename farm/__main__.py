@@ -129,7 +129,8 @@ def serve_main(argv) -> int:
     import os
     import uvicorn
     from addon.core.store import StoreError
-    from .app import Farm, asgi_app
+    from .app import asgi_app
+    from .service import Farm
     from .backends import blender_refusal
     from . import security
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,

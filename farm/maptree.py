@@ -75,7 +75,7 @@ class Served:
     fresh: bool
     #: Content hash of the maps (Store.content_hash): what their published names are made of;
     #: a preview and its full-quality replacement, or a re-bake, differ in it.
-    version: str | None = None
+    content_hash: str | None = None
 
 
 @dataclass
@@ -100,7 +100,7 @@ class Answer:
 
 @dataclass(frozen=True)
 class MapVersion:
-    version: str | None
+    content_hash: str | None
     updated: float
 
 
@@ -159,8 +159,8 @@ class MapTree:
                 self._add_heat(node.key, node.heat)
         rows = store.db.execute(
             "SELECT key, light_key, updated, content_hash FROM maps WHERE status = ?", (BAKED,))
-        for key, light, updated, version in rows:
-            self._maps.setdefault(key, {})[light] = MapVersion(version, updated)
+        for key, light, updated, content_hash in rows:
+            self._maps.setdefault(key, {})[light] = MapVersion(content_hash, updated)
         for key, light, attempts, _ in store.failures():
             self._failures[(key, light)] = attempts
 
@@ -183,9 +183,9 @@ class MapTree:
         maps = self._maps.get(key)  # replaced whole on change: safe to iterate
         return max(maps, key=lambda k: maps[k].updated) if maps else None
 
-    def version(self, key: int, light: str) -> str | None:
+    def content_hash(self, key: int, light: str) -> str | None:
         mv = self._maps.get(key, {}).get(light)
-        return mv.version if mv is not None else None
+        return mv.content_hash if mv is not None else None
 
     def blocked(self, key: int, light: str) -> bool:
         return self._failures.get((key, light), 0) >= BLOCK_AFTER_FAILURES
@@ -232,15 +232,15 @@ class MapTree:
 
     # -- what the writer stored ------------------------------------------------------------
 
-    def record_result(self, result: rt.RenderResult, version: str | None = None) -> None:
-        """The writer stored ``result`` (BAKED and CARRIED_OVER with the maps' ``version``)."""
+    def record_result(self, result: rt.RenderResult, content_hash: str | None = None) -> None:
+        """The writer stored ``result`` (BAKED and CARRIED_OVER with the maps' ``content_hash``)."""
         key, light = result.key, result.light_key
         with self._lock:
             if result.centre is not None and result.outcome != rt.FAILED:
                 self._centres[key] = tuple(result.centre)
             if result.outcome in (rt.BAKED, rt.CARRIED_OVER):
                 self._maps[key] = {**self._maps.get(key, {}),
-                                   light: MapVersion(version, time.time())}
+                                   light: MapVersion(content_hash, time.time())}
                 self._failures.pop((key, light), None)
             elif result.outcome == rt.SKIPPED_INVALID:
                 self._skipped[key] = "invalid"
@@ -374,7 +374,7 @@ class MapTree:
 
     def _served(self, key: int, light: str, fresh: bool) -> Served:
         return Served(key, oct.key_level(key), self.centre(key), light, fresh,
-                      self.version(key, light))
+                      self.content_hash(key, light))
 
     def priority(self, key: int, position, leaf: int | None) -> float:
         """Hotter leaves and nodes nearer the requesting camera first; coarse levels first.

@@ -3,13 +3,13 @@
 The writer thread encodes a node's maps into every transport encoding as soon as they are
 stored, under ``published/`` in the store::
 
-    published/<light key>/<level>/<node key>-<version>.png   rgbe8 (farm/encoding.py)
-    published/<light key>/<level>/<node key>-<version>.exr   exr-half
+    published/<light key>/<level>/<node key>-<content hash>.png   rgbe8 (farm/encoding.py)
+    published/<light key>/<level>/<node key>-<content hash>.exr   exr-half
 
-``version`` is the settings hash of the maps: a preview and the final maps that replace it have
-different names, and a name's bytes never change. The farm serves this folder at ``/maps/`` with
-:class:`PublishedMaps`, a small ASGI app (no routing, validation or thread hop for a file in its
-memory cache); any static file server or CDN can serve the same folder (``Cache-Control:
+The content hash is the hash of the node's EXR (Store.content_hash): a preview and the final
+maps that replace it, or a re-bake, have different names, and a name's bytes never change. The
+farm serves this folder at ``/maps/`` with :class:`PublishedMaps`, a small ASGI app (no routing,
+validation or thread hop for a file in its memory cache); any static file server or CDN can serve the same folder (``Cache-Control:
 immutable``), for instance nginx with ``location /maps/ { alias STORE/published/; }``.
 """
 
@@ -24,6 +24,8 @@ from addon.core import octree as oct
 from addon.core.lightkey import is_light_key
 from addon.core.store import PUBLISHED_NAME
 
+from . import errors
+
 FOLDER = PUBLISHED_NAME
 PREFIX = "/maps/"
 EXTENSIONS = {"rgbe8": "png", "exr-half": "exr"}
@@ -34,31 +36,49 @@ MEMORY_CACHE = 4096
 _NAME = re.compile(r"^([0-9a-f]{16})/([0-9]{1,2})/([0-9]{1,20})-([0-9a-f]{1,32})\.(png|exr)$")
 
 
-def relpath(light: str, key: int, version: str, encoding: str) -> str:
+def relpath(light: str, key: int, content_hash: str, encoding: str) -> str:
     """Path of a published file inside ``published/`` (and of its URL under ``/maps/``)."""
     if not is_light_key(light):
         raise ValueError(f"malformed light key {light!r}")
-    if not re.fullmatch(r"[0-9a-f]{1,32}", version or ""):
-        raise ValueError(f"malformed version {version!r}")
-    return f"{light}/{oct.key_level(key)}/{int(key)}-{version}.{EXTENSIONS[encoding]}"
+    if not re.fullmatch(r"[0-9a-f]{1,32}", content_hash or ""):
+        raise ValueError(f"malformed content hash {content_hash!r}")
+    return f"{light}/{oct.key_level(key)}/{int(key)}-{content_hash}.{EXTENSIONS[encoding]}"
 
 
-def url(light: str, key: int, version: str, encoding: str = "rgbe8") -> str:
-    return PREFIX + relpath(light, key, version, encoding)
+def url(light: str, key: int, content_hash: str, encoding: str = "rgbe8") -> str:
+    return PREFIX + relpath(light, key, content_hash, encoding)
+
+
+def centre_value(centre) -> bytes:
+    """The X-Gimap-Centre header of a node captured at ``centre`` (x, y, z)."""
+    return ",".join(f"{c:.9g}" for c in centre).encode()
+
+
+def map_headers(light: str, key: int, content_hash: str, ext: str, centre: bytes | None,
+                immutable: bool = True) -> list[tuple[bytes, bytes]]:
+    """The headers of a node's maps wherever they are served (here, or the API's route): the
+    ETag first, the caching, the capture point (``centre``: centre_value)."""
+    headers = [(b"etag", f'"{light}-{key}-{content_hash}-{ext}"'.encode()),
+               (b"cache-control", CACHE_CONTROL if immutable else b"no-cache"),
+               (b"access-control-expose-headers", b"X-Gimap-Centre")]
+    if centre is not None:
+        headers.append((b"x-gimap-centre", centre))
+    return headers
 
 
 def parse(path: str):
-    """(light key, key, version, extension) of a published name, or None for anything else."""
+    """(light key, key, content hash, extension) of a published name, or None for anything
+    else."""
     m = _NAME.match(path)
     if m is None:
         return None
-    light, level, key, version, ext = m.groups()
+    light, level, key, content_hash, ext = m.groups()
     try:
         if oct.key_level(int(key)) != int(level):
             return None
     except ValueError:
         return None
-    return light, int(key), version, ext
+    return light, int(key), content_hash, ext
 
 
 class PublishedMaps:
@@ -67,8 +87,8 @@ class PublishedMaps:
     Runs on the event loop and never blocks it: a file not in the memory cache is read on a
     worker thread. Only this app fills the cache, from the event loop, so it needs no lock.
     ``centre_of(key)`` gives the X-Gimap-Centre header (the capture point); ``publish(key,
-    light, version)``, awaited when a file is missing, publishes a node's current maps (a store
-    baked by the CLI has none published yet) and says their version.
+    light, content_hash)``, awaited when a file is missing, publishes a node's current maps (a
+    store baked by the CLI has none published yet) and says their content hash.
     """
 
     def __init__(self, app, root: Path, centre_of=None, on_served=None, publish=None):
@@ -85,18 +105,16 @@ class PublishedMaps:
         name = scope["path"][len(PREFIX):]
         parsed = parse(name)
         if scope["method"] not in ("GET", "HEAD"):
-            return await _plain(send, 405, b"only GET and HEAD", [(b"allow", b"GET, HEAD")])
+            return await errors.send(send, 405, ["method"], "only GET and HEAD",
+                                     "method_not_allowed", [(b"allow", b"GET, HEAD")])
         data = None if parsed is None else await self.fetch(name, parsed[1], parsed[0],
                                                               parsed[2])
         if data is None:
-            return await _plain(send, 404, b'{"detail":[{"loc":["path"],"msg":"no such map"}]}',
-                                [(b"content-type", b"application/json")])
-        light, key, version, ext = parsed
-        etag = f'"{light}-{key}-{version}-{ext}"'.encode()
-        headers = [(b"cache-control", CACHE_CONTROL), (b"etag", etag),
-                   (b"access-control-expose-headers", b"X-Gimap-Centre")]
-        if self.centre_of is not None:
-            headers.append((b"x-gimap-centre", self._centre_header(key)))
+            return await errors.send(send, 404, ["path"], "no such map", "not_found")
+        light, key, content_hash, ext = parsed
+        headers = map_headers(light, key, content_hash, ext,
+                              None if self.centre_of is None else self._centre_header(key))
+        etag = headers[0][1]
         for k, v in scope.get("headers") or ():
             if k == b"if-none-match" and v == etag:
                 return await _plain(send, 304, b"", headers)
@@ -111,16 +129,16 @@ class PublishedMaps:
         centre = self.centre_of(key)
         known = self._centres.get(key)
         if known is None or known[0] != centre:  # formatted once per capture point
-            known = (centre, ",".join(f"{c:.9g}" for c in centre).encode())
+            known = (centre, centre_value(centre))
             self._centres[key] = known
         return known[1]
 
-    async def fetch(self, name: str, key: int, light: str, version: str) -> bytes | None:
-        """A published file's bytes, published first if it is the node's current version and
-        not on disk yet; None when there is no such file."""
+    async def fetch(self, name: str, key: int, light: str, content_hash: str) -> bytes | None:
+        """A published file's bytes, published first if it holds the node's current maps and
+        is not on disk yet; None when there is no such file."""
         data = await self.read(name)
         if data is None and self.publish is not None \
-                and await self.publish(key, light, version) == version:
+                and await self.publish(key, light, content_hash) == content_hash:
             data = await self.read(name)
         return data
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import hmac
 import ipaddress
-import json
 import logging
 import math
 import re
@@ -35,6 +34,8 @@ from dataclasses import dataclass, field
 from starlette.middleware.cors import CORSMiddleware
 from starlette.routing import Match
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+from . import errors
 
 log = logging.getLogger("gimap.farm.security")
 
@@ -224,11 +225,7 @@ class FarmGuard:
     async def _refuse(scope, send, status, field_, message, kind, extra):
         if scope["type"] == "websocket":
             return await send({"type": "websocket.close", "code": 1008})
-        body = json.dumps({"detail": [{"loc": [field_], "msg": message, "type": kind}]}).encode()
-        await send({"type": "http.response.start", "status": status,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(body)).encode()), *extra]})
-        await send({"type": "http.response.body", "body": body})
+        await errors.send(send, status, [field_], message, kind, extra)
 
 
 def guard(app, policy: Policy, routes=()):
@@ -284,7 +281,7 @@ class GuardedHttpTools(HttpToolsProtocol):
 
     def _answer(self, status: int, reason: str, loc: list, msg: str, kind: str) -> None:
         """Answer with a JSON error and close the connection."""
-        body = json.dumps({"detail": [{"loc": loc, "msg": msg, "type": kind}]}).encode()
+        body = errors.body(loc, msg, kind)
         self.transport.write(
             f"HTTP/1.1 {status} {reason}\r\ncontent-type: application/json\r\n"
             f"content-length: {len(body)}\r\nconnection: close\r\n\r\n".encode() + body)

@@ -332,9 +332,9 @@ class MapTreeSource:
         return (self.root / map_relpath(light, key)).read_bytes()
 
     def gi_level(self, key: int, light: str) -> float:
-        return self._gi_level(key, light, self.maptree.version(key, light))
+        return self._gi_level(key, light, self.maptree.content_hash(key, light))
 
     @lru_cache(maxsize=64)
-    def _gi_level(self, key: int, light: str, version) -> float:
-        """Read once per version of the maps (the root's serves every split test)."""
+    def _gi_level(self, key: int, light: str, content_hash) -> float:
+        """Read once per content of the maps (the root's serves every split test)."""
         return rt.gi_level(self.map_bytes(key, light))

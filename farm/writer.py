@@ -36,13 +36,13 @@ class Writer:
     """Owns the store for writing. Methods submit a job and return its Future.
 
     maptree : told what was stored (``record_result``)
-    on_stored : called with (result, version) after maps are stored and published
+    on_stored : called with (result, content hash) after maps are stored and published
     """
 
     def __init__(self, store_root, maptree, on_stored=None, max_light_states: int = 32):
         self.root = Path(store_root)
         self.maptree = maptree
-        self.on_stored = on_stored or (lambda result, version: None)
+        self.on_stored = on_stored or (lambda result, content_hash: None)
         self.max_light_states = max_light_states
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gimap-writer")
         self.store: Store = self._pool.submit(Store, self.root).result()
@@ -125,13 +125,13 @@ class Writer:
 
     def publish(self, key: int, light: str) -> Future:
         """Publish (key, light)'s stored maps if their files are missing (a store baked by the
-        CLI); the Future gives the version, or None when the node has no maps."""
+        CLI); the Future gives their content hash, or None when the node has no maps."""
         def job():
             info = self.store.map_info(key, light)
             if info is None or info["status"] != "baked":
                 return None
-            version = info["content_hash"]
-            if not all((self._published_dir / published.relpath(light, key, version, e))
+            content_hash = info["content_hash"]
+            if not all((self._published_dir / published.relpath(light, key, content_hash, e))
                        .is_file() for e in published.EXTENSIONS):
                 try:
                     maps = self.store.read_map(key, light)
@@ -141,8 +141,8 @@ class Writer:
                     self.store.discard_map(key, light, f"damaged map file: {err}")
                     self.maptree.discard_maps(key, light)
                     return None
-                self._publish(key, light, version, maps)
-            return version
+                self._publish(key, light, content_hash, maps)
+            return content_hash
         return self._pool.submit(job)
 
     def call(self, fn, *args) -> Future:
@@ -175,33 +175,33 @@ class Writer:
                                      reason=f"result refused: {err}", seconds=result.seconds)
             self.store.apply_result(result)
             maps = None
-        version = None
+        content_hash = None
         try:
             if result.outcome in (rt.BAKED, rt.CARRIED_OVER):
-                version = self.store.map_info(result.key, result.light_key)["content_hash"]
+                content_hash = self.store.map_info(result.key, result.light_key)["content_hash"]
             if result.outcome == rt.BAKED:
-                self._publish(result.key, result.light_key, version, maps)
+                self._publish(result.key, result.light_key, content_hash, maps)
             elif result.outcome == rt.CARRIED_OVER:
-                self._carry_published(result.key, result.from_light, result.light_key, version)
+                self._carry_published(result.key, result.from_light, result.light_key, content_hash)
         except (OSError, sqlite3.Error) as err:  # the maps are stored; published on demand later
             raise StorageError(f"cannot publish the maps of node {result.key}: {err}") from None
-        self.maptree.record_result(result, version)
-        self.on_stored(result, version)
+        self.maptree.record_result(result, content_hash)
+        self.on_stored(result, content_hash)
         return result
 
-    def _publish(self, key: int, light: str, version: str, maps: CubeMaps) -> None:
+    def _publish(self, key: int, light: str, content_hash: str, maps: CubeMaps) -> None:
         for encoding in published.EXTENSIONS:
-            path = self._published_dir / published.relpath(light, key, version, encoding)
+            path = self._published_dir / published.relpath(light, key, content_hash, encoding)
             with atomic_path(path) as tmp:
                 tmp.write_bytes(enc.encode(maps, encoding))
 
-    def _carry_published(self, key: int, old: str, new: str, version: str) -> None:
+    def _carry_published(self, key: int, old: str, new: str, content_hash: str) -> None:
         """The new light key's published files are the old one's (hard links, else copies)."""
         for encoding in published.EXTENSIONS:
-            src = self._published_dir / published.relpath(old, key, version, encoding)
-            dst = self._published_dir / published.relpath(new, key, version, encoding)
+            src = self._published_dir / published.relpath(old, key, content_hash, encoding)
+            dst = self._published_dir / published.relpath(new, key, content_hash, encoding)
             if not src.is_file():
-                self._publish(key, new, version, self.store.read_map(key, new))
+                self._publish(key, new, content_hash, self.store.read_map(key, new))
                 return
             with atomic_path(dst) as tmp:
                 try:

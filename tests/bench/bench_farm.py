@@ -107,14 +107,14 @@ def load(store) -> dict:
     with FarmServer(store, *unlimited, workers=0) as farm:
         answer = httpx.get(f"{farm.base}{API}/locate", params=pos).json()
         served = answer["served"]
-        assert answer["is_leaf"] and served["fresh"], answer
+        assert served["key"] == answer["leaf"] and served["fresh"], answer
         published = served["url"]
         api = (f"{API}/nodes/{served['key']}/maps?light={served['light_key']}"
-               f"&encoding=rgbe8&v={served['version']}")
+               f"&encoding=rgbe8&v={served['content_hash']}")
         assert httpx.get(farm.base + api).status_code == 200  # published now (a CLI store)
         assert httpx.get(farm.base + published).status_code == 200
         hot = f"{API}/locate?x={pos['x']}&y={pos['y']}&z={pos['z']}"
-        assert httpx.get(farm.base + hot).json()["from_heat_table"]
+        assert httpx.get(farm.base + hot).json()["served"] == served
         size = len(httpx.get(farm.base + published).content)
         out["farm: published map"] = wrk(farm.base + published)
         out["farm: API map route"] = wrk(farm.base + api)

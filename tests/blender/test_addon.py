@@ -107,7 +107,7 @@ def test_the_store_records_the_artists_own_file_saved_first(scene, tmp_path):
     with Store(tmp_path / "store") as store:
         assert Path(store.meta["blend_path"]) == artist.resolve()
     pytest.importorskip("fastapi", reason="the farm runs on its own Python, not in every Blender")
-    from farm.app import Farm
+    from farm.service import Farm
     farm = Farm(tmp_path / "store", workers=1)
     assert farm.rendering and farm.blend == artist.resolve() and farm.not_rendering is None
     # The file the farm will render from holds the change the artist made before baking.

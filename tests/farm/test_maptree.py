@@ -191,10 +191,11 @@ def test_default_heat_capacity_is_a_fifth_of_the_leaves(store):
     assert MapTree(store).heat_table.capacity == 64 // 5
 
 
-def test_maps_are_published_once_and_served_immutable_under_their_version(store):
+def test_maps_are_published_once_and_served_immutable_under_their_content_hash(store):
     from starlette.testclient import TestClient
     from farm import encoding as enc
-    from farm.app import Farm, asgi_app
+    from farm.app import asgi_app
+    from farm.service import Farm
     bake(store, PATH)
     store.close()
     farm = Farm(store.root, workers=0)
@@ -203,13 +204,13 @@ def test_maps_are_published_once_and_served_immutable_under_their_version(store)
         url = answer["served"]["url"]
         # Named by content: the hash of the node's map file, never of its settings alone.
         from addon.core.store import content_hash, map_relpath
-        version = content_hash((store.root / map_relpath(answer["light_key"], PATH[-1]))
+        digest = content_hash((store.root / map_relpath(answer["light_key"], PATH[-1]))
                                .read_bytes())
-        assert url == f"/maps/{answer['light_key']}/2/{PATH[-1]}-{version}.png"
+        assert url == f"/maps/{answer['light_key']}/2/{PATH[-1]}-{digest}.png"
         # A store baked by the CLI: its maps are published on first use.
         r = client.get(url)
         api = client.get(f"/api/v1/nodes/{PATH[-1]}/maps",
-                         params={"light": answer["light_key"], "v": version})
+                         params={"light": answer["light_key"], "v": digest})
         assert api.status_code == 200 and "immutable" in api.headers["cache-control"]
         assert r.status_code == 200 and r.content == api.content
         assert r.headers["cache-control"] == "public, max-age=31536000, immutable"
@@ -218,10 +219,11 @@ def test_maps_are_published_once_and_served_immutable_under_their_version(store)
         assert enc.decode(r.content, "rgbe8").gi.shape == (6, 4, 4, 3)
         assert client.get(url.replace(".png", ".exr")).content[:4] == b"\x76\x2f\x31\x01"
         for bad in ("/maps/../store.sqlite", "/maps/" + "0" * 16 + "/1/64-abc.png",
-                    url.replace(f"-{version}", "-0ther")):
+                    url.replace(f"-{digest}", "-0ther")):
             assert client.get(bad).status_code == 404, bad
         hot = client.get("/api/v1/locate", params=dict(zip("xyz", P))).json()
-        assert hot["from_heat_table"] and hot["served"]["url"] == url
+        farm.maptree.fold_visits()
+        assert hot["served"]["url"] == url and farm.maptree.heat_table.hits >= 1
         # Now encoded: the fast path before the framework answers with the same answer ...
         farm.maptree.fold_visits()
         before = farm.maptree.heat[PATH[-1]]

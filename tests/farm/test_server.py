@@ -51,7 +51,8 @@ def walk_to_leaf(server, events, light=None):
         answer = locate(server).json()
         if answer["served"]:
             served.append((answer["served"]["key"], answer["served"]["fresh"]))
-        if answer["is_leaf"] and answer["served"]["fresh"]:
+        if answer["served"] and answer["served"]["key"] == answer["leaf"] \
+                and answer["served"]["fresh"]:
             return answer, served
         pending = answer["pending"]
         assert pending, answer
@@ -68,7 +69,8 @@ def test_cold_start_renders_the_root_first_then_the_leaf(farm):
     assert served[0] == (1, True) and answer["served"]["key"] == answer["leaf"]
     assert answer["served"]["level"] == 1
     again = locate(farm).json()
-    assert again["from_heat_table"] and again["served"]["key"] == answer["leaf"]
+    assert again["served"]["key"] == answer["leaf"]
+    assert metric(farm, "heat_hits_total") >= 1  # from the heat table: operators read it there
 
 
 def test_progressive_refinement_sends_a_preview_then_the_final_maps(farm):

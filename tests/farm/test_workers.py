@@ -96,13 +96,13 @@ def run(mt, writer, script, until, timeout=20):
 def test_a_bad_result_is_refused_and_the_maps_it_had_stay_served(farm):
     mt, writer = farm
     light = mt.light_key
-    before = mt.version(1, light)
+    before = mt.content_hash(1, light)
     bad = good(rt.RenderTask(1, light, {}, "{}", rt.tree_params(TREE)))
     bad.maps = rt.encode_maps(CubeMaps(np.ones((6, 8, 8, 3), np.float32),
                                        np.ones((6, 8, 8), np.float32)))[0]  # 8 px, not 4
     stored = writer.store_result(bad).result()
     assert stored.outcome == rt.FAILED and "refused" in stored.reason
-    assert mt.version(1, light) == before and mt.locate(P).served.key == 1
+    assert mt.content_hash(1, light) == before and mt.locate(P).served.key == 1
     assert writer.call(lambda s: s.status(1, light)).result() == BAKED
     assert writer.call(lambda s: s.failure(1, light)["attempts"]).result() == 1
     assert writer.refused == 1
@@ -140,8 +140,8 @@ def test_a_dead_worker_is_replaced_and_its_task_retried_and_stored(farm):
 
     sup, backend = run(mt, writer, die_once, lambda s, b: mt.has_maps(leaf, mt.light_key))
     assert sup.stats.restarts == 1 and backend.started == 2
-    version = mt.version(leaf, mt.light_key)
-    assert (writer.root / "published" / published.relpath(mt.light_key, leaf, version,
+    content_hash = mt.content_hash(leaf, mt.light_key)
+    assert (writer.root / "published" / published.relpath(mt.light_key, leaf, content_hash,
                                                           "rgbe8")).is_file()
     assert oct.key_level(leaf) == 1 and mt.locate(P).served.key == leaf
 
