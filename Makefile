@@ -40,10 +40,18 @@ blenders: $(BLENDER_VENVS)
 	  $(BLENDER_TEST_PACKAGES)
 	touch $@
 
-viewer: viewer/dist/index.html
+# Two builds (viewer/vite.config.js): dist/, what visitors get; dist-test/, the same viewer with
+# the hooks and pages the tests and benchmarks drive (farm serve --viewer viewer/dist-test).
+viewer: viewer/dist/index.html viewer/dist-test/index.html
 
-viewer/dist/index.html: $(VIEWER_SOURCES)
-	cd viewer && npm ci --no-audit --no-fund --loglevel=error && npx vite build --logLevel warn
+viewer/node_modules/.package-lock.json: viewer/package-lock.json
+	cd viewer && npm ci --no-audit --no-fund --loglevel=error
+
+viewer/dist/index.html: $(VIEWER_SOURCES) viewer/node_modules/.package-lock.json
+	cd viewer && npx vite build --logLevel warn
+
+viewer/dist-test/index.html: $(VIEWER_SOURCES) viewer/node_modules/.package-lock.json
+	cd viewer && npx vite build --mode test --logLevel warn
 
 # The browser tests drive Debian's Chromium (never a downloaded browser).
 chromium:

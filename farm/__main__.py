@@ -96,6 +96,9 @@ def serve_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-light-states", type=int, default=32,
                    help="light states kept with their maps; the least recently used beyond "
                         "this are deleted (never the current or the baked one)")
+    p.add_argument("--viewer", default=None, metavar="DIR",
+                   help="the viewer build to serve at / (default: viewer/dist; the tests serve "
+                        "viewer/dist-test, the build with their pages and hooks)")
     p.add_argument("--log-level", default="info",
                    choices=("debug", "info", "warning", "error"),
                    help="farm log level (one line per render at info)")
@@ -125,6 +128,8 @@ def serve_main(argv) -> int:
         p.error("--workers must be 0..64")
     if not 0 < args.port < 65536:
         p.error("--port must be 1..65535")
+    if args.viewer is not None and not (Path(args.viewer) / "index.html").is_file():
+        p.error(f"--viewer {args.viewer}: no index.html there (cd viewer && npm run build)")
     import logging
     import os
     import uvicorn
@@ -188,7 +193,8 @@ def serve_main(argv) -> int:
                              security.RateLimit(args.write_rate, 4 * args.write_rate))
     protocol = type("GuardedHttpTools", (security.GuardedHttpTools,),
                     {"header_timeout": args.header_timeout, "body_timeout": args.body_timeout})
-    uvicorn.run(asgi_app(farm, policy), host=args.host, port=args.port, log_level="warning",
+    viewer = Path(args.viewer) if args.viewer else None
+    uvicorn.run(asgi_app(farm, policy, viewer=viewer), host=args.host, port=args.port, log_level="warning",
                 access_log=False, timeout_graceful_shutdown=3, http=protocol,
                 timeout_keep_alive=args.idle_timeout)
     return 0

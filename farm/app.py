@@ -20,9 +20,10 @@ from .front import MAX_BODY_BYTES, BodyLimit, FastLocate
 from .service import Farm
 
 
-def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
-    """The FastAPI app of ``farm`` (its lifespan starts and stops the farm); its
-    ``state.published`` is the published-maps app in front of it (see asgi_app)."""
+def create_app(farm: Farm, token_required: bool = False, viewer=None) -> FastAPI:
+    """The FastAPI app of ``farm`` (its lifespan starts and stops the farm), serving the viewer
+    build in folder ``viewer`` (default routes.VIEWER_DIST); its ``state.published`` is the
+    published-maps app in front of it (see asgi_app)."""
     @contextlib.asynccontextmanager
     async def lifespan(app):
         farm.events.loop = asyncio.get_running_loop()
@@ -46,18 +47,21 @@ def create_app(farm: Farm, token_required: bool = False) -> FastAPI:
     app.include_router(routes.viewer_routes(farm, app.state.published))
     app.include_router(routes.light_routes(farm, token_required))
     app.include_router(routes.operator_routes(farm, token_required))
-    assets = routes.viewer_assets()
+    viewer = routes.VIEWER_DIST if viewer is None else viewer
+    assets = routes.viewer_assets(viewer)
     if assets is not None:
         app.router.routes.append(assets)
-    app.include_router(routes.file_routes(farm))
+    app.include_router(routes.file_routes(farm, viewer))
     return app
 
 
-def asgi_app(farm: Farm, policy=None):
+def asgi_app(farm: Farm, policy=None, viewer=None):
     """The farm's ASGI application: the guards of ``policy`` (farm/security.py; None: none,
-    for embedding), published maps and plain locates, then the API and the viewer."""
+    for embedding), published maps and plain locates, then the API and the viewer (the build
+    in folder ``viewer``, see create_app)."""
     from .security import guard
-    app = create_app(farm, token_required=policy is not None and policy.token is not None)
+    app = create_app(farm, token_required=policy is not None and policy.token is not None,
+                     viewer=viewer)
     app.state.published.app = FastLocate(app, farm)
     if policy is None:
         return app.state.published

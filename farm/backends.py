@@ -133,9 +133,6 @@ class LocalWorker:
             self.proc.join(1)
             raise WorkerLost(f"worker died (exit code {self.proc.exitcode})") from None
 
-    def alive(self) -> bool:
-        return self.proc.is_alive()
-
     def close(self, grace: float = 5.0) -> bool:
         """Ask the worker to stop (it removes its private folder), kill it when it does not
         within ``grace`` seconds (its folder then goes through tempdirs.clean_stale). True when

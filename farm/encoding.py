@@ -14,7 +14,8 @@ row 0 on top, so the image is N wide and 6N high.
   PSNR of 51 dB instead of 57 (tests/bench/results/encoding.md). Maps with the glossy part (the
   radiance each node sees, its reflection probe) are 5N wide: columns 3N..4N-1 its mantissas
   and 4N..5N-1 its exponents, encoded like the GI. The format is in docs/transport.md, pinned
-  by tests/vectors/rgbe8.json.
+  by tests/vectors/rgbe8.json; the viewer decodes it (viewer/src/core/encoding.js), and so do the
+  tests (tests/support/transport.py).
 """
 
 from __future__ import annotations
@@ -31,18 +32,15 @@ from addon.core.exr import CubeMaps
 ENCODINGS = {"exr-half": "image/x-exr", "rgbe8": "image/png"}
 DEFAULT_ENCODING = "rgbe8"
 DEPTH_MIN, DEPTH_MAX = 1e-4, 1e5
-_DEPTH_CODES = (1 << 24) - 2
-_BACKGROUND_CODE = (1 << 24) - 1
+#: rgbe8's depth codes: 0 .. DEPTH_CODES over log(z), BACKGROUND_CODE for +inf.
+DEPTH_CODES = (1 << 24) - 2
+BACKGROUND_CODE = (1 << 24) - 1
 #: rgbe8 mantissas are multiples of this (1: all 8 bits; 2: 7 bits, a quarter fewer bytes).
 MANTISSA_STEP = 2
 
 
 def _stack(faces: np.ndarray) -> np.ndarray:
     return faces.reshape((-1,) + faces.shape[2:])  # (6, N, N, ...) -> (6N, N, ...)
-
-
-def _unstack(image: np.ndarray, n: int) -> np.ndarray:
-    return image.reshape((6, n) + image.shape[1:])
 
 
 def encode(maps: CubeMaps, encoding: str) -> bytes:
@@ -52,15 +50,6 @@ def encode(maps: CubeMaps, encoding: str) -> bytes:
     if encoding == "rgbe8":
         return _encode_rgbe8(maps)
     raise ValueError(f"unknown encoding {encoding!r}; choose from {sorted(ENCODINGS)}")
-
-
-def decode(data: bytes, encoding: str) -> CubeMaps:
-    """Inverse of :func:`encode` (for tests and the benchmarks)."""
-    if encoding == "exr-half":
-        return _decode_exr(data)
-    if encoding == "rgbe8":
-        return _decode_rgbe8(data)
-    raise ValueError(f"unknown encoding {encoding!r}")
 
 
 def _encode_exr(maps: CubeMaps) -> bytes:
@@ -80,16 +69,6 @@ def _encode_exr(maps: CubeMaps) -> bytes:
         os.unlink(path)
 
 
-def _decode_exr(data: bytes) -> CubeMaps:
-    import io
-    exr = OpenEXR.File(io.BytesIO(data), separate_channels=True)
-    ch = exr.parts[0].channels
-    n = ch["R"].pixels.shape[1]
-    gi = np.stack([ch[c].pixels for c in "RGB"], axis=-1)
-    return CubeMaps(_unstack(gi, n).astype(np.float16),
-                    _unstack(ch["A"].pixels.astype(np.float32), n))
-
-
 def _rgbe(light: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mantissas, exponents in R) of stacked linear RGB (6N, N, 3), two (6N, N, 3) uint8."""
     light = light.astype(np.float32)
@@ -106,14 +85,6 @@ def _rgbe(light: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rgb, exp_rgb
 
 
-def _unrgbe(rgb: np.ndarray, exp_rgb: np.ndarray) -> np.ndarray:
-    e = exp_rgb[..., 0].astype(np.int64)
-    scale = np.where(e > 0, np.exp2((e - 128).astype(np.float64)) / 256.0, 0.0)
-    light = (rgb.astype(np.float64) + 0.5) * scale[..., None]
-    light[e == 0] = 0.0
-    return light
-
-
 def _encode_rgbe8(maps: CubeMaps) -> bytes:
     rgb, exp_rgb = _rgbe(_stack(maps.gi))
     z = _stack(maps.depth).astype(np.float64)
@@ -121,7 +92,7 @@ def _encode_rgbe8(maps: CubeMaps) -> bytes:
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (np.log(np.clip(z, DEPTH_MIN, DEPTH_MAX)) - np.log(DEPTH_MIN)) / (
             np.log(DEPTH_MAX) - np.log(DEPTH_MIN))
-    code = np.where(finite, np.round(np.nan_to_num(t) * _DEPTH_CODES), _BACKGROUND_CODE)
+    code = np.where(finite, np.round(np.nan_to_num(t) * DEPTH_CODES), BACKGROUND_CODE)
     code = code.astype(np.uint32)
     depth_rgb = np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255], -1).astype(np.uint8)
     blocks = [rgb, exp_rgb, depth_rgb]
@@ -132,18 +103,3 @@ def _encode_rgbe8(maps: CubeMaps) -> bytes:
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return png.tobytes()
-
-
-def _decode_rgbe8(data: bytes) -> CubeMaps:
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
-    n = image.shape[0] // 6
-    gi = _unrgbe(image[:, :n], image[:, n:2 * n])
-    glossy = None
-    if image.shape[1] == 5 * n:
-        glossy = _unstack(_unrgbe(image[:, 3 * n:4 * n], image[:, 4 * n:]), n).astype(np.float16)
-    c = image[:, 2 * n:3 * n].astype(np.uint32)
-    code = (c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]
-    t = code / _DEPTH_CODES
-    z = np.exp(np.log(DEPTH_MIN) + t * (np.log(DEPTH_MAX) - np.log(DEPTH_MIN)))
-    z[code == _BACKGROUND_CODE] = np.inf
-    return CubeMaps(_unstack(gi, n).astype(np.float16), _unstack(z.astype(np.float32), n), glossy)

@@ -1,6 +1,6 @@
 """The heat table: a bounded map of the hottest leaves to their ready payloads (paper, 2.3).
 
-Heat is a leaf's visit count. A lookup that hits bumps the leaf's heat and answers at once; a leaf
+Heat is a leaf's visit count. A hit (peek, then bump) raises the leaf's heat and answers at once; a leaf
 with a ready payload enters only when the table has room or it is hotter than the coldest entry,
 which it then replaces (Algorithm 1, lines 15-17). Keys are node keys (locational codes), which
 are collision-free, unlike the paper's equation 1.
@@ -50,23 +50,10 @@ class HeatTable:
     def __contains__(self, key: int) -> bool:
         return key in self._entries
 
-    def heat_of(self, key: int) -> int | None:
-        entry = self._entries.get(key)
-        return entry.heat if entry is not None else None
-
     def peek(self, key: int, light_key: str):
         """The payload of ``key`` for ``light_key`` without counting a visit, or None. No lock."""
         entry = self._entries.get(key)
         return entry.payload if entry is not None and entry.light_key == light_key else None
-
-    def lookup(self, key: int, light_key: str):
-        """The payload of ``key`` for ``light_key`` (bumping its heat), or None (a miss)."""
-        payload = self.peek(key, light_key)
-        if payload is None:
-            self.miss()
-            return None
-        self.bump(key)
-        return payload
 
     def miss(self) -> None:
         """Count a lookup that found nothing (the farm peeks, then counts)."""

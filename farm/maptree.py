@@ -404,7 +404,7 @@ class MapTree:
         blocklisted and, for work asked for by a position, someone stood near it recently."""
         if task.light_key != self.light_key or self.blocked(task.key, task.light_key):
             return False
-        if not task.anchored:
+        if task.refresh:
             return True
         diag = self.tree.node_diagonal(task.key) or 1.0
         with self._lock:
@@ -469,7 +469,7 @@ class MapTree:
         changes led here. The ranking is computed once per light key, outside the lock; the
         queue gets REFILL_HIGH of them at a time.
         """
-        if self.queue.unanchored >= REFILL_LOW:
+        if self.queue.refreshes >= REFILL_LOW:
             return 0
         light = self.light_key
         if self._refresh_for != light:
@@ -484,13 +484,13 @@ class MapTree:
                 self._refresh, self._refresh_for = order, light
         tasks = []
         with self._lock:
-            while self._refresh and len(tasks) < REFILL_HIGH - self.queue.unanchored:
+            while self._refresh and len(tasks) < REFILL_HIGH - self.queue.refreshes:
                 key = self._refresh.pop()
                 if self.has_maps(key, light) or self.blocked(key, light) \
                         or (key, light) in self.queue:
                     continue
                 tasks.append(Task(key, light, self._refresh_priority(key), self.centre(key),
-                                  anchored=False, previous_light=self.latest_light(key)))
+                                  refresh=True, previous_light=self.latest_light(key)))
         for task in tasks:
             self.queue.put(task)
         self._queued_marks.extend((t.key, t.light_key) for t in tasks)

@@ -1,4 +1,4 @@
-"""Published maps: each node's encoded maps written once, immutable under a versioned name.
+"""Published maps: each node's encoded maps written once, immutable under a name of their content.
 
 The writer thread encodes a node's maps into every transport encoding as soon as they are
 stored, under ``published/`` in the store::
@@ -9,8 +9,8 @@ stored, under ``published/`` in the store::
 The content hash is the hash of the node's EXR (Store.content_hash): a preview and the final
 maps that replace it, or a re-bake, have different names, and a name's bytes never change. The
 farm serves this folder at ``/maps/`` with :class:`PublishedMaps`, a small ASGI app (no routing,
-validation or thread hop for a file in its memory cache); any static file server or CDN can serve the same folder (``Cache-Control:
-immutable``), for instance nginx with ``location /maps/ { alias STORE/published/; }``.
+validation or thread hop for a file in its memory cache); any static file server or CDN can
+serve the same folder (``Cache-Control: immutable``), for instance nginx with ``location /maps/ { alias STORE/published/; }``.
 """
 
 from __future__ import annotations

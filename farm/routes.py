@@ -37,6 +37,7 @@ from .metrics import metrics_text
 
 log = logging.getLogger("gimap.farm")
 
+#: The viewer's production build (viewer/: ``npm run build``); ``serve --viewer`` names another.
 VIEWER_DIST = Path(__file__).resolve().parents[1] / "viewer" / "dist"
 MAX_KEY = (1 << (3 * oct.MAX_LEVEL + 1)) - 1
 LIGHT_KEY_PATTERN = r"^[0-9a-f]{16}$"
@@ -252,9 +253,9 @@ def operator_routes(farm, token_required: bool) -> APIRouter:
     return router
 
 
-def file_routes(farm) -> APIRouter:
-    """The scene's files (glTF, world, view transform) and the viewer's pages (its assets are
-    a mount of their own: viewer_assets)."""
+def file_routes(farm, viewer: Path = VIEWER_DIST) -> APIRouter:
+    """The scene's files (glTF, world, view transform) and the pages of the viewer build in
+    folder ``viewer`` (its assets are a mount of their own: viewer_assets)."""
     router = APIRouter(tags=["viewer"])
 
     @router.api_route("/scene.glb", methods=["GET", "HEAD"],
@@ -293,18 +294,18 @@ def file_routes(farm) -> APIRouter:
         return FileResponse(path, media_type="image/png",
                             headers={"Cache-Control": "public, max-age=3600"})
 
-    if (VIEWER_DIST / "index.html").is_file():
-        pages = {p.name for p in VIEWER_DIST.glob("*.html")}
+    if (viewer / "index.html").is_file():
+        pages = {p.name for p in viewer.glob("*.html")}
 
         @router.get("/", include_in_schema=False)
         def index():
-            return FileResponse(VIEWER_DIST / "index.html")
+            return FileResponse(viewer / "index.html")
 
         @router.get("/{page}", include_in_schema=False)
         def page(page: str):
             if page not in pages:
                 errors.bad(404, "path", f"no page {page}", "not_found")
-            return FileResponse(VIEWER_DIST / page)
+            return FileResponse(viewer / page)
     else:
         @router.get("/", include_in_schema=False)
         def placeholder():
@@ -316,8 +317,9 @@ def file_routes(farm) -> APIRouter:
     return router
 
 
-def viewer_assets() -> Mount | None:
-    """The built viewer's assets at /assets (None before ``npm run build``)."""
-    if not (VIEWER_DIST / "index.html").is_file() or not (VIEWER_DIST / "assets").is_dir():
+def viewer_assets(viewer: Path = VIEWER_DIST) -> Mount | None:
+    """The assets of the viewer build in folder ``viewer`` at /assets (None before
+    ``npm run build``)."""
+    if not (viewer / "index.html").is_file() or not (viewer / "assets").is_dir():
         return None
-    return Mount("/assets", StaticFiles(directory=VIEWER_DIST / "assets"), name="assets")
+    return Mount("/assets", StaticFiles(directory=viewer / "assets"), name="assets")

@@ -9,7 +9,7 @@ MAX_LOSSES, then failed for now, never blocklisted (a later visit asks for it ag
 into it (its priority can only rise).
 
 The queue owns its condition variable and never calls out while holding it: ``take`` pops the
-best ready task under the lock and asks ``keep`` (the map tree, which takes its own lock) after
+best ready task under the lock and asks ``wanted`` (the map tree, which takes its own lock) after
 releasing it. Every operation is O(log n) but ``drop_where`` (O(n), after a light change).
 """
 
@@ -19,7 +19,7 @@ import heapq
 import itertools
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 MAX_RETRIES = 2
@@ -47,10 +47,9 @@ class Task:
     attempts: int = 0
     #: Attempts lost to a worker or to the server, not to the node (see the module docstring).
     losses: int = 0
-    error: str | None = None
-    #: True for work asked for by a position (dropped when nobody is near any more); False for
-    #: work that a light change queued (kept while its light key is current).
-    anchored: bool = True
+    #: False for work asked for by a position (dropped when nobody is near any more); True for
+    #: a refresh a light change queued (kept while its light key is current).
+    refresh: bool = False
     #: Light key of the node's newest maps when it has some for another key: the worker first
     #: checks with probe cubes whether the light change matters to the node at all.
     previous_light: str | None = None
@@ -60,7 +59,6 @@ class Task:
     #: Progressive refinement: deliver a fast low-sample render first (a viewer is waiting and
     #: the node has no maps at all), then the full-quality one.
     preview: bool = False
-    created: float = field(default_factory=time.monotonic)
     #: Not to be taken before this (time.monotonic): a retry's backoff.
     ready_at: float = 0.0
 
@@ -68,27 +66,25 @@ class Task:
     def ident(self) -> tuple[int, str]:
         return (self.key, self.light_key)
 
-    def move(self, state: str, error: str | None = None) -> None:
+    def move(self, state: str) -> None:
         if state not in _TRANSITIONS[self.state]:
             raise TransitionError(f"task {self.ident}: {self.state} -> {state} is not allowed")
         self.state = state
-        if error is not None:
-            self.error = error
 
-    def retry_or_fail(self, error: str, now: float | None = None) -> str:
+    def retry_or_fail(self, now: float | None = None) -> str:
         """After a failed attempt: back to queued (later, backing off) while retries remain,
         else failed."""
         self.attempts += 1
-        return self._retry(self.attempts <= MAX_RETRIES, self.attempts, error, now)
+        return self._retry(self.attempts <= MAX_RETRIES, self.attempts, now)
 
-    def retry_after_loss(self, error: str, now: float | None = None) -> str:
+    def retry_after_loss(self, now: float | None = None) -> str:
         """After an attempt lost to a worker or the server: back to queued (elsewhere, later)
         while MAX_LOSSES allows, else failed for now."""
         self.losses += 1
-        return self._retry(self.losses <= MAX_LOSSES, self.losses, error, now)
+        return self._retry(self.losses <= MAX_LOSSES, self.losses, now)
 
-    def _retry(self, again: bool, count: int, error: str, now: float | None) -> str:
-        self.move(QUEUED if again else FAILED, error)
+    def _retry(self, again: bool, count: int, now: float | None) -> str:
+        self.move(QUEUED if again else FAILED)
         if self.state == QUEUED:
             now = time.monotonic() if now is None else now
             self.ready_at = now + min(MAX_BACKOFF_SECONDS,
@@ -99,7 +95,7 @@ class Task:
 class TaskQueue:
     """Thread-safe priority queue of tasks, highest priority first, merging duplicates.
 
-    ``keep`` decides, when a task is taken, whether it is still wanted (its light key current,
+    ``wanted`` decides, when a task is taken, whether it is still wanted (its light key current,
     someone still near it); unwanted tasks are dropped, not rendered.
     """
 
@@ -110,7 +106,7 @@ class TaskQueue:
         self._counter = itertools.count()
         self._cond = threading.Condition()
         self._queued = 0
-        self._queued_unanchored = 0
+        self._queued_refreshes = 0
         self.clock = clock
         self.dropped = 0
 
@@ -119,25 +115,17 @@ class TaskQueue:
         return self._queued
 
     @property
-    def unanchored(self) -> int:
+    def refreshes(self) -> int:
         """Queued tasks that a light change asked for (the refill keeps this topped up)."""
-        return self._queued_unanchored
-
-    def get_task(self, ident) -> Task | None:
-        with self._cond:
-            return self._tasks.get(ident)
+        return self._queued_refreshes
 
     def __contains__(self, ident) -> bool:
         return ident in self._tasks  # a dict read: no lock needed
 
-    def pending(self) -> list[Task]:
-        with self._cond:
-            return [t for t in self._tasks.values() if t.state in (QUEUED, RUNNING)]
-
     def _count(self, task: Task, sign: int) -> None:
         self._queued += sign
-        if not task.anchored:
-            self._queued_unanchored += sign
+        if task.refresh:
+            self._queued_refreshes += sign
 
     def put(self, task: Task) -> Task:
         """Queue a task, or merge it into the queued/running task with the same identity."""
@@ -190,7 +178,7 @@ class TaskQueue:
             return task
         return None
 
-    def take(self, keep=lambda task: True, timeout: float | None = None) -> Task | None:
+    def take(self, wanted=lambda task: True, timeout: float | None = None) -> Task | None:
         """The best wanted queued task, moved to running; None after ``timeout`` seconds."""
         deadline = None if timeout is None else self.clock() + timeout
         while True:
@@ -205,7 +193,7 @@ class TaskQueue:
                         remaining = wait if remaining is None else min(remaining, wait)
                     self._cond.wait(remaining)
                     task = self._pop_ready()
-            if keep(task):  # outside the queue's lock: keep may take the map tree's
+            if wanted(task):  # outside the queue's lock: it may take the map tree's
                 return task
             with self._cond:
                 if self._tasks.get(task.ident) is task:

@@ -172,7 +172,7 @@ class Supervisor:
                 if worker is None:
                     continue
             self.maptree.refill()
-            task = self.maptree.queue.take(keep=self.maptree.wanted, timeout=0.5)
+            task = self.maptree.queue.take(wanted=self.maptree.wanted, timeout=0.5)
             if task is None:
                 continue
             try:
@@ -271,7 +271,7 @@ class Supervisor:
         """An attempt lost to a worker or the server: not the node's failure (nothing is
         recorded against it, it is never blocklisted for it); retried elsewhere, backing off,
         and given up for now after MAX_LOSSES (a later visit asks for it again)."""
-        if task.retry_after_loss(error) == QUEUED:
+        if task.retry_after_loss() == QUEUED:
             self.maptree.queue.requeue(task)
             return
         log.error("node %d (light %s): given up for now after %d lost attempts: %s", task.key,
@@ -286,8 +286,8 @@ class Supervisor:
                                                      reason=error)).result()
         if self.maptree.blocked(task.key, task.light_key):  # earlier failures count too
             task.attempts += 1
-            task.move(FAILED, error)
-        elif task.retry_or_fail(error) == QUEUED:
+            task.move(FAILED)
+        elif task.retry_or_fail() == QUEUED:
             self.maptree.queue.requeue(task)
             return
         self.stats.add(failures=1)
@@ -300,7 +300,7 @@ class Supervisor:
     def task_payload(self, task: Task) -> rt.RenderTask:
         """Everything the render needs, from the map tree and the store's map files."""
         return rt.task_for(self.source, task.key, task.light_key, self.settings,
-                           scene_hash=self.scene_hash, previous=task.previous_light,
+                           scene_hash=self.scene_hash, previous_light=task.previous_light,
                            change_tolerance=self.change_tolerance,
                            split_tolerance=task.split_tolerance,
                            preview=task.preview and self.progressive)

@@ -107,12 +107,7 @@ class Writer:
 
     def persist_heat(self, heat: dict[int, int]) -> Future:
         def job():
-            if not heat:
-                return 0
-            self.store.add_nodes(sorted(heat))
-            with self.store.transaction():
-                self.store.db.executemany("UPDATE nodes SET heat = ? WHERE key = ?",
-                                          [(h, k) for k, h in heat.items()])
+            self.store.set_heat(heat)
             return len(heat)
         return self._pool.submit(job)
 
@@ -182,7 +177,8 @@ class Writer:
             if result.outcome == rt.BAKED:
                 self._publish(result.key, result.light_key, content_hash, maps)
             elif result.outcome == rt.CARRIED_OVER:
-                self._carry_published(result.key, result.from_light, result.light_key, content_hash)
+                self._carry_published(result.key, result.previous_light, result.light_key,
+                                      content_hash)
         except (OSError, sqlite3.Error) as err:  # the maps are stored; published on demand later
             raise StorageError(f"cannot publish the maps of node {result.key}: {err}") from None
         self.maptree.record_result(result, content_hash)

@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The viewer build the tests and benchmarks serve: its hooks (window.__gimap) and test pages.
+TEST_VIEWER = ROOT / "viewer" / "dist-test"
 VECTORS = ROOT / "tests" / "vectors"
 ARTIFACTS = ROOT / "tests" / "artifacts"
 
@@ -55,9 +57,12 @@ class FarmServer:
         import time
         env = {**os.environ, "PYTHONPATH": str(ROOT), **self.env}
         self.log = open(Path(self.store) / f"serve_{self.port}.log", "a")
+        # The test build of the viewer (its hooks and test pages), unless a test names one.
+        viewer = [] if "--viewer" in self.extra else ["--viewer", str(TEST_VIEWER)]
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "farm", "serve", "--store", str(self.store), "--port",
-             str(self.port), "--workers", str(self.workers), *self.extra], cwd=ROOT, env=env,
+             str(self.port), "--workers", str(self.workers), *viewer, *self.extra], cwd=ROOT,
+            env=env,
             stdout=self.log, stderr=subprocess.STDOUT, preexec_fn=self.preexec_fn)
         deadline = time.time() + (timeout or self.timeout)
         while time.time() < deadline:
@@ -142,3 +147,21 @@ CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader",
                   "--enable-unsafe-swiftshader", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def store_maps(store, key: int, light: str, maps, settings, seconds: float = 0.1):
+    """A node's maps into ``store`` as a render delivers them (Store.apply_result, the store's
+    one writer of maps); the encoding's Sanitised report."""
+    from addon.core import render_task as rt
+    data, report = rt.encode_maps(maps)
+    store.apply_result(rt.RenderResult(key, light, rt.BAKED, maps=data,
+                                       settings_json=settings.to_json(), seconds=seconds))
+    return report
+
+
+def drain(queue) -> list:
+    """Every task a TaskQueue holds, taken as a worker takes them: best first."""
+    tasks = []
+    while (task := queue.take(timeout=0)) is not None:
+        tasks.append(task)
+    return tasks

@@ -3,20 +3,27 @@ import { defineConfig } from 'vite';
 
 // `npm run dev` proxies the API to a running farm (FARM_URL, default http://127.0.0.1:8000).
 const farm = process.env.FARM_URL || 'http://127.0.0.1:8000';
+const page = (name) => resolve(import.meta.dirname, name);
 
-export default defineConfig({
-  base: './',
-  build: {
-    chunkSizeWarningLimit: 2000,
-    outDir: 'dist',
-    emptyOutDir: true,
-    rollupOptions: {
-      input: { main: resolve(import.meta.dirname, 'index.html'),
-               warp_test: resolve(import.meta.dirname, 'warp_test.html'),
-               probe_grid: resolve(import.meta.dirname, 'probe_grid.html') },
+// Two builds: `npm run build` (dist/: the viewer visitors get, index.html alone) and
+// `npm run build:test` (--mode test, dist-test/: the same viewer with the hooks tests and
+// benchmarks drive it by, window.__gimap, plus their pages warp_test.html and probe_grid.html).
+export default defineConfig(({ mode }) => {
+  const test = mode === 'test';
+  return {
+    base: './',
+    build: {
+      chunkSizeWarningLimit: 2000,
+      outDir: test ? 'dist-test' : 'dist',
+      emptyOutDir: true,
+      rollupOptions: {
+        input: { main: page('index.html'),
+                 ...(test ? { warp_test: page('warp_test.html'),
+                              probe_grid: page('probe_grid.html') } : {}) },
+      },
     },
-  },
-  server: {
-    proxy: { '/api': { target: farm, ws: true }, '/scene.glb': farm },
-  },
+    server: {
+      proxy: { '/api': { target: farm, ws: true }, '/scene.glb': farm },
+    },
+  };
 });

@@ -298,7 +298,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         if args.adaptive:
             store.set_meta("split_tolerance", args.split_tolerance)
             summary = runner.bake_adaptive(scene, store, settings, light, args.split_tolerance,
-                                         keep=keys, progress=progress,
+                                         always_bake=keys, progress=progress,
                                          should_cancel=lambda: _terminated)
         else:
             summary = runner.bake(scene, store, keys, settings, light, progress=progress,

@@ -50,8 +50,8 @@ def export_world(store_root, scene=None) -> Path | None:
         path.unlink(missing_ok=True)
         return None
     names = [o.name for o in scene.objects if o.type != "CAMERA"]  # all but the world
-    with excluded(scene, names), render.render_setup(scene, WORLD_SETTINGS) as rig:
-        faces = [render.render_face(scene, *rig, (0.0, 0.0, 0.0), f, WORLD_SETTINGS,
+    with excluded(scene, names), render.render_setup(scene, WORLD_SETTINGS) as face_camera:
+        faces = [render.render_face(scene, *face_camera, (0.0, 0.0, 0.0), f, WORLD_SETTINGS,
                                     light_pass="Combined")[0] for f in range(6)]
     n = WORLD_SETTINGS.resolution
     sky = CubeMaps(np.stack(faces).astype(np.float32), np.full((6, n, n), np.inf, np.float32))

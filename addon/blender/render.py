@@ -20,7 +20,7 @@ import math
 import shutil
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import bpy
 import numpy as np
@@ -133,9 +133,18 @@ def unrendered_sources(scene) -> list[str]:
     return found + sorted(m.name for m in mats if _material_emits(m))
 
 
+class FaceCamera(NamedTuple):
+    """What render_setup made for face renders: the camera object, the folder its frames are
+    written to, the view layer's name. ``render_node(scene, *face_camera, ...)``."""
+
+    camera: object
+    folder: Path
+    layer: str
+
+
 @contextlib.contextmanager
 def render_setup(scene, settings: BakeSettings):
-    """Configure Cycles for face renders; yield (camera object, output folder, view layer name).
+    """Configure Cycles for face renders; yield the FaceCamera that renders them.
 
     :func:`configure` switches between settings inside it (full renders and probe cubes).
     """
@@ -182,7 +191,7 @@ def render_setup(scene, settings: BakeSettings):
             configure(scene, settings)
             scene.camera = cam
             r.filepath = str(tmpdir / "face.exr")
-            yield cam, tmpdir, view_layer.name
+            yield FaceCamera(cam, tmpdir, view_layer.name)
         finally:
             _DENOISERS.pop(scene.name, None)
             _ADD_DIRECT.pop(scene.name, None)

@@ -15,7 +15,7 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ..core import octree as oct, render_task as rt, skipping, warp
+from ..core import octree as oct, render_task as rt, skipping
 from ..core.exr import CubeMaps
 from ..core.settings import BakeSettings, preview_settings, probe_settings
 from ..core.store import Store
@@ -95,18 +95,13 @@ class Skipping:
 
     split_tolerance : bake a node only when its nearest baked ancestor, warped, misses the
         node's probe cube by more than this (skipping.gi_difference); None bakes every node
-    change_tolerance : with ``previous_light``, carry a node's maps over from that light key
-        when its probes under both light states differ by at most this; None re-renders
-    previous_light : (light key, light state) the node's current maps were baked for
-    keep : keys never skipped as not needed (a visitor's hot leaves, the scene camera's path)
+    always_bake : keys never skipped as not needed (prebake levels, the scene camera's path)
     probes : probe cubes by (node key, light key), (capture point, CubeMaps), shared between
         the levels of an adaptive bake: the children probed to decide a node are probed once
     """
 
     split_tolerance: float | None = None
-    change_tolerance: float | None = None
-    previous_light: tuple[str, dict] | None = None
-    keep: frozenset = frozenset()
+    always_bake: frozenset = frozenset()
     probes: dict = field(default_factory=dict)
 
 
@@ -153,18 +148,20 @@ def _run(scene, task, probes, should_cancel):
         centre = tuple(float(v) for v in point)
         moved = bool(np.any(point != box_centre))
         stats = BakeSummary()
-        with render_setup(scene, settings) as rig:
-            decision = _probe_decision(scene, task, point, rig, stats, should_cancel, probes)
+        with render_setup(scene, settings) as face_camera:
+            decision = _probe_decision(scene, task, point, face_camera, stats, should_cancel,
+                                       probes)
             if decision is not None:
                 outcome, measured, why = decision
                 yield result(outcome, centre=centre, moved=moved, measured=measured, reason=why,
-                             from_light=task.previous[0] if outcome == rt.CARRIED_OVER else None,
+                             previous_light=task.previous_light
+                             if outcome == rt.CARRIED_OVER else None,
                              probes=stats.probes, probe_seconds=stats.probe_seconds)
                 return
             passes = ([(preview_settings(settings), rt.PREVIEW)] if task.preview else []) + \
                 [(settings, rt.FINAL)]
             for pass_settings, quality in passes:
-                maps = render_node(scene, *rig, point, pass_settings, should_cancel)
+                maps = render_node(scene, *face_camera, point, pass_settings, should_cancel)
                 data, report = rt.encode_maps(maps)
                 background = int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
                 yield result(rt.BAKED, quality=quality, centre=centre, moved=moved,
@@ -215,10 +212,8 @@ def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light
             summary.already += 1
             _report(progress, summary, keys, k, "already baked", 0.0, started)
             continue
-        previous = skip.previous_light[0] if skip.previous_light else None
         task = rt.task_for(source, k, light, settings, lights=lights, validate=check_validity,
-                           previous=previous, change_tolerance=skip.change_tolerance,
-                           split_tolerance=skip.split_tolerance, keep=skip.keep)
+                           split_tolerance=skip.split_tolerance, always_bake=skip.always_bake)
         try:
             for res in run_task(scene, task, skip.probes, should_cancel):
                 status = _apply(store, res, summary)
@@ -263,18 +258,18 @@ def _apply(store: Store, res: rt.RenderResult, summary: BakeSummary) -> str:
 
 
 def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, tolerance: float,
-                  keep=(), progress: ProgressFn | None = None,
+                  always_bake=(), progress: ProgressFn | None = None,
                   should_cancel: Callable[[], bool] = lambda: False) -> BakeSummary:
     """Bake the tree top-down, splitting a node only where it pays.
 
     Level by level, the children of every node that was baked (or skipped-invalid: its space
     is its parent's, but its children may stand in open air) are probed; a child whose nearest
     baked ancestor predicts its probe within ``tolerance`` is skipped-not-needed, and its
-    subtree is never visited. Nodes in ``keep`` (prebake levels, the scene camera's path) are
+    subtree is never visited. Nodes in ``always_bake`` (prebake levels, the scene camera's path) are
     baked whatever their probe says.
     """
     tree = store.tree
-    skip = Skipping(split_tolerance=tolerance, keep=frozenset(int(k) for k in keep))
+    skip = Skipping(split_tolerance=tolerance, always_bake=frozenset(int(k) for k in always_bake))
     summary = BakeSummary()
     level_keys = [1]
     for level in range(tree.depth + 1):
@@ -290,14 +285,15 @@ def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, toler
     return summary
 
 
-def _render_probe(scene, rig, centre, probe, summary, should_cancel, seed: int = 0) -> CubeMaps:
+def _render_probe(scene, face_camera, centre, probe, summary, should_cancel,
+                  seed: int = 0) -> CubeMaps:
     """A probe cube at ``centre``; ``seed`` offsets Cycles' seed (a second probe of the same
     point with independent noise)."""
     t0 = time.perf_counter()
     base = scene.cycles.seed
     scene.cycles.seed = base + seed
     try:
-        maps = render_node(scene, *rig, centre, probe, should_cancel)
+        maps = render_node(scene, *face_camera, centre, probe, should_cancel)
     finally:
         scene.cycles.seed = base
         summary.probes += 1
@@ -305,70 +301,28 @@ def _render_probe(scene, rig, centre, probe, summary, should_cancel, seed: int =
     return maps
 
 
-def _probe_decision(scene, task: rt.RenderTask, centre, rig, summary: BakeSummary,
+def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: BakeSummary,
                     should_cancel, probes: dict):
-    """Settle a node with probe cubes where the task allows: (CARRIED_OVER, difference, None)
-    when its maps for the previous light state still hold, (NOT_NEEDED, error, reason) when
-    its ancestor predicts it, or None: render it. Leaves Cycles configured for the task."""
+    """skipping.decide for ``task``, its probes rendered here; leaves Cycles configured for
+    the task."""
     settings, _ = effective_settings(scene, BakeSettings.from_json(task.settings_json))
     probe = probe_settings(settings)
-    try:
-        return _decide(scene, task, centre, rig, summary, should_cancel, probes, probe)
-    finally:
-        configure(scene, settings)
-
-
-def _decide(scene, task, centre, rig, summary, should_cancel, probes, probe):
-    if task.previous is not None and task.change_tolerance is not None:
-        old_key, old_state = task.previous
-        apply_light_state(scene, old_state)
-        try:
-            before = _render_probe(scene, rig, centre, probe, summary, should_cancel)
-        finally:
-            apply_light_state(scene, task.lights)
-        after = _render_probe(scene, rig, centre, probe, summary, should_cancel)
-        change = skipping.gi_difference(after.gi, before.gi)
-        if change <= task.change_tolerance:
-            return rt.CARRIED_OVER, float(change), None
-        return None
-    if task.split_tolerance is None or task.ancestor is None:
-        return None
     tree = task.octree()
 
-    def probe_at(k, point, seed=0):
-        cached = probes.get((k, task.light_key, seed))
-        if cached is not None and np.array_equal(cached[0], point):
-            return cached[1]
-        maps = _render_probe(scene, rig, point, probe, summary, should_cancel, seed)
-        probes[(k, task.light_key, seed)] = (np.array(point), maps)
-        return maps
+    def render_probe(point, seed=0, lights=None):
+        if lights is None:
+            return _render_probe(scene, face_camera, point, probe, summary, should_cancel, seed)
+        apply_light_state(scene, lights)
+        try:
+            return _render_probe(scene, face_camera, point, probe, summary, should_cancel, seed)
+        finally:
+            apply_light_state(scene, task.lights)
 
-    anc = rt.decode_maps(task.ancestor.exr)
-    ref = warp.RefCube(np.asarray(task.ancestor.centre), anc.gi.astype(np.float32), anc.depth)
-    level = task.gi_level if task.gi_level is not None else float(np.mean(np.abs(ref.gi)))
-
-    def error_at(k, point):
-        seen = probe_at(k, point)
-        error = skipping.split_error(ref, point, seen.gi, seen.depth, level)
-        if error > task.split_tolerance:  # the probe's own noise, or the ancestor's miss?
-            again = probe_at(k, point, seed=1)
-            error = skipping.split_error(ref, point, seen.gi, seen.depth, level, again.gi)
-        return error
-
-    error = error_at(task.key, centre)
-    # Once this node is skipped the ancestor serves its children's space too: look at them.
-    children = oct.children_keys(task.key) if task.level < tree.depth else []
-    for child in children:
-        if error > task.split_tolerance:
-            break
-        point, _ = capture_point(scene, tree, child)
-        if point is not None:
-            error = max(error, error_at(child, point))
-    if error > task.split_tolerance:
-        return None
-    why = (f"node {task.ancestor.key} predicts its GI{' and its children' if children else ''}"
-           f" within {error:.1%} (tolerance {task.split_tolerance:.0%})")
-    return rt.NOT_NEEDED, float(error), why
+    try:
+        return skipping.decide(task, centre, render_probe,
+                               lambda key: capture_point(scene, tree, key)[0], probes)
+    finally:
+        configure(scene, settings)
 
 
 def _report(progress, summary: BakeSummary, keys, key, status, seconds, started):

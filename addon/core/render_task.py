@@ -11,7 +11,7 @@ pipe to a spawned process or through Ray's object store unchanged.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,8 +50,9 @@ class RenderTask:
         space; ``centre`` the capture point recorded for the node, or None: the worker chooses
         one (the box centre when valid, else a grid point inside the node's box)
     lights : the dynamic light state to render under (light_key's canonical parameters)
-    previous : (light key, light state) of the node's newest maps for another light state, with
-        ``change_tolerance``: carry those maps over when probes under both states agree
+    previous_light, previous_lights : the light key and the light state of the node's newest
+        maps for another light state, with ``change_tolerance``: carry those maps over when
+        probes under both states agree
     ancestor, gi_level : for a split decision (``split_tolerance`` not None) the nearest baked
         ancestor's maps and the scene's GI level (the root cube's mean |GI|), the error floor
     preview : deliver a fast low-sample result first, then the final one
@@ -67,7 +68,8 @@ class RenderTask:
     tree: tuple
     centre: tuple | None = None
     scene_hash: str = ""
-    previous: tuple | None = None
+    previous_light: str | None = None
+    previous_lights: dict | None = None
     change_tolerance: float | None = None
     split_tolerance: float | None = None
     ancestor: Reference | None = None
@@ -93,7 +95,7 @@ class RenderResult:
         rendered with, ``quality`` PREVIEW or FINAL
     centre : the capture point used; ``moved`` when it is not the box centre
     measured : the split error (NOT_NEEDED) or the light-change difference (CARRIED_OVER), from
-        ``from_light`` (CARRIED_OVER)
+        ``previous_light`` (CARRIED_OVER: the light key whose maps were carried over)
     """
 
     key: int
@@ -104,7 +106,7 @@ class RenderResult:
     moved: bool = False
     reason: str | None = None
     measured: float | None = None
-    from_light: str | None = None
+    previous_light: str | None = None
     settings_json: str | None = None
     maps: bytes | None = None
     seconds: float = 0.0
@@ -114,7 +116,6 @@ class RenderResult:
     background_faces: int = 0
     sanitised: int = 0
     glossy_skipped: str | None = None
-    stats: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.outcome not in OUTCOMES:
@@ -122,34 +123,35 @@ class RenderResult:
 
 
 def task_for(source, key: int, light: str, settings, *, lights: dict | None = None,
-             scene_hash: str = "", validate: bool = True, previous: str | None = None,
+             scene_hash: str = "", validate: bool = True, previous_light: str | None = None,
              change_tolerance: float | None = None, split_tolerance: float | None = None,
-             keep=frozenset(), preview: bool = False) -> RenderTask:
+             always_bake=frozenset(), preview: bool = False) -> RenderTask:
     """The task for ``key`` under light key ``light``, from what ``source`` knows (read only):
     a :class:`StoreSource` for a local bake, the farm's map tree for its workers.
 
     The capture point is the recorded one when the node was moved or has maps, else chosen by
-    the worker (``validate``; else the box centre). ``previous`` names the light key of maps
-    to test for carrying over; ``split_tolerance`` (unless the key is in ``keep``) attaches the
+    the worker (``validate``; else the box centre). ``previous_light`` names the light key of maps
+    to test for carrying over; ``split_tolerance`` (unless the key is in ``always_bake``) attaches the
     nearest baked ancestor and the root's GI level for the split test.
     """
     tree = source.tree
     centre = source.recorded_centre(key)
     if centre is None and not validate:
         centre = tuple(float(v) for v in tree.node_centre(key))
-    prev = None
-    if previous is not None and previous != light and source.has_maps(key, previous):
-        prev = (previous, source.light_state(previous))
+    if previous_light == light or (previous_light is not None
+                                   and not source.has_maps(key, previous_light)):
+        previous_light = None
     ancestor = level = None
-    if split_tolerance is not None and key not in keep:
+    if split_tolerance is not None and key not in always_bake:
         a = next((a for a in reversed(oct.path_keys(key)[:-1]) if source.has_maps(a, light)),
                  None)
         if a is not None:
             ancestor = Reference(a, tuple(source.centre(a)), source.map_bytes(a, light))
             level = source.gi_level(1 if source.has_maps(1, light) else a, light)
     return RenderTask(int(key), light, lights if lights is not None else source.light_state(light),
-                      settings.to_json(), tree_params(tree), centre, scene_hash, prev,
-                      change_tolerance if prev else None,
+                      settings.to_json(), tree_params(tree), centre, scene_hash, previous_light,
+                      source.light_state(previous_light) if previous_light else None,
+                      change_tolerance if previous_light else None,
                       split_tolerance if ancestor is not None else None, ancestor, level, preview,
                       tuple(getattr(source, "excluded", ())))
 

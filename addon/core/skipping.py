@@ -20,13 +20,17 @@ sampling noise while keeping the layout of the light) compared as a relative RMS
 that a probe fails may be failed by the probe's own noise (a 16-sample probe of a dim or
 sky-lit corner): a second probe with another seed measures that noise and the test is taken
 again on their mean, less the noise (:func:`noise_corrected_difference`).
+
+:func:`decide` takes the split and light-change decisions of one render task; its probe cubes
+come from a callback (the runner renders them with Cycles), so the logic runs and is tested
+without Blender.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import cube, warp
+from . import cube, octree as oct, render_task as rt, warp
 from .tolerances import (INVALID_BACKFACE_RATIO, MIN_SURFACE_DISTANCE, PROBE_BLOCK,
                          RELATIVE_ERROR_FLOOR, SCENE_LEVEL_FLOOR)
 
@@ -169,3 +173,67 @@ def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth,
                                               again[f:f + 1], floor=floor) for f in range(6))
     return max(gi_difference(predicted[f:f + 1], probe_gi[f:f + 1], floor=floor)
                for f in range(6))
+
+
+# -- the probe decisions of one task ---------------------------------------------------------
+
+def decide(task, centre, render_probe, capture_point, probes: dict):
+    """Settle a node with probe cubes where ``task`` (render_task.RenderTask) allows, or say it
+    must be rendered.
+
+    render_probe(point, seed=0, lights=None) -> CubeMaps : a probe cube at ``point``, under the
+        light state ``lights`` (None: the task's), ``seed`` offsetting Cycles' seed (a second
+        probe of the same point with independent noise)
+    capture_point(key) -> point or None : a child's capture point (None: it has no valid one)
+    probes : probe cubes by (node key, light key, seed): (capture point, CubeMaps), shared with
+        the decisions of other tasks (an adaptive bake probes a node's children once)
+
+    Returns (CARRIED_OVER, difference, None) when the node's maps for the previous light state
+    still hold, (NOT_NEEDED, error, reason) when its nearest baked ancestor predicts it and its
+    children, or None: render it.
+    """
+    if task.previous_light is not None and task.change_tolerance is not None:
+        before = render_probe(centre, lights=task.previous_lights)
+        after = render_probe(centre)
+        change = gi_difference(after.gi, before.gi)
+        if change <= task.change_tolerance:
+            return rt.CARRIED_OVER, float(change), None
+        return None
+    if task.split_tolerance is None or task.ancestor is None:
+        return None
+    tree = task.octree()
+
+    def probe_at(key, point, seed=0):
+        cached = probes.get((key, task.light_key, seed))
+        if cached is not None and np.array_equal(cached[0], point):
+            return cached[1]
+        maps = render_probe(point, seed=seed)
+        probes[(key, task.light_key, seed)] = (np.array(point), maps)
+        return maps
+
+    anc = rt.decode_maps(task.ancestor.exr)
+    ref = warp.RefCube(np.asarray(task.ancestor.centre), anc.gi.astype(np.float32), anc.depth)
+    level = task.gi_level if task.gi_level is not None else float(np.mean(np.abs(ref.gi)))
+
+    def error_at(key, point):
+        seen = probe_at(key, point)
+        error = split_error(ref, point, seen.gi, seen.depth, level)
+        if error > task.split_tolerance:  # the probe's own noise, or the ancestor's miss?
+            again = probe_at(key, point, seed=1)
+            error = split_error(ref, point, seen.gi, seen.depth, level, again.gi)
+        return error
+
+    error = error_at(task.key, centre)
+    # Once this node is skipped the ancestor serves its children's space too: look at them.
+    children = oct.children_keys(task.key) if task.level < tree.depth else []
+    for child in children:
+        if error > task.split_tolerance:
+            break
+        point = capture_point(child)
+        if point is not None:
+            error = max(error, error_at(child, point))
+    if error > task.split_tolerance:
+        return None
+    why = (f"node {task.ancestor.key} predicts its GI{' and its children' if children else ''}"
+           f" within {error:.1%} (tolerance {task.split_tolerance:.0%})")
+    return rt.NOT_NEEDED, float(error), why

@@ -405,18 +405,6 @@ class Store:
             return False
         return (self.root / map_relpath(light, key)).is_file()
 
-    def set_status(self, key: int, light: str, status: str, error: str | None = None) -> None:
-        """Mark a node queued (no maps yet: a baked row is never flipped) or failed (a
-        failure is recorded beside the maps, which stay: :meth:`record_failure`)."""
-        if status == FAILED:
-            self.record_failure(key, light, error or "render failed")
-            return
-        if status != QUEUED:
-            raise ValueError("only queued and failed are set directly; baked comes with a map")
-        self.db.execute(
-            "INSERT INTO maps (key, light_key, status, error, updated) VALUES (?, ?, ?, ?, ?) "
-            "ON CONFLICT (key, light_key) DO NOTHING", (int(key), light, status, error, time.time()))
-
     def mark_queued(self, marks) -> None:
         """Mark (key, light) pairs queued for rendering; nodes with maps keep their status."""
         known = set(self.light_keys_by_use())  # a light state deleted meanwhile: no mark
@@ -468,7 +456,7 @@ class Store:
         BAKED maps are checked (:func:`render_task.decode_maps`: six parts, the store's face
         size, finite values) before anything changes, then written atomically and recorded;
         a moved capture point is recorded; skips mark the node; CARRIED_OVER links the maps of
-        ``from_light``; FAILED counts a failure and leaves every map as it is.
+        ``previous_light``; FAILED counts a failure and leaves every map as it is.
         Returns the decoded CubeMaps for BAKED, else None; InvalidResult for bad maps.
         """
         key, light = int(result.key), result.light_key
@@ -494,7 +482,7 @@ class Store:
         elif result.outcome == rt.NOT_NEEDED:
             self.mark_skipped(key, "not-needed", result.reason or "an ancestor predicts it")
         elif result.outcome == rt.CARRIED_OVER:
-            self.adopt_map(key, result.from_light, light, result.measured or 0.0)
+            self.adopt_map(key, result.previous_light, light, result.measured or 0.0)
             self.clear_failure(key, light)
         elif result.outcome == rt.BAKED:
             with atomic_path(self.root / map_relpath(light, key)) as tmp:
@@ -503,18 +491,6 @@ class Store:
                                content_hash(result.maps))
             self.clear_failure(key, light)
         return maps
-
-    def write_map(self, key: int, light: str, maps: CubeMaps, settings: BakeSettings,
-                  bake_seconds: float, error_estimate: float | None = None) -> Sanitised:
-        """Write a node's maps (atomically) and then record them as baked."""
-        if self.node(key) is None:
-            self.add_nodes([key])
-        path = self.root / map_relpath(light, key)
-        report = write_cube_exr(path, maps, header={"gimap_light_key": light,
-                                                     "gimap_node_key": str(int(key))})
-        self._record_baked(key, light, settings, bake_seconds, error_estimate,
-                           content_hash(path.read_bytes()))
-        return report
 
     def _record_baked(self, key: int, light: str, settings: BakeSettings, seconds: float,
                       error_estimate: float | None, content: str) -> None:

@@ -18,10 +18,10 @@ SETTINGS = BakeSettings(resolution=64, samples=64, denoise=True)
 
 def node_seconds(scene, centre) -> float:
     from addon.blender import render
-    with render.render_setup(scene, SETTINGS) as rig:
-        render.render_node(scene, *rig, centre, SETTINGS)  # warm-up
+    with render.render_setup(scene, SETTINGS) as face_camera:
+        render.render_node(scene, *face_camera, centre, SETTINGS)  # warm-up
         t0 = time.perf_counter()
-        render.render_node(scene, *rig, centre, SETTINGS)
+        render.render_node(scene, *face_camera, centre, SETTINGS)
         return time.perf_counter() - t0
 
 

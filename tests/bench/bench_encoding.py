@@ -20,6 +20,7 @@ import numpy as np
 from addon.core.store import BAKED, Store
 from farm import encoding as enc
 
+from support import transport
 from common import best_of, demo_store, table, write
 
 GI_LIMIT, DEPTH_LIMIT = 0.01, 1e-3
@@ -40,10 +41,10 @@ def measure(nodes) -> tuple[dict, float]:
     for name in sorted(enc.ENCODINGS):
         blobs = [enc.encode(m, name) for m in nodes]
         encode_s = best_of(lambda: [enc.encode(m, name) for m in nodes], 3) / len(nodes)
-        decode_s = best_of(lambda: [enc.decode(b, name) for b in blobs], 3) / len(nodes)
+        decode_s = best_of(lambda: [transport.decode(b, name) for b in blobs], 3) / len(nodes)
         gi_err, depth_err, psnr = [], [], []
         for m, b in zip(nodes, blobs):
-            back = enc.decode(b, name)
+            back = transport.decode(b, name)
             g, h = m.gi.astype(np.float64), back.gi.astype(np.float64)
             gi_err.append(np.sqrt(np.mean((g - h) ** 2)) / np.sqrt(np.mean(g ** 2)))
             if np.array_equal(g, h):

@@ -57,7 +57,7 @@ def bake_tree(blend, root, adaptive: bool, bounds: str | None = None):
         t0 = time.perf_counter()
         if adaptive:
             summary = runner.bake_adaptive(scene, store, BAKE, light, SPLIT_TOLERANCE,
-                                         keep=plan_prebake(tree, 1))
+                                         always_bake=plan_prebake(tree, 1))
         else:
             summary = runner.bake(scene, store, plan_prebake(tree, DEPTH), BAKE, light)
         seconds = time.perf_counter() - t0
@@ -102,11 +102,11 @@ def probe_every_node(blend, root, light, seed: int = 0):
     probes = {}
     with Store(root) as store:
         keys = [n.key for n in store.nodes() if store.is_baked(n.key, light)]
-        with render.render_setup(scene, BAKE) as rig:
+        with render.render_setup(scene, BAKE) as face_camera:
             scene.cycles.seed += seed
             t0 = time.perf_counter()
             for k in keys:
-                probes[k] = render.render_node(scene, *rig, store.node_centre(k),
+                probes[k] = render.render_node(scene, *face_camera, store.node_centre(k),
                                              probe_settings(BAKE))
             seconds = (time.perf_counter() - t0) / max(len(keys), 1)
         invalid = {n.key for n in store.nodes() if n.skip == "invalid"}
@@ -165,7 +165,8 @@ def demo_room(tree, key):
 
 def light_move(blend, root, light):
     """Move and dim the bedroom's lamp; probe every baked node; count re-renders per room."""
-    from addon.blender import lights, runner
+    from addon.blender import lights
+    from support.light_change import rebake_for_light
     scene = open_scene(blend)
     with Store(root) as store:
         old_state = store.light_state(light)
@@ -176,13 +177,12 @@ def light_move(blend, root, light):
         new = store.put_light_state(lights.dynamic_light_state(scene))
         keys = sorted((n.key for n in store.nodes() if store.is_baked(n.key, light)),
                       key=lambda k: (oct.key_level(k), k))
-        skip = runner.Skipping(change_tolerance=LIGHT_CHANGE_TOLERANCE,
-                             previous_light=(light, old_state))
         t0 = time.perf_counter()
         rerendered, carried = {}, {}
         tree = store.tree
         for k in keys:  # one at a time, to tell re-rendered from carried over per node
-            s = runner.bake(scene, store, [k], BAKE, new, check_validity=False, skip=skip)
+            s = rebake_for_light(scene, store, [k], BAKE, new, light, LIGHT_CHANGE_TOLERANCE,
+                                 check_validity=False)
             room = demo_room(tree, k)
             target = carried if s.carried_over else rerendered
             target[room] = target.get(room, 0) + 1

@@ -11,6 +11,7 @@ from addon.core import octree as oct  # noqa: E402
 from addon.core.octree import Octree  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
 from addon.core.store import BAKED, SKIPPED_INVALID, SKIPPED_NOT_NEEDED, Store  # noqa: E402
+from support.light_change import rebake_for_light  # noqa: E402
 
 #: Tested on every Blender the extension claims (tests/blender/test_blender_versions.py).
 pytestmark = pytest.mark.every_blender
@@ -106,7 +107,7 @@ def test_children_the_parent_predicts_are_not_needed(cornell, tmp_path, toleranc
         runner.bake(cornell, store, [1], TINY, light)
         children = [k for k in oct.children_keys(1) if k != 11]  # 11: its centre is moved
         keep = children[0]
-        skip = runner.Skipping(split_tolerance=tolerance, keep=frozenset({keep}))
+        skip = runner.Skipping(split_tolerance=tolerance, always_bake=frozenset({keep}))
         summary = runner.bake(cornell, store, children, TINY, light, skip=skip)
         # The kept node needs no probe; a miss is probed again with another seed (its noise).
         assert summary.probes == probes_each * (len(children) - 1)
@@ -135,8 +136,7 @@ def test_a_light_change_that_does_not_reach_a_node_carries_its_maps_over(cornell
                 state[name].update(params)
             lights.apply_light_state(cornell, state)
             new = store.put_light_state(lights.dynamic_light_state(cornell))
-            skip = runner.Skipping(change_tolerance=0.05, previous_light=(old, old_state))
-            summary = runner.bake(cornell, store, [1], TINY, new, skip=skip)
+            summary = rebake_for_light(cornell, store, [1], TINY, new, old, tolerance=0.05)
             lights.apply_light_state(cornell, old_state)
             return new, summary
 
@@ -156,10 +156,10 @@ def test_a_second_probe_has_its_own_noise_and_leaves_the_seed(cornell):
     from addon.core.settings import probe_settings
     summary = runner.BakeSummary()
     seed = cornell.cycles.seed
-    with render.render_setup(cornell, TINY) as rig:
+    with render.render_setup(cornell, TINY) as face_camera:
         probe = probe_settings(TINY)
         render.configure(cornell, probe)
-        a, again, b = (runner._render_probe(cornell, rig, (0.0, 0.0, 1.0), probe, summary,
+        a, again, b = (runner._render_probe(cornell, face_camera, (0.0, 0.0, 1.0), probe, summary,
                                             lambda: False, s) for s in (0, 0, 1))
     assert cornell.cycles.seed == seed
     np.testing.assert_array_equal(a.gi, again.gi)  # a seed is a noise pattern...

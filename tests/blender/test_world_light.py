@@ -39,8 +39,8 @@ def floor_under(world_strength, lamp=False, emissive=False, edge=20.0):
 
 
 def floor_gi(scene):
-    with render.render_setup(scene, TINY) as rig:
-        maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), TINY)
+    with render.render_setup(scene, TINY) as face_camera:
+        maps = render.render_node(scene, *face_camera, (0.0, 0.0, 1.0), TINY)
     return maps.gi[DOWN].astype(np.float64)
 
 
@@ -102,8 +102,8 @@ def test_texels_half_on_the_sky_carry_their_surface_light():
     # The floor ends at x = 0.0625, inside a column of the 8 px face below (0, 0, 1).
     scene = floor_under(1.0, edge=0.0625)
     settings = BakeSettings(resolution=8, samples=128, denoise=False)
-    with render.render_setup(scene, settings) as rig:
-        maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), settings)
+    with render.render_setup(scene, settings) as face_camera:
+        maps = render.render_node(scene, *face_camera, (0.0, 0.0, 1.0), settings)
     gi, depth = maps.gi[DOWN].astype(np.float64), maps.depth[DOWN]
     seen = np.isfinite(depth)
     assert 0 < seen.mean() < 1
@@ -118,8 +118,8 @@ def test_the_glossy_part_is_the_radiance_the_node_sees():
     floor's irradiance, 0 on the sky."""
     scene = floor_under(0.5)
     settings = BakeSettings(resolution=8, samples=64, denoise=False, glossy=True)
-    with render.render_setup(scene, settings) as rig:
-        maps = render.render_node(scene, *rig, (0.0, 0.0, 1.0), settings)
+    with render.render_setup(scene, settings) as face_camera:
+        maps = render.render_node(scene, *face_camera, (0.0, 0.0, 1.0), settings)
     side = 0  # +X: rows 0..3 above the horizon, 4..7 the floor out to 20 m
     sky = np.isinf(maps.depth[side])
     assert sky[:4].all() and not sky[6:].any()

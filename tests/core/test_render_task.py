@@ -101,7 +101,7 @@ def test_skips_moves_and_carry_over(store):
                                        settings_json=SETTINGS.to_json(),
                                        maps=rt.encode_maps(maps())[0]))
     assert tuple(store.node(9).centre) == moved
-    store.apply_result(rt.RenderResult(9, other, rt.CARRIED_OVER, from_light=light,
+    store.apply_result(rt.RenderResult(9, other, rt.CARRIED_OVER, previous_light=light,
                                        measured=0.01))
     assert store.status(9, other) == BAKED and store.map_info(9, other)["error_estimate"] == 0.01
     store.apply_result(rt.RenderResult(10, light, rt.SKIPPED_INVALID, reason="inside a wall"))

@@ -145,3 +145,86 @@ def test_split_error_with_a_second_probe_judges_through_its_noise():
     one = skipping.split_error(ref, c, a, depth_c)
     two = skipping.split_error(ref, c, a, depth_c, probe_again=b)
     assert one > 0.2 > two  # a split the noise alone would have forced, and does not
+
+
+# -- decide: the probe decisions of one task, its probes from a callback ----------------------
+
+ROOM_TREE = ((-2.0, -2.0, -2.0), (2.0, 2.0, 2.0), 2)
+
+
+def room_task(key, **fields):
+    from addon.core import render_task as rt
+    return rt.RenderTask(key, "b" * 16, {"lamp": {"energy": 1.0}}, "{}", ROOM_TREE, **fields)
+
+
+def room_reference(key=1, centre=(0.0, 0.0, 0.0), scale=1.0):
+    from addon.core import render_task as rt
+    from addon.core.exr import CubeMaps
+    gi, depth = room_cube(centre)
+    data, _ = rt.encode_maps(CubeMaps((scale * gi).astype(np.float16), depth.astype(np.float32)))
+    return rt.Reference(key, tuple(centre), data)
+
+
+class Probes:
+    """A render_probe callback: the room's cube at any point, ``gain`` times brighter than
+    under the light state ``dim``; it records every call."""
+
+    def __init__(self, gain=1.0, dim=None):
+        self.gain, self.dim, self.calls = gain, dim, []
+
+    def __call__(self, point, seed=0, lights=None):
+        from addon.core.exr import CubeMaps
+        self.calls.append((tuple(np.round(point, 6)), seed, lights))
+        gi, depth = room_cube(point)
+        gi = gi * (self.gain if lights is None or lights != self.dim else 1.0)
+        return CubeMaps(gi.astype(np.float32), depth.astype(np.float32))
+
+
+def test_decide_carries_maps_over_when_the_old_and_new_light_agree():
+    from addon.core import render_task as rt
+    old = {"lamp": {"energy": 2.0}}
+    task = room_task(9, previous_light="a" * 16, previous_lights=old, change_tolerance=0.05)
+    same = Probes()
+    outcome, change, why = skipping.decide(task, (0.5, 0.5, 0.5), same, lambda k: None, {})
+    assert outcome == rt.CARRIED_OVER and change < 1e-6 and why is None
+    assert [c[2] for c in same.calls] == [old, None]  # under the old state, then the task's
+    # The new light adds a third: a re-render.
+    brighter = Probes(gain=1.33, dim=old)
+    assert skipping.decide(task, (0.5, 0.5, 0.5), brighter, lambda k: None, {}) is None
+
+
+def test_decide_skips_a_node_its_ancestor_predicts_with_its_children():
+    from addon.core import octree as oct, render_task as rt
+    key = oct.children_keys(1)[7]  # the (+,+,+) child of the root: level 1 of depth 2
+    task = room_task(key, split_tolerance=0.1, ancestor=room_reference())
+    probes, cache = Probes(), {}
+    outcome, error, why = skipping.decide(task, (1.0, 1.0, 1.0), probes,
+                                          lambda k: oct.Octree(*ROOM_TREE).node_centre(k), cache)
+    assert outcome == rt.NOT_NEEDED and error < 0.1 and "node 1 predicts" in why
+    assert len(probes.calls) == 9 and all(seed == 0 for _, seed, _ in probes.calls)  # + 8 kids
+    # The probes are kept: deciding again (a child's task of the same bake) renders nothing new.
+    skipping.decide(task, (1.0, 1.0, 1.0), probes,
+                    lambda k: oct.Octree(*ROOM_TREE).node_centre(k), cache)
+    assert len(probes.calls) == 9
+
+
+def test_decide_renders_what_its_ancestor_misses_and_asks_a_second_probe_first():
+    from addon.core import octree as oct
+    key = oct.children_keys(1)[0]
+    # The ancestor saw a third less light than the node does: no seed's noise explains that.
+    task = room_task(key, split_tolerance=0.1, ancestor=room_reference(scale=0.67))
+    probes = Probes()
+    assert skipping.decide(task, (-1.0, -1.0, -1.0), probes, lambda k: None, {}) is None
+    assert [seed for _, seed, _ in probes.calls] == [0, 1]  # the node's own probe, and again
+    # Without an ancestor, or a tolerance, nothing is probed: the node is rendered.
+    assert skipping.decide(room_task(key), (0, 0, 0), probes, lambda k: None, {}) is None
+    assert len(probes.calls) == 2
+
+
+def test_decide_looks_past_a_child_with_no_capture_point():
+    from addon.core import octree as oct, render_task as rt
+    key = oct.children_keys(1)[7]
+    task = room_task(key, split_tolerance=0.1, ancestor=room_reference())
+    probes = Probes()
+    outcome, _, _ = skipping.decide(task, (1.0, 1.0, 1.0), probes, lambda k: None, {})
+    assert outcome == rt.NOT_NEEDED and len(probes.calls) == 1  # children inside solid: none

@@ -12,6 +12,7 @@ from addon.core.octree import Octree
 from addon.core.settings import BakeSettings, SettingsError
 from addon.core.store import (BAKED, FAILED, MISSING, QUEUED, SKIPPED_INVALID, Store, StoreError,
                               map_relpath)
+from helpers import store_maps
 
 TREE = Octree((0, 0, 0), (4, 2, 2), 2)
 
@@ -32,7 +33,7 @@ def store(tmp_path):
 
 def test_exr_has_six_named_parts_with_typed_channels(store):
     light = store.put_light_state({})
-    store.write_map(9, light, maps(), BakeSettings(resolution=4), 1.5)
+    store_maps(store, 9, light, maps(), BakeSettings(resolution=4), 1.5)
     path = store.root / map_relpath(light, 9)
     assert path.parts[-4:] == ("maps", light, "1", "9.exr")
     f = OpenEXR.File(str(path), separate_channels=True)
@@ -48,10 +49,10 @@ def test_round_trip_and_status(store):
     light = store.put_light_state({"lamp": {"energy": 3}})
     assert store.status(9, light) == MISSING
     store.add_nodes([9])
-    store.set_status(9, light, QUEUED)
+    store.mark_queued([(9, light)])
     assert store.status(9, light) == QUEUED
     settings = BakeSettings(resolution=4, samples=8)
-    store.write_map(9, light, maps(), settings, 2.0)
+    store_maps(store, 9, light, maps(), settings, 2.0)
     assert store.status(9, light) == BAKED
     assert store.is_baked(9, light, settings.hash)
     assert not store.is_baked(9, light, BakeSettings(resolution=4, samples=9).hash)
@@ -59,7 +60,7 @@ def test_round_trip_and_status(store):
     assert_array_equal(back.gi, maps().gi.astype(np.float16))
     assert_array_equal(back.depth, maps().depth)
     assert store.counts(light) == {BAKED: 1}
-    store.set_status(9, light, FAILED, error="boom")  # a later render failed: the maps stay
+    store.record_failure(9, light, "boom")  # a later render failed: the maps stay
     assert store.status(9, light) == BAKED and store.is_baked(9, light, settings.hash)
     assert store.failure(9, light) == {"attempts": 1, "error": "boom",
                                        "updated": store.failure(9, light)["updated"]}
@@ -116,7 +117,7 @@ def test_a_store_older_than_content_hashes_gains_them_once_on_open(tmp_path):
     from addon.core.store import content_hash, map_relpath
     with Store.create(tmp_path, "a", TREE, 4) as s:
         light = s.put_light_state({})
-        s.write_map(8, light, maps(), BakeSettings(resolution=4), 0.1)
+        store_maps(s, 8, light, maps(), BakeSettings(resolution=4), 0.1)
         s.db.execute("ALTER TABLE maps DROP COLUMN content_hash")  # as a store of before
     with Store(tmp_path) as s:
         want = content_hash((tmp_path / map_relpath(light, 8)).read_bytes())
@@ -124,16 +125,20 @@ def test_a_store_older_than_content_hashes_gains_them_once_on_open(tmp_path):
 
 
 def test_failed_write_leaves_no_file_under_the_final_name(store, monkeypatch):
+    from pathlib import Path
+    from addon.core import render_task as rt
     light = store.put_light_state({})
+    data, _ = rt.encode_maps(maps())
 
-    def crash(self, path):
-        with open(path, "wb") as fh:
-            fh.write(b"half a file")
+    def crash(self, data):
+        with open(self, "wb") as fh:
+            fh.write(data[:len(data) // 2])
         raise OSError("disk full")
 
-    monkeypatch.setattr(OpenEXR.File, "write", crash)
+    monkeypatch.setattr(Path, "write_bytes", crash)
     with pytest.raises(OSError):
-        store.write_map(9, light, maps(), BakeSettings(resolution=4), 1.0)
+        store.apply_result(rt.RenderResult(9, light, rt.BAKED, maps=data,
+                                           settings_json=BakeSettings(resolution=4).to_json()))
     folder = store.root / map_relpath(light, 9).parent
     assert not (store.root / map_relpath(light, 9)).exists()
     assert list(folder.iterdir()) == []  # the temporary file went too
@@ -146,7 +151,7 @@ def test_sanitising_counts_and_replaces_bad_values(store):
     bad.gi[0, 0, 1] = (1e6, 0.5, 0.5)
     bad.depth[0, 0, 0] = np.nan
     light = store.put_light_state({})
-    report = store.write_map(9, light, bad, BakeSettings(resolution=4), 1.0)
+    report = store_maps(store, 9, light, bad, BakeSettings(resolution=4), 1.0)
     assert (report.nan, report.infinite, report.negative, report.above_half) == (1, 1, 1, 1)
     back = store.read_map(9, light)
     assert np.all(np.isfinite(back.gi)) and back.gi.min() >= 0

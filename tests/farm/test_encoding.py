@@ -5,6 +5,7 @@ import pytest
 
 from addon.core.exr import CubeMaps
 from farm import encoding as enc
+from support import transport
 
 
 def sample_maps(n=16, seed=0):
@@ -22,7 +23,7 @@ def sample_maps(n=16, seed=0):
                                                       ("rgbe8", 1 / 128, 1e-5)])
 def test_round_trip_error(name, gi_tol, depth_tol):
     maps = sample_maps()
-    back = enc.decode(enc.encode(maps, name), name)
+    back = transport.decode(enc.encode(maps, name), name)
     peak = maps.gi.max(axis=-1, keepdims=True)
     err = np.abs(back.gi.astype(np.float64) - maps.gi) / np.maximum(peak, 1e-6)
     assert err.max() <= gi_tol
@@ -65,7 +66,7 @@ def test_rgbe8_reproduces_the_shared_vectors():
         png = enc.encode(_vector_maps(chunk), "rgbe8")
         image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
         assert image.shape == (6, 3, 3)  # 3N wide, 6N high
-        decoded = enc.decode(png, "rgbe8")
+        decoded = transport.decode(png, "rgbe8")
         for face, case in enumerate(chunk):
             row = image[face]
             assert row[0].tolist() == case["mantissa"], case["name"]
@@ -95,6 +96,6 @@ def test_rgbe8_puts_the_glossy_part_in_two_more_blocks_like_the_gi():
     for face, case in enumerate(chunk):
         assert image[face, 3].tolist() == case["mantissa"], case["name"]
         assert image[face, 4].tolist() == [case["exponent"], 0, 0], case["name"]
-    decoded = enc.decode(png, "rgbe8")
+    decoded = transport.decode(png, "rgbe8")
     np.testing.assert_array_equal(decoded.glossy, decoded.gi)
-    assert enc.decode(enc.encode(maps, "rgbe8"), "rgbe8").glossy is None
+    assert transport.decode(enc.encode(maps, "rgbe8"), "rgbe8").glossy is None

@@ -14,9 +14,13 @@ def test_heat_table_keeps_the_hottest_within_capacity():
     assert not table.offer(12, 1, "a", "p12")  # not hotter than the coldest (10, heat 1)
     assert table.offer(13, 3, "a", "p13")      # hotter: replaces 10
     assert 10 not in table and 13 in table and len(table) == 2
-    assert table.lookup(13, "a") == "p13" and table.heat_of(13) == 4  # a hit bumps heat
-    assert table.lookup(13, "b") is None  # another light key is a miss
+    assert table.peek(13, "a") == "p13" and table.peek(13, "b") is None  # per light key
+    table.bump(13)  # a hit (the map tree peeks, then counts)
+    table.miss()
     assert table.hits == 1 and table.misses == 1 and table.hit_rate == 0.5
+    # The hit raised 13's heat to 4: an offer at 4 is not hotter than the coldest, one at 5 is.
+    assert not table.offer(14, 4, "a", "p14") and table.offer(14, 5, "a", "p14")
+    assert 13 not in table and 11 in table
 
 
 def test_heat_table_invalidates_other_light_keys_and_zero_capacity():
@@ -36,9 +40,9 @@ def test_task_state_machine():
         t.move(DONE)
     t.move(RUNNING)
     for _ in range(MAX_RETRIES):
-        assert t.retry_or_fail("died") == QUEUED
+        assert t.retry_or_fail() == QUEUED
         t.move(RUNNING)
-    assert t.retry_or_fail("died again") == FAILED and t.error == "died again"
+    assert t.retry_or_fail() == FAILED and t.attempts == MAX_RETRIES + 1
     with pytest.raises(TransitionError):
         t.move(RUNNING)
 
@@ -51,7 +55,7 @@ def test_queue_orders_merges_and_drops():
     assert len(q) == 2 and merged.priority == 5.0
     assert q.take(timeout=0).key == 1
     q.put(Task(3, "old", 9.0, (0, 0, 0)))
-    task = q.take(keep=lambda t: t.light_key == "k", timeout=0)
+    task = q.take(wanted=lambda t: t.light_key == "k", timeout=0)
     assert task.key == 2 and q.dropped == 1
     assert q.take(timeout=0) is None
 

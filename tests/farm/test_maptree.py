@@ -11,6 +11,8 @@ from addon.core.settings import BakeSettings
 from addon.core.store import Store
 from farm.maptree import NEAR_SECONDS, MapTree
 from farm.tasks import Task
+from support import transport
+from helpers import drain, store_maps
 
 TREE = Octree((0, 0, 0), (4, 4, 4), 2)
 P = np.array([0.5, 0.5, 0.5])  # its path: 1 -> 8 -> 64
@@ -39,7 +41,7 @@ def store(tmp_path):
 def bake(store, keys, light=None):
     light = light or store.meta["light_key"]
     for k in keys:
-        store.write_map(k, light, synthetic(), BakeSettings(resolution=4), 0.1)
+        store_maps(store, k, light, synthetic(), BakeSettings(resolution=4))
 
 
 def ready(mt, key, light):
@@ -69,7 +71,7 @@ def test_ready_leaf_goes_to_the_heat_table_and_hits_next_time(store):
     assert second.from_heat_table and second.served.key == PATH[-1]
     assert mt.heat[PATH[-1]] == 1  # the hit took no lock: its visit is folded in batches
     assert mt.fold_visits() == 1 and mt.heat[PATH[-1]] == 2
-    assert mt.heat_table.heat_of(PATH[-1]) == 2 and mt.subtree_heat(1) == 2
+    assert mt.subtree_heat(1) == 2
     assert (mt.heat_table.hits, mt.heat_table.misses) == (1, 1)
 
 
@@ -112,10 +114,10 @@ def test_light_change_serves_stale_and_requeues_hottest_first(store):
     assert answer.served.key == PATH[-1] and not answer.served.fresh
     assert answer.served.light_key == old
     # The old-key task was dropped; every node baked for the old key is queued for the new one.
-    pending = {t.key: t for t in mt.queue.pending()}
-    assert set(pending) == set(PATH) and all(t.light_key == new for t in pending.values())
-    order = [mt.queue.take(timeout=0).key for _ in range(3)]
-    assert order[0] == 1  # the root's subtree holds all the heat
+    taken = drain(mt.queue)
+    assert sorted(t.key for t in taken) == sorted(PATH)
+    assert all(t.light_key == new for t in taken)
+    assert taken[0].key == 1  # the root's subtree holds all the heat
 
 
 def test_fresh_maps_replace_stale_ones(store):
@@ -137,12 +139,12 @@ def test_fresh_maps_replace_stale_ones(store):
 def test_work_nobody_stands_near_any_more_is_dropped(store):
     clock = Clock()
     mt = MapTree(store, clock=clock)
-    mt.locate(P)
-    task = mt.queue.pending()[0]
+    (key,) = mt.locate(P).pending
+    task = Task(key, mt.light_key, 1.0, mt.centre(key))
     assert mt.wanted(task)
     clock.t += NEAR_SECONDS + 1
     assert not mt.wanted(task)
-    assert mt.queue.take(keep=mt.wanted, timeout=0) is None and mt.queue.dropped == 1
+    assert mt.queue.take(wanted=mt.wanted, timeout=0) is None and mt.queue.dropped == 1
 
 
 def test_duplicate_requests_merge(store):
@@ -193,7 +195,6 @@ def test_default_heat_capacity_is_a_fifth_of_the_leaves(store):
 
 def test_maps_are_published_once_and_served_immutable_under_their_content_hash(store):
     from starlette.testclient import TestClient
-    from farm import encoding as enc
     from farm.app import asgi_app
     from farm.service import Farm
     bake(store, PATH)
@@ -216,7 +217,7 @@ def test_maps_are_published_once_and_served_immutable_under_their_content_hash(s
         assert r.headers["cache-control"] == "public, max-age=31536000, immutable"
         assert client.get(url, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
         assert (store.root / "published" / url[len("/maps/"):]).is_file()
-        assert enc.decode(r.content, "rgbe8").gi.shape == (6, 4, 4, 3)
+        assert transport.decode(r.content, "rgbe8").gi.shape == (6, 4, 4, 3)
         assert client.get(url.replace(".png", ".exr")).content[:4] == b"\x76\x2f\x31\x01"
         for bad in ("/maps/../store.sqlite", "/maps/" + "0" * 16 + "/1/64-abc.png",
                     url.replace(f"-{digest}", "-0ther")):
@@ -297,11 +298,10 @@ def test_around_serves_each_cell_from_its_deepest_node_and_counts_one_visit(stor
         assert served.key == expected and served.fresh, (cell, served)
     # One visit (the camera's leaf); the missing leaves around it are queued, each once.
     assert sum(mt.heat.values()) == 1 and mt.heat[PATH[-1]] == 1
-    queued = {t.key for t in mt.queue.pending()}
-    assert queued == {c for c in rings[0].tolist() if c != PATH[-1]}
+    queued = [t.key for t in drain(mt.queue)]  # best first
+    assert set(queued) == {c for c in rings[0].tolist() if c != PATH[-1]}
     near, far = sorted(rings[0].tolist()[1:], key=lambda c: np.linalg.norm(TREE.node_centre(c) - P))[::len(rings[0]) - 2]
-    assert mt.queue.get_task((near, answer.light_key)).priority \
-        > mt.queue.get_task((far, answer.light_key)).priority
+    assert queued.index(near) < queued.index(far)
     # A level asked for explicitly; the camera's neighbourhood at the root is the root.
     _, level, cells = mt.around(P, level=0)
     assert level == 0 and list(cells) == [1] and cells[1].key == 1
@@ -311,4 +311,4 @@ def test_around_with_nothing_baked_queues_the_root(store):
     mt = MapTree(store)
     answer, level, cells = mt.around(P)
     assert answer.served is None and level == 0 and cells == {1: None}
-    assert [t.key for t in mt.queue.pending()] == [1]
+    assert [t.key for t in drain(mt.queue)] == [1]

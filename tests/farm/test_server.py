@@ -15,8 +15,8 @@ import pytest
 from websockets.sync.client import connect
 
 from addon.core.store import BAKED, Store
-from farm import encoding as enc
 
+from support import transport
 from helpers import FarmServer, run_farm, wait_for
 
 API = "/api/v1"
@@ -104,7 +104,7 @@ def test_maps_are_served_with_cache_headers_and_decode(farm):
     assert r.status_code == 200 and r.headers["content-type"] == "image/png"
     assert "immutable" in r.headers["cache-control"]
     assert httpx.get(url, headers={"If-None-Match": r.headers["etag"]}).status_code == 304
-    maps = enc.decode(r.content, "rgbe8")
+    maps = transport.decode(r.content, "rgbe8")
     assert maps.gi.shape == (6, 16, 16, 3) and np.all(np.isfinite(maps.depth))
     exr = httpx.get(url.replace(".png", ".exr"), timeout=10)
     assert exr.status_code == 200 and exr.content[:4] == b"\x76\x2f\x31\x01"
@@ -163,8 +163,8 @@ def test_light_change_serves_stale_then_fresh(farm):
                  and e["light_key"] == new)
     fresh = locate(farm).json()
     assert fresh["served"]["fresh"] and fresh["served"]["light_key"] == new
-    old_leaf = enc.decode(httpx.get(farm.base + stale["served"]["url"]).content, "rgbe8")
-    new_leaf = enc.decode(httpx.get(farm.base + fresh["served"]["url"]).content, "rgbe8")
+    old_leaf = transport.decode(httpx.get(farm.base + stale["served"]["url"]).content, "rgbe8")
+    new_leaf = transport.decode(httpx.get(farm.base + fresh["served"]["url"]).content, "rgbe8")
     # A dimmer, redder light: less GI, and more red than green than before.
     assert new_leaf.gi.astype(float).mean() < old_leaf.gi.astype(float).mean()
 

@@ -15,6 +15,7 @@ from addon.core.exr import CubeMaps
 from addon.core.octree import Octree
 from addon.core.settings import BakeSettings
 from addon.core.store import BAKED, Store
+from helpers import store_maps
 from farm import published
 from farm.backends import WorkerLost
 from farm.maptree import BLOCK_AFTER_FAILURES, MapTree
@@ -71,7 +72,7 @@ def farm(tmp_path):
     with Store.create(tmp_path, "fake", TREE, 4) as store:
         light = store.put_light_state({"lamp": {"energy": 1.0}})
         store.set_meta("light_key", light)
-        store.write_map(1, light, maps(2.0), SETTINGS, 0.1)
+        store_maps(store, 1, light, maps(2.0), SETTINGS)
         mt = MapTree(store)
     writer = Writer(tmp_path, mt)
     yield mt, writer

@@ -13,6 +13,7 @@ from addon.core.exr import CubeMaps, read_cube_exr, write_cube_exr
 from addon.core.tolerances import MAX_LEVEL
 from farm import encoding
 
+from support import transport
 from helpers import ROOT
 
 TREE = oct.Octree((-1.0, -2.0, 0.0), (3.0, 2.0, 1.0), 10)
@@ -169,5 +170,5 @@ def test_bad_values_in_maps_are_sanitised_counted_and_never_served(tmp_path):
     assert np.all(np.isfinite(maps.gi)) and maps.gi.min() >= 0
     assert maps.depth[2, 2, 2] == np.inf and maps.depth[3, 3, 3] == np.inf
     for name in encoding.ENCODINGS:
-        back = encoding.decode(encoding.encode(maps, name), name)
+        back = transport.decode(encoding.encode(maps, name), name)
         assert np.all(np.isfinite(back.gi)) and back.gi.min() >= 0

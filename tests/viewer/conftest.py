@@ -3,14 +3,14 @@ serving the built viewer."""
 
 import pytest
 
-from helpers import CHROMIUM, CHROMIUM_FLAGS, ROOT, FarmServer
+from helpers import CHROMIUM, CHROMIUM_FLAGS, TEST_VIEWER, FarmServer
 
 
 @pytest.fixture(scope="session")
 def browser():
     playwright = pytest.importorskip("playwright.sync_api")
-    if not (ROOT / "viewer" / "dist" / "index.html").is_file():
-        pytest.fail("viewer/dist is not built: run `make test` (it builds the viewer)")
+    if not (TEST_VIEWER / "index.html").is_file():
+        pytest.fail("viewer/dist-test is not built: run `make test` (it builds the viewer)")
     with playwright.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
         yield b

@@ -17,6 +17,7 @@ from addon.core import blend, warp
 from addon.core import octree as oct
 from addon.core.exr import CubeMaps
 from farm import encoding as enc
+from support import transport
 from support.geometry import view_positions
 
 from helpers import room_with_pillar, textured_cube
@@ -24,7 +25,7 @@ from helpers import room_with_pillar, textured_cube
 
 def wire(ref) -> warp.RefCube:
     """The cube as the farm sends it (rgbe8, +inf background) and as a decoder gets it back."""
-    maps = enc.decode(enc.encode(CubeMaps(ref.gi, ref.depth), "rgbe8"), "rgbe8")
+    maps = transport.decode(enc.encode(CubeMaps(ref.gi, ref.depth), "rgbe8"), "rgbe8")
     return warp.RefCube(ref.centre, maps.gi.astype(np.float32), maps.depth)
 
 

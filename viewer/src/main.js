@@ -27,7 +27,11 @@ const state = { ready: false, giReady: false, frames: 0, samples: 0, refine: tru
 // Milliseconds since navigation start at each step to the first GI frame (the viewer benchmark).
 const timing = {};
 const mark = (name) => { if (!(name in timing)) timing[name] = performance.now(); };
-window.__gimap = { state, timing };
+// What tests and benchmarks drive the page by (window.__gimap): in the test build only
+// (`npm run build:test`, viewer/dist-test), never in the one visitors get (vite.config.js).
+const TEST_BUILD = import.meta.env.MODE === 'test';
+const hooks = { state, timing };
+if (TEST_BUILD) window.__gimap = hooks;
 
 // The resident nodes' uniforms (gi/nodes.js) join these once the manifest says their size.
 const giUniforms = { ...reflectionUniforms(),
@@ -196,7 +200,7 @@ async function main() {
   window.addEventListener('keyup', (e) => keys.delete(e.code));
 
   client.connect();
-  window.__gimap.client = client;
+  hooks.client = client;
 
   // UI: views, modes, speed, and the dynamic lights (direct light at once, GI via the farm).
   const gui = new GUI({ title: 'GI Map Tree' });
@@ -211,7 +215,7 @@ async function main() {
   // Asked for once, kept while the page is open (never stored); without it a visitor still
   // changes the lights in this view (direct light at once; the GI stays the farm's).
   const access = { token: null, localOnly: false };
-  window.__gimap.access = access;
+  hooks.access = access;
   const sending = new Set(); // lights whose change is on its way to the farm
   async function sendLight(name, update) {
     if (access.localOnly) return;
@@ -249,7 +253,7 @@ async function main() {
     clearTimeout(pending.get(name));
     pending.set(name, setTimeout(() => { pending.delete(name); sendLight(name, update); }, 150));
   }
-  window.__gimap.setLight = setLight;
+  hooks.setLight = setLight;
   // Every visitor sees the same light: a change any visitor made (and the farm's state on
   // connecting) sets the direct lights and the panel here too, the GI follows in the client.
   const panels = new Map(); // light name -> the panel's values
@@ -268,8 +272,8 @@ async function main() {
     gui.controllersRecursive().forEach((c) => c.updateDisplay());
   }
   client.onLights(showFarmLights);
-  window.__gimap.setMode = (m) => { state.mode = m; giUniforms.uGiMode.value = MODES[m]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
-  window.__gimap.setView = (v) => { state.view = v; giUniforms.uGiView.value = VIEWS[v]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
+  hooks.setMode = (m) => { state.mode = m; giUniforms.uGiMode.value = MODES[m]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
+  hooks.setView = (v) => { state.view = v; giUniforms.uGiView.value = VIEWS[v]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   for (const [name, params] of Object.entries(manifest.lights)) {
     const folder = gui.addFolder(`light: ${name}`);
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],
@@ -342,11 +346,13 @@ async function main() {
     state.samples = pass.accumulator.samples;
     state.converged ||= pass.accumulator.converged;
   }
-  window.__gimap.restingFrame = () => { // null without the view table (no refinement then)
-    if (!pass) return null;
-    const { width, height, pixels, samples } = pass.readMean(renderer);
-    return { width, height, samples, data: base64Of(pixels) };
-  };
+  if (TEST_BUILD) {
+    hooks.restingFrame = () => { // null without the view table (no refinement then)
+      if (!pass) return null;
+      const { width, height, pixels, samples } = pass.readMean(renderer);
+      return { width, height, samples, data: base64Of(pixels) };
+    };
+  }
 
   function frame() {
     const dt = Math.min(clock.getDelta(), 0.1);
@@ -387,33 +393,35 @@ async function main() {
     renderer.setSize(window.innerWidth, window.innerHeight);
     if (pass) pass.setSize(bufferSize().x, bufferSize().y);
   });
-  // Benchmarks: n frames back to back, waiting for the GPU after each; returns ms per frame.
-  window.__gimap.timeFrames = (n) => {
-    const refine = state.refine;
-    state.refine = false; // every frame rendered: a moving camera's cost
-    const gl = renderer.getContext();
-    const px = new Uint8Array(4);
-    const t0 = performance.now();
-    for (let i = 0; i < n; i++) {
-      draw();
-      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
-    }
-    state.refine = refine;
-    return (performance.now() - t0) / n;
-  };
-  // Benchmarks: the frame in linear light (readback.js) in a view and GI mode.
-  window.__gimap.linearFrame = (view = 'final', mode = 'warp') => {
-    const kept = [giUniforms.uGiView.value, giUniforms.uGiMode.value];
-    giUniforms.uGiView.value = VIEWS[view];
-    giUniforms.uGiMode.value = MODES[mode];
-    const frame = linearFrame(renderer, scene, camera);
-    [giUniforms.uGiView.value, giUniforms.uGiMode.value] = kept;
-    return frame;
-  };
+  if (TEST_BUILD) {
+    // Benchmarks: n frames back to back, waiting for the GPU after each; returns ms per frame.
+    hooks.timeFrames = (n) => {
+      const refine = state.refine;
+      state.refine = false; // every frame rendered: a moving camera's cost
+      const gl = renderer.getContext();
+      const px = new Uint8Array(4);
+      const t0 = performance.now();
+      for (let i = 0; i < n; i++) {
+        draw();
+        gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+      }
+      state.refine = refine;
+      return (performance.now() - t0) / n;
+    };
+    // Benchmarks: the frame in linear light (readback.js) in a view and GI mode.
+    hooks.linearFrame = (view = 'final', mode = 'warp') => {
+      const kept = [giUniforms.uGiView.value, giUniforms.uGiMode.value];
+      giUniforms.uGiView.value = VIEWS[view];
+      giUniforms.uGiMode.value = MODES[mode];
+      const frame = linearFrame(renderer, scene, camera);
+      [giUniforms.uGiView.value, giUniforms.uGiMode.value] = kept;
+      return frame;
+    };
+  }
   state.ready = true;
-  window.__gimap.camera = camera;
-  window.__gimap.scene = scene;
-  window.__gimap.controls = controls;
+  hooks.camera = camera;
+  hooks.scene = scene;
+  hooks.controls = controls;
   // Ask for the camera's node before the first frame and give its maps a moment (locate and
   // map are a few hundred ms on a local farm): the first frame then has GI, and its shaders are
   // compiled once, with the cube textures they will keep (a CPU renderer compiles them again
@@ -425,6 +433,6 @@ async function main() {
 
 main().catch((err) => {
   document.getElementById('stats').textContent = `error: ${err.message}`;
-  window.__gimap.error = String(err);
+  hooks.error = String(err);
   console.error(err);
 });
