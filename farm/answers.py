@@ -49,12 +49,9 @@ def around_json(answer: Answer, level: int, cells: dict) -> dict:
             "cells": [[cell, index[s] if s is not None else -1] for cell, s in cells.items()]}
 
 
-def locate_body(maptree, answer: Answer) -> bytes:
-    """The JSON body of a locate answer; a hot leaf's is encoded once per answer."""
-    if answer.from_heat_table:
-        hot = maptree.heat_table.peek(answer.leaf, answer.light_key)
-        if hot is not None and hot.answer is answer:
-            if hot.response is None:
-                hot.response = json.dumps(answer_json(answer)).encode()
-            return hot.response
-    return json.dumps(answer_json(answer)).encode()
+def locate_body(answer: Answer) -> bytes:
+    """The JSON body of a locate answer, encoded once per answer (a hot or a pending leaf's
+    answer is given again and again)."""
+    if answer.body is None:
+        answer.body = json.dumps(answer_json(answer)).encode()
+    return answer.body

@@ -112,6 +112,6 @@ class FastLocate:
             p.append(v)
         try:
             answer = self.farm.maptree.locate(p, light.decode() if light else None)
-            return locate_body(self.farm.maptree, answer)
+            return locate_body(answer)
         except (ValueError, UnknownLight):
             return None  # the route says why

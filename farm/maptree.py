@@ -59,6 +59,14 @@ BLOCK_AFTER_FAILURES = 3
 #: A node asked for as a neighbour (the cells around a camera) weighs this much of the camera's
 #: own at equal heat and distance: what the camera stands in comes first.
 NEIGHBOUR_PRIORITY = 0.5
+#: A node with maps for an older light state is re-rendered at this much of the priority of
+#: a new place (no maps at all) of the same heat and distance: a visitor there sees GI already
+#: (the old light's), one at a new place only a coarse node's.
+STALE_PRIORITY = 0.5
+#: A pending leaf's answer is given again for this long (its visits still count), then the
+#: path is served again; at most MAX_PENDING_ANSWERS leaves' answers are kept.
+PENDING_ANSWER_SECONDS = 1.0
+MAX_PENDING_ANSWERS = 65536
 
 
 class UnknownLight(LookupError):
@@ -79,23 +87,16 @@ class Served:
 
 
 @dataclass
-class HotLeaf:
-    """A heat-table payload: the answer for the hot leaf, and its response once encoded."""
-
-    answer: "Answer"
-    response: bytes | None = None
-
-
-@dataclass
 class Answer:
+    """What a viewer at a position is told: its leaf, the node serving it, what is queued."""
+
     leaf: int
     light_key: str
     served: Served | None
-    is_leaf: bool
     pending: list[int] = field(default_factory=list)
-    from_heat_table: bool = False
-    #: Nodes on the path that are blocklisted (their renders kept failing).
-    blocked: list[int] = field(default_factory=list)
+    #: Its JSON once encoded (farm/answers.py): a hot leaf's and a pending leaf's answers are
+    #: given again and again, encoded once.
+    body: bytes | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,10 @@ class MapTree:
         self._refresh: list[int] = []  # nodes to re-render for the current light key, best first
         self._refresh_for: str | None = None
         self.counters = collections.Counter()
+        #: Bumped (under the lock) by every change of what a root path serves or queues: maps,
+        #: skips, failures, light states. A pending leaf's answer is kept while it stands.
+        self._served_changes = 0
+        self._pending_answers: dict[tuple[int, str], tuple[int, float, Answer]] = {}
         self._load(store)
 
     # -- loading ---------------------------------------------------------------------------
@@ -207,6 +212,7 @@ class MapTree:
     def _drop_map(self, key: int, light: str) -> None:
         """Forget that (key, light) has maps (under the lock; the dict is replaced, never
         changed in place: lock-free readers may hold it)."""
+        self._served_changes += 1
         rest = {lk: v for lk, v in self._maps.get(key, {}).items() if lk != light}
         if rest:
             self._maps[key] = rest
@@ -221,6 +227,7 @@ class MapTree:
             pairs = sorted(i for i in self._failures if key is None or i[0] == key)
             for ident in pairs:
                 del self._failures[ident]
+            self._served_changes += 1
         return pairs
 
     def subtree_heat(self, key: int) -> int:
@@ -236,6 +243,7 @@ class MapTree:
         """The writer stored ``result`` (BAKED and CARRIED_OVER with the maps' ``content_hash``)."""
         key, light = result.key, result.light_key
         with self._lock:
+            self._served_changes += 1
             if result.centre is not None and result.outcome != rt.FAILED:
                 self._centres[key] = tuple(result.centre)
             if result.outcome in (rt.BAKED, rt.CARRIED_OVER):
@@ -252,9 +260,8 @@ class MapTree:
             return
         if self.heat_table.peek(key, light) is not None and self.has_maps(key, light):
             # A hot leaf's newer maps (a preview's final ones): it stays hot, with the new URL.
-            answer = Answer(key, light, self._served(key, light, True), True,
-                            from_heat_table=True)
-            self.heat_table.offer(key, self.heat[key], light, HotLeaf(answer))
+            answer = Answer(key, light, self._served(key, light, True))
+            self.heat_table.offer(key, self.heat[key], light, answer)
         else:
             self.heat_table.drop(key)
 
@@ -270,35 +277,53 @@ class MapTree:
         if leaf == 0:
             raise ValueError("position is outside the scene bounds")
         hot = self.heat_table.peek(leaf, light)
+        now = self.clock()
         if hot is not None:  # the common case: no lock, the visit is folded in later
-            self._visits.append((self.clock(), p, leaf))
-            return hot.answer
+            self._visits.append((now, p, leaf))
+            return hot
+        # A leaf whose render is pending: the same answer while nothing it depends on changed,
+        # its tasks are still queued or running, and for PENDING_ANSWER_SECONDS (then the path
+        # is served again, and the tasks' priorities follow the heat its visits added).
+        known = self._pending_answers.get((leaf, light))
+        if known is not None and known[0] == self._served_changes and now < known[1] \
+                and all((k, light) in self.queue for k in known[2].pending):
+            self._visits.append((now, p, leaf))
+            self.heat_table.miss()
+            return known[2]
         with self._lock:
-            self._visit(self.clock(), p, leaf, 1)
+            self._visit(now, p, leaf, 1)
             self.counters["locates"] += 1
-            path = oct.path_keys(leaf)
-            served, wanted = self._serve_path(path, light)
+            served, wanted = self._serve_path(oct.path_keys(leaf), light)
             tasks = [self._task(k, light, p, leaf, previous=prev) for k, prev in wanted]
-            blocked = [k for k in path if self.blocked(k, light)]
             heat = self.heat[leaf]
+            changes = self._served_changes
         self.heat_table.miss()  # outside the map tree's lock: the heat table has its own
         tasks = [t for t in tasks if t is not None]
-        for task in tasks:  # the queue has its own too
-            self.queue.put(task)
-        self._queued_marks.extend((t.key, t.light_key) for t in tasks)
-        is_leaf = served is not None and served.key == leaf
-        answer = Answer(leaf, light, served, is_leaf, [t.key for t in tasks], blocked=blocked)
-        if is_leaf and served.fresh:
-            hot_answer = Answer(leaf, light, served, True, from_heat_table=True)
-            self.heat_table.offer(leaf, heat, light, HotLeaf(hot_answer))
+        self._queue(tasks)  # the queue has its own too
+        answer = Answer(leaf, light, served, [t.key for t in tasks])
+        if served is not None and served.key == leaf and served.fresh:
+            self.heat_table.offer(leaf, heat, light, Answer(leaf, light, served))
+        elif tasks:
+            if len(self._pending_answers) >= MAX_PENDING_ANSWERS:
+                self._pending_answers.clear()  # the lot: they are remade on the next visits
+            self._pending_answers[(leaf, light)] = (changes, now + PENDING_ANSWER_SECONDS,
+                                                    answer)
         return answer
+
+    def _queue(self, tasks) -> None:
+        """Queue ``tasks`` (outside the map tree's lock) and note the ones the queue did not
+        hold yet for the store (take_queued_marks): a merge into a known task marks nothing."""
+        for task in tasks:
+            if self.queue.put(task) is task:
+                self._queued_marks.append((task.key, task.light_key))
 
     def _serve_path(self, path: list[int], light: str):
         """What serves the cell at the end of a root path, and what to render for it (under
         the lock): (Served or None, [(key, previous light key or None)]).
 
         The deepest node with maps for ``light``; a deeper one with older maps is served stale
-        and re-rendered; the next node below what is served is rendered. A skipped-not-needed
+        and re-rendered; the next node below what is served is rendered (even while a stale one
+        is: a light change never holds back a new place). A skipped-not-needed
         node's parent serves its whole subtree: the path ends there."""
         cut = next((i for i, k in enumerate(path) if self._skipped.get(k) == "not-needed"), None)
         path = path[:cut]
@@ -314,7 +339,7 @@ class MapTree:
             served = None
         start = oct.key_level(served.key) + 1 if served else 0
         below = next((k for k in path[start:] if k not in self._skipped), None)
-        if below is not None and not (served and not served.fresh):
+        if below is not None:  # a new place: asked for even while a stale one re-renders
             wanted.append((below, None))
         return served, wanted
 
@@ -339,10 +364,7 @@ class MapTree:
                     wanted.update(more)  # cells share ancestors: each node once
             tasks = [self._task(k, light, p, None, previous=prev) for k, prev in wanted.items()]
             self.counters["around"] += 1
-        tasks = [t for t in tasks if t is not None]
-        for task in tasks:  # outside the map tree's lock: the queue has its own
-            self.queue.put(task)
-        self._queued_marks.extend((t.key, t.light_key) for t in tasks)
+        self._queue([t for t in tasks if t is not None])
         return answer, level, cells
 
     def _visit(self, now: float, p, leaf: int, visits: int) -> None:
@@ -376,14 +398,16 @@ class MapTree:
         return Served(key, oct.key_level(key), self.centre(key), light, fresh,
                       self.content_hash(key, light))
 
-    def priority(self, key: int, position, leaf: int | None) -> float:
+    def priority(self, key: int, position, leaf: int | None, stale: bool = False) -> float:
         """Hotter leaves and nodes nearer the requesting camera first; coarse levels first.
         A neighbour (``leaf`` None: a node around the camera, not its own) weighs the visits
-        below it, and comes after the camera's own nodes of the same heat and distance."""
+        below it, and comes after the camera's own nodes of the same heat and distance; a
+        re-render of older maps (``stale``) comes after a new place (STALE_PRIORITY)."""
         diag = self.tree.node_diagonal(key) or 1.0
         dist = float(np.linalg.norm(np.asarray(self.centre(key)) - position)) / diag
         heat = self.heat[leaf] if leaf is not None else self.subtree_heat(key)
-        own = 1.0 if leaf is not None else NEIGHBOUR_PRIORITY
+        own = (1.0 if leaf is not None else NEIGHBOUR_PRIORITY) * \
+            (STALE_PRIORITY if stale else 1.0)
         return own * (1.0 + math.log1p(heat)) / (1.0 + dist) + (oct.MAX_LEVEL
                                                                - oct.key_level(key)) * 1e-3
 
@@ -395,7 +419,8 @@ class MapTree:
         split = self.split_tolerance
         if split is not None and (previous is not None or self.subtree_heat(key) >= HOT_SPLIT_HEAT):
             split = None  # it had maps (it was needed), or visitors call for it
-        return Task(key, light, self.priority(key, position, leaf), self.centre(key),
+        return Task(key, light, self.priority(key, position, leaf, previous is not None),
+                    self.centre(key),
                     previous_light=previous, split_tolerance=split,
                     preview=previous is None and not self._maps.get(key))
 
@@ -444,6 +469,7 @@ class MapTree:
                 self._drop_map(key, light)
             for ident in [i for i in self._failures if i[1] == light]:
                 del self._failures[ident]
+            self._served_changes += 1
 
     def _switch(self, lights: dict) -> bool:
         key = light_key_of(lights)
@@ -451,6 +477,7 @@ class MapTree:
             return False
         self.light_states.setdefault(key, lights)
         self.light_key, self.lights = key, lights
+        self._served_changes += 1
         self.counters["light_changes"] += 1
         return True
 
@@ -491,9 +518,7 @@ class MapTree:
                     continue
                 tasks.append(Task(key, light, self._refresh_priority(key), self.centre(key),
                                   refresh=True, previous_light=self.latest_light(key)))
-        for task in tasks:
-            self.queue.put(task)
-        self._queued_marks.extend((t.key, t.light_key) for t in tasks)
+        self._queue(tasks)
         return len(tasks)
 
     def _rank_refresh(self, maps, light: str, last_seen) -> list[int]:

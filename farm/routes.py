@@ -119,7 +119,7 @@ def viewer_routes(farm, published_maps) -> APIRouter:
             errors.bad(404, "query.light", err.args[0], "not_found")
         except ValueError as err:
             errors.bad(422, "query.x", str(err))
-        return Response(locate_body(farm.maptree, answer), media_type="application/json")
+        return Response(locate_body(answer), media_type="application/json")
 
     @router.get(f"{API}/around",
                 summary="The camera's node and the nodes serving the cells around it")

@@ -8,6 +8,12 @@ timeout or its Ray node went; the server could not build the task or store the r
 MAX_LOSSES, then failed for now, never blocklisted (a later visit asks for it again). A task is identified by (node key, light key): asking again for a queued task merges
 into it (its priority can only rise).
 
+Two kinds of work share the queue: a visitor's (a node someone stands near needs) and a
+refresh (a light change re-renders every node that had maps). A refresh of the whole tree after
+every light change would starve the places visitors stand in (the root, hottest of all, first
+each time): when both wait, a visitor's task is taken at least every REFRESH_RUN + 1 takes,
+whatever the priorities (tests/farm/test_light_changes.py measures it under changing lights).
+
 The queue owns its condition variable and never calls out while holding it: ``take`` pops the
 best ready task under the lock and asks ``wanted`` (the map tree, which takes its own lock) after
 releasing it. Every operation is O(log n) but ``drop_where`` (O(n), after a light change).
@@ -29,6 +35,8 @@ MAX_LOSSES = 5
 MAX_BACKOFF_SECONDS = 30.0
 #: A retried task waits this long, doubled at each further retry (a flaky node backs off).
 RETRY_BACKOFF_SECONDS = 0.5
+#: Refresh takes in a row at most while a visitor's task waits (1: the two kinds alternate).
+REFRESH_RUN = 1
 
 _TRANSITIONS = {QUEUED: {RUNNING}, RUNNING: {DONE, QUEUED, FAILED}, DONE: set(), FAILED: set()}
 
@@ -61,6 +69,9 @@ class Task:
     preview: bool = False
     #: Not to be taken before this (time.monotonic): a retry's backoff.
     ready_at: float = 0.0
+    #: Taken, and being judged (TaskQueue.take asks ``wanted``): a request for it meanwhile
+    #: queues a new task instead of merging into one that may be dropped.
+    judged: bool = False
 
     @property
     def ident(self) -> tuple[int, str]:
@@ -100,7 +111,9 @@ class TaskQueue:
     """
 
     def __init__(self, clock=time.monotonic):
-        self._heap: list = []
+        #: (-priority, n, ident) per kind of work: [visitors', refreshes']
+        self._heaps: tuple[list, list] = ([], [])
+        self._refresh_run = 0  # refresh takes since the last visitor's
         self._delayed: list = []  # (ready_at, n, ident): retries backing off
         self._tasks: dict[tuple[int, str], Task] = {}
         self._counter = itertools.count()
@@ -131,12 +144,18 @@ class TaskQueue:
         """Queue a task, or merge it into the queued/running task with the same identity."""
         with self._cond:
             known = self._tasks.get(task.ident)
-            if known is not None and known.state in (QUEUED, RUNNING):
-                if known.state == QUEUED and task.priority > known.priority:
-                    known.priority = task.priority
-                    if known.ready_at <= self.clock():
-                        heapq.heappush(self._heap,
-                                       (-known.priority, next(self._counter), known.ident))
+            if known is not None and known.state in (QUEUED, RUNNING) and not known.judged:
+                if known.state == QUEUED:
+                    moved = known.refresh and not task.refresh  # a visitor needs it now
+                    if moved:
+                        self._count(known, -1)
+                        known.refresh = False
+                        self._count(known, +1)
+                    if moved or task.priority > known.priority:
+                        known.priority = max(known.priority, task.priority)
+                        if known.ready_at <= self.clock():
+                            heapq.heappush(self._heaps[known.refresh],
+                                           (-known.priority, next(self._counter), known.ident))
                 return known
             self._tasks[task.ident] = task
             self._count(task, +1)
@@ -148,7 +167,8 @@ class TaskQueue:
         if task.ready_at > self.clock():
             heapq.heappush(self._delayed, (task.ready_at, next(self._counter), task.ident))
         else:
-            heapq.heappush(self._heap, (-task.priority, next(self._counter), task.ident))
+            heapq.heappush(self._heaps[task.refresh],
+                           (-task.priority, next(self._counter), task.ident))
 
     def requeue(self, task: Task) -> None:
         """A task moved back to queued (a retry) waits for its turn again."""
@@ -160,22 +180,41 @@ class TaskQueue:
             self._cond.notify()
 
     def _pop_ready(self) -> Task | None:
-        """The best queued task that is ready, moved to running (under the lock)."""
+        """The best queued task that is ready, moved to running (under the lock): a visitor's
+        after REFRESH_RUN refreshes in a row when both kinds wait (module docstring)."""
         now = self.clock()
         while self._delayed and self._delayed[0][0] <= now:
             _, _, ident = heapq.heappop(self._delayed)
             task = self._tasks.get(ident)
             if task is not None and task.state == QUEUED:
-                heapq.heappush(self._heap, (-task.priority, next(self._counter), ident))
-        while self._heap:
-            neg, _, ident = heapq.heappop(self._heap)
+                heapq.heappush(self._heaps[task.refresh],
+                               (-task.priority, next(self._counter), ident))
+        visit, refresh = (self._head(heap, kind, now) for kind, heap in enumerate(self._heaps))
+        if visit is None and refresh is None:
+            return None
+        if visit is None or (refresh is not None and self._refresh_run < REFRESH_RUN
+                             and refresh.priority > visit.priority):
+            task = refresh
+        else:
+            task = visit
+        heapq.heappop(self._heaps[task.refresh])
+        self._refresh_run = self._refresh_run + 1 if task.refresh else 0
+        task.move(RUNNING)
+        task.judged = True
+        self._count(task, -1)
+        return task
+
+    def _head(self, heap: list, refresh: int, now: float) -> Task | None:
+        """The task at the top of ``heap`` (not popped), stale entries popped on the way: a
+        task merged (another entry has its priority), taken, dropped, delayed or moved to
+        the other kind."""
+        while heap:
+            neg, _, ident = heap[0]
             task = self._tasks.get(ident)
-            if task is None or task.state != QUEUED or -neg != task.priority \
-                    or task.ready_at > now:
-                continue  # a stale heap entry: merged, taken, dropped or delayed
-            task.move(RUNNING)
-            self._count(task, -1)
-            return task
+            if task is not None and task.state == QUEUED and -neg == task.priority \
+                    and task.ready_at <= now and task.refresh == bool(refresh):
+                return task
+            heapq.heappop(heap)
         return None
 
     def take(self, wanted=lambda task: True, timeout: float | None = None) -> Task | None:
@@ -193,10 +232,17 @@ class TaskQueue:
                         remaining = wait if remaining is None else min(remaining, wait)
                     self._cond.wait(remaining)
                     task = self._pop_ready()
-            if wanted(task):  # outside the queue's lock: it may take the map tree's
-                return task
+            keep = wanted(task)  # outside the queue's lock: it may take the map tree's
             with self._cond:
-                if self._tasks.get(task.ident) is task:
+                task.judged = False
+                again = self._tasks.get(task.ident)
+                if keep:
+                    if again is not task and again is not None and again.state == QUEUED:
+                        # Asked for again while judged: that request is this task, taken now.
+                        self._count(again, -1)
+                        self._tasks[task.ident] = task
+                    return task
+                if again is task:  # (else a request meanwhile queued it anew: that one stays)
                     del self._tasks[task.ident]
                 self.dropped += 1
 

@@ -4,7 +4,8 @@ Load: wrk (Debian's, 50 connections, 2 threads, 10 s each) against a real farm o
 (`python -m farm serve`, workers off) and, in the same run, against nginx (Debian's
 nginx-light) serving the same published file from the store's folder: a hot leaf's maps
 (the published immutable URL and the API route), `locate` of a hot leaf (the heat table's
-lock-free path) and `locate` through the tree descent (heat table off). Then real bpy
+lock-free path), of a leaf whose render is pending (its answer kept while nothing it depends
+on changes) and through the tree descent (heat table off). Then real bpy
 workers: on-demand node renders and the time from a light change to the first fresh node.
 """
 
@@ -100,6 +101,16 @@ def baked_leaf_centre(store) -> dict:
         return dict(zip("xyz", (float(v) for v in tree.node_centre(leaf))))
 
 
+def pending_leaf_centre(store) -> dict:
+    """A leaf with no maps (workers off: its render stays queued), as locate parameters."""
+    from addon.core.store import Store
+    with Store(store) as s:
+        light, tree = s.meta["light_key"], s.tree
+        leaf = next(k for k in map(int, tree.level_keys(tree.depth))
+                    if not s.is_baked(k, light) and not getattr(s.node(k), "skip", None))
+        return dict(zip("xyz", (float(v) for v in tree.node_centre(leaf))))
+
+
 def load(store) -> dict:
     out = {}
     pos = baked_leaf_centre(store)
@@ -119,6 +130,10 @@ def load(store) -> dict:
         out["farm: published map"] = wrk(farm.base + published)
         out["farm: API map route"] = wrk(farm.base + api)
         out["farm: locate, hot leaf"] = wrk(farm.base + hot)
+        far = pending_leaf_centre(store)
+        pending = f"{API}/locate?x={far['x']}&y={far['y']}&z={far['z']}"
+        assert httpx.get(farm.base + pending).json()["pending"], "not a pending leaf"
+        out["farm: locate, pending leaf"] = wrk(farm.base + pending)
     with FarmServer(store, "--heat-capacity", "0", *unlimited, workers=0) as farm:
         out["farm: locate, tree descent"] = wrk(farm.base + hot)
     with Nginx(store) as nginx:

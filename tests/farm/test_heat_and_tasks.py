@@ -77,3 +77,55 @@ def test_finished_tasks_can_be_queued_again():
     t.move(DONE)
     q.finish(t)
     assert q.put(Task(1, "k", 1.0, (0, 0, 0))) is not t and len(q) == 1
+
+
+def test_a_task_asked_for_while_it_is_judged_is_kept_not_dropped():
+    q = TaskQueue()
+    q.put(Task(1, "k", 1.0, (0, 0, 0)))
+
+    judged = []
+
+    def nobody_near(task):
+        judged.append(task)
+        if len(judged) == 1:  # nobody near yet, but someone asks meanwhile (another thread)
+            q.put(Task(1, "k", 2.0, (0, 0, 0)))
+            return False
+        return True  # the one who asked is near by the time their task is judged
+
+    taken = q.take(wanted=nobody_near, timeout=0)
+    assert taken.key == 1 and taken is judged[1] is not judged[0]  # the request, queued anew
+    assert q.dropped == 1 and len(q) == 0  # the first judged task went, the request stayed
+
+    def near(task):  # judged wanted, and asked for meanwhile: one task, never two renders
+        q.put(Task(3, "k", 2.0, (0, 0, 0)))
+        return True
+
+    q.put(Task(3, "k", 1.0, (0, 0, 0)))
+    taken = q.take(wanted=near, timeout=0)
+    assert taken.key == 3 and len(q) == 0 and q.take(timeout=0) is None
+    # Not asked for again: an unwanted task is dropped.
+    q.put(Task(2, "k", 1.0, (0, 0, 0)))
+    assert q.take(wanted=lambda t: False, timeout=0) is None
+    assert (2, "k") not in q and q.dropped == 2
+
+
+def test_visitors_work_is_taken_between_a_light_changes_refreshes():
+    from farm.tasks import REFRESH_RUN
+    q = TaskQueue()
+    for key in range(10, 16):  # a light change: the whole tree again, hotter than any visitor
+        q.put(Task(key, "k", 10.0 - key * 0.1, (0, 0, 0), refresh=True))
+    for key in (100, 101):  # two new places visitors stand in
+        q.put(Task(key, "k", 0.5, (0, 0, 0)))
+    order = [q.take(timeout=0).key for _ in range(8)]
+    assert REFRESH_RUN == 1 and order == [10, 100, 11, 101, 12, 13, 14, 15]
+    assert q.take(timeout=0) is None and q.refreshes == 0
+
+
+def test_a_refresh_a_visitor_asks_for_becomes_their_work():
+    q = TaskQueue()
+    q.put(Task(1, "k", 9.0, (0, 0, 0), refresh=True))
+    q.put(Task(2, "k", 8.0, (0, 0, 0), refresh=True))
+    assert q.refreshes == 2
+    q.put(Task(2, "k", 0.1, (0, 0, 0)))  # someone stands in node 2's space now
+    assert q.refreshes == 1 and len(q) == 2
+    assert [q.take(timeout=0).key for _ in range(2)] == [1, 2]  # by priority, 2 kept its own

@@ -6,14 +6,16 @@ import json
 import resource
 import shutil
 import threading
+import time
 
 import httpx
 import pytest
 from websockets.sync.client import connect
 
 from addon.core.lightkey import light_key
+from addon.core.store import Store
 
-from helpers import FarmServer
+from helpers import FarmServer, run_farm
 
 API = "/api/v1"
 LIGHT = "ceiling_light"
@@ -109,3 +111,55 @@ def test_a_change_the_store_cannot_record_is_not_made(store):
     with FarmServer(store, workers=0) as server:  # restarted with room: the last change made
         assert httpx.get(server.base + f"{API}/lights").json()["light_key"] == \
             (made[-1]["light_key"] if made else before["light_key"])
+
+
+def test_new_places_are_rendered_while_the_lights_keep_changing(cornell_blend, tmp_path):
+    """A light change re-renders every node that has maps, the root first: with changes
+    coming faster than that takes, the places visitors stand in must still get theirs
+    (farm/tasks.py: visitors' work between refreshes). One worker; a change every half second."""
+    store = tmp_path / "store"
+    run_farm("bake", cornell_blend, "--out", store, "--depth", "2", "--levels", "1", "--res",
+             "16", "--samples", "8", "--no-denoise", check=True)
+    with Store(store) as st:  # new places: leaves in open air (the top layer) with no maps
+        tree, light = st.tree, st.meta["light_key"]
+        cells = [k for k in tree.level_keys(2) if not st.is_baked(int(k), light)
+                 and tree.node_centre(int(k))[2] > tree.bounds_min[2] + 0.7 * tree.size[2]]
+        leaves = [tuple(tree.node_centre(int(k))) for k in cells[::max(1, len(cells) // 4)][:4]]
+    with FarmServer(store, "--write-rate", "0", "--locate-rate", "0", "--no-progressive",
+                    workers=1, timeout=120) as server, connect(events_url(server)) as ws:
+        ws.recv(timeout=10)
+        stop = threading.Event()
+
+        def change_lights():  # each change a light state never seen: everything re-renders
+            energy = 20.0
+            while not stop.wait(0.5):
+                energy += 1.0
+                httpx.put(server.base + f"{API}/lights/{LIGHT}", json={"energy": energy},
+                          timeout=30)
+
+        changer = threading.Thread(target=change_lights)
+        changer.start()
+        try:
+            light_events(ws, 2)  # the lights are changing before anyone arrives
+            wanted = {httpx.get(server.base + f"{API}/locate",
+                                params=dict(zip("xyz", p))).json()["leaf"] for p in leaves}
+            rendered, refreshed = set(), []
+            deadline = time.monotonic() + 60
+            while rendered != wanted and time.monotonic() < deadline:
+                for p in leaves:  # the visitors stay where they are
+                    httpx.get(server.base + f"{API}/locate", params=dict(zip("xyz", p)))
+                try:
+                    event = json.loads(ws.recv(timeout=0.2))
+                except TimeoutError:
+                    continue
+                if event["type"] == "node_ready" and event["key"] in wanted:
+                    rendered.add(event["key"])
+                elif event["type"] == "node_ready":
+                    refreshed.append(event["key"])
+        finally:
+            stop.set()
+            changer.join(30)
+    # Measured: 4 new places among 1 other render; before the policy 66 other renders (the
+    # root and its children, light state after light state) came first.
+    assert rendered == wanted and len(refreshed) <= 3 * len(wanted), (rendered, wanted,
+                                                                      refreshed)

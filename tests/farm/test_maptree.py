@@ -59,16 +59,18 @@ def test_cold_start_queues_the_root(store):
 def test_deepest_ready_node_is_served_and_the_next_one_queued(store):
     bake(store, [1, PATH[1]])
     answer = MapTree(store).locate(P)
-    assert answer.served.key == PATH[1] and answer.served.fresh and not answer.is_leaf
+    assert answer.served.key == PATH[1] and answer.served.fresh and answer.leaf == PATH[2]
     assert answer.pending == [PATH[2]]
 
 
 def test_ready_leaf_goes_to_the_heat_table_and_hits_next_time(store):
     bake(store, PATH)
     mt = MapTree(store)
-    first, second = mt.locate(P), mt.locate(P)
-    assert first.is_leaf and not first.from_heat_table
-    assert second.from_heat_table and second.served.key == PATH[-1]
+    first = mt.locate(P)
+    assert first.served.key == first.leaf and mt.heat_table.peek(first.leaf, first.light_key)
+    second = mt.locate(P)
+    assert second is mt.heat_table.peek(first.leaf, first.light_key)  # from the heat table
+    assert second.served.key == PATH[-1]
     assert mt.heat[PATH[-1]] == 1  # the hit took no lock: its visit is folded in batches
     assert mt.fold_visits() == 1 and mt.heat[PATH[-1]] == 2
     assert mt.subtree_heat(1) == 2
@@ -244,7 +246,7 @@ def test_a_not_needed_node_ends_the_path_its_parent_serves_the_subtree(store):
     store.mark_skipped(PATH[2], "not-needed", "its parent predicts it")
     answer = MapTree(store).locate(P)
     assert answer.served.key == PATH[1] and answer.pending == []  # nothing below is queued
-    assert not answer.is_leaf
+    assert answer.leaf != PATH[1]
 
 
 def test_an_adaptive_store_probes_new_nodes_unless_visitors_call_for_them(store):
@@ -259,6 +261,7 @@ def test_an_adaptive_store_probes_new_nodes_unless_visitors_call_for_them(store)
     mt.queue.finish(task)
     for _ in range(HOT_SPLIT_HEAT):
         mt.locate(P)
+    mt.fold_visits()  # a pending leaf's visits, like a hot one's, are folded in batches
     assert mt.subtree_heat(PATH[1]) == HOT_SPLIT_HEAT + 1
     merged = mt.queue.take(timeout=0)  # asked for while it was still cold
     merged.move("done")
@@ -312,3 +315,58 @@ def test_around_with_nothing_baked_queues_the_root(store):
     answer, level, cells = mt.around(P)
     assert answer.served is None and level == 0 and cells == {1: None}
     assert [t.key for t in drain(mt.queue)] == [1]
+
+
+def test_a_pending_leaf_is_answered_again_without_serving_its_path_again(store):
+    from farm.maptree import PENDING_ANSWER_SECONDS
+    clock = Clock()
+    bake(store, [1])
+    mt = MapTree(store, clock=clock)
+    first = mt.locate(P)
+    assert first.served.key == 1 and first.pending == [PATH[1]]
+    again = [mt.locate(P) for _ in range(50)]
+    assert all(a is first for a in again)  # nothing served again, nothing queued again
+    assert mt.take_queued_marks() == [(PATH[1], mt.light_key)]  # marked queued once
+    assert mt.fold_visits() == 50 and mt.heat[PATH[-1]] == 51  # every visit counts
+    # What it depends on changed: the pending node was stored.
+    bake(store, [PATH[1]])
+    ready(mt, PATH[1], mt.light_key)
+    after = mt.locate(P)
+    assert after is not first and after.served.key == PATH[1] and after.pending == [PATH[2]]
+    # Its time ran out: the path is served again (and its task's priority follows the heat).
+    clock.t += PENDING_ANSWER_SECONDS + 0.1
+    later = mt.locate(P)
+    assert later is not after and later == after
+    # Its task went (taken and dropped): asked for again at once.
+    task = mt.queue.take(wanted=lambda t: False, timeout=0)
+    assert task is None and mt.locate(P).pending == [PATH[2]] and (PATH[2], mt.light_key) in mt.queue
+
+
+def test_visitors_walking_get_new_places_rendered_while_the_lights_keep_changing(store):
+    """The farm's order of work under changing lights, one worker: after every light change the
+    whole baked tree is re-rendered (the root, hottest, first), yet the leaves visitors walk
+    into get rendered between those refreshes (farm/tasks.py) and are asked for even while
+    the node serving them is stale (a new place is never held back by a re-render)."""
+    tree = store.tree
+    baked = [1, *oct.children_keys(1)]
+    bake(store, baked)
+    clock = Clock()
+    mt = MapTree(store, clock=clock)
+    walk = [tree.node_centre(k) for k in oct.children_keys(oct.children_keys(1)[0])] + \
+        [tree.node_centre(k) for k in oct.children_keys(oct.children_keys(1)[7])]
+    new_places = set()
+    for step in range(48):  # a render per step; the lights change every third, each time anew
+        clock.t += 1.0
+        if step % 3 == 0:
+            mt.set_lights({"lamp": {"energy": 2.0 + step}})
+        where = walk[(step // 3) % len(walk)]  # the walk: a new leaf every three steps
+        mt.locate(where)
+        task = mt.queue.take(wanted=mt.wanted, timeout=0)
+        if task is None:
+            continue
+        ready(mt, task.key, task.light_key)  # (the maps themselves do not matter here)
+        task.move("done")
+        mt.queue.finish(task)
+        if task.key not in baked:
+            new_places.add(task.key)
+    assert len(new_places) >= 3 * len(walk) // 4, new_places  # 8 of 16 before the policy

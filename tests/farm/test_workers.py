@@ -115,7 +115,7 @@ def test_a_node_that_keeps_failing_is_blocklisted_and_never_queued_again(farm):
     fail = lambda task: rt.RenderResult(task.key, task.light_key, rt.FAILED, reason="boom")
     sup, backend = run(mt, writer, fail, lambda s, b: mt.blocked(leaf, mt.light_key))
     assert len([t for t in backend.seen if t.key == leaf]) == BLOCK_AFTER_FAILURES
-    assert mt.locate(P).pending == [] and mt.locate(P).blocked == [leaf]
+    assert mt.locate(P).pending == [] and mt.blocklist() == [(leaf, mt.light_key, BLOCK_AFTER_FAILURES)]
     assert mt.locate(P).served.key == 1  # its parent still serves it
     assert sup.stats.failures == 1
 
