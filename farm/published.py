@@ -15,6 +15,7 @@ serve the same folder (``Cache-Control: immutable``), for instance nginx with ``
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
@@ -25,6 +26,8 @@ from addon.core.lightkey import is_light_key
 from addon.core.store import PUBLISHED_NAME
 
 from . import errors
+
+log = logging.getLogger("gimap.farm")
 
 FOLDER = PUBLISHED_NAME
 PREFIX = "/maps/"
@@ -143,19 +146,54 @@ class PublishedMaps:
         return data
 
     async def read(self, name: str) -> bytes | None:
-        """A published file's bytes (memory first), or None when there is none."""
+        """A published file's bytes (memory first), or None when there is none. A file read
+        from disk is checked first (:func:`intact`); a damaged one is removed and logged, and
+        ``fetch`` publishes it again from the node's maps."""
         data = self._cache.get(name)
         if data is not None:
             return data
         path = self.root / name
         try:
-            data = await anyio.to_thread.run_sync(path.read_bytes)
+            data = await anyio.to_thread.run_sync(_read_intact, path)
         except OSError:
+            return None
+        if data is None:
             return None
         if len(self._cache) >= MEMORY_CACHE:  # oldest first out (names never change)
             del self._cache[next(iter(self._cache))]
         self._cache[name] = data
         return data
+
+
+def intact(data: bytes, ext: str) -> bool:
+    """Whether a published file decodes whole. Both formats carry their own checksums, which a
+    full decode verifies: PNG a CRC-32 per chunk and its image data's zlib Adler-32; OpenEXR's
+    ZIP blocks zlib's Adler-32 (a flipped byte or a truncated file fails either)."""
+    import io
+    import cv2
+    import numpy as np
+    import OpenEXR
+    if ext == "png":
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        return image is not None and image.ndim == 3 and image.shape[0] % 6 == 0
+    try:
+        with OpenEXR.File(io.BytesIO(data), separate_channels=True) as exr:
+            for channel in exr.parts[0].channels.values():
+                channel.pixels  # decoded: every block's checksum is checked
+        return True
+    except Exception:  # the bindings raise several kinds for a damaged file
+        return False
+
+
+def _read_intact(path: Path) -> bytes | None:
+    """The bytes of a published file when they are intact; a damaged file is removed."""
+    data = path.read_bytes()
+    if intact(data, path.suffix.lstrip(".")):
+        return data
+    log.error("published map %s is damaged (it does not decode); removed, published again "
+              "from the node's maps", path)
+    path.unlink(missing_ok=True)
+    return None
 
 
 async def _plain(send, status: int, body: bytes, headers):

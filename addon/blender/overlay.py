@@ -19,16 +19,15 @@ _report_cache = {"key": None, "report": None, "time": 0.0}
 REFRESH_SECONDS = 2.0
 
 
-def statuses(context):
-    """Node statuses and heat from the store in the output folder (empty when there is none)."""
+def statuses(context, max_level: int):
+    """Statuses of the nodes of levels 0 .. ``max_level`` (what the overlay draws) and the
+    heat of visited leaves, from the store in the output folder (empty when there is none)."""
     out = operators.output_dir(context)
     if not (out / INDEX_NAME).is_file():
         return {}, {}
     with Store(out) as store:
         light = store.meta.get("light_key")
-        nodes = store.nodes()
-        return ({n.key: store.status(n.key, light) for n in nodes},
-                {n.key: n.heat for n in nodes if n.heat})
+        return (store.statuses(light, max_level) if light else {}), store.visited()
 
 
 def store_report(context) -> dict | None:
@@ -74,7 +73,7 @@ def _batch(context):
     key = (tree, g.overlay_level, g.output_dir)
     if _cache["key"] == key and time.monotonic() - _cache["time"] < REFRESH_SECONDS:
         return _cache["batch"]
-    status, heat = statuses(context)
+    status, heat = statuses(context, g.overlay_level)
     hot = max(heat.values()) // 2 + 1 if heat else None
     vertices, colors, _ = core_overlay.box_lines(tree, status, g.overlay_level, heat, hot)
     shader = gpu.shader.from_builtin("SMOOTH_COLOR")

@@ -273,7 +273,13 @@ def bake_adaptive(scene, store: Store, settings: BakeSettings, light: str, toler
     summary = BakeSummary()
     level_keys = [1]
     for level in range(tree.depth + 1):
-        part = bake(scene, store, level_keys, settings, light, progress, should_cancel, skip=skip)
+        # One count over the levels: what earlier levels settled, plus this level's nodes (the
+        # next levels are not known before this one is probed).
+        before = _settled(summary)
+        level_progress = None if progress is None else (
+            lambda p, before=before: progress({**p, "i": before + p["i"], "n": before + p["n"]}))
+        part = bake(scene, store, level_keys, settings, light, level_progress, should_cancel,
+                    skip=skip)
         summary.add(part)
         if part.cancelled:
             break
@@ -325,10 +331,16 @@ def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: Ba
         configure(scene, settings)
 
 
+def _settled(summary: BakeSummary) -> int:
+    """Nodes a bake has settled so far, whatever the outcome."""
+    return (summary.baked + summary.already + summary.skipped + summary.failed
+            + summary.carried_over)
+
+
 def _report(progress, summary: BakeSummary, keys, key, status, seconds, started):
     if progress is None:
         return
-    done = summary.baked + summary.already + summary.skipped + summary.failed
+    done = _settled(summary)
     mean = (sum(summary.node_seconds) / len(summary.node_seconds)) if summary.node_seconds else 0.0
     progress({"i": done, "n": len(keys), "key": key, "level": oct.key_level(key),
               "status": status, "seconds": seconds, "eta": mean * (len(keys) - done),

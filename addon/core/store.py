@@ -362,6 +362,10 @@ class Store:
                                "ORDER BY level, key")
         return [NodeRecord(r[0], r[1], (r[2], r[3], r[4]), r[5], r[6], r[7]) for r in rows]
 
+    def visited(self) -> dict[int, int]:
+        """The heat (visit count) of every visited node."""
+        return dict(self.db.execute("SELECT key, heat FROM nodes WHERE heat > 0").fetchall())
+
     def set_heat(self, heat: dict[int, int]) -> None:
         """Set the heat (visit counts) of nodes, adding the nodes not yet in the index."""
         if not heat:
@@ -536,17 +540,30 @@ class Store:
             raise KeyError(f"node {key} has no baked map for light key {light}")
         return read_cube_exr(self.root / map_relpath(light, key))
 
+    #: A registered node's status for a light key in SQL, as status() gives it: skips first; a
+    #: queued node with a recorded failure is failed.
+    _STATUS_SQL = (
+        "CASE WHEN n.skip = 'invalid' THEN ? WHEN n.skip = 'not-needed' THEN ? "
+        "WHEN m.status IS NOT NULL AND NOT (m.status = ? AND f.key IS NOT NULL) "
+        "THEN m.status WHEN f.key IS NOT NULL THEN ? ELSE ? END")
+    _STATUS_FROM = ("FROM nodes n LEFT JOIN maps m ON m.key = n.key AND m.light_key = ? "
+                    "LEFT JOIN failures f ON f.key = n.key AND f.light_key = ?")
+
     def counts(self, light: str) -> dict[str, int]:
         """Number of registered nodes per status for a light key."""
         rows = self.db.execute(
-            "SELECT CASE WHEN n.skip = 'invalid' THEN ? WHEN n.skip = 'not-needed' THEN ? "
-            # As status(): a queued node with a recorded failure counts as failed.
-            "WHEN m.status IS NOT NULL AND NOT (m.status = ? AND f.key IS NOT NULL) "
-            "THEN m.status WHEN f.key IS NOT NULL THEN ? "
-            "ELSE ? END AS s, COUNT(*) FROM nodes n "
-            "LEFT JOIN maps m ON m.key = n.key AND m.light_key = ? "
-            "LEFT JOIN failures f ON f.key = n.key AND f.light_key = ? GROUP BY s",
+            f"SELECT {self._STATUS_SQL} AS s, COUNT(*) {self._STATUS_FROM} GROUP BY s",
             (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, QUEUED, FAILED, MISSING, light, light))
+        return dict(rows.fetchall())
+
+    def statuses(self, light: str, max_level: int | None = None) -> dict[int, str]:
+        """status() of every registered node of levels 0 .. ``max_level`` (all: None), in one
+        query (the overlay draws them every few seconds)."""
+        # Locational codes: the nodes of levels 0 .. L are the keys below 8^(L + 1).
+        below = 1 << 3 * (self.tree.depth if max_level is None else int(max_level)) + 3
+        rows = self.db.execute(
+            f"SELECT n.key, {self._STATUS_SQL} {self._STATUS_FROM} WHERE n.key < ?",
+            (SKIPPED_INVALID, SKIPPED_NOT_NEEDED, QUEUED, FAILED, MISSING, light, light, below))
         return dict(rows.fetchall())
 
     def node_centre(self, key: int) -> np.ndarray:

@@ -91,8 +91,16 @@ def test_an_adaptive_bake_splits_only_where_it_pays(cornell_blend, tmp_path):
         out = tmp_path / f"store_{tolerance}"
         proc = run_farm("bake", cornell_blend, "--out", out, "--adaptive", "--depth", "1",
                         "--levels", "0", "--res", "8", "--samples", "4", "--no-denoise",
-                        "--split-tolerance", tolerance, "--json", check=True)
+                        "--split-tolerance", tolerance, "--json", "--progress", "json",
+                        check=True)
         summary = json.loads(proc.stdout)
+        # One count over the levels, carried-over and skipped nodes included: it never starts
+        # again at a new level, and ends at every node the bake settled.
+        steps = [json.loads(line.split(" ", 1)[1]) for line in proc.stderr.splitlines()
+                 if line.startswith("GIMAP_PROGRESS ")]
+        assert [p["i"] for p in steps] == list(range(1, len(steps) + 1))
+        assert all(p["i"] <= p["n"] for p in steps) and {p["level"] for p in steps} == {0, 1}
+        assert steps[-1]["i"] == summary["baked"] + summary["skipped"] + summary["failed"]
         with Store(out) as store:
             light = store.meta["light_key"]
             statuses = [store.status(n.key, light) for n in store.nodes()]

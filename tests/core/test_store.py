@@ -10,7 +10,8 @@ from numpy.testing import assert_array_equal
 from addon.core import exr
 from addon.core.octree import Octree
 from addon.core.settings import BakeSettings, SettingsError
-from addon.core.store import (BAKED, FAILED, MISSING, QUEUED, SKIPPED_INVALID, Store, StoreError,
+from addon.core.store import (BAKED, FAILED, MISSING, QUEUED, SKIPPED_INVALID,
+                              SKIPPED_NOT_NEEDED, Store, StoreError,
                               map_relpath)
 from helpers import store_maps
 
@@ -85,9 +86,15 @@ def test_status_and_counts_agree_on_a_queued_node_with_a_failure(store):
     store.mark_queued([(8, light), (9, light)])
     store.record_failure(9, light, "render failed")   # queued again after a failure
     store.record_failure(10, light, "render failed")  # failed, not queued
-    statuses = [store.status(k, light) for k in (1, 8, 9, 10)]
-    assert statuses == [MISSING, QUEUED, FAILED, FAILED]
+    store.add_nodes([64])
+    store.mark_skipped(64, "not-needed", "its parent predicts it")
+    statuses = [store.status(k, light) for k in (1, 8, 9, 10, 64)]
+    assert statuses == [MISSING, QUEUED, FAILED, FAILED, SKIPPED_NOT_NEEDED]
     assert store.counts(light) == {s: statuses.count(s) for s in set(statuses)}
+    # ... and so does the overlay's one query, down to the level it draws.
+    assert store.statuses(light) == dict(zip((1, 8, 9, 10, 64), statuses))
+    assert store.statuses(light, max_level=1) == dict(zip((1, 8, 9, 10), statuses))
+    assert store.statuses(light, max_level=0) == {1: MISSING}
 
 
 def test_store_for_another_tree_is_refused(tmp_path):

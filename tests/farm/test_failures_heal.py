@@ -111,3 +111,32 @@ def test_a_damaged_map_file_is_the_nodes_failure_and_is_rendered_again(cornell_s
         log = (store / f"serve_{server.port}.log").read_text()  # this server's, while it runs
     assert f"node {key} (light {light}): its map file is damaged" in log
     assert "Traceback" not in log
+
+
+def test_a_damaged_published_file_is_never_served_and_is_published_again(cornell_store,
+                                                                        tmp_path):
+    """A published PNG with a flipped byte and a truncated published EXR, on disk behind a farm
+    that has not read them yet: neither is served (under an immutable name a CDN would keep
+    for ever); both are removed, logged, and published again from the node's intact maps."""
+    store = tmp_path / "store"
+    shutil.copytree(cornell_store[0], store)
+    with FarmServer(store, workers=0) as server:  # publishes what it serves
+        answer = httpx.get(f"{server.base}{API}/locate", params={"x": 0.0, "y": 0.0,
+                                                                 "z": 1.0}).json()
+        png_url = answer["served"]["url"]
+        exr_url = png_url.replace(".png", ".exr")
+        good = {u: httpx.get(server.base + u).content for u in (png_url, exr_url)}
+    png = store / "published" / png_url[len("/maps/"):]
+    exr = store / "published" / exr_url[len("/maps/"):]
+    data = bytearray(png.read_bytes())
+    data[len(data) // 2] ^= 0x55  # one flipped byte
+    damages = {png_url: (png, bytes(data)), exr_url: (exr, exr.read_bytes()[:4000])}  # truncated
+    for url, (path, damaged) in damages.items():  # one at a time: republishing writes both
+        path.write_bytes(damaged)
+        with FarmServer(store, workers=0) as server:
+            r = httpx.get(server.base + url)
+            assert r.status_code == 200 and r.content == good[url], url
+            assert "immutable" in r.headers["cache-control"]
+            log = (store / f"serve_{server.port}.log").read_text()
+        assert f"{path} is damaged (it does not decode); removed, published again" in log, log
+        assert path.read_bytes() == good[url] and "Traceback" not in log
