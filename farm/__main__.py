@@ -7,11 +7,14 @@ the server process never imports bpy.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from addon.core.settings import DEVICE_CHOICES
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE
+
+from .tasks import MAX_QUEUED_PER_CLIENT
 
 USAGE = """usage: python -m farm COMMAND ...
 
@@ -96,6 +99,14 @@ def serve_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-light-states", type=int, default=32,
                    help="light states kept with their maps; the least recently used beyond "
                         "this are deleted (never the current or the baked one)")
+    p.add_argument("--max-queued-per-client", type=int, default=MAX_QUEUED_PER_CLIENT,
+                   metavar="N", help="renders one client address may have queued (default "
+                   f"{MAX_QUEUED_PER_CLIENT}; behind a proxy every visitor has its address: "
+                   "raise it there)")
+    p.add_argument("--threads-per-worker", type=int, default=None, metavar="N",
+                   help="Cycles threads of each render worker (default: this machine's cores "
+                        "shared among --workers; with Ray 1, and each actor reserves as many "
+                        "CPUs of the node it lands on)")
     p.add_argument("--viewer", default=None, metavar="DIR",
                    help="the viewer build to serve at / (default: viewer/dist; the tests serve "
                         "viewer/dist-test, the build with their pages and hooks)")
@@ -126,12 +137,19 @@ def serve_main(argv) -> int:
             p.error(f"--{name.replace('_', '-')} must be 0 up to below 100")
     if not 0 <= args.workers <= 64:
         p.error("--workers must be 0..64")
+    if not 1 <= args.max_queued_per_client <= 100000:
+        p.error("--max-queued-per-client must be 1..100000")
+    if args.threads_per_worker is not None and not 1 <= args.threads_per_worker <= 1024:
+        p.error("--threads-per-worker must be 1..1024")
+    # Local workers share this machine's cores; a Ray actor lands on a machine of the
+    # cluster's choosing, so by default it takes one core there (and reserves it).
+    threads = args.threads_per_worker or (
+        1 if args.backend == "ray" else max(1, (os.cpu_count() or 1) // max(args.workers, 1)))
     if not 0 < args.port < 65536:
         p.error("--port must be 1..65535")
     if args.viewer is not None and not (Path(args.viewer) / "index.html").is_file():
         p.error(f"--viewer {args.viewer}: no index.html there (cd viewer && npm run build)")
     import logging
-    import os
     import uvicorn
     from addon.core.store import StoreError
     from .app import asgi_app
@@ -149,7 +167,9 @@ def serve_main(argv) -> int:
                     light_change_tolerance=args.light_change_tolerance,
                     progressive=args.progressive, backend=args.backend,
                     ray_address=args.ray_address, gpus_per_worker=args.gpus_per_worker,
-                    max_light_states=args.max_light_states, device=args.device)
+                    max_light_states=args.max_light_states, device=args.device,
+                    threads_per_worker=threads,
+                    max_queued_per_client=args.max_queued_per_client)
     except StoreError as err:
         print(f"python -m farm serve: error: {err}", file=sys.stderr)
         return 2
@@ -175,8 +195,8 @@ def serve_main(argv) -> int:
         print(f"python -m farm serve: warning: NOT RENDERING: {farm.not_rendering}; missing "
               "nodes and light changes get no new maps, only what is baked is served",
               file=sys.stderr)
-    rendering = f"{args.workers} {args.backend} render worker(s) on {farm.blend}" \
-        if farm.rendering else "no render workers"
+    rendering = (f"{args.workers} {args.backend} render worker(s) of {threads} Cycles "
+                 f"thread(s) on {farm.blend}") if farm.rendering else "no render workers"
     print(f"GI Map Tree farm: store {Path(args.store).resolve()}, {rendering}\n"
           f"viewer: http://{args.host}:{args.port}/  API: http://{args.host}:{args.port}"
           f"/api/v1/docs", file=sys.stderr, flush=True)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import multiprocessing as mp
+import os
 import re
 import socket
 import time
@@ -82,18 +83,20 @@ def blender_refusal(blend) -> str | None:
 
 class LocalWorker:
     def __init__(self, slot: int, scene: SceneFile, max_renders: int, memory_limit_mb: float,
-                 startup_timeout: float, device: str = "auto"):
+                 startup_timeout: float, device: str = "auto", threads: int | None = None):
         from .render_worker import local_worker_main
         self.recycle: str | None = None
         self.conn, child = SPAWN.Pipe()
         self.proc = SPAWN.Process(target=local_worker_main, name=f"gimap-render-{slot}",
-                                  daemon=True, args=(child, max_renders, memory_limit_mb, device))
+                                  daemon=True,
+                                  args=(child, max_renders, memory_limit_mb, device, threads))
         self.proc.start()
         child.close()
         try:
             self._ready = self._expect("ready", startup_timeout)
             self.conn.send(("scene", scene.hash, scene.read()))
-            self._expect("loaded", startup_timeout)
+            #: Cycles threads it renders with (0: every core the machine has)
+            self.threads = self._expect("loaded", startup_timeout)[2]
         except WorkerLost:
             self.close()
             raise
@@ -161,19 +164,28 @@ class LocalBackend:
     name = "local"
 
     def __init__(self, scene: SceneFile, max_renders: int = 50, memory_limit_mb: float = 4096.0,
-                 startup_timeout: float = 120.0, device: str = "auto"):
+                 startup_timeout: float = 120.0, device: str = "auto",
+                 threads: int | None = None):
         self.scene, self.max_renders, self.device = scene, max_renders, device
         self.memory_limit_mb, self.startup_timeout = memory_limit_mb, startup_timeout
+        self.threads = threads  # Cycles threads per worker (None: Cycles' own, every core)
 
     def start_worker(self, slot: int) -> LocalWorker:
         return LocalWorker(slot, self.scene, self.max_renders, self.memory_limit_mb,
-                           self.startup_timeout, self.device)
+                           self.startup_timeout, self.device, self.threads)
 
     def close(self) -> None:
         pass
 
 
 # -- ray ----------------------------------------------------------------------------------------
+
+def _auth_mode() -> str:
+    """Ray's authentication mode in this process ("token", "disabled")."""
+    from ray._raylet import get_authentication_mode
+    from ray._private.authentication.authentication_utils import get_authentication_mode_name
+    return get_authentication_mode_name(get_authentication_mode())
+
 
 class RayWorker:
     def __init__(self, backend: "RayBackend", slot: int):
@@ -197,6 +209,7 @@ class RayWorker:
             kind = WorkerCannotStart if cannot else WorkerLost
             raise kind(f"actor failed to start: {reason}") from None
         self.node, self.pid, self.device = info["node"], info["pid"], info["device"]
+        self.threads = info["threads"]
         self.ident = f"actor pid {self.pid} on node {self.node[:8]} ({self.device})"
 
     def render(self, task: rt.RenderTask, timeout: float):
@@ -249,9 +262,9 @@ class RayBackend:
     name = "ray"
 
     def __init__(self, scene: SceneFile, address: str | None = None, gpus_per_worker: float = 0,
-                 cpus_per_worker: float = 1, max_renders: int = 50,
-                 memory_limit_mb: float = 4096.0, startup_timeout: float = 300.0,
-                 threads: int | None = None, device: str = "auto"):
+                 max_renders: int = 50, memory_limit_mb: float = 4096.0,
+                 startup_timeout: float = 300.0, threads: int | None = None,
+                 device: str = "auto"):
         import ray
         from .render_worker import RenderActor
         self.scene, self.max_renders, self.memory_limit_mb = scene, max_renders, memory_limit_mb
@@ -266,12 +279,20 @@ class RayBackend:
             t0 = time.perf_counter()
             # No address: a Ray of our own, "local", never one nobody named (RAY_ADDRESS, or a
             # cluster someone started on this machine, which ray.init would join by itself).
+            # Ours listens on every interface (Ray 2.61 binds no loopback only), so it runs
+            # with Ray's token authentication whatever Ray's default: only a client holding
+            # the token it generates (~/.ray/auth_token) gets in.
+            if not address:
+                os.environ.setdefault("RAY_AUTH_MODE", "token")
             ray.init(address=address or "local", include_dashboard=False, log_to_driver=False,
                      configure_logging=False)
-            log.info("Ray %s in %.1fs: %s", "joined" if address else "started",
-                     time.perf_counter() - t0, ray.cluster_resources())
+            log.info("Ray %s in %.1fs (authentication: %s): %s",
+                     "joined" if address else "started", time.perf_counter() - t0,
+                     _auth_mode(), ray.cluster_resources())
         self.scene_ref = ray.put(scene.read())  # once per hash; actors fetch it from the store
-        self.actor_class = ray.remote(num_cpus=cpus_per_worker, num_gpus=gpus_per_worker,
+        # Each actor reserves the cores its Cycles uses (``threads``; one when Cycles takes
+        # what it finds), so Ray places no more actors on a node than its cores serve.
+        self.actor_class = ray.remote(num_cpus=threads or 1, num_gpus=gpus_per_worker,
                                       max_restarts=0)(RenderActor)
 
     def start_worker(self, slot: int) -> RayWorker:

@@ -17,6 +17,13 @@ MAX_BODY_BYTES = 16 * 1024
 LOCATE = f"{API}/locate"
 
 
+def client_of(scope) -> str | None:
+    """The client's address, who the tasks its requests queue count against (behind a proxy,
+    the proxy's: as for the rate limits)."""
+    client = scope.get("client")
+    return client[0] if client else None
+
+
 class BodyLimit:
     """ASGI middleware: 413 for a request body over ``limit`` bytes, declared or streamed."""
 
@@ -82,7 +89,7 @@ class FastLocate:
     async def __call__(self, scope, receive, send):
         if scope["type"] == "http" and scope["path"] == LOCATE \
                 and scope["method"] == "GET":
-            body = self._answer(scope["query_string"])
+            body = self._answer(scope["query_string"], client_of(scope))
             if body is not None:
                 await send({"type": "http.response.start", "status": 200,
                             "headers": [(b"content-type", b"application/json"),
@@ -91,7 +98,7 @@ class FastLocate:
                 return
         await self.app(scope, receive, send)
 
-    def _answer(self, query: bytes) -> bytes | None:
+    def _answer(self, query: bytes, client: str | None) -> bytes | None:
         params = {}
         for part in query.split(b"&"):
             name, eq, value = part.partition(b"=")
@@ -111,7 +118,7 @@ class FastLocate:
                 return None
             p.append(v)
         try:
-            answer = self.farm.maptree.locate(p, light.decode() if light else None)
+            answer = self.farm.maptree.locate(p, light.decode() if light else None, client)
             return locate_body(answer)
         except (ValueError, UnknownLight):
             return None  # the route says why

@@ -37,7 +37,7 @@ from addon.core.lightkey import light_key as light_key_of
 from addon.core.store import BAKED, Store
 
 from .heat import HeatTable
-from .tasks import Task, TaskQueue
+from .tasks import MAX_QUEUED_PER_CLIENT, Task, TaskQueue
 
 #: Queued work for a node is kept while a request came from within this many seconds ...
 NEAR_SECONDS = 60.0
@@ -114,7 +114,8 @@ class MapTree:
     """
 
     def __init__(self, store: Store, heat_capacity: int | None = None,
-                 max_heat_capacity: int = 65536, clock=time.monotonic):
+                 max_heat_capacity: int = 65536, clock=time.monotonic,
+                 max_queued_per_client: int = MAX_QUEUED_PER_CLIENT):
         self.tree = store.tree
         self.clock = clock
         self._lock = threading.Lock()
@@ -126,7 +127,7 @@ class MapTree:
         leaves = 8 ** self.tree.depth
         cap = leaves // 5 if heat_capacity is None else heat_capacity
         self.heat_table = HeatTable(min(cap, max_heat_capacity))
-        self.queue = TaskQueue(clock=clock)
+        self.queue = TaskQueue(clock=clock, max_per_client=max_queued_per_client)
         self._maps: dict[int, dict[str, MapVersion]] = {}
         self._centres: dict[int, tuple] = {}
         self._skipped: dict[int, str] = {}
@@ -267,8 +268,9 @@ class MapTree:
 
     # -- the request flow ------------------------------------------------------------------
 
-    def locate(self, position, light: str | None = None) -> Answer:
-        """Answer a viewer at ``position`` (Blender world space, (3,) finite) for ``light``."""
+    def locate(self, position, light: str | None = None, client: str | None = None) -> Answer:
+        """Answer a viewer at ``position`` (Blender world space, (3,) finite) for ``light``;
+        ``client`` (its address) is who the tasks it queues count against (TaskQueue)."""
         light = light or self.light_key
         if light not in self.light_states:
             raise UnknownLight(f"no light state with key {light}")
@@ -294,12 +296,12 @@ class MapTree:
             self._visit(now, p, leaf, 1)
             self.counters["locates"] += 1
             served, wanted = self._serve_path(oct.path_keys(leaf), light)
-            tasks = [self._task(k, light, p, leaf, previous=prev) for k, prev in wanted]
+            tasks = [self._task(k, light, p, leaf, previous=prev, client=client)
+                     for k, prev in wanted]
             heat = self.heat[leaf]
             changes = self._served_changes
         self.heat_table.miss()  # outside the map tree's lock: the heat table has its own
-        tasks = [t for t in tasks if t is not None]
-        self._queue(tasks)  # the queue has its own too
+        tasks = self._queue([t for t in tasks if t is not None])  # the queue has its own too
         answer = Answer(leaf, light, served, [t.key for t in tasks])
         if served is not None and served.key == leaf and served.fresh:
             self.heat_table.offer(leaf, heat, light, Answer(leaf, light, served))
@@ -310,12 +312,19 @@ class MapTree:
                                                     answer)
         return answer
 
-    def _queue(self, tasks) -> None:
+    def _queue(self, tasks) -> list[Task]:
         """Queue ``tasks`` (outside the map tree's lock) and note the ones the queue did not
-        hold yet for the store (take_queued_marks): a merge into a known task marks nothing."""
+        hold yet for the store (take_queued_marks): a merge into a known task marks nothing.
+        Returns the tasks in the queue now, less those refused (their client asked for its
+        share of the queue already)."""
+        queued = []
         for task in tasks:
-            if self.queue.put(task) is task:
+            known = self.queue.put(task)
+            if known is task:
                 self._queued_marks.append((task.key, task.light_key))
+            if known is not None:
+                queued.append(task)
+        return queued
 
     def _serve_path(self, path: list[int], light: str):
         """What serves the cell at the end of a root path, and what to render for it (under
@@ -343,13 +352,14 @@ class MapTree:
             wanted.append((below, None))
         return served, wanted
 
-    def around(self, position, light: str | None = None, level: int | None = None):
+    def around(self, position, light: str | None = None, level: int | None = None,
+               client: str | None = None):
         """The camera's answer (:meth:`locate`, one visit) and the nodes serving the cells
         around it (addon/core/neighbourhood.py: level ``level``, by default the level of the
         node serving the camera, and its coarser rings): (Answer, level, {cell key: Served or
         None}). Missing nodes below the cells are queued by their subtree's heat, then by
         nearness to the camera; a neighbour is never counted as a visit."""
-        answer = self.locate(position, light)
+        answer = self.locate(position, light, client)
         light = answer.light_key
         if level is None:
             level = answer.served.level if answer.served else 0
@@ -362,7 +372,8 @@ class MapTree:
                 for cell in keys.tolist():
                     cells[cell], more = self._serve_path(oct.path_keys(cell), light)
                     wanted.update(more)  # cells share ancestors: each node once
-            tasks = [self._task(k, light, p, None, previous=prev) for k, prev in wanted.items()]
+            tasks = [self._task(k, light, p, None, previous=prev, client=client)
+                     for k, prev in wanted.items()]
             self.counters["around"] += 1
         self._queue([t for t in tasks if t is not None])
         return answer, level, cells
@@ -412,7 +423,7 @@ class MapTree:
                                                                - oct.key_level(key)) * 1e-3
 
     def _task(self, key: int, light: str, position, leaf: int | None,
-              previous: str | None = None) -> Task | None:
+              previous: str | None = None, client: str | None = None) -> Task | None:
         """The task for a node a visitor needs, or None when it must not be queued."""
         if key in self._skipped or self.blocked(key, light) or len(self.queue) >= MAX_QUEUED:
             return None
@@ -421,7 +432,7 @@ class MapTree:
             split = None  # it had maps (it was needed), or visitors call for it
         return Task(key, light, self.priority(key, position, leaf, previous is not None),
                     self.centre(key),
-                    previous_light=previous, split_tolerance=split,
+                    previous_light=previous, split_tolerance=split, asked_by=client,
                     preview=previous is None and not self._maps.get(key))
 
     def wanted(self, task: Task) -> bool:

@@ -50,8 +50,9 @@ class WorkerCore:
         atexit.register(shutil.rmtree, self._dir, ignore_errors=True)
         bpy.context.preferences.filepaths.use_scripts_auto_execute = False
 
-    def load(self, scene_hash: str, blend: bytes) -> None:
-        """Open the scene from its bytes (scripts never run)."""
+    def load(self, scene_hash: str, blend: bytes) -> int:
+        """Open the scene from its bytes (scripts never run); the Cycles threads it renders
+        with (0: as many as the machine has)."""
         path = self._dir / f"{scene_hash[:16]}.blend"
         path.write_bytes(blend)
         why = blendfile.refusal(blendfile.saved_version(path), self.bpy.app.version)
@@ -65,6 +66,7 @@ class WorkerCore:
             scene.render.threads = self.threads
         self.scene_hash = scene_hash
         self.probes.clear()
+        return scene.render.threads if scene.render.threads_mode == "FIXED" else 0
 
     def run(self, task: rt.RenderTask):
         """Results of ``task`` (a preview first where asked); counts one render."""
@@ -88,21 +90,22 @@ class WorkerCore:
 
 
 def local_worker_main(conn, max_renders: int, memory_limit_mb: float,
-                      device: str = "auto") -> None:
+                      device: str = "auto", threads: int | None = None) -> None:
     """Entry point of a local backend's worker process (spawned: no bpy state of the parent).
 
     Protocol over the pipe: it says ``("ready", pid, device)``; then ``("scene", hash, bytes)`` ->
-    ``("loaded", hash)``; ``("render", RenderTask)`` -> ``("result", RenderResult)`` per result
+    ``("loaded", hash, Cycles threads)``; ``("render", RenderTask)`` -> ``("result", RenderResult)`` per result
     and ``("done", recycle reason or None)``; ``("stop",)`` ends it. After a recycle reason it
     exits. ``("error", message)`` instead of ready: it cannot start (the device asked for is
     not there). Its TMPDIR is a private folder (Blender's own temporary folder inside), removed
     when it ends; one left by a killed worker goes when the farm replaces it or starts again.
     """
     with tempdirs.private_tmpdir("worker"):
-        _local_worker(conn, max_renders, memory_limit_mb, device)
+        _local_worker(conn, max_renders, memory_limit_mb, device, threads)
 
 
-def _local_worker(conn, max_renders: int, memory_limit_mb: float, device: str) -> None:
+def _local_worker(conn, max_renders: int, memory_limit_mb: float, device: str,
+                  threads: int | None) -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)  # Blender prints a line per saved render to stdout (C level)
     os.close(devnull)
@@ -113,7 +116,7 @@ def _local_worker(conn, max_renders: int, memory_limit_mb: float, device: str) -
     # Blender's scripts/modules, whose bpy package shadows the bpy module: leave it out.
     sys.path[:] = [p for p in sys.path if not re.search(r"[/\\]bpy[/\\][\d.]+[/\\]scripts", p)]
     try:
-        core = WorkerCore(max_renders, memory_limit_mb, device)
+        core = WorkerCore(max_renders, memory_limit_mb, device, threads)
     except Exception as err:  # DeviceError; or bpy that does not import
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
@@ -127,11 +130,11 @@ def _local_worker(conn, max_renders: int, memory_limit_mb: float, device: str) -
             return
         if msg[0] == "scene":
             try:
-                core.load(msg[1], msg[2])
+                threads = core.load(msg[1], msg[2])
             except SceneTooNew as err:
                 conn.send(("error", f"{type(err).__name__}: {err}"))
                 return
-            conn.send(("loaded", msg[1]))
+            conn.send(("loaded", msg[1], threads))
             continue
         for result in core.run(msg[1]):
             conn.send(("result", result))
@@ -156,13 +159,14 @@ class RenderActor:
         self._tmp.__enter__()
         atexit.register(self._tmp.__exit__, None, None, None)
         self.core = WorkerCore(max_renders, memory_limit_mb, device=device, threads=threads)
-        self.core.load(scene_hash, blend)
+        self.threads = self.core.load(scene_hash, blend)
         self._results = None
 
     def ready(self) -> dict:
         import ray
         ctx = ray.get_runtime_context()
-        return {"pid": os.getpid(), "node": ctx.get_node_id(), "device": self.core.device}
+        return {"pid": os.getpid(), "node": ctx.get_node_id(), "device": self.core.device,
+                "threads": self.threads}
 
     def start(self, task: rt.RenderTask):
         self._results = self.core.run(task)

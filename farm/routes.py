@@ -32,6 +32,7 @@ from addon.core.store import GLTF_NAME, VIEW_NAME, WORLD_NAME, StoreError
 from . import encoding as enc
 from . import errors, published
 from .answers import API, around_json, locate_body
+from .front import client_of
 from .maptree import UnknownLight
 from .metrics import metrics_text
 
@@ -111,10 +112,10 @@ def viewer_routes(farm, published_maps) -> APIRouter:
                 "backend": farm.backend_name}
 
     @router.get(f"{API}/locate", summary="Node to use at a position")
-    async def locate(x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
+    async def locate(request: Request, x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
                      light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None):
         try:
-            answer = farm.maptree.locate((x, y, z), light)
+            answer = farm.maptree.locate((x, y, z), light, client_of(request.scope))
         except UnknownLight as err:
             errors.bad(404, "query.light", err.args[0], "not_found")
         except ValueError as err:
@@ -123,7 +124,7 @@ def viewer_routes(farm, published_maps) -> APIRouter:
 
     @router.get(f"{API}/around",
                 summary="The camera's node and the nodes serving the cells around it")
-    async def around(x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
+    async def around(request: Request, x: axis(0, "x"), y: axis(1, "y"), z: axis(2, "z"),
                      light: Annotated[str | None, Query(pattern=LIGHT_KEY_PATTERN)] = None,
                      level: Annotated[int | None, Query(ge=0, le=tree.depth, description=(
                          "level L of the lattice the viewer blends (default: the level of "
@@ -134,7 +135,8 @@ def viewer_routes(farm, published_maps) -> APIRouter:
         coarser rings around them (addon/core/neighbourhood.py), and ``nodes``: the served
         nodes, as in a locate answer. Neighbours are not visits; missing nodes are queued."""
         try:
-            answer, lv, cells = farm.maptree.around((x, y, z), light, level)
+            answer, lv, cells = farm.maptree.around((x, y, z), light, level,
+                                                    client_of(request.scope))
         except UnknownLight as err:
             errors.bad(404, "query.light", err.args[0], "not_found")
         except ValueError as err:

@@ -26,6 +26,7 @@ from .answers import map_url
 from .backends import LocalBackend, RayBackend, SceneFile
 from .events import EventHub
 from .maptree import MapTree
+from .tasks import MAX_QUEUED_PER_CLIENT
 from .workers import Supervisor
 from .writer import Writer
 
@@ -51,13 +52,16 @@ class Farm:
                  light_change_tolerance: float | None = LIGHT_CHANGE_TOLERANCE,
                  progressive: bool = True, backend: str = "local",
                  ray_address: str | None = None, gpus_per_worker: float = 0,
-                 max_light_states: int = 32, device: str = "auto"):
+                 max_light_states: int = 32, device: str = "auto",
+                 threads_per_worker: int | None = None,
+                 max_queued_per_client: int = MAX_QUEUED_PER_CLIENT):
         self.root = Path(store_root)
         with Store(self.root) as store:
             try:
                 self.meta = store.meta
                 self.resolution = store.resolution
-                self.maptree = MapTree(store, heat_capacity=heat_capacity)
+                self.maptree = MapTree(store, heat_capacity=heat_capacity,
+                                       max_queued_per_client=max_queued_per_client)
                 settings = self.meta.get("bake_settings") or {"resolution": self.resolution}
                 self.settings = BakeSettings(**settings)
             except (KeyError, TypeError, ValueError) as err:  # SettingsError is a ValueError
@@ -85,7 +89,7 @@ class Farm:
         self.backend_name = backend
         self._backend_args = dict(max_renders=max_renders, memory_limit_mb=memory_limit_mb,
                                   ray_address=ray_address, gpus_per_worker=gpus_per_worker,
-                                  device=device)
+                                  device=device, threads=threads_per_worker)
         self.supervisor = None
         self.scene = None
         self._backend = None
@@ -107,9 +111,11 @@ class Farm:
         if self.backend_name == "ray":
             return RayBackend(self.scene, address=a["ray_address"],
                               gpus_per_worker=a["gpus_per_worker"], max_renders=a["max_renders"],
-                              memory_limit_mb=a["memory_limit_mb"], device=a["device"])
+                              memory_limit_mb=a["memory_limit_mb"], device=a["device"],
+                              threads=a["threads"])
         return LocalBackend(self.scene, max_renders=a["max_renders"],
-                            memory_limit_mb=a["memory_limit_mb"], device=a["device"])
+                            memory_limit_mb=a["memory_limit_mb"], device=a["device"],
+                            threads=a["threads"])
 
     def connect(self) -> None:
         """Prepare the render backend (start or join Ray): before serving, so that a cluster

@@ -37,6 +37,9 @@ MAX_BACKOFF_SECONDS = 30.0
 RETRY_BACKOFF_SECONDS = 0.5
 #: Refresh takes in a row at most while a visitor's task waits (1: the two kinds alternate).
 REFRESH_RUN = 1
+#: Queued tasks one client (address) may have asked for by default; past it its requests queue
+#: nothing new (they are still answered), so no visitor fills the queue for the others.
+MAX_QUEUED_PER_CLIENT = 256
 
 _TRANSITIONS = {QUEUED: {RUNNING}, RUNNING: {DONE, QUEUED, FAILED}, DONE: set(), FAILED: set()}
 
@@ -69,6 +72,8 @@ class Task:
     preview: bool = False
     #: Not to be taken before this (time.monotonic): a retry's backoff.
     ready_at: float = 0.0
+    #: The client (address) whose request queued it, None for the farm's own (refreshes).
+    asked_by: str | None = None
     #: Taken, and being judged (TaskQueue.take asks ``wanted``): a request for it meanwhile
     #: queues a new task instead of merging into one that may be dropped.
     judged: bool = False
@@ -110,7 +115,8 @@ class TaskQueue:
     someone still near it); unwanted tasks are dropped, not rendered.
     """
 
-    def __init__(self, clock=time.monotonic):
+    def __init__(self, clock=time.monotonic, max_per_client: int = MAX_QUEUED_PER_CLIENT):
+        self.max_per_client = max_per_client
         #: (-priority, n, ident) per kind of work: [visitors', refreshes']
         self._heaps: tuple[list, list] = ([], [])
         self._refresh_run = 0  # refresh takes since the last visitor's
@@ -120,6 +126,7 @@ class TaskQueue:
         self._cond = threading.Condition()
         self._queued = 0
         self._queued_refreshes = 0
+        self._queued_by: dict[str, int] = {}  # client -> queued tasks it asked for
         self.clock = clock
         self.dropped = 0
 
@@ -139,9 +146,21 @@ class TaskQueue:
         self._queued += sign
         if task.refresh:
             self._queued_refreshes += sign
+        if task.asked_by is not None:
+            n = self._queued_by.get(task.asked_by, 0) + sign
+            if n > 0:
+                self._queued_by[task.asked_by] = n
+            else:
+                self._queued_by.pop(task.asked_by, None)
 
-    def put(self, task: Task) -> Task:
-        """Queue a task, or merge it into the queued/running task with the same identity."""
+    def queued_by(self, client: str) -> int:
+        """Queued tasks that ``client`` asked for."""
+        return self._queued_by.get(client, 0)
+
+    def put(self, task: Task) -> Task | None:
+        """Queue a task, or merge it into the queued/running task with the same identity (the
+        known task is returned); None when it is new and its client has ``max_per_client``
+        tasks queued already."""
         with self._cond:
             known = self._tasks.get(task.ident)
             if known is not None and known.state in (QUEUED, RUNNING) and not known.judged:
@@ -157,6 +176,9 @@ class TaskQueue:
                             heapq.heappush(self._heaps[known.refresh],
                                            (-known.priority, next(self._counter), known.ident))
                 return known
+            if task.asked_by is not None \
+                    and self._queued_by.get(task.asked_by, 0) >= self.max_per_client:
+                return None
             self._tasks[task.ident] = task
             self._count(task, +1)
             self._push(task)

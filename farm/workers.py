@@ -111,12 +111,13 @@ class Supervisor:
             return list(self._workers.values())
 
     def describe(self) -> list[dict]:
-        """The live workers: slot, who (pid, Ray node), device."""
+        """The live workers: slot, who (pid, Ray node), device, Cycles threads (0: all)."""
         with self._lock:
             items = sorted(self._workers.items())
         return [{"slot": slot, "backend": self.backend.name, "worker": w.ident,
                  "pid": getattr(w, "pid", None), "node": getattr(w, "node", None),
-                 "device": getattr(w, "device", "CPU")} for slot, w in items]
+                 "device": getattr(w, "device", "CPU"), "threads": getattr(w, "threads", None)}
+                for slot, w in items]
 
     def worker_pids(self) -> list[int]:
         return [w.pid for w in self.workers() if getattr(w, "pid", None)]

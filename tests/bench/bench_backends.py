@@ -2,6 +2,10 @@
 actors, in one run; Ray's per-task overhead; and the time from a render node joining a Ray
 cluster to its first render.
 
+Each worker renders with its share of the cores (``farm serve --threads-per-worker``, default
+cores / workers; a Ray actor reserves as many CPUs); the rows "every core each" are what two
+workers did before, each Cycles taking every core.
+
 The backends themselves (farm/backends.py), driven as the supervisor drives them: a thread per
 slot, each rendering RenderTasks built from the Cornell store (depth 1, 16 px, 16 samples; the
 nine nodes, twice), results checked by the store's writer. Worker start (bpy import, scene
@@ -10,6 +14,7 @@ load) is timed apart from rendering.
 
 from __future__ import annotations
 
+import os
 import shutil
 import threading
 import time
@@ -126,20 +131,26 @@ def main() -> dict:
         scene = SceneFile.of(blend)
         work = tasks(store, scene.hash)
         runs = []
-        local = LocalBackend(scene)
-        for n in (1, 2):
-            runs.append({"backend": "local", **run(local, n, work)})
-        ray_backend = RayBackend(scene)  # Ray on this machine, 2 CPUs
-        for n in (1, 2):
-            runs.append({"backend": "ray", **run(ray_backend, n, work)})
-        ray_backend.close()
-        by = {(r["backend"], r["workers"]): r for r in runs}
+        cores = os.cpu_count() or 1
+        # (workers, Cycles threads each): the farm's default share, and two workers taking
+        # every core each (None: Cycles' own choice), as before the share.
+        shapes = ((1, cores), (2, max(1, cores // 2)), (2, None))
+        for n, threads in shapes:
+            local = LocalBackend(scene, threads=threads)
+            runs.append({"backend": "local", "threads": threads, **run(local, n, work)})
+        for n, threads in shapes:
+            ray_backend = RayBackend(scene, threads=threads)  # Ray on this machine
+            runs.append({"backend": "ray", "threads": threads, **run(ray_backend, n, work)})
+            ray_backend.close()
+        by = {(r["backend"], r["workers"]): r for r in runs if r["threads"] is not None}
         overhead = 1 / by[("ray", 1)]["nodes_per_s"] - 1 / by[("local", 1)]["nodes_per_s"]
         ratio = by[("local", 1)]["nodes_per_s"] / by[("ray", 1)]["nodes_per_s"]
         result["configs"].append({"resolution": res, "samples": samples, "tasks": len(work),
                                   "runs": runs, "ray_overhead_s_per_task": overhead,
                                   "local_over_ray_1_worker": ratio})
-        rows += [[f"{res} px, {samples} spp", r["backend"], r["workers"], f"{r['start_s']:.1f}",
+        rows += [[f"{res} px, {samples} spp", r["backend"], r["workers"],
+                  "every core each" if r["threads"] is None else r["threads"],
+                  f"{r['start_s']:.1f}",
                   f"{r['render_s']:.1f}", f"{r['nodes_per_s']:.2f}",
                   f"{r['nodes_per_s'] / by[(r['backend'], 1)]['nodes_per_s']:.2f}"]
                  for r in runs]
@@ -153,17 +164,20 @@ def main() -> dict:
              f"{ROUNDS}, no denoising) on this 2-core machine, one run, each backend driven as "
              "the supervisor drives it (a thread per slot). Start = spawning the workers, "
              "importing bpy and loading the scene from bytes; render = the tasks alone.", "",
-             *table(["faces", "backend", "workers", "start s", "render s", "nodes/s",
-                     "vs 1 worker"], rows),
+             *table(["faces", "backend", "workers", "Cycles threads", "start s", "render s",
+                     "nodes/s", "vs 1 worker"], rows),
              "", *notes,
              f"- A render node joining a running cluster to its first render (actor start, "
              f"bpy import, the scene fetched from Ray's object store, one node rendered, "
              f"{CONFIGS[0][0]} px): {result['join_to_first_render_s']:.1f} s.",
-             "- Two workers on two cores do not double throughput: Cycles already renders each "
-             "face on every core, so a second worker mostly shares the same two cores; what it "
-             "adds is overlap of the per-face overheads (scene sync, EXR write and read, the "
-             "Python between faces), most visible with tiny renders. Each machine added to a "
-             "Ray cluster adds its own cores."]
+             "- Two workers on two cores do not double throughput: one worker's Cycles already "
+             "renders each face on both cores, and two workers with a core each (the default "
+             "share) do about what one does, or two taking every core each (before the share): "
+             "within this machine's noise (two further runs of the 32 px local rows: 1.52 and "
+             "1.03 nodes/s with the share, 1.58 and 1.52 without, 1.51 and 1.52 for one "
+             "worker). The share is for placement: a Ray actor reserves the cores its "
+             "Cycles uses, so Ray puts no more actors on a machine than its cores serve; each "
+             "machine added to a Ray cluster adds its own cores."]
     write("backends", result, lines)
     return result
 

@@ -370,3 +370,15 @@ def test_visitors_walking_get_new_places_rendered_while_the_lights_keep_changing
         if task.key not in baked:
             new_places.add(task.key)
     assert len(new_places) >= 3 * len(walk) // 4, new_places  # 8 of 16 before the policy
+
+
+def test_no_client_fills_the_queue_for_the_others(store):
+    bake(store, [1, *oct.children_keys(1)])
+    mt = MapTree(store, max_queued_per_client=5)
+    leaves = [tuple(TREE.node_centre(int(k))) for k in TREE.level_keys(2)]
+    answers = [mt.locate(p, client="10.0.0.1") for p in leaves[:20]]
+    assert mt.queue.queued_by("10.0.0.1") == 5 == len(mt.queue)
+    assert sum(bool(a.pending) for a in answers) == 5  # the rest are answered, queue nothing
+    assert mt.locate(leaves[30], client="10.0.0.2").pending  # another visitor is not shut out
+    task = mt.queue.take(timeout=0)  # a worker takes one of the first client's: room again
+    assert mt.queue.queued_by("10.0.0.1") == 4 + (task.asked_by != "10.0.0.1")

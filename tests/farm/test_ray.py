@@ -52,7 +52,11 @@ def test_a_farm_with_the_ray_backend_renders_through_actors(cornell_blend, tmp_p
         assert httpx.get(farm.base + ready["url"]).status_code == 200
         workers = httpx.get(f"{farm.base}{API}/workers").json()["workers"]
         assert workers and workers[0]["backend"] == "ray" and "actor" in workers[0]["worker"]
+        assert workers[0]["threads"] == 1  # by default a core, the one CPU its actor reserves
         assert metric(farm, "renders_total") >= 1
+        log = (out / f"serve_{farm.port}.log").read_text()
+    # Its own Ray answers only clients holding the token it generated.
+    assert "Ray started" in log and "(authentication: token)" in log
 
 
 @pytest.fixture

@@ -244,3 +244,28 @@ def test_only_127_0_0_1_and_localhost_count_as_loopback_for_the_token():
     assert security.is_loopback("localhost")
     for host in ("127.0.0.2", "127.1.2.3", "0.0.0.0", "::", "192.0.2.1"):
         assert not security.is_loopback(host), host
+
+
+def test_one_visitor_cannot_fill_the_render_queue_for_the_others(cornell_blend, tmp_path):
+    """A client walking everywhere at once (no rate limit here) queues at most its share of
+    renders (--max-queued-per-client); another client, another address, still gets its own."""
+    from helpers import run_farm
+    store = tmp_path / "store"
+    run_farm("bake", cornell_blend, "--out", store, "--depth", "2", "--levels", "1", "--res",
+             "8", "--samples", "4", "--no-denoise", check=True)
+    with Store(store) as s:
+        tree, light = s.tree, s.meta["light_key"]
+        new = [k for k in map(int, tree.level_keys(2)) if not s.is_baked(k, light)]
+    leaves = [dict(zip("xyz", map(float, tree.node_centre(k)))) for k in new]
+    with FarmServer(store, "--locate-rate", "0", "--max-queued-per-client", "8",
+                    workers=0) as server:
+        flood = httpx.Client(base_url=server.base)
+        answers = [flood.get(f"{API}/locate", params=p).json() for p in leaves[:-1]]
+        other = httpx.Client(base_url=server.base,
+                             transport=httpx.HTTPTransport(local_address="127.0.0.2"))
+        answer = other.get(f"{API}/locate", params=leaves[-1]).json()
+        depth = float(next(line.split()[1] for line in flood.get(f"{API}/stats").text
+                           .splitlines() if line.startswith("gimap_queue_depth ")))
+    assert len(answers) > 8 and sum(bool(a["pending"]) for a in answers) == 8
+    assert all(a["served"] for a in answers)  # answered all the same: a baked node serves
+    assert answer["pending"] == [answer["leaf"]] and depth == 9

@@ -331,6 +331,16 @@ def test_a_task_that_always_times_out_is_given_up_for_now_never_blocklisted(corn
         assert store.failure(1, store.meta["light_key"]) is None  # nothing against the node
 
 
+def test_each_worker_renders_with_its_share_of_the_cores(farm):
+    """--threads-per-worker's default: the cores shared among the workers (one here), never
+    every worker taking every core."""
+    deadline = time.time() + 60
+    while not (workers := httpx.get(f"{farm.base}{API}/workers").json()["workers"]):
+        assert time.time() < deadline, "no live worker"
+        time.sleep(0.2)  # one may be recycling (--max-renders)
+    assert [w["threads"] for w in workers] == [max(1, os.cpu_count() // len(workers))]
+
+
 def test_stats_are_prometheus_text(farm):
     text = httpx.get(f"{farm.base}{API}/stats").text
     from prometheus_client.parser import text_string_to_metric_families
