@@ -1,0 +1,198 @@
+"""Where the blended warp's GI term goes wrong on a real room, pixel by pixel.
+
+bench_classroom measures the viewer's frame against Cycles: with the blended warp SSIM 0.810 /
+0.795 at its two suns, with Cycles' own GI term in its place 0.912 / 0.898. This benchmark takes
+that GI term apart, from bench_classroom's own files (its store, Cycles' GI term for the camera's
+pixels at 1024 samples, the viewer's linear frames), with the numpy reference of the blended warp
+(addon/core/blend.py) at the camera's pixels: their world positions and normals from one more
+Cycles render of the scene camera (1 sample, a 0.01 px filter: the pixel centres). Run
+bench_classroom first.
+
+- The numpy blend against the viewer's own GI term (the shader): they agree, so what follows
+  is the warp's maths and its maps, not the shader.
+- Per kind of pixel: blended from the nodes around P, or one of the fallbacks (a ranked
+  reference, hole fill, the parent); per deepest level among the nodes serving P's corners (a
+  level-3 cell not baked is served by its level-2 or level-1 ancestor). For each: its share of
+  the pixels, the median |log2| of its GI over Cycles' (0.15: 11 % off), and the frame's SSIM
+  when that kind alone is given Cycles' GI term (what fixing it would be worth).
+- The picture: Cycles' GI term, the blend's, their ratio (blue: too dark, red: too bright), and
+  the level serving each pixel (white: the root, red 1, green 2, blue 3).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import bench_classroom as room
+from common import RESULTS, WORK, table, write
+
+LEVEL_COLOURS = {0: (255, 255, 255), 1: (230, 40, 40), 2: (40, 190, 40), 3: (40, 80, 240)}
+USED_NAMES = {5: "blended from the nodes around P", 0: "fallback: the camera's node",
+              1: "fallback: its parent or the neighbour", 2: "fallback: a third reference",
+              3: "fallback: hole fill", 4: "fallback: the parent, no depth test",
+              -1: "a hole (no GI)"}
+
+
+def camera_geometry(blend: Path, out: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World positions and normals (H, W, 3) of the scene camera's pixels at room.SIZE (NaN
+    where a pixel sees nothing) and the camera's position (3,), kept in ``out`` (.npz)."""
+    if out.is_file():
+        saved = np.load(out)
+        return saved["positions"], saved["normals"], saved["camera"]
+    import bpy
+    import OpenEXR
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    scene, layer = bpy.context.scene, bpy.context.view_layer
+    cam = room.scene_view(scene.camera)
+    layer.use_pass_z = layer.use_pass_normal = True
+    r, c = scene.render, scene.cycles
+    r.engine, c.device = "CYCLES", "CPU"
+    r.resolution_x, r.resolution_y, r.resolution_percentage = cam.width, cam.height, 100
+    c.samples, c.use_denoising, c.use_adaptive_sampling = 1, False, False
+    c.filter_width, c.max_bounces = 0.01, 0
+    im = r.image_settings
+    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
+    r.filepath = str(out.with_suffix(".exr"))
+    bpy.ops.render.render(write_still=True)
+    ch = {}
+    for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
+        ch.update({k: v.pixels for k, v in part.channels.items()})
+    depth = ch[f"{layer.name}.Depth.Z"].astype(np.float64)
+    depth[depth >= 1e9] = np.inf
+    normals = np.stack([ch[f"{layer.name}.Normal.{a}"] for a in "XYZ"], -1).astype(np.float64)
+    positions = cam.positions_from_depth(depth)
+    np.savez(out, positions=positions, normals=normals, camera=cam.position)
+    Path(r.filepath).unlink(missing_ok=True)
+    return positions, normals, cam.position
+
+
+def store_cubes(store: Path):
+    """(tree, {key: RefCube} of every baked node, light key, view table) of a store."""
+    from addon.core import warp
+    from addon.core.store import VIEW_NAME, Store
+    with Store(store) as st:
+        light = st.meta["light_key"]
+        cubes = {}
+        for node in st.nodes():
+            if st.is_baked(node.key, light):
+                maps = st.read_map(node.key, light)
+                cubes[node.key] = warp.RefCube(np.array(node.centre),
+                                               maps.gi.astype(np.float32), maps.depth)
+        return st.tree, cubes, cv2.imread(str(store / VIEW_NAME))[..., ::-1]
+
+
+def one_sun(index: int) -> dict:
+    from addon.core import blend, octree as oct, view_lut
+    blend_file = WORK / f"classroom_box_{index}.blend"
+    needed = [blend_file, WORK / f"classroom_store_{index}",
+              WORK / f"classroom_gt_{index}_1024.npz", WORK / f"classroom_linear_{index}.npz",
+              WORK / f"classroom_cycles_{index}.exr"]
+    if not all(p.exists() for p in needed):
+        raise SystemExit("bench classroom_gi needs bench_classroom's files: run it first")
+    positions, normals, camera = camera_geometry(blend_file,
+                                                 WORK / f"classroom_geometry_{index}.npz")
+    tree, cubes, view = store_cubes(needed[1])
+    truth = np.load(needed[2])
+    cycles_gi, colour = truth["gi"].astype(np.float64), truth["colour"].astype(np.float64)
+    linear = np.load(needed[3])
+    cycles = room.read_exr(needed[4])
+    # The camera's node and its parent, as the viewer has them; the lattice at its level.
+    path = [k for k in tree.leaf_path(camera) if k in cubes]
+    served, parent = cubes[path[-1]], (cubes[path[-2]] if len(path) > 1 else None)
+    level = oct.key_level(path[-1])
+    gi, used = blend.blended_warp(positions, normals, tree, level, cubes,
+                                  refs=[served] + ([parent] if parent else []), fill=True,
+                                  fallback=parent)
+    gi = gi.astype(np.float64)
+    shown = lambda x: view_lut.apply(view, x)  # noqa: E731
+    target = shown(cycles)
+
+    def frame_ssim(term) -> float:  # the viewer's frame with ``term`` as its GI term
+        return room.grey_ssim(shown(linear["warp"] + colour * (term - linear["gi"])), target)
+
+    seen = np.all(np.isfinite(positions), axis=-1)
+    lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
+    log_ratio = np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4))
+    shader_vs_numpy = float(np.median(np.abs(lum(linear["gi"]) - lum(gi))[seen]
+                                      / (lum(gi)[seen] + 1e-6)))
+    cells, tri = blend.lattice_corners(tree, level, np.nan_to_num(positions).reshape(-1, 3))
+    keys = blend.serving_keys(cells, cubes)
+    levels = np.vectorize(lambda k: oct.key_level(int(k)) if k else -1)(keys)
+    deepest = np.where(tri > 0, levels, -1).max(axis=1).reshape(seen.shape)
+
+    def kinds(labels, name_of, order) -> list[dict]:
+        rows = []
+        present = set(labels[seen].tolist())
+        for label in [v for v in order if v in present]:
+            mask = seen & (labels == label)
+            fixed = np.where(mask[..., None], cycles_gi, gi)
+            rows.append({"kind": name_of(label),
+                         "share": float(mask.sum() / seen.sum()),
+                         "median_abs_log2": float(np.median(np.abs(log_ratio[mask]))),
+                         "mean_log2": float(np.mean(log_ratio[mask])),
+                         "ssim_fixed": frame_ssim(fixed)})
+        return rows
+
+    result = {"level": level, "nodes": len(cubes), "shader_vs_numpy": shader_vs_numpy,
+              "ssim_viewer": room.grey_ssim(shown(linear["warp"]), target),
+              "ssim_numpy_blend": frame_ssim(gi), "ssim_perfect": frame_ssim(cycles_gi),
+              "median_abs_log2": float(np.median(np.abs(log_ratio[seen]))),
+              "by_kind": kinds(used, USED_NAMES.get, list(USED_NAMES)),
+              "by_level": kinds(deepest, lambda v: f"deepest corner node: level {v}",
+                                range(tree.depth + 1))}
+    result["picture"] = picture(cycles_gi, gi, log_ratio, deepest, seen)
+    return result
+
+
+def picture(cycles_gi, gi, log_ratio, deepest, seen) -> np.ndarray:
+    """Cycles' GI term | the blend's (Reinhard, gamma 2.2) over the ratio | the serving level."""
+    tone = lambda x: np.clip((x / (1 + x)) ** (1 / 2.2) * 255, 0, 255).astype(np.uint8)  # noqa: E731
+    ratio = np.clip(128 + 64 * np.nan_to_num(log_ratio), 0, 255).astype(np.uint8)
+    ratio = cv2.applyColorMap(ratio, cv2.COLORMAP_JET)[..., ::-1].copy()
+    ratio[~seen] = 0
+    levels = np.zeros(gi.shape, np.uint8)
+    for level, rgb in LEVEL_COLOURS.items():
+        levels[deepest == level] = rgb
+    return np.concatenate([np.concatenate([tone(cycles_gi), tone(gi)], axis=1),
+                           np.concatenate([ratio, levels], axis=1)], axis=0)
+
+
+def main() -> dict:
+    runs = {name: one_sun(i) for i, name in enumerate(room.SUNS)}
+    pictures = [r.pop("picture") for r in runs.values()]
+    both = np.concatenate(pictures, axis=0)
+    both = cv2.copyMakeBorder(both, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
+    cv2.putText(both, f"Cycles GI | blended warp GI; their ratio | level serving P | "
+                      f"{room.CREDIT}", (6, both.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(RESULTS / "classroom_gi.png"), both[..., ::-1])
+    lines = ["# Where the blended warp's GI goes wrong on the classroom", "",
+             __doc__.strip(), ""]
+    for name, r in runs.items():
+        lines += [f"## {name}", "",
+                  f"Lattice level {r['level']}, {r['nodes']} baked nodes. Frame SSIM against "
+                  f"Cycles: the viewer's {r['ssim_viewer']:.3f}, with the numpy blend as its GI "
+                  f"term {r['ssim_numpy_blend']:.3f}, with Cycles' {r['ssim_perfect']:.3f}. "
+                  f"The shader's GI term against the numpy blend: median relative difference "
+                  f"{r['shader_vs_numpy']:.2%}. Median |log2| of the GI over Cycles' "
+                  f"{r['median_abs_log2']:.3f} ({2 ** r['median_abs_log2'] - 1:.0%} off).", ""]
+        for key, title in (("by_kind", "pixels by how their GI was found"),
+                           ("by_level", "pixels by the deepest node serving their corners")):
+            lines += [f"{title[0].upper()}{title[1:]}:", "",
+                      *table(["pixels", "share", "median abs log2", "mean log2",
+                              "frame SSIM with these given Cycles' GI"],
+                             [[k["kind"], f"{k['share']:.1%}", f"{k['median_abs_log2']:.3f}",
+                               f"{k['mean_log2']:+.3f}", f"{k['ssim_fixed']:.3f}"]
+                              for k in r[key]]), ""]
+    lines += ["![Cycles' GI term and the blend's, their ratio, the level serving each pixel]"
+              "(classroom_gi.png)", "", f"Scene: {room.CREDIT}."]
+    write("classroom_gi", {"suns": runs, "size": room.SIZE}, lines)
+    return runs
+
+
+if __name__ == "__main__":
+    main()
