@@ -100,7 +100,9 @@ class Answer:
 
 
 @dataclass(frozen=True)
-class MapVersion:
+class StoredMap:
+    """A node's maps for one light key, as the map tree knows them."""
+
     content_hash: str | None
     updated: float
 
@@ -128,7 +130,7 @@ class MapTree:
         cap = leaves // 5 if heat_capacity is None else heat_capacity
         self.heat_table = HeatTable(min(cap, max_heat_capacity))
         self.queue = TaskQueue(clock=clock, max_per_client=max_queued_per_client)
-        self._maps: dict[int, dict[str, MapVersion]] = {}
+        self._maps: dict[int, dict[str, StoredMap]] = {}
         self._centres: dict[int, tuple] = {}
         self._skipped: dict[int, str] = {}
         self._failures: collections.Counter = collections.Counter()  # (key, light) -> attempts
@@ -166,7 +168,7 @@ class MapTree:
         rows = store.db.execute(
             "SELECT key, light_key, updated, content_hash FROM maps WHERE status = ?", (BAKED,))
         for key, light, updated, content_hash in rows:
-            self._maps.setdefault(key, {})[light] = MapVersion(content_hash, updated)
+            self._maps.setdefault(key, {})[light] = StoredMap(content_hash, updated)
         for key, light, attempts, _ in store.failures():
             self._failures[(key, light)] = attempts
 
@@ -249,7 +251,7 @@ class MapTree:
                 self._centres[key] = tuple(result.centre)
             if result.outcome in (rt.BAKED, rt.CARRIED_OVER):
                 self._maps[key] = {**self._maps.get(key, {}),
-                                   light: MapVersion(content_hash, time.time())}
+                                   light: StoredMap(content_hash, time.time())}
                 self._failures.pop((key, light), None)
             elif result.outcome == rt.SKIPPED_INVALID:
                 self._skipped[key] = "invalid"

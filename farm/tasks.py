@@ -5,8 +5,10 @@ the one before) -> failed. Two counts decide: ``attempts``, renders that failed 
 fault: at most MAX_RETRIES retries, then failed, and the map tree blocklists a node that failed
 too often), and ``losses``, attempts lost to no fault of the node (its worker died, hung past the
 timeout or its Ray node went; the server could not build the task or store the result): at most
-MAX_LOSSES, then failed for now, never blocklisted (a later visit asks for it again). A task is identified by (node key, light key): asking again for a queued task merges
-into it (its priority can only rise).
+MAX_LOSSES, then failed for now, never blocklisted (a later visit asks for it again). A task is
+identified by (node key, light key): asking again for a queued task merges into it (its
+priority can only rise). One client (address) may have at most ``max_per_client`` tasks queued
+(MAX_QUEUED_PER_CLIENT): no visitor fills the queue for the others.
 
 Two kinds of work share the queue: a visitor's (a node someone stands near needs) and a
 refresh (a light change re-renders every node that had maps). A refresh of the whole tree after

@@ -57,7 +57,7 @@ export class GIClient {
     this.lights = null;        // the farm's dynamic lights (name -> parameters), once told
     this.budgetBytes = budgetBytes;
     this.resident = null;   // ResidentNodes, made with the first map (its face resolution)
-    this.cache = new Map(); // map URL (key, light key, version) -> resident buffer
+    this.cache = new Map(); // map URL (key, light key, content hash) -> resident buffer
     this.free = [];         // slots without a node
     this.current = null;    // the camera's node
     this.standby = null;    // the prefetched buffer for the node we are heading to
@@ -251,7 +251,7 @@ export class GIClient {
   }
 
   async buffer(served) {
-    const id = served.url; // key, light key and version (a preview and its final maps differ)
+    const id = served.url; // key, light key and content hash (a preview and its final maps differ)
     if (this.cache.has(id)) return this.cache.get(id);
     if (!this.inflight.has(id)) {
       this.inflight.set(id, (async () => {
@@ -388,7 +388,7 @@ export class GIClient {
     }
   }
 
-  // The fallback cube: the served node's parent. Its URL is the versioned one of the batch
+  // The fallback cube: the served node's parent. Its URL is the content-named one of the batch
   // where the batch served it (so a preview upgrades to the final maps), else the node's current
   // maps; only the latest call sets it (an older download finishing late does not).
   async loadParent(served, nodes = []) {
