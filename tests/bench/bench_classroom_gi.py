@@ -17,10 +17,15 @@ bench_classroom first.
   when that kind alone is given Cycles' GI term (what fixing it would be worth).
 - The picture: Cycles' GI term, the blend's, their ratio (blue: too dark, red: too bright), and
   the level serving each pixel (white: the root, red 1, green 2, blue 3).
+- More of the tree (the file's sun): the same bake settings with every node of levels 0..2
+  baked, then every node, each on a copy of the store (baked once, kept under the work
+  folder): what the blend gives where the farm has rendered every cell around what the
+  camera sees.
 """
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -99,14 +104,7 @@ def one_sun(index: int) -> dict:
     cycles_gi, colour = truth["gi"].astype(np.float64), truth["colour"].astype(np.float64)
     linear = np.load(needed[3])
     cycles = room.read_exr(needed[4])
-    # The camera's node and its parent, as the viewer has them; the lattice at its level.
-    path = [k for k in tree.leaf_path(camera) if k in cubes]
-    served, parent = cubes[path[-1]], (cubes[path[-2]] if len(path) > 1 else None)
-    level = oct.key_level(path[-1])
-    gi, used = blend.blended_warp(positions, normals, tree, level, cubes,
-                                  refs=[served] + ([parent] if parent else []), fill=True,
-                                  fallback=parent)
-    gi = gi.astype(np.float64)
+    gi, used, level = blended_term(tree, cubes, positions, normals, camera)
     shown = lambda x: view_lut.apply(view, x)  # noqa: E731
     target = shown(cycles)
 
@@ -144,7 +142,62 @@ def one_sun(index: int) -> dict:
               "by_level": kinds(deepest, lambda v: f"deepest corner node: level {v}",
                                 range(tree.depth + 1))}
     result["picture"] = picture(cycles_gi, gi, log_ratio, deepest, seen)
+    if index == 0:
+        result["more_of_the_tree"] = more_of_the_tree(index, positions, normals, camera,
+                                                      frame_ssim, cycles_gi, seen)
     return result
+
+
+def blended_term(tree, cubes, positions, normals, camera):
+    """The blend's GI term at the camera's pixels as the viewer makes it: the lattice at the
+    level of the camera's node, that node and its parent as the fallback's references.
+    Returns (gi (H, W, 3) float64, used (H, W) int8, the lattice level)."""
+    from addon.core import blend, octree as oct
+    path = [k for k in tree.leaf_path(camera) if k in cubes]
+    served, parent = cubes[path[-1]], (cubes[path[-2]] if len(path) > 1 else None)
+    level = oct.key_level(path[-1])
+    gi, used = blend.blended_warp(positions, normals, tree, level, cubes,
+                                  refs=[served] + ([parent] if parent else []), fill=True,
+                                  fallback=parent)
+    return gi.astype(np.float64), used, level
+
+
+def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, seen) -> list:
+    """The same term with more of the tree baked (same settings, each step on a copy of the
+    one before): every node of levels 0..2, then every node (what a farm that rendered every
+    cell the camera sees would serve). Rows: nodes, bake seconds of the step, frame SSIM."""
+    import json
+    import time
+    from helpers import run_farm
+    from addon.core.store import Store
+    rows, source = [], WORK / f"classroom_store_{index}"
+    for level in (2, 3):
+        store = WORK / f"classroom_store_{index}_to_level_{level}"
+        marker = store / "bench_more.json"
+        if not marker.is_file() or json.loads(marker.read_text()).get("bake") != list(room.BAKE):
+            shutil.rmtree(store, ignore_errors=True)
+            shutil.copytree(source, store)
+            with Store(store) as st:
+                light = st.meta["light_key"]
+                keys = [int(k) for lv in range(level + 1) for k in st.tree.level_keys(lv)
+                        if not st.is_baked(int(k), light) and not getattr(
+                            st.node(int(k)), "skip", None)]
+            t0 = time.perf_counter()
+            run_farm("bake", WORK / f"classroom_box_{index}.blend", "--out", store,
+                     *room.BAKE, "--nodes", ",".join(map(str, keys)), check=True,
+                     timeout=7200)
+            marker.write_text(json.dumps({"bake": list(room.BAKE), "nodes": len(keys),
+                                          "seconds": time.perf_counter() - t0}))
+        tree, cubes, _ = store_cubes(store)
+        gi, _, _ = blended_term(tree, cubes, positions, normals, camera)
+        lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
+        error = np.abs(np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4)))[seen]
+        done = json.loads(marker.read_text())
+        rows.append({"baked": f"every node of levels 0..{level}", "nodes": len(cubes),
+                     "added": done["nodes"], "bake_seconds": done["seconds"],
+                     "ssim": frame_ssim(gi), "median_abs_log2": float(np.median(error))})
+        source = store
+    return rows
 
 
 def picture(cycles_gi, gi, log_ratio, deepest, seen) -> np.ndarray:
@@ -188,6 +241,20 @@ def main() -> dict:
                              [[k["kind"], f"{k['share']:.1%}", f"{k['median_abs_log2']:.3f}",
                                f"{k['mean_log2']:+.3f}", f"{k['ssim_fixed']:.3f}"]
                               for k in r[key]]), ""]
+    more = runs[next(iter(runs))].get("more_of_the_tree") or []
+    if more:
+        base = runs[next(iter(runs))]
+        lines += ["## More of the tree baked (the file's sun)", "",
+                  "The same bake settings, more nodes: what the blend gives when the farm has "
+                  "rendered every cell around what the camera sees, not only the camera's rings.",
+                  "", *table(["baked", "nodes", "bake of the added nodes",
+                              "frame SSIM (numpy blend as the GI term)", "median abs log2"],
+                             [["as bench_classroom bakes (levels 0..1 and the camera's rings)",
+                               base["nodes"], "", f"{base['ssim_numpy_blend']:.3f}",
+                               f"{base['median_abs_log2']:.3f}"]] +
+                             [[m["baked"], m["nodes"], f"{m['added']} nodes, "
+                               f"{m['bake_seconds']:.0f} s", f"{m['ssim']:.3f}",
+                               f"{m['median_abs_log2']:.3f}"] for m in more]), ""]
     lines += ["![Cycles' GI term and the blend's, their ratio, the level serving each pixel]"
               "(classroom_gi.png)", "", f"Scene: {room.CREDIT}."]
     write("classroom_gi", {"suns": runs, "size": room.SIZE}, lines)
