@@ -21,7 +21,7 @@ BLENDER_TEST_PACKAGES := numpy==1.26.4 OpenEXR==3.5.3 zstandard==0.26.0 pytest==
 	httpx==0.29.0 trimesh==5.2.0 rtree==1.4.1 opencv-contrib-python-headless==4.10.0.84
 BLENDER_VENVS := $(foreach v,$(OTHER_BLENDERS),.venvs/blender-$(basename $(v))/.installed)
 
-.PHONY: setup viewer chromium blenders demo test bench extension clean
+.PHONY: setup viewer chromium nginx blenders demo test bench extension clean
 
 setup: $(VENV)/.installed
 
@@ -58,6 +58,11 @@ chromium:
 	@command -v chromium >/dev/null || (apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
 
+# A published folder is tested on Debian's nginx, a static host with no farm process.
+nginx:
+	@command -v nginx >/dev/null || (apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nginx-light)
+
 demo: setup viewer
 	$(PY) -m farm scene demo $(DEMO)/demo.blend
 	@start=$$(date +%s); \
@@ -66,7 +71,7 @@ demo: setup viewer
 	test $$rc -eq 0
 	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS) --split-tolerance 0.2
 
-test: setup viewer chromium blenders
+test: setup viewer chromium nginx blenders
 	cd viewer && node --test test/
 	$(PY) -m pytest
 
@@ -76,7 +81,10 @@ bench: setup viewer chromium
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq wrk nginx-light)
 	$(PY) tests/bench/run_all.py
 
-extension: setup
+# The extension carries the visitors' viewer build (addon/web_viewer), which its Publish for
+# Web copies into the folder it writes.
+extension: setup viewer/dist/index.html
+	rm -rf addon/web_viewer && cp -r viewer/dist addon/web_viewer
 	@for plat in $(EXR_WHEEL_PLATFORMS); do \
 	  ls wheels/openexr-3.5.3-cp311-cp311-$$plat.whl >/dev/null 2>&1 || \
 	  $(PY) -m pip download -q --only-binary=:all: --no-deps --python-version 3.11 \
@@ -87,4 +95,4 @@ extension: setup
 	$(PY) $(BLENDER_EXT) validate dist/gimap_tree-$(VERSION).zip
 
 clean:
-	rm -rf build dist
+	rm -rf build dist addon/web_viewer

@@ -21,6 +21,9 @@ USAGE = """usage: python -m farm COMMAND ...
 commands:
   bake SCENE.blend --out DIR [options]   bake GI maps into a store (see: bake --help)
   scene {demo,cornell,courtyard,two_rooms} OUT.blend  build and save a generated scene
+  publish STORE OUT [--lights FILE] [--levels L] [--farm URL] [--prune]
+                                          write a folder any static host serves (viewer,
+                                          scene, maps; see: publish --help)
   serve --store DIR [--blend SCENE.blend] [--host H] [--port P] [--workers N]
         [--backend local|ray] [--token T] ...
                                           start the farm (API, render workers, viewer;
@@ -237,6 +240,9 @@ def main(argv=None) -> int:
             return cli.run(rest)
     if command == "serve":
         return serve_main(rest)
+    if command == "publish":
+        from . import publish
+        return publish.main(rest)
     print(f"python -m farm: unknown command {command!r}\n{USAGE}", file=sys.stderr, end="")
     return 2
 

@@ -23,24 +23,16 @@ from __future__ import annotations
 import os
 import tempfile
 
-import cv2
 import numpy as np
 import OpenEXR
 
+from addon.core import rgbe8
 from addon.core.exr import CubeMaps
+from addon.core.rgbe8 import BACKGROUND_CODE, DEPTH_CODES, DEPTH_MAX, DEPTH_MIN, MANTISSA_STEP  # noqa: F401
 
 ENCODINGS = {"exr-half": "image/x-exr", "rgbe8": "image/png"}
 DEFAULT_ENCODING = "rgbe8"
-DEPTH_MIN, DEPTH_MAX = 1e-4, 1e5
-#: rgbe8's depth codes: 0 .. DEPTH_CODES over log(z), BACKGROUND_CODE for +inf.
-DEPTH_CODES = (1 << 24) - 2
-BACKGROUND_CODE = (1 << 24) - 1
-#: rgbe8 mantissas are multiples of this (1: all 8 bits; 2: 7 bits, a quarter fewer bytes).
-MANTISSA_STEP = 2
-
-
-def _stack(faces: np.ndarray) -> np.ndarray:
-    return faces.reshape((-1,) + faces.shape[2:])  # (6, N, N, ...) -> (6N, N, ...)
+_stack = rgbe8.stack
 
 
 def encode(maps: CubeMaps, encoding: str) -> bytes:
@@ -69,37 +61,6 @@ def _encode_exr(maps: CubeMaps) -> bytes:
         os.unlink(path)
 
 
-def _rgbe(light: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mantissas, exponents in R) of stacked linear RGB (6N, N, 3), two (6N, N, 3) uint8."""
-    light = light.astype(np.float32)
-    peak = light.max(axis=-1)
-    _, exp = np.frexp(peak)  # peak = mantissa * 2**exp, mantissa in [0.5, 1)
-    scale = np.where(peak > 1e-32, 256.0 / np.exp2(exp.astype(np.float64)), 0.0)
-    # The decoder reads (m + 0.5) steps: the nearest allowed m to x - 0.5 is unbiased.
-    x = light * scale[..., None] - 0.5
-    rgb = np.clip(np.round(x / MANTISSA_STEP) * MANTISSA_STEP, 0,
-                  256 - MANTISSA_STEP).astype(np.uint8)
-    e = np.where(peak > 1e-32, np.clip(exp + 128, 0, 255), 0).astype(np.uint8)
-    exp_rgb = np.zeros_like(rgb)
-    exp_rgb[..., 0] = e
-    return rgb, exp_rgb
-
-
 def _encode_rgbe8(maps: CubeMaps) -> bytes:
-    rgb, exp_rgb = _rgbe(_stack(maps.gi))
-    z = _stack(maps.depth).astype(np.float64)
-    finite = np.isfinite(z)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (np.log(np.clip(z, DEPTH_MIN, DEPTH_MAX)) - np.log(DEPTH_MIN)) / (
-            np.log(DEPTH_MAX) - np.log(DEPTH_MIN))
-    code = np.where(finite, np.round(np.nan_to_num(t) * DEPTH_CODES), BACKGROUND_CODE)
-    code = code.astype(np.uint32)
-    depth_rgb = np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255], -1).astype(np.uint8)
-    blocks = [rgb, exp_rgb, depth_rgb]
-    if maps.glossy is not None:
-        blocks += _rgbe(_stack(maps.glossy))
-    image = np.concatenate(blocks, axis=1)
-    ok, png = cv2.imencode(".png", image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 6])
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return png.tobytes()
+    # One encoder for the farm and the add-on's Publish for Web (addon/core/rgbe8.py).
+    return rgbe8.encode(maps.gi, maps.depth, maps.glossy)

@@ -22,8 +22,7 @@ from pathlib import Path
 import anyio
 
 from addon.core import octree as oct
-from addon.core.lightkey import is_light_key
-from addon.core.store import PUBLISHED_NAME
+from addon.core.store import PUBLISHED_NAME, published_relpath
 
 from . import errors
 
@@ -41,11 +40,7 @@ _NAME = re.compile(r"^([0-9a-f]{16})/([0-9]{1,2})/([0-9]{1,20})-([0-9a-f]{1,32})
 
 def relpath(light: str, key: int, content_hash: str, encoding: str) -> str:
     """Path of a published file inside ``published/`` (and of its URL under ``/maps/``)."""
-    if not is_light_key(light):
-        raise ValueError(f"malformed light key {light!r}")
-    if not re.fullmatch(r"[0-9a-f]{1,32}", content_hash or ""):
-        raise ValueError(f"malformed content hash {content_hash!r}")
-    return f"{light}/{oct.key_level(key)}/{int(key)}-{content_hash}.{EXTENSIONS[encoding]}"
+    return published_relpath(light, key, content_hash, EXTENSIONS[encoding])
 
 
 def url(light: str, key: int, content_hash: str, encoding: str = "rgbe8") -> str:

@@ -26,7 +26,7 @@ from starlette.routing import Mount
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from addon.core import octree as oct
-from addon.core import view_lut
+from addon.core.publish import manifest
 from addon.core.store import GLTF_NAME, VIEW_NAME, WORLD_NAME, StoreError
 
 from . import encoding as enc
@@ -95,18 +95,10 @@ def viewer_routes(farm, published_maps) -> APIRouter:
 
     @router.api_route(f"{API}/scene", methods=["GET", "HEAD"], summary="Scene manifest")
     def scene():
-        meta = farm.meta
-        return {"scene": meta.get("scene"), "bounds": {"min": list(tree.bounds_min),
-                                                       "max": list(tree.bounds_max)},
-                "depth": tree.depth, "resolution": farm.resolution,
-                "three_matrix": meta.get("three_matrix"), "light_key": farm.maptree.light_key,
-                "lights": farm.maptree.lights, "static_lights": meta.get("static_lights", {}),
-                "pixel_filter": meta.get("pixel_filter"),
-                "gltf_url": "/scene.glb",
-                "world_url": "/world.png" if (farm.root / WORLD_NAME).is_file() else None,
-                "view": ({"url": "/view.png", "size": view_lut.SIZE,
-                          "stops": [view_lut.LO, view_lut.HI]}
-                         if (farm.root / VIEW_NAME).is_file() else None),
+        return {**manifest(farm.meta, tree, farm.resolution, farm.maptree.light_key,
+                           farm.maptree.lights, "/scene.glb",
+                           "/world.png" if (farm.root / WORLD_NAME).is_file() else None,
+                           "/view.png" if (farm.root / VIEW_NAME).is_file() else None),
                 "encodings": sorted(enc.ENCODINGS), "default_encoding": enc.DEFAULT_ENCODING,
                 "rendering": farm.rendering, "not_rendering": farm.not_rendering,
                 "backend": farm.backend_name}

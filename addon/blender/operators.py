@@ -29,7 +29,7 @@ from pathlib import Path
 import bpy
 from bpy.props import BoolProperty, StringProperty
 
-from ..core import overlay as core_overlay, planning
+from ..core import overlay as core_overlay, planning, publish
 from ..core.octree import Octree
 from ..core.store import INDEX_NAME, StoreError, clear_store
 from . import export, lights, preferences, render, runner, scene_query
@@ -348,6 +348,37 @@ class GIMAP_OT_export_bundle(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class GIMAP_OT_publish(bpy.types.Operator):
+    """Write a folder any static web host serves (a CDN, GitHub Pages): the viewer, the scene
+    and the baked GI maps, named by their content; publishing again writes only what changed"""
+
+    bl_idname = "gimap.publish"
+    bl_label = "Publish for Web"
+
+    @classmethod
+    def poll(cls, context):
+        return _job is None and (output_dir(context) / INDEX_NAME).is_file()
+
+    def execute(self, context):
+        store, out = output_dir(context), Path(bpy.path.abspath(context.scene.gimap.publish_dir))
+        try:
+            if not (store / "scene.glb").is_file():  # a store baked before the export existed
+                export.export_gltf(store)
+            viewer = publish.bundled_viewer()
+            summary = publish.publish(store, out.resolve(), viewer=viewer)
+        except (publish.PublishError, StoreError) as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        except OSError as err:
+            self.report({"ERROR"}, f"Cannot write {err.filename or out}: {err.strerror or err}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, summary.line())
+        if viewer is None:
+            self.report({"WARNING"}, "The viewer app is not in this build: the folder holds the "
+                                     "scene and the maps for a three.js app (gimap-three)")
+        return {"FINISHED"}
+
+
 class GIMAP_OT_toggle_dynamic(bpy.types.Operator):
     """Mark a light dynamic (its changes re-render GI) or static"""
 
@@ -380,7 +411,8 @@ class GIMAP_OT_open_viewer(bpy.types.Operator):
 
 
 classes = (GIMAP_OT_bake, GIMAP_OT_cancel, GIMAP_OT_calibrate, GIMAP_OT_clear,
-           GIMAP_OT_export_bundle, GIMAP_OT_toggle_dynamic, GIMAP_OT_open_viewer)
+           GIMAP_OT_export_bundle, GIMAP_OT_publish, GIMAP_OT_toggle_dynamic,
+           GIMAP_OT_open_viewer)
 
 
 def register():

@@ -138,6 +138,8 @@ class GIMAP_PT_output(GIMAP_PanelMixin, bpy.types.Panel):
     def draw(self, context):
         self.layout.prop(context.scene.gimap, "output_dir", text="")
         self.layout.operator("gimap.export_bundle", icon="EXPORT")
+        self.layout.prop(context.scene.gimap, "publish_dir", text="")
+        self.layout.operator("gimap.publish", icon="WORLD")
 
 
 class GIMAP_PT_farm(GIMAP_PanelMixin, bpy.types.Panel):

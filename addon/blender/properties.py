@@ -45,6 +45,9 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                                    description="Relative GI error above which a node is split")
     output_dir: StringProperty(name="Output", default="//gimap_store", subtype="DIR_PATH",
                                description="Store folder (maps, index, scene.glb)")
+    publish_dir: StringProperty(name="Web Folder", default="//gimap_web", subtype="DIR_PATH",
+                                description="Where Publish for Web writes a folder any static "
+                                            "host serves (the viewer, the scene, the maps)")
     show_overlay: BoolProperty(name="Show Octree", default=False,
                                description="Draw the node boxes in the viewport")
     overlay_level: IntProperty(name="Overlay Level", default=1, min=0, max=MAX_LEVEL,

@@ -25,6 +25,7 @@ import functools
 import hashlib
 import json
 import os
+import re
 import shutil
 import sqlite3
 import time
@@ -95,6 +96,16 @@ CREATE TABLE IF NOT EXISTS failures (
 
 class StoreError(RuntimeError):
     """The store cannot be used as asked; the message says why and what to do."""
+
+
+def published_relpath(light: str, key: int, content_hash: str, ext: str) -> str:
+    """Path of a node's published encoding (``ext``: png, exr) inside ``published/``, and of a
+    published folder's ``maps/`` (docs/publish.md): named by the content hash of its maps."""
+    if not is_light_key(light):
+        raise ValueError(f"malformed light key {light!r}")
+    if not re.fullmatch(r"[0-9a-f]{1,32}", content_hash or ""):
+        raise ValueError(f"malformed content hash {content_hash!r}")
+    return f"{light}/{oct.key_level(key)}/{int(key)}-{content_hash}.{ext}"
 
 
 def map_relpath(light: str, key: int) -> Path:

@@ -12,18 +12,18 @@ workers: on-demand node renders and the time from a light change to the first fr
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
-import signal
 import subprocess
 import time
+from pathlib import Path
 
 import httpx
 from websockets.sync.client import connect
 
 from common import WORK, demo_store, table, write
 from helpers import FarmServer, free_port, run_farm
+from support.nginx import IMMUTABLE, Nginx
 
 API = "/api/v1"
 CONNECTIONS, THREADS, SECONDS = 50, 2, 10
@@ -42,53 +42,9 @@ def wrk(url: str) -> dict:
             "non_2xx": int(errors.group(1)) if errors else 0}
 
 
-class Nginx:
+def store_nginx(store):
     """nginx serving the store's published/ folder at /maps/, as an operator would."""
-
-    def __init__(self, store):
-        self.port = free_port()
-        self.dir = WORK / "nginx"
-        shutil.rmtree(self.dir, ignore_errors=True)
-        self.dir.mkdir(parents=True)
-        (self.dir / "nginx.conf").write_text(f"""
-worker_processes auto;
-daemon off;
-pid {self.dir}/nginx.pid;
-error_log {self.dir}/error.log;
-events {{ worker_connections 1024; }}
-http {{
-    include /etc/nginx/mime.types;
-    access_log off;
-    client_body_temp_path {self.dir}/body;
-    proxy_temp_path {self.dir}/proxy;
-    fastcgi_temp_path {self.dir}/fastcgi;
-    uwsgi_temp_path {self.dir}/uwsgi;
-    scgi_temp_path {self.dir}/scgi;
-    server {{
-        listen 127.0.0.1:{self.port};
-        location /maps/ {{
-            alias {os.path.abspath(store)}/published/;
-            add_header Cache-Control "public, max-age=31536000, immutable";
-        }}
-    }}
-}}
-""")
-
-    def __enter__(self):
-        self.proc = subprocess.Popen(["nginx", "-c", str(self.dir / "nginx.conf"),
-                                      "-p", str(self.dir)])
-        deadline = time.time() + 10
-        while time.time() < deadline:
-            try:
-                httpx.get(f"http://127.0.0.1:{self.port}/", timeout=1)
-                return self
-            except httpx.HTTPError:
-                time.sleep(0.1)
-        raise RuntimeError("nginx did not start")
-
-    def __exit__(self, *exc):
-        self.proc.send_signal(signal.SIGQUIT)
-        self.proc.wait(10)
+    return Nginx(WORK / "nginx", {"/maps/": (Path(store) / "published", IMMUTABLE)})
 
 
 def baked_leaf_centre(store) -> dict:
@@ -136,7 +92,7 @@ def load(store) -> dict:
         out["farm: locate, pending leaf"] = wrk(farm.base + pending)
     with FarmServer(store, "--heat-capacity", "0", *unlimited, workers=0) as farm:
         out["farm: locate, tree descent"] = wrk(farm.base + hot)
-    with Nginx(store) as nginx:
+    with store_nginx(store) as nginx:
         url = f"http://127.0.0.1:{nginx.port}{published}"
         assert httpx.get(url).status_code == 200
         out["nginx: the same file"] = wrk(url)

@@ -197,6 +197,32 @@ def test_toggle_dynamic_and_export_bundle(scene, tmp_path):
     assert (tmp_path / "store" / "scene.glb").read_bytes()[:4] == b"glTF"
 
 
+def test_publish_for_web_writes_a_folder_a_static_host_serves(scene, tmp_path):
+    from addon.core import publish
+    out = tmp_path / "web"
+    scene.gimap.publish_dir = str(out)
+    assert not operators.GIMAP_OT_publish.poll(bpy.context)  # nothing baked yet
+    assert bpy.ops.gimap.bake() == {"FINISHED"}
+    assert bpy.ops.gimap.publish() == {"FINISHED"}
+    manifest = json.loads((out / "gimap.json").read_text())
+    index = json.loads((out / manifest["nodes"][manifest["light_key"]]).read_text())
+    with Store(tmp_path / "store") as store:
+        baked = {n.key for n in store.nodes() if store.status(n.key, manifest["light_key"]) == BAKED}
+    assert {row[0] for row in index["nodes"]} == baked
+    assert (out / manifest["gltf_url"]).read_bytes()[:4] == b"glTF"
+    assert (out / "index.html").is_file() == (publish.bundled_viewer() is not None)
+    # Again: nothing is written twice; a folder that is a file is refused, nothing lost.
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    assert bpy.ops.gimap.publish() == {"FINISHED"}
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file() and p.name != "gimap.json"} \
+        == {p: t for p, t in before.items() if p.name != "gimap.json"}
+    (tmp_path / "a_file").write_text("mine")
+    scene.gimap.publish_dir = str(tmp_path / "a_file")
+    with pytest.raises(RuntimeError, match="is a file"):
+        bpy.ops.gimap.publish()
+    assert (tmp_path / "a_file").read_text() == "mine"
+
+
 class RecordingLayout:
     """Stands in for bpy's UILayout in background mode, recording what a panel draws."""
 
@@ -245,7 +271,7 @@ def test_panels_draw_what_the_artist_needs(scene):
         cls.draw(SimpleNamespace(layout=RecordingLayout(rows)), bpy.context)
     text = "\n".join(rows)
     for expected in ("Depth: 1", "<Bake>", "<Selected Node>", "ceiling_light", "<Open Viewer>",
-                     "<Export Viewer Bundle>", "nodes to prebake"):
+                     "<Export Viewer Bundle>", "<Publish for Web>", "nodes to prebake"):
         assert expected in text, text
 
 

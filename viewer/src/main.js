@@ -1,22 +1,17 @@
-// GI Map Tree viewer: the scene from the farm, direct light rendered here, GI cubes from the
-// farm warped onto the geometry in the fragment shader (final = albedo x (direct + GI) + emission).
+// GI Map Tree viewer: the scene from the farm (or a published folder), direct light rendered
+// here, the GI from the package's GIMapTree (gimap.js: final = albedo x (direct + GI) +
+// emission). The app is a user of the package like any other: it holds no GI logic of its own.
 import GUI from 'lil-gui';
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-import { GIClient } from './gi/client.js';
-import { assignReflection, reflectionUniforms } from './gi/cubes.js';
+import { GIMapTree, MODES, VIEWS } from './index.js';
 import { addManifestLights, applyParams } from './lights.js';
 import { base64Of, linearFrame } from './readback.js';
-import { functions, VIEWS } from './shaders/gi_warp.glsl.js';
 import { softShadowChunk } from './shaders/soft_shadows.glsl.js';
-import { skyBox } from './sky.js';
 import { loadViewTable, ViewTransformPass } from './view_transform.js';
 
-// GI modes: off, copy (the paper's baseline without parallax), warp (the blended warp) and
-// single node (the paper's ranked references alone, the warp before the blend: for comparison).
-const MODES = { off: 0, copy: 1, warp: 2, 'single node': 3 };
 const WORLD_UP = new THREE.Vector3(0, 1, 0); // three.js's +Y, Blender's +Z (walking stays level)
 // How long the first frame waits for the first GI map (then it renders without).
 const FIRST_MAP_WAIT_MS = 1500;
@@ -33,24 +28,18 @@ const TEST_BUILD = import.meta.env.MODE === 'test';
 const hooks = { state, timing };
 if (TEST_BUILD) window.__gimap = hooks;
 
-// The resident nodes' uniforms (gi/nodes.js) join these once the manifest says their size.
-const giUniforms = { ...reflectionUniforms(),
-                     uGiMode: { value: 2 }, uGiView: { value: 0 }, uGiAtRest: { value: false }, uGiCamera: { value: new THREE.Vector3() },
-                     uGiToBlender: { value: new THREE.Matrix4() } }; // the manifest's, inverted
+// A sample at rest after the first is shaded as Cycles shades one of its samples.
+const atRest = { value: false };
 
-// Extend the glTF's standard materials at their chunk anchors, so users' materials keep working.
-function patchMaterial(material) {
-  if (!material.isMeshStandardMaterial || material.userData.gimap) return;
-  material.userData.gimap = true;
+// The app's own shading of direct light, before the package adds the GI (it chains onto this):
+// soft shadows, and at rest no widening of the roughness.
+function patchDirectLight(material) {
+  if (!material.isMeshStandardMaterial || material.userData.gimapApp) return;
+  material.userData.gimapApp = true;
   material.onBeforeCompile = (shader) => {
-    Object.assign(shader.uniforms, giUniforms);
-    shader.vertexShader = shader.vertexShader
-      .replace('#include <common>', '#include <common>\nout vec3 vGiWorld;')
-      .replace('#include <project_vertex>',
-               '#include <project_vertex>\nvGiWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;');
-    // The blend's wrap term wants the surface's normal in Blender space: three's normal (view
-    // space, after normal maps), back to world, then through the manifest's matrix.
+    shader.uniforms.uGiAtRest = atRest;
     shader.fragmentShader = shader.fragmentShader
+      .replace('#include <common>', '#include <common>\nuniform bool uGiAtRest;')
       .replace('#include <shadowmap_pars_fragment>', softShadowChunk())
       // three.js adds to the roughness how fast the normal turns across a pixel (its specular
       // antialiasing, for one sample a pixel). At rest the samples' sub-pixel offsets antialias
@@ -58,58 +47,19 @@ function patchMaterial(material) {
       // 0.32, tubes a few pixels wide) showed the sun's highlight at 2.55 times Cycles' and
       // their reflections at 0.71 times; without it, 0.78 and 1.00.
       .replace('#include <lights_physical_fragment>', THREE.ShaderChunk.lights_physical_fragment
-        .replace(/(material\.\w*[rR]oughness) \+= geometryRoughness;/g, 'if (!uGiAtRest) $1 += geometryRoughness;'))
-      .replace('#include <common>', `#include <common>
-in vec3 vGiWorld;
-uniform int uGiMode, uGiView, uGiReflSlot;
-uniform vec3 uGiCamera;
-uniform mat4 uGiToBlender;
-uniform sampler2D uGiRefl, uGiSky;
-uniform float uGiReach, uGiSkyN;
-uniform bool uGiHasRefl, uGiHasSky, uGiAtRest;
-${functions}`)
-      .replace('#include <lights_fragment_end>', `
-vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
-vec3 giNormal = normalize(mat3(uGiToBlender) * inverseTransformDirection(normal, viewMatrix));
-vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
-if (uGiMode == 2 && (uGiBlendOn || uGiRefCount > 0)) {
-  giA = giAt(giP, giNormal, true);
-} else if (uGiMode == 3 && uGiRefCount > 0) {
-  giA = giWarp(giP, uGiRefCount, true, uGiRefSlots);
-} else if (uGiMode == 1 && uGiRefCount > 0) {
-  giA = vec4(giCopy(uGiRefSlots.x, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, giP), 0.0);
-}
-// Reflections from the node's radiance cube, into three.js's own indirect specular (its
-// Fresnel and roughness terms), where the specular lobe is worth a march; a rougher lobe sees
-// about the cosine-weighted mean of what arrives, the GI itself.
-if (uGiHasRefl && (uGiMode == 2 || uGiMode == 3) && (material.metalness > 0.01 || material.roughness < 0.5)) {
-  vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
-  radiance += giReflect(uGiReflSlot, uGiRefl, giP, giR, uGiReach,
-                        material.roughness, uGiHasSky, uGiSky, uGiSkyN);
-} else {
-  radiance += giA.rgb;
-}
-// The GI is Cycles' Diffuse Indirect (irradiance / pi; a Diffuse Color times it is the light a
-// surface sends back). As three.js's image-based irradiance it meets three.js's diffuse layer:
-// the base colour less metalness, less what the specular layer reflects (Cycles' Principled
-// BSDF layers them so too), and its multiple-scattering specular term.
-iblIrradiance += PI * giA.rgb;
-#include <lights_fragment_end>`)
-      .replace('#include <opaque_fragment>', `#include <opaque_fragment>
-if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiView, giA, gl_FragColor.rgb);`);
+        .replace(/(material\.\w*[rR]oughness) \+= geometryRoughness;/g, 'if (!uGiAtRest) $1 += geometryRoughness;'));
   };
-  material.customProgramCacheKey = () => 'gimap-gi-v8';
-  material.needsUpdate = true;
 }
 
 async function main() {
-  const manifest = await (await fetch('api/v1/scene')).json();
+  let lightsVersion = 0; // counts light changes (the frame's signature below)
+  const gi = await GIMapTree.load('./'); // a farm here, or a published folder
   mark('manifest');
-  const client = new GIClient(manifest); // its Space is the one Blender <-> three.js conversion
-  const { space } = client;
-  Object.assign(giUniforms, client.ensureResident(manifest.resolution).uniforms);
-  state.residentBytes = client.resident.bytes;
-  giUniforms.uGiToBlender.value.set(...space.inverseElements());
+  const { manifest, client, space } = gi;
+  const giUniforms = gi.uniforms;
+  state.residentBytes = gi.residentBytes;
+  state.source = gi.isStatic ? 'published folder' : 'farm';
+  hooks.gi = gi;
   const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
   renderer.setSize(window.innerWidth, window.innerHeight);
@@ -122,7 +72,7 @@ async function main() {
   renderer.shadowMap.needsUpdate = true;
   // The scene's own view transform (view_transform.js); for a store without its table, three's
   // AgX, the nearest to Blender's default.
-  const table = manifest.view ? await loadViewTable(manifest.view).catch((err) => {
+  const table = manifest.view ? await loadViewTable({ ...manifest.view, url: gi.url(manifest.view.url) }).catch((err) => {
     console.warn('view transform not loaded, three.js AgX instead:', err);
     return null;
   }) : null;
@@ -135,15 +85,9 @@ async function main() {
 
   const scene = new THREE.Scene();
   scene.background = new THREE.Color(0x000000);
-  const sky = manifest.world_url ? await skyBox(manifest.world_url, giUniforms.uGiToBlender) : null;
-  if (sky) {
-    scene.add(sky);
-    // Reflected rays that leave the scene show the world too.
-    giUniforms.uGiSky.value = sky.material.uniforms.uSky.value;
-    giUniforms.uGiSkyN.value = sky.material.uniforms.uSkyN.value;
-    giUniforms.uGiHasSky.value = true;
-  }
-  const gltf = await new GLTFLoader().loadAsync(manifest.gltf_url.replace(/^\//, ''));
+  const sky = await gi.loadSky(); // reflected rays that leave the scene show the world too
+  if (sky) scene.add(sky);
+  const gltf = await new GLTFLoader().loadAsync(gi.sceneUrl);
   mark('gltf');
   const glb = performance.getEntriesByType('resource').find((e) => e.name.endsWith('.glb'));
   timing.gltfBytes = glb ? glb.encodedBodySize : null;
@@ -151,15 +95,17 @@ async function main() {
   gltf.scene.traverse((o) => {
     if (o.isMesh) {
       o.castShadow = o.receiveShadow = true;
-      (Array.isArray(o.material) ? o.material : [o.material]).forEach(patchMaterial);
+      (Array.isArray(o.material) ? o.material : [o.material]).forEach(patchDirectLight);
     }
   });
+  const { skipped } = gi.attach(gltf.scene, { auto: false }); // updated in frame()
+  state.withoutGi = skipped.map(({ material, mesh }) => `${mesh.name}: ${material.type}`);
+  if (skipped.length) console.info('materials without GI (not standard or physical):', state.withoutGi);
   state.lights = addManifestLights(scene, manifest, space, gltf.scene);
 
   // Clip planes: the scene camera's (what Cycles renders with), else from the bounds' size, so
   // a scene in millimetres or kilometres is neither clipped nor z-fighting.
   const diagonal = Math.hypot(...manifest.bounds.max.map((v, a) => v - manifest.bounds.min[a]));
-  giUniforms.uGiReach.value = diagonal; // how far a reflected ray is marched
   const start = gltf.cameras[0];
   const camera = new THREE.PerspectiveCamera(60, window.innerWidth / window.innerHeight,
                                              start ? start.near : 1e-3 * diagonal,
@@ -199,13 +145,18 @@ async function main() {
   window.addEventListener('keydown', (e) => keys.add(e.code));
   window.addEventListener('keyup', (e) => keys.delete(e.code));
 
-  client.connect();
   hooks.client = client;
 
   // UI: views, modes, speed, and the dynamic lights (direct light at once, GI via the farm).
   const gui = new GUI({ title: 'GI Map Tree' });
-  gui.add(state, 'view', Object.keys(VIEWS)).onChange((v) => { giUniforms.uGiView.value = VIEWS[v]; });
-  gui.add(state, 'mode', Object.keys(MODES)).name('GI').onChange((v) => { giUniforms.uGiMode.value = MODES[v]; });
+  gui.add(state, 'view', Object.keys(VIEWS)).onChange((v) => { gi.view = v; });
+  gui.add(state, 'mode', Object.keys(MODES)).name('GI').onChange((v) => { gi.mode = v; });
+  // A published folder holds its light states' GI: choosing one is a light change here.
+  if (gi.lightKeys.length > 1) {
+    state.lightState = gi.lightKey;
+    gui.add(state, 'lightState', gi.lightKeys).name('light state')
+      .onChange((key) => gi.setLightState(key).catch((err) => console.warn(err)));
+  }
   gui.add(state, 'nodeBoxes').name('node boxes');
   gui.add(state, 'refine').name('refine at rest');
   gui.add(state, 'navigation', ['orbit', 'walk']);
@@ -214,7 +165,7 @@ async function main() {
   // Light changes are shared by every visitor: the farm wants the operator's token for them.
   // Asked for once, kept while the page is open (never stored); without it a visitor still
   // changes the lights in this view (direct light at once; the GI stays the farm's).
-  const access = { token: null, localOnly: false };
+  const access = { token: null, localOnly: gi.isStatic }; // a folder alone: this view only
   hooks.access = access;
   const sending = new Set(); // lights whose change is on its way to the farm
   async function sendLight(name, update) {
@@ -223,10 +174,7 @@ async function main() {
     try { await putLight(name, update); } finally { sending.delete(name); }
   }
   async function putLight(name, update) {
-    const put = () => fetch(`api/v1/lights/${encodeURIComponent(name)}`, {
-      method: 'PUT', body: JSON.stringify(update),
-      headers: { 'content-type': 'application/json',
-                 ...(access.token ? { authorization: `Bearer ${access.token}` } : {}) } });
+    const put = () => gi.changeLight(name, update, access.token);
     let r = await put();
     if (r.status === 401) {
       const given = window.prompt('Changing the lights for every visitor needs the operator\'s '
@@ -272,8 +220,8 @@ async function main() {
     gui.controllersRecursive().forEach((c) => c.updateDisplay());
   }
   client.onLights(showFarmLights);
-  hooks.setMode = (m) => { state.mode = m; giUniforms.uGiMode.value = MODES[m]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
-  hooks.setView = (v) => { state.view = v; giUniforms.uGiView.value = VIEWS[v]; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
+  hooks.setMode = (m) => { state.mode = m; gi.mode = m; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
+  hooks.setView = (v) => { state.view = v; gi.view = v; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   for (const [name, params] of Object.entries(manifest.lights)) {
     const folder = gui.addFolder(`light: ${name}`);
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],
@@ -306,8 +254,6 @@ async function main() {
 
   const statsEl = document.getElementById('stats');
   const clock = new THREE.Clock();
-  const lastPos = camera.position.clone();
-  const velocity = new THREE.Vector3();
   let fpsFrames = 0, fpsTime = 0;
 
   function walk(dt) {
@@ -331,13 +277,12 @@ async function main() {
   }
 
   // What a frame shows: when any of it changes, the mean at rest starts again.
-  let lightsVersion = 0;
   const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
                            giUniforms.uGiMode.value, giUniforms.uGiView.value, client.fade,
                            client.current && client.current.url, client.cellsVersion, lightsVersion].join();
   // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
   // shades one of its samples (uGiAtRest).
-  const restSample = (k) => { giUniforms.uGiAtRest.value = k >= 1; };
+  const restSample = (k) => { atRest.value = k >= 1; };
   function draw() {
     state.converged = !pass || !state.refine;
     if (!pass) { renderer.render(scene, camera); return; }
@@ -358,16 +303,7 @@ async function main() {
     const dt = Math.min(clock.getDelta(), 0.1);
     walk(dt);
     controls.update();
-    velocity.subVectors(camera.position, lastPos).divideScalar(Math.max(dt, 1e-3));
-    lastPos.copy(camera.position);
-    client.update(camera.position.toArray(), velocity.toArray(), dt);
-    camera.getWorldDirection(forward);
-    const camB = space.toBlender(camera.position.toArray());
-    const fwdB = space.directionToBlender(forward.toArray());
-    const a = client.references(camB, fwdB);
-    client.resident.setReferences(a.refs.map((r) => r.slot), a.fallback ? a.fallback.slot : -1);
-    assignReflection(giUniforms, a.refs.find((r) => r.radiance) || null);
-    giUniforms.uGiCamera.value.copy(camera.position);
+    gi.update(camera, dt);
     showBox(boxes.used, client.current && client.current.key);
     showBox(boxes.leaf, client.leaf);
     draw();
@@ -426,8 +362,7 @@ async function main() {
   // map are a few hundred ms on a local farm): the first frame then has GI, and its shaders are
   // compiled once, with the cube textures they will keep (a CPU renderer compiles them again
   // when the samplers' textures change).
-  client.update(camera.position.toArray(), [0, 0, 0], 0);
-  await Promise.race([client.firstShown, new Promise((resolve) => { setTimeout(resolve, FIRST_MAP_WAIT_MS); })]);
+  await gi.prefetch(camera, FIRST_MAP_WAIT_MS);
   frame();
 }
 

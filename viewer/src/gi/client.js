@@ -11,13 +11,15 @@
 // swap the view back. A node is replaced only once its successor has arrived: a cell points at
 // what is resident until then. A prefetch goes out once per target node while that node stays
 // the target. Positions come in three.js space and are turned into Blender's by the manifest's
-// matrix (the one the store records).
-import { decodeRgbe8 } from '../core/encoding.js';
+// matrix (the one the store records). The answers come from a source (gi/sources.js): a farm, or
+// a published folder answered in the browser from its node index.
 import { encodeKey, keyLevel, Octree, parentKey } from '../core/octree.js';
 import { rankReferences } from '../core/similarity.js';
 import { Space } from '../core/space.js';
 import { cubeTexture } from './cubes.js';
+import { Decoder } from './decode.js';
 import { ResidentNodes } from './nodes.js';
+import { FarmSource } from './sources.js';
 
 // A leaf is kept while the camera stays within this share of the leaf's size along each axis
 // outside its box: float32 noise on a boundary never flips nodes (hysteresis).
@@ -34,20 +36,15 @@ const DOWNLOADS = 6;
 // A map download that failed (the network, a farm restarting) is asked for again after this.
 export const RETRY_MS = 1000;
 
-// The farm's rgbe8 PNG (a Blob) as {n, data: Float32Array RGBA}, GI in rgb, depth in a.
-export async function decodePng(blob) {
-  const bitmap = await createImageBitmap(blob, { colorSpaceConversion: 'none',
-                                                premultiplyAlpha: 'none' });
-  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
-  const ctx = canvas.getContext('2d', { willReadFrequently: true });
-  ctx.drawImage(bitmap, 0, 0);
-  const { data } = ctx.getImageData(0, 0, bitmap.width, bitmap.height);
-  return decodeRgbe8(data, bitmap.width, bitmap.height);
-}
+// The rgbe8 PNG on this thread (the sky, the warp test page); the maps go through a Decoder.
+export { decodePng } from './decode.js';
 
 export class GIClient {
-  constructor(manifest, base = '', budgetBytes = GPU_BUDGET_BYTES) {
-    this.base = base;
+  // source: a FarmSource or StaticSource (gi/sources.js), or a farm's base URL.
+  // decodeInWorker: decode the maps off the main thread (gi/decode.js).
+  constructor(manifest, source = '', budgetBytes = GPU_BUDGET_BYTES, { decodeInWorker = true } = {}) {
+    this.source = typeof source === 'string' ? new FarmSource(source) : source;
+    this.decoder = new Decoder({ inWorker: decodeInWorker });
     this.space = new Space(manifest.three_matrix);
     this.tree = new Octree(manifest.bounds.min, manifest.bounds.max, manifest.depth);
     this.bounds = manifest.bounds;
@@ -111,12 +108,16 @@ export class GIClient {
   }
 
   connect() {
-    const url = new URL(`${this.base}/api/v1/events`, location.href);
-    url.protocol = url.protocol.replace('http', 'ws');
-    const ws = new WebSocket(url);
-    ws.onmessage = (msg) => this.onEvent(JSON.parse(msg.data));
-    ws.onclose = () => setTimeout(() => this.connect(), 1000);
-    this.ws = ws;
+    if (!this.disconnect) this.disconnect = this.source.connect((event) => this.onEvent(event));
+  }
+
+  // A published light state (a folder without a farm): its GI as a light change would bring
+  // it, from the folder's maps. The app sets its direct lights through onLights.
+  async setLightKey(key) {
+    const lights = this.source.lightState(key);
+    if (!lights) throw new Error(`light state ${key} is not published here`);
+    await this.source.index(key);
+    this.applyLightState({ type: 'light_changed', seq: this.lightSeq + 1, light_key: key, lights });
   }
 
   onEvent(event) {
@@ -212,12 +213,12 @@ export class GIClient {
   // One batch: the camera's node and the nodes serving the cells around p.
   async locate(p) {
     const t0 = performance.now();
-    const q = new URLSearchParams({ x: p[0], y: p[1], z: p[2], light: this.lightKey });
-    const r = await fetch(`${this.base}/api/v1/around?${q}`);
-    this.stats.latencyMs = performance.now() - t0;
-    this.stats.requests++;
-    if (!r.ok) throw new Error(`around: ${r.status}`);
-    return r.json();
+    try {
+      return await this.source.around(p, this.lightKey);
+    } finally {
+      this.stats.latencyMs = performance.now() - t0;
+      this.stats.requests++;
+    }
   }
 
   ensureResident(n) {
@@ -255,19 +256,20 @@ export class GIClient {
     if (this.cache.has(id)) return this.cache.get(id);
     if (!this.inflight.has(id)) {
       this.inflight.set(id, (async () => {
-        const r = await fetch(`${this.base}${served.url}`);
+        const r = await fetch(this.source.url(served.url));
         if (!r.ok) throw new Error(`maps ${served.key}: ${r.status}`);
         // The capture point may have been moved off geometry: the farm says where it is.
         const header = r.headers.get('X-Gimap-Centre');
         const centre = header ? header.split(',').map(Number) : served.centre;
         const blob = await r.blob();
         this.stats.bytes += blob.size;
-        const { n, data, radiance } = await decodePng(blob);
+        const { n, half, radiance } = await this.decoder.decode(blob);
+        if (this.disposed) throw new Error(`maps ${served.key}: the tree was disposed`);
         const resident = this.ensureResident(n);
         if (n !== resident.n) throw new Error(`maps ${served.key}: ${n} px faces, the set holds ${resident.n}`);
         const slot = this.takeSlot();
         if (slot === null) throw new Error(`maps ${served.key}: every slot is in use`);
-        resident.upload(slot, data);
+        resident.upload(slot, half);
         resident.setEntry(slot, centre);
         const buf = { key: served.key, level: served.level, lightKey: served.light_key,
                       url: served.url, centre, n, slot, lastUsed: this.frame,
@@ -396,12 +398,11 @@ export class GIClient {
     if (served.level === 0) { this.parent = null; return; }
     const key = parentKey(served.key);
     const known = (nodes || []).find((n) => n && n.key === key && n.light_key === served.light_key);
-    const url = `/api/v1/nodes/${key}/maps?light=${served.light_key}&encoding=rgbe8`;
     let parent = null;
     try {
-      parent = await this.buffer(known || { key, level: served.level - 1, url,
-                                            light_key: served.light_key,
-                                            centre: this.tree.nodeCentre(key), fresh: served.fresh });
+      const maps = known || await this.source.nodeMaps(key, served);
+      parent = maps ? await this.buffer({ ...maps, centre: maps.centre || this.tree.nodeCentre(key) })
+                    : null;
     } catch { parent = null; } // not baked: no fallback cube
     if (seq !== this.parentSeq) return;
     this.parent = parent;
@@ -507,7 +508,10 @@ export class GIClient {
   }
 
   dispose() {
-    if (this.ws) { this.ws.onclose = null; this.ws.close(); }
+    this.disposed = true;
+    this.decoder.dispose();
+    if (this.disconnect) this.disconnect();
+    clearTimeout(this.retryTimer);
     for (const buf of this.cache.values()) if (buf.radiance) buf.radiance.dispose();
     this.cache.clear();
     if (this.resident) this.resident.dispose();

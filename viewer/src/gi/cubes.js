@@ -14,6 +14,9 @@ export function cubeTexture(n, data) {
 
 const EMPTY = cubeTexture(1, new Float32Array(4 * 6));
 
+// Frees the placeholder's GPU copy (three uploads it again if a material samples it later).
+export function disposeShared() { EMPTY.dispose(); }
+
 // Reflections: the radiance cube of one node (its glossy part) with that node's maps (for the
 // depth that corrects parallax), and the world cube for rays that leave the scene.
 export function reflectionUniforms() {

@@ -5,22 +5,15 @@
 // takes three, however many nodes it holds.
 import * as THREE from 'three';
 
+import { toHalf } from '../core/half.js';
+
 // Slots in the array by default: at 32 px faces, 48 KiB a slot, 6 MiB in all.
 export const DEFAULT_SLOTS = 128;
 // The edge of the cell window, in cells: the whole lattice up to level 5, beyond it a window
 // around the camera (cells outside it take the fallback).
 export const MAX_WINDOW = 32;
 
-const HALF_INF = 0x7c00;
-
-// Float32 RGBA texels to half floats (+inf stays +inf: background depth).
-export function toHalf(data, out = new Uint16Array(data.length)) {
-  for (let i = 0; i < data.length; i++) {
-    const v = data[i];
-    out[i] = v === Infinity ? HALF_INF : THREE.DataUtils.toHalfFloat(Math.min(v, 65504));
-  }
-  return out;
-}
+export { toHalf };
 
 export class ResidentNodes {
   // n: face resolution of every node; slots: how many nodes the array holds.
@@ -68,10 +61,12 @@ export class ResidentNodes {
     if (this.uniforms) this.uniforms.uGiCells.value = this.cellTexture;
   }
 
-  // A node's maps (Float32Array RGBA, N x 6N, rgb GI, a depth) into a slot.
+  // A node's maps (RGBA, N x 6N, rgb GI, a depth: half floats as a Uint16Array, or a
+  // Float32Array converted here) into a slot.
   upload(slot, data) {
     const at = slot * this.layerSize;
-    toHalf(data, this.texture.image.data.subarray(at, at + this.layerSize));
+    const layer = this.texture.image.data.subarray(at, at + this.layerSize);
+    if (data instanceof Uint16Array) layer.set(data); else toHalf(data, layer);
     this.texture.addLayerUpdate(slot);
     this.texture.needsUpdate = true;
   }

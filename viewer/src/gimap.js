@@ -1,0 +1,235 @@
+// GIMapTree: a GI map tree (a farm, or a published folder) on a three.js scene the app owns.
+//
+//   const gi = await GIMapTree.load('https://example.com/classroom/');
+//   const gltf = await new GLTFLoader().loadAsync(gi.sceneUrl);
+//   scene.add(gltf.scene);
+//   gi.attach(scene);                 // its standard and physical materials get the GI
+//   renderer.setAnimationLoop(() => renderer.render(scene, camera)); // attach updates per frame
+//   ...
+//   gi.dispose();
+//
+// The app renders direct light (its own lights, or addManifestLights); the tree adds the
+// indirect light: per fragment the blended warp of the nodes around it (DESIGN.md, "Warping in
+// the viewer"). Events: 'ready' (the first GI is on screen), 'nodeready' (a node the farm
+// rendered), 'lightschanged' (any visitor's light change, or a published state chosen).
+import * as THREE from 'three';
+
+import { GIClient, GPU_BUDGET_BYTES } from './gi/client.js';
+import { assignReflection, disposeShared, reflectionUniforms } from './gi/cubes.js';
+import { patchMaterial, takesGi, unpatchMaterial } from './gi/material.js';
+import { FarmSource, folderUrl, StaticSource } from './gi/sources.js';
+import { VIEWS } from './shaders/gi_warp.glsl.js';
+import { skyBox } from './sky.js';
+
+// GI modes: off, copy (the paper's baseline without parallax), warp (the blended warp) and
+// single node (the paper's ranked references alone, the warp before the blend).
+export const MODES = { off: 0, copy: 1, warp: 2, 'single node': 3 };
+export { VIEWS };
+
+const MANIFEST = 'gimap.json';
+
+// The manifest at `url`: a published folder's gimap.json, else a farm's /api/v1/scene (asked
+// for at once, so neither costs the other a round trip). {manifest, source}.
+export async function loadManifest(url = './') {
+  const base = folderUrl(url);
+  const get = async (path) => {
+    const r = await fetch(new URL(path, base));
+    if (!r.ok) throw new Error(`${new URL(path, base).href}: ${r.status}`);
+    return r.json();
+  };
+  const [published, farm] = await Promise.allSettled([get(MANIFEST), get('api/v1/scene')]);
+  if (farm.status === 'fulfilled') return { manifest: farm.value, source: new FarmSource(base) };
+  if (published.status !== 'fulfilled') {
+    throw new Error(`no GI map tree at ${base}: neither ${MANIFEST} (a published folder) `
+                    + `nor api/v1/scene (a farm) answered (${published.reason.message})`);
+  }
+  const manifest = published.value;
+  if (manifest.farm) { // a published folder that names a farm: renders and light changes there
+    try {
+      const farmBase = folderUrl(new URL(manifest.farm, base).href);
+      const r = await fetch(new URL('api/v1/scene', farmBase));
+      if (r.ok) {
+        // The farm's answers and light state; the scene's files from the folder (its host, a
+        // CDN, serves them).
+        const files = { gltf_url: manifest.gltf_url, world_url: manifest.world_url, view: manifest.view };
+        return { manifest: { ...(await r.json()), ...files, folder: base }, source: new FarmSource(farmBase) };
+      }
+    } catch (err) {
+      console.warn(`gimap: the farm ${manifest.farm} did not answer; the published maps only`, err);
+    }
+  }
+  return { manifest, source: new StaticSource(base, manifest) };
+}
+
+export class GIMapTree extends THREE.EventDispatcher {
+  // url: a farm (its address) or a published folder; options.budgetBytes: GPU memory of the
+  // resident nodes (default 8 MiB); options.decodeInWorker: decode maps off the main thread
+  // (default true).
+  static async load(url = './', options = {}) {
+    const { manifest, source } = await loadManifest(url);
+    const tree = new GIMapTree(manifest, source, options);
+    if (source.isStatic) await source.index(manifest.light_key);
+    return tree;
+  }
+
+  constructor(manifest, source, { budgetBytes = GPU_BUDGET_BYTES, decodeInWorker = true } = {}) {
+    super();
+    this.manifest = manifest;
+    this.source = source;
+    this.client = new GIClient(manifest, source, budgetBytes, { decodeInWorker });
+    this.space = this.client.space; // the one Blender <-> three.js conversion
+    this.uniforms = { ...reflectionUniforms(), uGiMode: { value: MODES.warp }, uGiView: { value: 0 },
+                      uGiCamera: { value: new THREE.Vector3() },
+                      uGiToBlender: { value: new THREE.Matrix4().set(...this.space.inverseElements()) } };
+    Object.assign(this.uniforms, this.client.ensureResident(manifest.resolution).uniforms);
+    const diagonal = Math.hypot(...manifest.bounds.max.map((v, a) => v - manifest.bounds.min[a]));
+    this.uniforms.uGiReach.value = diagonal; // how far a reflected ray is marched
+    this.materials = new Set();
+    this.attached = [];
+    this.sky = null;
+    this.lastUpdate = null;
+    this.lastPosition = null;
+    this.ready = false;
+    this.disposed = false;
+    this.client.firstShown.then(() => {
+      if (this.disposed) return;
+      this.ready = true;
+      this.dispatchEvent({ type: 'ready' });
+    });
+    this.client.onLights((lights, lightKey) => this.dispatchEvent({ type: 'lightschanged', lights, lightKey }));
+    const onEvent = this.client.onEvent.bind(this.client);
+    this.client.onEvent = (event) => {
+      onEvent(event);
+      if (event.type === 'node_ready') this.dispatchEvent({ type: 'nodeready', key: event.key, level: event.level });
+    };
+    this.client.connect();
+  }
+
+  // The URL of one of the tree's files (the manifest's relative URLs resolve against the tree).
+  url(path) {
+    return path ? new URL(path.replace(/^\//, ''), this.manifest.folder || this.source.base).href : null;
+  }
+
+  get sceneUrl() { return this.url(this.manifest.gltf_url); }
+
+  get isStatic() { return this.source.isStatic; }
+
+  // The light states a published folder holds (a farm's: the current one).
+  get lightKeys() { return this.source.isStatic ? this.source.lightKeys() : [this.client.lightKey]; }
+
+  get lightKey() { return this.client.lightKey; }
+
+  // GPU memory of the resident nodes, in bytes.
+  get residentBytes() { return this.client.resident.bytes; }
+
+  set mode(name) {
+    if (!(name in MODES)) throw new RangeError(`GI mode ${name}: one of ${Object.keys(MODES).join(', ')}`);
+    this.uniforms.uGiMode.value = MODES[name];
+  }
+
+  get mode() { return Object.keys(MODES).find((m) => MODES[m] === this.uniforms.uGiMode.value); }
+
+  set view(name) {
+    if (!(name in VIEWS)) throw new RangeError(`GI view ${name}: one of ${Object.keys(VIEWS).join(', ')}`);
+    this.uniforms.uGiView.value = VIEWS[name];
+  }
+
+  get view() { return Object.keys(VIEWS).find((v) => VIEWS[v] === this.uniforms.uGiView.value); }
+
+  // Give `root`'s standard and physical materials the GI; with `auto` (default) the tree
+  // updates itself from the rendering camera (root.onBeforeRender, root a Scene). Returns the
+  // materials patched and those left alone ({material, mesh} each).
+  attach(root, { auto = true } = {}) {
+    const patched = [];
+    const skipped = [];
+    root.traverse((o) => {
+      if (!o.isMesh) return;
+      for (const m of Array.isArray(o.material) ? o.material : [o.material]) {
+        if (patchMaterial(m, this.uniforms)) {
+          if (!this.materials.has(m)) patched.push(m);
+          this.materials.add(m);
+        } else if (m && !takesGi(m)) skipped.push({ material: m, mesh: o });
+      }
+    });
+    const previous = root.onBeforeRender;
+    if (auto && root.isScene) {
+      root.onBeforeRender = (renderer, scene, camera, ...rest) => {
+        previous.call(root, renderer, scene, camera, ...rest);
+        this.update(camera);
+      };
+    }
+    this.attached.push({ root, previous });
+    return { patched, skipped };
+  }
+
+  // The world's sky as a background box (null when the world is dark); reflected rays that
+  // leave the scene see it too.
+  async loadSky() {
+    if (this.sky || !this.manifest.world_url) return this.sky;
+    const sky = await skyBox(this.url(this.manifest.world_url), this.uniforms.uGiToBlender);
+    if (!sky || this.disposed) return null;
+    this.sky = sky;
+    this.uniforms.uGiSky.value = sky.material.uniforms.uSky.value;
+    this.uniforms.uGiSkyN.value = sky.material.uniforms.uSkyN.value;
+    this.uniforms.uGiHasSky.value = true;
+    return sky;
+  }
+
+  // Per frame, from the camera the frame is rendered with (attach does it on its own).
+  // dt: seconds since the last update (default: measured).
+  update(camera, dt) {
+    if (this.disposed) return;
+    const now = performance.now();
+    const step = dt ?? (this.lastUpdate === null ? 0 : Math.min((now - this.lastUpdate) / 1000, 0.1));
+    this.lastUpdate = now;
+    camera.updateMatrixWorld();
+    const position = new THREE.Vector3().setFromMatrixPosition(camera.matrixWorld);
+    const velocity = this.lastPosition && step > 0
+      ? position.clone().sub(this.lastPosition).divideScalar(Math.max(step, 1e-3)) : new THREE.Vector3();
+    this.lastPosition = position;
+    const { client } = this;
+    client.update(position.toArray(), velocity.toArray(), step);
+    const forward = camera.getWorldDirection(new THREE.Vector3());
+    const a = client.references(this.space.toBlender(position.toArray()),
+                                this.space.directionToBlender(forward.toArray()));
+    if (client.resident) client.resident.setReferences(a.refs.map((r) => r.slot), a.fallback ? a.fallback.slot : -1);
+    assignReflection(this.uniforms, a.refs.find((r) => r.radiance) || null);
+    this.uniforms.uGiCamera.value.copy(position);
+  }
+
+  // Ask for the camera's nodes now and wait until the first are shown, at most `ms`.
+  async prefetch(camera, ms = 1500) {
+    this.update(camera, 0);
+    await Promise.race([this.client.firstShown, new Promise((r) => { setTimeout(r, ms); })]);
+  }
+
+  // A published light state (isStatic; one of lightKeys): its GI from the folder's maps.
+  setLightState(key) { return this.client.setLightKey(key); }
+
+  // A dynamic light's change for every visitor (a farm; the operator's token): the farm's answer.
+  changeLight(name, update, token = null) { return this.source.changeLight(name, update, token); }
+
+  // Frees every texture, listener and connection, and gives the materials back as they were.
+  dispose() {
+    if (this.disposed) return;
+    this.disposed = true;
+    // Each material is given back as it was, and its GI program freed (three keeps a
+    // material's programs until the material is disposed; it compiles what it needs next time).
+    for (const m of this.materials) {
+      unpatchMaterial(m);
+      m.dispose();
+    }
+    this.materials.clear();
+    for (const { root, previous } of this.attached) root.onBeforeRender = previous;
+    this.attached = [];
+    if (this.sky) {
+      this.sky.removeFromParent();
+      this.sky.geometry.dispose();
+      this.sky.material.uniforms.uSky.value.dispose();
+      this.sky.material.dispose();
+      this.sky = null;
+    }
+    this.client.dispose();
+    disposeShared();
+  }
+}
