@@ -130,23 +130,26 @@ def test_published_viewer_on_nginx_shows_the_farms_frame(browser, cornell_store,
     page.close()
 
 
-@pytest.mark.parametrize("three", THREE_VERSIONS)
+@pytest.mark.parametrize("three, worker", [(v, True) for v in THREE_VERSIONS]
+                         + [(THREE_VERSIONS[-1], False)])
 def test_a_plain_three_app_shows_gi_from_the_package_and_disposes_cleanly(browser, host, user_apps,
-                                                                         three, artifacts):
+                                                                         three, worker, artifacts):
+    """The oldest and the newest three.js of the range, maps decoded in the worker; and where
+    no worker is wanted, on the main thread."""
     _, tarball = user_apps
     page = browser.new_page(viewport={"width": 256, "height": 192})
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(f"{host.base}/apps/{three}/index.html?tree=/tree/")
+    page.goto(f"{host.base}/apps/{three}/index.html?tree=/tree/&worker={int(worker)}")
     page.wait_for_function("window.result && (window.result.ready || window.result.error)",
                            timeout=90000)
     result = page.evaluate("window.result")
     assert result["error"] is None, result["error"]
     assert result["isStatic"] and result["patched"] > 0
     seen = page.evaluate("window.measure()")
-    page.screenshot(path=str(artifacts / f"publish_user_app_three_{three}.png"))
+    page.screenshot(path=str(artifacts / f"publish_user_app_three_{three}_worker_{int(worker)}.png"))
     assert seen["resident"] > 0 and seen["bytes"] > 0
-    assert seen["worker"]  # decoded off the main thread, unbundled too
+    assert seen["worker"] == worker  # off the main thread, unbundled too (or not, when asked)
     assert seen["warp"] > seen["off"] + 5, seen  # the GI lights the box
     after = page.evaluate("window.disposeAll()")
     before = result["before"]

@@ -2,9 +2,11 @@
 // uniforms; the nodes' own maps live in the resident set's texture array (nodes.js).
 import * as THREE from 'three';
 
-// A node's maps as a float texture N wide and 6N high: rgb = GI, a = planar depth.
+// A cube as a texture N wide and 6N high (a node's maps: rgb = GI, a = planar depth; its
+// radiance; the sky): half floats from a Uint16Array, else float.
 export function cubeTexture(n, data) {
-  const tex = new THREE.DataTexture(data, n, 6 * n, THREE.RGBAFormat, THREE.FloatType);
+  const type = data instanceof Uint16Array ? THREE.HalfFloatType : THREE.FloatType;
+  const tex = new THREE.DataTexture(data, n, 6 * n, THREE.RGBAFormat, type);
   tex.minFilter = tex.magFilter = THREE.NearestFilter;
   tex.generateMipmaps = false;
   tex.flipY = false;

@@ -1,7 +1,7 @@
 // Decoding a node's rgbe8 maps into what the resident set uploads: {n, half (Uint16Array RGBA:
-// GI, depth), radiance (Float32Array RGBA) or null}. In a worker (decode_worker.js) by default,
-// so the main thread only uploads; on the main thread where workers are not available, or
-// when asked (`inWorker: false`, the benchmark's "before").
+// GI, depth), radiance (Uint16Array RGBA half floats, the reflection probe) or null}. In a
+// worker (decode_worker.js) by default, so the main thread only uploads; on the main thread
+// where workers are not available, or when asked (`inWorker: false`, the benchmark's before).
 import { decodeRgbe8 } from '../core/encoding.js';
 import { toHalf } from '../core/half.js';
 
@@ -9,12 +9,13 @@ import { toHalf } from '../core/half.js';
 export async function decodePng(blob) {
   const bitmap = await createImageBitmap(blob, { colorSpaceConversion: 'none',
                                                 premultiplyAlpha: 'none' });
-  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+  const { width, height } = bitmap; // 0 once closed
+  const canvas = new OffscreenCanvas(width, height);
   const ctx = canvas.getContext('2d', { willReadFrequently: true });
   ctx.drawImage(bitmap, 0, 0);
-  const { data } = ctx.getImageData(0, 0, bitmap.width, bitmap.height);
+  const { data } = ctx.getImageData(0, 0, width, height);
   bitmap.close();
-  return decodeRgbe8(data, bitmap.width, bitmap.height);
+  return decodeRgbe8(data, width, height);
 }
 
 export class Decoder {
@@ -55,7 +56,7 @@ export class Decoder {
 
   async here(blob) {
     const { n, data, radiance } = await decodePng(blob);
-    return { n, half: toHalf(data), radiance };
+    return { n, half: toHalf(data), radiance: radiance ? toHalf(radiance) : null };
   }
 
   decode(blob) {

@@ -8,14 +8,16 @@ self.onmessage = async ({ data: { id, blob } }) => {
   try {
     const bitmap = await createImageBitmap(blob, { colorSpaceConversion: 'none',
                                                   premultiplyAlpha: 'none' });
-    const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+    const { width, height } = bitmap; // 0 once closed
+    const canvas = new OffscreenCanvas(width, height);
     const ctx = canvas.getContext('2d', { willReadFrequently: true });
     ctx.drawImage(bitmap, 0, 0);
-    const { data } = ctx.getImageData(0, 0, bitmap.width, bitmap.height);
-    const { n, data: texels, radiance } = decodeRgbe8(data, bitmap.width, bitmap.height);
+    const { data } = ctx.getImageData(0, 0, width, height);
     bitmap.close();
+    const { n, data: texels, radiance } = decodeRgbe8(data, width, height);
     const half = toHalf(texels);
-    self.postMessage({ id, n, half, radiance }, [half.buffer, ...(radiance ? [radiance.buffer] : [])]);
+    const glossy = radiance ? toHalf(radiance) : null;
+    self.postMessage({ id, n, half, radiance: glossy }, [half.buffer, ...(glossy ? [glossy.buffer] : [])]);
   } catch (err) {
     self.postMessage({ id, error: String(err && err.message || err) });
   }
