@@ -113,10 +113,19 @@ def test_a_change_the_store_cannot_record_is_not_made(store):
             (made[-1]["light_key"] if made else before["light_key"])
 
 
+CHANGE_S = 1.5
+
+
 def test_new_places_are_rendered_while_the_lights_keep_changing(cornell_blend, tmp_path):
     """A light change re-renders every node that has maps, the root first: with changes
     coming faster than that takes, the places visitors stand in must still get theirs
-    (farm/tasks.py: visitors' work between refreshes). One worker; a change every half second."""
+    (farm/tasks.py: visitors' work between refreshes). One worker; a change every CHANGE_S
+    seconds: faster than the re-render of every node with maps (about 15 renders), slower than
+    one render. (A task is for the light state it was queued under: when the lights change
+    faster than one render takes, a visitor's task is outdated before a worker takes it and is
+    asked for again by the next request, so nothing completes; on this machine a render takes
+    0.6 to 0.8 s, and a change every 0.5 s starved the visitors at the commit before this one
+    too. The dynamic lights' bases of issue 29 make such intensity changes render nothing.)"""
     store = tmp_path / "store"
     run_farm("bake", cornell_blend, "--out", store, "--depth", "2", "--levels", "1", "--res",
              "16", "--samples", "8", "--no-denoise", check=True)
@@ -132,7 +141,7 @@ def test_new_places_are_rendered_while_the_lights_keep_changing(cornell_blend, t
 
         def change_lights():  # each change a light state never seen: everything re-renders
             energy = 20.0
-            while not stop.wait(0.5):
+            while not stop.wait(CHANGE_S):
                 energy += 1.0
                 httpx.put(server.base + f"{API}/lights/{LIGHT}", json={"energy": energy},
                           timeout=30)

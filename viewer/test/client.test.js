@@ -130,9 +130,10 @@ test('light changes apply in the farm\'s order; a hello re-syncs whatever was mi
 });
 
 test('a failed map download is asked for again, once however many failed', async () => {
-  const client = new GIClient(manifest);
+  const client = new GIClient(manifest, 'http://farm.test/');
   const realFetch = globalThis.fetch;
-  globalThis.fetch = async () => ({ ok: false, status: 503 });
+  const asked = [];
+  globalThis.fetch = async (url) => { asked.push(url); return { ok: false, status: 503 }; };
   let relocated = 0;
   client.relocate = () => { relocated++; return Promise.resolve(); };
   try {
@@ -141,6 +142,7 @@ test('a failed map download is asked for again, once however many failed', async
     assert.equal(await client.apply(1, { served: served(8), pending: [], nodes: [served(9), served(10)], cells: [] }), false);
     await new Promise((resolve) => { setTimeout(resolve, 50); });
     assert.equal(client.stats.failedDownloads, 3);
+    assert.ok(asked.includes('http://farm.test/maps/8'), asked); // asked of the farm, and refused
     assert.equal(relocated, 0); // not at once: the farm gets a moment
     await new Promise((resolve) => { setTimeout(resolve, 1100); });
     assert.equal(relocated, 1);
