@@ -26,9 +26,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from . import octree as oct
@@ -69,8 +68,6 @@ class Summary:
     removed: int = 0
     bytes_written: int = 0
     total_bytes: int = 0
-    index_bytes: int = 0
-    per_light: dict = field(default_factory=dict)
 
     def line(self) -> str:
         return (f"published {self.nodes} node map(s) of {len(self.light_keys)} light state(s) to "
@@ -118,26 +115,22 @@ def read_light_keys(path: Path, store: Store) -> list[str]:
 
 
 class _Writer:
-    """Content-named files into OUT: written once (atomically), counted."""
+    """Files into OUT, each written once (atomically) and counted."""
 
     def __init__(self, out: Path, summary: Summary):
         self.out, self.summary, self.named = out, summary, set()
 
-    def put(self, relpath: str, data: bytes | None = None, source: Path | None = None,
-            content_named: bool = True) -> str:
-        """Write ``data`` (or copy ``source``) to ``relpath`` unless it is there: a content-named
-        file by its name, any other by its bytes."""
+    def put(self, relpath: str, data, content_named: bool = True) -> str:
+        """Write ``data`` (bytes, or a function making them, called only when the file must be
+        written) to ``relpath`` unless it is there: a content-named file by its name (atomic
+        writes leave no partial file under it), any other by its bytes."""
         path = self.out / relpath
         self.named.add(relpath)
-        if path.is_file() and (path.read_bytes() == data if not content_named
-                               else data is None or path.stat().st_size == len(data)):
+        if path.is_file() and (content_named or path.read_bytes() == data):
             self.summary.kept += 1
         else:
             with atomic_path(path) as tmp:
-                if data is not None:
-                    tmp.write_bytes(data)
-                else:
-                    shutil.copyfile(source, tmp)
+                tmp.write_bytes(data() if callable(data) else data)
             self.summary.written += 1
             self.summary.bytes_written += path.stat().st_size
         self.summary.total_bytes += path.stat().st_size
@@ -184,7 +177,6 @@ def publish(store_root, out, light_keys: list[str] | None = None, max_level: int
         for light in light_keys:
             indexes[light], count = _publish_light(store, files, tree, light, max_level)
             states[light] = store.light_state(light)
-            summary.per_light[light] = count
             summary.nodes += count
         if summary.nodes == 0:
             raise PublishError("nothing to publish: no node has maps for "
@@ -201,7 +193,6 @@ def publish(store_root, out, light_keys: list[str] | None = None, max_level: int
                         gltf, world, view)
     if viewer is not None:
         _copy_viewer(Path(viewer), out, files)
-    summary.index_bytes = sum((out / p).stat().st_size for p in indexes.values())
     body.update({"format": FORMAT, "published": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                 time.gmtime(clock())),
                  "levels": tree.depth if max_level is None else max_level,
@@ -224,17 +215,24 @@ def _publish_light(store: Store, files: _Writer, tree: oct.Octree, light: str,
     rows = store.db.execute("SELECT key, content_hash FROM maps WHERE light_key = ? AND "
                             "status = ? ORDER BY key", (light, BAKED)).fetchall()
     source = Path(store.root) / PUBLISHED_NAME
+    centres = {node.key: node.centre for node in store.nodes()}  # one query, not one a node
+
+    def encoded(key: int, rel: str) -> bytes:
+        """The farm's published file when it is there and whole, else the maps encoded (a
+        store baked by the CLI, or a damaged file)."""
+        data = (source / rel).read_bytes() if (source / rel).is_file() else None
+        return data if data is not None and rgbe8.png_intact(data) else \
+            encode_maps(store.read_map(key, light))
+
     nodes = []
     for key, content_hash in rows:
         if (below is not None and key >= below) or not content_hash:
             continue
         rel = published_relpath(light, key, content_hash, "png")
-        data = (source / rel).read_bytes() if (source / rel).is_file() else None
-        if data is None or not rgbe8.png_intact(data):  # a store baked by the CLI, or damaged
-            data = encode_maps(store.read_map(key, light))
-        files.put(f"maps/{rel}", data)
-        centre = [float(f"{c:.9g}") for c in store.node_centre(key)]
-        nodes.append([int(key), content_hash, *centre])
+        files.put(f"maps/{rel}", lambda key=key, rel=rel: encoded(key, rel))
+        centre = centres.get(key)
+        centre = tree.node_centre(key) if centre is None else centre
+        nodes.append([int(key), content_hash, *(float(f"{c:.9g}") for c in centre)])
     index = {"format": FORMAT, "light_key": light, "depth": tree.depth,
              "encoding": ENCODING, "nodes": nodes}
     return files.put_named(f"nodes/{light}", ".json",

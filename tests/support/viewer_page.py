@@ -7,10 +7,13 @@ import cv2
 import numpy as np
 
 
-def open_viewer(browser, base: str, viewport: dict):
-    """A page on the farm at ``base`` once the viewer shows GI (asserting it raised no error),
-    its panel and stats hidden, the first maps faded in."""
+def open_viewer(browser, base: str, viewport: dict, on_request=None):
+    """A page on the viewer at ``base`` (a farm, or a published folder) once it shows GI
+    (asserting it raised no error), its panel and stats hidden, the first maps faded in.
+    ``on_request(url)`` sees every request the page makes, from its first."""
     page = browser.new_page(viewport=viewport)
+    if on_request is not None:
+        page.on("request", lambda r: on_request(r.url))
     page.goto(f"{base}/")
     page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || "
                            "window.__gimap.error)", timeout=90000)

@@ -20,12 +20,14 @@ import numpy as np
 import pytest
 
 from helpers import ROOT, TEST_VIEWER, FarmServer, run_farm
-from support.nginx import IMMUTABLE, Nginx
+from support.nginx import Nginx
+from support.viewer_page import open_viewer
 
 VIEWER = ROOT / "viewer"
 USER_APP = Path(__file__).with_name("user_app") / "index.html"
 #: The oldest and the newest three.js of the package's peer range (viewer/package.json).
 THREE_VERSIONS = ("0.170.0", "0.187.0")
+SMALL = {"width": 240, "height": 180}
 
 
 @pytest.fixture(scope="module")
@@ -66,19 +68,16 @@ def host(published, user_apps, tmp_path_factory):
         yield nginx
 
 
-def gi_only_frame(page) -> np.ndarray:
-    """The viewer's GI view at its scene camera, as an RGB array."""
+def gi_only_frame(browser, base: str, size: dict):
+    """The viewer at ``base`` (its page, to go on with) and its GI view at the scene camera,
+    as an RGB array."""
     from PIL import Image
-    page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || window.__gimap.error)",
-                           timeout=90000)
-    assert page.evaluate("window.__gimap.error || ''") == ""
-    page.evaluate("window.__gimap.setView('GI only');"
-                  "document.querySelector('.lil-gui').style.display = 'none';"
-                  "document.getElementById('stats').style.display = 'none'")
+    page = open_viewer(browser, base, size)
+    page.evaluate("window.__gimap.setView('GI only')")
     page.wait_for_function("window.__gimap.client.fade >= 1 && window.__gimap.client.queue.length === 0"
                            " && window.__gimap.client.downloading === 0", timeout=60000)
     time.sleep(1.0)
-    return np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+    return page, np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
 
 
 def test_the_folder_is_complete_and_content_named(published):
@@ -96,15 +95,11 @@ def test_the_folder_is_complete_and_content_named(published):
 
 def test_published_viewer_on_nginx_shows_the_farms_frame(browser, cornell_store, host, artifacts):
     root, _ = cornell_store
-    size = {"width": 240, "height": 180}
+    size = SMALL
     with FarmServer(root, workers=0) as farm:
-        page = browser.new_page(viewport=size)
-        page.goto(f"{farm.base}/")
-        on_farm = gi_only_frame(page)
+        page, on_farm = gi_only_frame(browser, farm.base, size)
         page.close()
-    page = browser.new_page(viewport=size)  # the farm is gone: nginx alone from here on
-    page.goto(f"{host.base}/tree/")
-    static = gi_only_frame(page)
+    page, static = gi_only_frame(browser, f"{host.base}/tree", size)  # nginx alone from here on
     assert page.evaluate("window.__gimap.state.source") == "published folder"
     from skimage.metrics import structural_similarity
     ssim = structural_similarity(on_farm, static, channel_axis=2)
@@ -179,12 +174,8 @@ def test_a_folder_with_two_light_states_switches_between_them(browser, cornell_s
     run_farm("publish", root, site, "--lights", tmp_path / "lights.json", "--viewer", TEST_VIEWER,
              check=True)
     with Nginx(tmp_path / "nginx", {"/site/": (site, None)}) as nginx:
-        page = browser.new_page(viewport={"width": 240, "height": 180})
         asked = []
-        page.on("request", lambda r: asked.append(r.url))
-        page.goto(f"{nginx.base}/site/")
-        page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || window.__gimap.error)",
-                               timeout=90000)
+        page = open_viewer(browser, f"{nginx.base}/site", SMALL, asked.append)
         assert page.evaluate("window.__gimap.gi.lightKeys") == [old, new]
         name = next(iter(dimmed))
         before = page.evaluate(f"window.__gimap.state.lights[{name!r}].intensity")
@@ -207,13 +198,8 @@ def test_a_folder_naming_a_farm_takes_its_renders_and_light_changes_from_it(brow
         with FarmServer(root, "--allowed-origins", nginx.base, workers=0) as farm:
             run_farm("publish", root, site, "--farm", f"{farm.base}/", "--viewer", TEST_VIEWER,
                      check=True)
-            page = browser.new_page(viewport={"width": 240, "height": 180})
             asked = []
-            page.on("request", lambda r: asked.append(r.url))
-            page.goto(f"{nginx.base}/site/")
-            page.wait_for_function("window.__gimap && (window.__gimap.state.giReady || window.__gimap.error)",
-                                   timeout=90000)
-            assert page.evaluate("window.__gimap.error || ''") == ""
+            page = open_viewer(browser, f"{nginx.base}/site", SMALL, asked.append)
             assert page.evaluate("window.__gimap.state.source") == "farm"
             assert any(u.startswith(f"{farm.base}/api/v1/around") for u in asked)
             assert any(u.startswith(f"{farm.base}/maps/") for u in asked)

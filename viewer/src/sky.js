@@ -1,7 +1,7 @@
 // The world's sky as a background box, shared by the viewer and the probe-grid page.
 import * as THREE from 'three';
 
-import { decodePng } from './gi/client.js';
+import { decodePng } from './gi/decode.js';
 import { cubeTexture } from './gi/cubes.js';
 import { faceFunctions } from './shaders/gi_warp.glsl.js';
 

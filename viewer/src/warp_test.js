@@ -3,7 +3,7 @@
 // reference (addon/core/blend.py and warp.py).
 import * as THREE from 'three';
 
-import { decodePng } from './gi/client.js';
+import { decodePng } from './gi/decode.js';
 import { ResidentNodes } from './gi/nodes.js';
 import { functions } from './shaders/gi_warp.glsl.js';
 

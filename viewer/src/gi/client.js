@@ -36,9 +36,6 @@ const DOWNLOADS = 6;
 // A map download that failed (the network, a farm restarting) is asked for again after this.
 export const RETRY_MS = 1000;
 
-// The rgbe8 PNG on this thread (the sky, the warp test page); the maps go through a Decoder.
-export { decodePng } from './decode.js';
-
 export class GIClient {
   // source: a FarmSource or StaticSource (gi/sources.js), or a farm's base URL.
   // decodeInWorker: decode the maps off the main thread (gi/decode.js).

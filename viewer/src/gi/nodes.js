@@ -13,7 +13,6 @@ export const DEFAULT_SLOTS = 128;
 // around the camera (cells outside it take the fallback).
 export const MAX_WINDOW = 32;
 
-export { toHalf };
 
 export class ResidentNodes {
   // n: face resolution of every node; slots: how many nodes the array holds.
