@@ -78,37 +78,52 @@ def test_crossing_nodes_costs_one_locate_each_and_a_prefetch_at_most(page):
 
 
 def test_asks_during_a_slow_locate_collapse_and_a_late_answer_is_never_shown(page):
-    """The first locate is held 1.5 s by the network; two more asks meanwhile become one, for
-    the latest position; the view ends on that position's node, and an answer older than the
-    one shown is refused."""
-    held = {"n": 0}
+    """The first locate is held by the network until two more asks have been made; those become
+    one, for the latest position; the view ends on that position's node, and an answer older
+    than the one shown is refused. The first request is released by the page itself after its
+    third move, not after a fixed time: on a busy machine two frames can take longer than any
+    fixed hold. Prefetches are off here (OrbitControls' damping moves the camera a little after
+    each jump, and a prefetch near a face is a request of its own); test_crossing_nodes counts
+    them."""
+    held = []
 
-    def slow_first(route):
-        held["n"] += 1
-        if held["n"] == 1:
-            time.sleep(1.5)
-        route.continue_()
+    def hold_first(route):
+        if held:
+            route.continue_()
+        else:
+            held.append(route)
 
-    page.route("**/api/v1/around*", slow_first)
+    def release():
+        if held:
+            held[0].continue_()
+
+    page.expose_function("releaseFirstLocate", release)
+    page.route("**/api/v1/around*", hold_first)
     before = len(page.locates)
     result = page.evaluate("""async () => {
         const g = window.__gimap, c = g.client;
+        c.prefetch = async () => {};
         const frame = () => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)));
         const go = async (p) => { g.camera.position.set(...p);
                                   g.controls.target.set(p[0] - 1, p[1], p[2]); await frame(); };
+        const asked0 = c.asked;
         await go([-0.5, 0.5, 0.5]);   // a new leaf: its locate is held by the network
         await go([0.5, 0.5, 0.5]);    // two more leaves while it is held ...
         await go([0.5, 1.5, -0.5]);   // ... the latest wins (three.js coordinates)
+        await window.releaseFirstLocate();
         while (c.locating) await c.locating;
         for (let i = 0; i < 600 && c.shown < c.asked; i++) await frame();  // maps downloading
         const shownKey = c.current.key, shownSeq = c.shown;
         const stale = { leaf: 1, light_key: c.lightKey, served: { key: 1, level: 0, url: 'x' } };
         const applied = await c.apply(shownSeq - 1, stale);  // an older answer arriving late
         return { leaf: c.served.leaf, shownKey, keyAfter: c.current.key, applied,
+                 batches: c.asked - asked0,
                  expected: c.tree.locateKey(c.space.toBlender([0.5, 1.5, -0.5])) };
     }""")
     page.unroute("**/api/v1/around*")
-    assert len(page.locates) - before == 2, page.locates[before:]  # three asks, two requests
+    assert held, "the first locate never reached the network"
+    assert result["batches"] == 2, result  # three asks, two batches ...
+    assert len(page.locates) - before == 2, page.locates[before:]  # ... and two requests
     assert all("/api/v1/around" in u for u in page.locates[before:])
     assert result["leaf"] == result["expected"], result
     assert result["applied"] is False and result["keyAfter"] == result["shownKey"]
