@@ -85,6 +85,8 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
                    help="denoise the GI pass with OpenImageDenoise")
     p.add_argument("--glossy", action=argparse.BooleanOptionalAction, default=d.glossy,
                    help="also store the radiance each node sees (Cycles Combined): the reflection probe that mirrors and metals show in the viewer; left out when no material is glossy")
+    p.add_argument("--bases", action=argparse.BooleanOptionalAction, default=d.bases,
+                   help="also store a GI basis per dynamic light (that light alone, unit energy, white) and the rest, so that a light's energy, colour and on/off scale the maps with no render; one more render per dynamic light")
     p.add_argument("--no-prebake", action="store_true",
                    help="set up the store (index, lights, settings, scene.glb) and bake nothing: "
                         "the farm renders every node on demand")
@@ -217,7 +219,7 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     try:
         settings = BakeSettings(resolution=args.res, samples=args.samples,
                                 noise_threshold=args.noise_threshold, max_bounces=args.bounces,
-                                denoise=args.denoise, glossy=args.glossy)
+                                denoise=args.denoise, glossy=args.glossy, bases=args.bases)
         depth = check_depth(args.depth)
     except SettingsError as err:
         raise InputError(str(err)) from None

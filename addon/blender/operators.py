@@ -56,6 +56,15 @@ def planned_nodes(context) -> list[int]:
                                  rings=not g.adaptive)
 
 
+def basis_count(context) -> int:
+    """GI bases a node gets beyond its one map: one per dynamic light (and the rest) when the
+    panel's Light Bases is on; what estimate_bake needs."""
+    if not context.scene.gimap.bases:
+        return 0
+    return sum(1 for o in context.scene.objects
+               if o.type == "LIGHT" and o.get(lights.DYNAMIC_PROP))
+
+
 def bake_command(blend: Path, out: Path, args: list[str], context=None) -> tuple[list, dict]:
     """Command line and environment of a background bake of ``blend`` into ``out``.
 
@@ -298,7 +307,7 @@ class GIMAP_OT_calibrate(bpy.types.Operator):
         g.seconds_per_face = render.calibrate(context.scene, g.bake_settings(),
                                             tree.node_centre(1))
         est = core_overlay.estimate_bake(len(planned_nodes(context)), g.seconds_per_face,
-                                         g.resolution)
+                                         g.resolution, basis_count(context))
         self.report({"INFO"}, f"About {est['seconds']:.0f}s and {est['bytes'] / 2**20:.1f} MiB")
         return {"FINISHED"}
 

@@ -53,7 +53,8 @@ class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
         layout.label(text=f"{nodes} nodes to prebake, {8 ** g.max_depth} leaves")
         row = layout.row(align=True)
         if g.seconds_per_face > 0:
-            est = core_overlay.estimate_bake(nodes, g.seconds_per_face, g.resolution)
+            est = core_overlay.estimate_bake(nodes, g.seconds_per_face, g.resolution,
+                                             operators.basis_count(context))
             row.label(text=f"≈ {est['seconds']:.0f} s, {est['bytes'] / 2 ** 20:.1f} MiB")
         row.operator("gimap.calibrate", text="Estimate", icon="TIME")
         row = layout.row(align=True)
@@ -129,6 +130,13 @@ class GIMAP_PT_lights(GIMAP_PanelMixin, bpy.types.Panel):
                               icon="CHECKBOX_HLT" if dynamic else "CHECKBOX_DEHLT",
                               depress=dynamic)
             op.light = obj.name
+        g = context.scene.gimap
+        dynamic = sum(1 for o in lights if o.get(DYNAMIC_PROP, False))
+        if dynamic:
+            self.layout.prop(g, "bases")
+            if g.bases:
+                self.layout.label(text=f"{dynamic + 1} GI bases a node: {dynamic + 1} renders "
+                                       f"a face, not 1", icon="INFO")
 
 
 class GIMAP_PT_output(GIMAP_PanelMixin, bpy.types.Panel):

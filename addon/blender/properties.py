@@ -36,6 +36,10 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                           description="OpenImageDenoise on the GI pass")
     glossy: BoolProperty(name="Reflections", default=_DEFAULTS.glossy,
                          description="Also store the radiance each node sees: reflections on mirrors and metals")
+    bases: BoolProperty(name="Light Bases", default=_DEFAULTS.bases,
+                        description="Also store a GI basis per dynamic light, so that its "
+                                    "energy, colour and on/off need no render (one more "
+                                    "render per dynamic light)")
     adaptive: BoolProperty(name="Adaptive", default=False,
                            description="Bake the whole tree to its depth, splitting a node only "
                                        "where its children's GI differs from what warping its "
@@ -58,7 +62,7 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
     def bake_settings(self) -> BakeSettings:
         return BakeSettings(resolution=self.resolution, samples=self.samples,
                             noise_threshold=self.noise_threshold, max_bounces=self.bounces,
-                            denoise=self.denoise, glossy=self.glossy)
+                            denoise=self.denoise, glossy=self.glossy, bases=self.bases)
 
     def cli_arguments(self, adaptive: bool | None = None) -> list[str]:
         """The bake CLI's arguments for these settings (the operator and CLI share one path).
@@ -69,7 +73,8 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
                 "--res", str(self.resolution), "--samples", str(self.samples),
                 "--noise-threshold", f"{self.noise_threshold:.6g}", "--bounces", str(self.bounces),
                 "--denoise" if self.denoise else "--no-denoise",
-                "--glossy" if self.glossy else "--no-glossy"]
+                "--glossy" if self.glossy else "--no-glossy",
+                "--bases" if self.bases else "--no-bases"]
         if self.bounds_source == "OBJECT" and self.bounds_object is not None:
             args += ["--bounds", self.bounds_object.name]
         if self.adaptive if adaptive is None else adaptive:

@@ -26,12 +26,13 @@ import bpy
 import numpy as np
 import OpenEXR
 
-from ..core import cube
+from ..core import bases, cube
 from ..core.exr import CubeMaps
 from ..core.settings import BakeSettings
 from ..core.tolerances import CYCLES_BACKGROUND_DEPTH
 from ..core import tempdirs
 from . import compat, device
+from .lights import dynamic_light_state
 from .scene_query import scene_diagonal, view_layer_of
 
 
@@ -299,27 +300,153 @@ def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSett
 
     A face that sees nothing (:func:`face_sees_nothing`) is stored as background (GI 0, depth
     +inf) without path tracing: the Diffuse Indirect pass is 0 wherever a camera ray hits
-    nothing.
+    nothing. With ``settings.bases`` and dynamic lights in the scene, the faces are rendered
+    once for ``rest`` (the dynamic lights hidden) and once per dynamic light alone
+    (:func:`alone`); the maps' GI is then the bases composed for the scene's light state.
     """
     configure(scene, settings)
+    empty = []
+    for face in range(6):
+        if should_cancel():
+            raise Cancelled()
+        empty.append(skip_background and face_sees_nothing(scene, cam, outdir, layer, centre,
+                                                           face, settings))
+    faces = lambda: _render_faces(scene, cam, outdir, layer, centre, settings, empty,
+                                  should_cancel)
+    dynamic = dynamic_light_state(scene) if settings.bases else {}
+    if not dynamic:
+        return faces()
+    with hidden([scene.objects[name] for name in dynamic]):
+        rest = faces()
+    gi, glossy = {bases.REST: rest.gi}, {bases.REST: rest.glossy}
+    for name in sorted(dynamic):
+        with alone(scene, scene.objects[name]):
+            maps = faces()
+        gi[name], glossy[name] = maps.gi, maps.glossy
+    return CubeMaps(bases.compose(gi, dynamic), rest.depth,
+                    bases.compose(glossy, dynamic) if settings.glossy else None,
+                    gi, glossy if settings.glossy else None)
+
+
+def _render_faces(scene, cam, outdir, layer, centre, settings, empty, should_cancel) -> CubeMaps:
+    """The six faces with the emitters as the scene has them now; ``empty[face]``: that face
+    sees nothing (stored as background, not rendered)."""
     n = settings.resolution
     gi, depth, glossy = [], [], []
     for face in range(6):
         if should_cancel():
             raise Cancelled()
-        if skip_background and face_sees_nothing(scene, cam, outdir, layer, centre, face,
-                                                 settings):
+        if empty[face]:
             g, d = np.zeros((n, n, 3), np.float32), np.full((n, n), np.inf, np.float32)
             gl = np.zeros((n, n, 3), np.float32) if settings.glossy else None
         else:
             g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
-            if _ADD_DIRECT.get(scene.name):
+            if _ADD_DIRECT.get(scene.name) and not _ALONE.get(scene.name):
                 g = g + render_unrendered_direct(scene, cam, outdir, layer, centre, face,
                                                  settings)
         gi.append(g)
         depth.append(d)
         glossy.append(gl)
     return CubeMaps(np.stack(gi), np.stack(depth), np.stack(glossy) if settings.glossy else None)
+
+
+#: Per scene name: a light is rendered alone (alone() is in progress).
+_ALONE: dict = {}
+
+
+@contextlib.contextmanager
+def hidden(objects):
+    """Hide ``objects`` from the render inside; each gets its own visibility back."""
+    with restored([(o, "hide_render") for o in objects]):
+        for o in objects:
+            o.hide_render = True
+        yield
+
+
+@contextlib.contextmanager
+def alone(scene, light_obj):
+    """Inside, ``light_obj`` is the scene's only emitter, at unit energy and white: its basis.
+
+    Every other lamp is hidden, the world is invisible to every ray (its light on surfaces
+    included) and emissive materials emit nothing; all of it comes back on exit. (Alone: not
+    with the rest's emitters turned down and subtracted, which would add two renders' noise.)"""
+    lamps = [o for o in scene.objects if o.type == "LIGHT" and o is not light_obj]
+    data = light_obj.data
+    color = tuple(data.color)  # a live array: restored() would save the new value
+    with hidden(lamps), restored([(light_obj, "hide_render"), (data, "energy")]), \
+            _dark_world(scene), _no_emission(scene):
+        light_obj.hide_render = False
+        data.energy, data.color = 1.0, (1.0, 1.0, 1.0)
+        _ALONE[scene.name] = True
+        try:
+            yield
+        finally:
+            _ALONE.pop(scene.name, None)
+            data.color = color
+
+
+@contextlib.contextmanager
+def _dark_world(scene):
+    """Inside, the world is invisible to every ray: it lights nothing. Blender 4.2 renders a
+    change of these flags only once the world is tagged for an update (measured), so it is
+    tagged after setting them and after putting them back."""
+    world = scene.world
+    if world is None:
+        yield
+        return
+    flags = world.cycles_visibility
+    saved = {a: getattr(flags, a) for a in _WORLD_RAYS}
+    try:
+        for a in _WORLD_RAYS:
+            setattr(flags, a, False)
+        world.update_tag()
+        yield
+    finally:
+        for a, value in saved.items():
+            setattr(flags, a, value)
+        world.update_tag()
+
+
+#: The world's ray visibility flags alone() turns off (Cycles: the world lights nothing then).
+_WORLD_RAYS = ("camera", "diffuse", "glossy", "transmission", "scatter")
+#: Emission inputs by node type: the sockets alone() sets to 0 (their links taken off inside).
+_EMISSION_INPUTS = {"EMISSION": ("Strength",), "BSDF_PRINCIPLED": ("Emission Strength",),
+                    "PRINCIPLED_VOLUME": ("Emission Strength", "Blackbody Intensity")}
+
+
+@contextlib.contextmanager
+def _no_emission(scene):
+    """Inside, the materials of visible meshes (and the node groups they use) emit nothing:
+    each emission strength of :data:`_EMISSION_INPUTS` that is linked or not 0 is made 0 and
+    unlinked (only those: a change recompiles the material's shaders). Defaults and links come
+    back on exit."""
+    trees = [slot.material.node_tree for o in scene.objects if o.type == "MESH"
+             and o.visible_get() for slot in o.material_slots if slot.material is not None]
+    seen, saved = set(), []  # saved: (tree, socket, default, [from sockets])
+    try:
+        while trees:
+            tree = trees.pop()
+            if tree is None or tree.name_full in seen:
+                continue
+            seen.add(tree.name_full)
+            for node in tree.nodes:
+                if node.type == "GROUP":
+                    trees.append(node.node_tree)
+                for name in _EMISSION_INPUTS.get(node.type, ()):
+                    socket = node.inputs.get(name)
+                    if socket is None or not (socket.is_linked or socket.default_value):
+                        continue
+                    saved.append((tree, socket, socket.default_value,
+                                  [link.from_socket for link in socket.links]))
+                    for link in list(socket.links):
+                        tree.links.remove(link)
+                    socket.default_value = 0.0
+        yield
+    finally:
+        for tree, socket, default, froms in reversed(saved):
+            socket.default_value = default
+            for from_socket in froms:
+                tree.links.new(from_socket, socket)
 
 
 #: The grid of rays tried before a depth render: this many per side, at most.

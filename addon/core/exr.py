@@ -6,6 +6,12 @@ part, the radiance arriving at the node's centre from each texel's direction (Cy
 reflection probe of mirrors and metals), goes in channels glossy.R, glossy.G, glossy.B (half) of
 the same parts.
 
+A map baked with bases (addon.core.bases) also holds each basis as a named layer of the same
+parts: ``basis.<name>.R``, ``.G``, ``.B`` (half), ``<name>`` being ``rest`` or a dynamic light's
+name (dots and all: the channel is what follows the last dot), and ``glossy.basis.<name>.R`` ...
+for the glossy part. R, G, B stay the GI of the light state the map was baked for (the bases
+composed), so a reader that knows nothing of bases reads the map it always read.
+
 This is the one module of addon.core that uses a package beyond numpy: the OpenEXR bindings, which
 the store needs in the add-on and the farm alike (DESIGN.md, "Store"). It never imports bpy.
 """
@@ -74,11 +80,14 @@ def sanitise_depth(depth: np.ndarray) -> tuple[np.ndarray, int]:
 
 @dataclass
 class CubeMaps:
-    """The maps of one node: gi (6, N, N, 3) float16, depth (6, N, N) float32, glossy or None."""
+    """The maps of one node: gi (6, N, N, 3) float16, depth (6, N, N) float32, glossy or None;
+    bases and glossy_bases (basis name -> an array shaped as gi) where baked with bases."""
 
     gi: np.ndarray
     depth: np.ndarray
     glossy: np.ndarray | None = None
+    bases: dict | None = None
+    glossy_bases: dict | None = None
 
     @property
     def resolution(self) -> int:
@@ -97,16 +106,22 @@ def write_cube_exr(path, maps: CubeMaps, header: dict | None = None) -> Sanitise
                          f"and {maps.depth.shape}")
     gi, report = sanitise_gi(maps.gi)
     depth, _ = sanitise_depth(maps.depth)
-    glossy = None
-    if maps.glossy is not None:
-        glossy, glossy_report = sanitise_gi(maps.glossy)
-        report = report + glossy_report
+    layers = {}  # layer prefix -> sanitised (6, N, N, 3) half floats
+    named = [("glossy.", {"": maps.glossy} if maps.glossy is not None else {}),
+             ("basis.", maps.bases or {}), ("glossy.basis.", maps.glossy_bases or {})]
+    for prefix, arrays in named:
+        for basis, values in arrays.items():
+            if np.shape(values) != gi.shape:
+                raise ValueError(f"layer {prefix}{basis} is shaped {np.shape(values)}, the GI "
+                                 f"{gi.shape}")
+            layers[f"{prefix}{basis}." if basis else prefix], extra = sanitise_gi(values)
+            report = report + extra
     parts = []
     for f, name in enumerate(FACE_NAMES):
         channels = {c: np.ascontiguousarray(gi[f, :, :, i]) for i, c in enumerate("RGB")}
         channels["Z"] = np.ascontiguousarray(depth[f])
-        if glossy is not None:
-            channels.update({f"glossy.{c}": np.ascontiguousarray(glossy[f, :, :, i])
+        for prefix, values in layers.items():
+            channels.update({f"{prefix}{c}": np.ascontiguousarray(values[f, :, :, i])
                              for i, c in enumerate("RGB")})
         part_header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
         part_header.update(header or {})
@@ -152,6 +167,7 @@ def read_cube_exr(path, name: str | None = None) -> CubeMaps:
     if missing:
         raise ValueError(f"{where} lacks the face parts {missing}")
     gi, depth, glossy = [], [], []
+    layers = None  # prefix -> [per face]; the layers of the first face, which every face needs
     for name in FACE_NAMES:
         ch = by_name[name].channels
         if not all(c in ch for c in "RGBZ"):
@@ -160,5 +176,23 @@ def read_cube_exr(path, name: str | None = None) -> CubeMaps:
         depth.append(ch["Z"].pixels)
         if "glossy.R" in ch:
             glossy.append(np.stack([ch[f"glossy.{c}"].pixels for c in "RGB"], axis=-1))
+        prefixes = sorted({c[:-1] for c in ch if c.endswith(".R") and c.startswith(_BASES)})
+        if layers is None:
+            layers = {p: [] for p in prefixes}
+        elif sorted(layers) != prefixes:
+            raise ValueError(f"face {name} of {where} has other basis layers than face +X")
+        for p in prefixes:
+            if not all(f"{p}{c}" in ch for c in "RGB"):
+                raise ValueError(f"layer {p[:-1]} of face {name} of {where} lacks R, G or B")
+            layers[p].append(np.stack([ch[f"{p}{c}"].pixels for c in "RGB"], axis=-1))
+    bases = {p[len("basis."):-1]: np.stack(v).astype(np.float16)
+             for p, v in layers.items() if p.startswith("basis.")}
+    glossy_bases = {p[len("glossy.basis."):-1]: np.stack(v).astype(np.float16)
+                    for p, v in layers.items() if p.startswith("glossy.basis.")}
     return CubeMaps(np.stack(gi).astype(np.float16), np.stack(depth).astype(np.float32),
-                    np.stack(glossy).astype(np.float16) if len(glossy) == 6 else None)
+                    np.stack(glossy).astype(np.float16) if len(glossy) == 6 else None,
+                    bases or None, glossy_bases or None)
+
+
+#: Channel name prefixes of the basis layers.
+_BASES = ("basis.", "glossy.basis.")

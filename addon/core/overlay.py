@@ -54,11 +54,14 @@ def box_lines(tree: oct.Octree, statuses: dict[int, str], max_level: int,
     return vertices, np.repeat(colors, 24, axis=0), keys
 
 
-def estimate_bake(n_nodes: int, seconds_per_face: float, resolution: int) -> dict:
+def estimate_bake(n_nodes: int, seconds_per_face: float, resolution: int, bases: int = 0) -> dict:
     """Bake time and disk size of ``n_nodes`` nodes from a calibration render's time per face.
 
     Disk: six faces of N x N pixels, RGB half + Z float = 10 bytes a pixel, ZIP-compressed to
-    about 0.6 of that (measured on the demo scene's maps).
+    about 0.6 of that (measured on the demo scene's maps). ``bases``: the dynamic lights a bake
+    with bases renders a basis for; each face is rendered once more per light and for the rest,
+    and each basis adds an RGB half layer (6 bytes a pixel) to the node's file.
     """
-    return {"seconds": 6.0 * seconds_per_face * n_nodes,
-            "bytes": int(n_nodes * 6 * resolution * resolution * 10 * 0.6)}
+    layers = 1 + bases if bases else 0
+    return {"seconds": 6.0 * seconds_per_face * n_nodes * (1 + bases),
+            "bytes": int(n_nodes * 6 * resolution * resolution * (10 + 6 * layers) * 0.6)}

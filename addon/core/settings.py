@@ -34,6 +34,8 @@ class BakeSettings:
     max_bounces : Cycles total light bounces
     denoise : run OpenImageDenoise (compositor Denoise node) on the GI pass
     glossy : also store the radiance each node sees (Combined pass), the viewer's reflection probe
+    bases : also store a GI basis per dynamic light and the rest (addon.core.bases): a render
+        per basis, so that the lights' energy, colour and on/off scale maps with no render
     """
 
     resolution: int = 64
@@ -42,6 +44,7 @@ class BakeSettings:
     max_bounces: int = 4
     denoise: bool = True
     glossy: bool = False
+    bases: bool = False
 
     def __post_init__(self):
         checks = (
@@ -55,7 +58,13 @@ class BakeSettings:
                 raise SettingsError(f"{name} must be {allowed}, got {getattr(self, name)}")
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
+        fields = asdict(self)
+        # Settings added after stores were first baked are left out at their default, so the
+        # settings hash recorded with every map of those stores still matches.
+        for name in _ADDED_LATER:
+            if fields[name] == getattr(BakeSettings, name):
+                del fields[name]
+        return json.dumps(fields, sort_keys=True, separators=(",", ":"))
 
     @property
     def hash(self) -> str:
@@ -66,6 +75,9 @@ class BakeSettings:
     def from_json(cls, text: str) -> "BakeSettings":
         return cls(**json.loads(text))
 
+
+#: Fields of BakeSettings that older stores never recorded (see to_json).
+_ADDED_LATER = ("bases",)
 
 #: Probe cubes: a 16 px, 16 sample, denoised cube costs about a tenth of a default node.
 PROBE_RESOLUTION = 16
@@ -86,7 +98,8 @@ def preview_settings(settings: BakeSettings) -> BakeSettings:
     """The fast first pass of an on-demand render: same faces, few samples, denoised."""
     return BakeSettings(resolution=settings.resolution,
                         samples=min(PREVIEW_SAMPLES, settings.samples), noise_threshold=0.0,
-                        max_bounces=settings.max_bounces, denoise=True, glossy=settings.glossy)
+                        max_bounces=settings.max_bounces, denoise=True, glossy=settings.glossy,
+                        bases=settings.bases)
 
 
 def check_depth(depth: int) -> int:

@@ -9,33 +9,10 @@ bpy = pytest.importorskip("bpy")
 
 from addon.blender import render, scenes  # noqa: E402
 from addon.core.settings import BakeSettings  # noqa: E402
-from support.bpy_scenes import direction_world  # noqa: E402
+from support.bpy_scenes import direction_world, floor_under  # noqa: E402
 
 TINY = BakeSettings(resolution=8, samples=64, denoise=False)
 DOWN = 5  # the -Z face: it sees the floor
-
-
-def floor_under(world_strength, lamp=False, emissive=False, edge=20.0):
-    """A white floor from -20 m to ``edge`` in x (20 m in y) under a uniform world of the given
-    radiance."""
-    scenes.reset()
-    scene = bpy.context.scene
-    scenes.cycles_defaults(scene)
-    white = scenes.material("white", (0.8, 0.8, 0.8))
-    scenes.box("floor", (-20, -20, -0.1), (edge, 20, 0.0), white)
-    bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
-    bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    bg.inputs["Strength"].default_value = world_strength
-    if lamp:
-        scenes.area_light("lamp", (0.0, 0.0, 3.0), 1.0, 500.0, dynamic=False)
-    if emissive:
-        glow = bpy.data.materials.new("glow")
-        tree = glow.node_tree
-        bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
-        bsdf.inputs["Emission Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-        bsdf.inputs["Emission Strength"].default_value = 5.0
-        scenes.box("glow", (-0.5, 3.0, 0.0), (0.5, 3.2, 1.0), glow)
-    return scene
 
 
 def floor_gi(scene):

@@ -1,4 +1,5 @@
-"""Scene pieces the tests and benchmarks add with bpy: a box object, a sky coloured by direction."""
+"""Scene pieces the tests and benchmarks add with bpy: a box object, a sky coloured by direction,
+a floor under a sky."""
 
 from __future__ import annotations
 
@@ -35,3 +36,32 @@ def direction_world(scene, strength: float = 1.0) -> None:
         tree.links.new(clamp.outputs[0], rgb.inputs[channel])
     tree.links.new(rgb.outputs[0], bg.inputs["Color"])
     bg.inputs["Strength"].default_value = strength
+
+
+def floor_under(world_strength, lamp=False, emissive=False, edge=20.0):
+    """A white floor from -20 m to ``edge`` in x (20 m in y) under a uniform world of the given
+    radiance."""
+    import bpy
+    from addon.blender import scenes
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    white = scenes.material("white", (0.8, 0.8, 0.8))
+    scenes.box("floor", (-20, -20, -0.1), (edge, 20, 0.0), white)
+    if scene.world.node_tree is None:  # Blender before 5.0 makes the node tree on request
+        scene.world.use_nodes = True
+    bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
+    bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    bg.inputs["Strength"].default_value = world_strength
+    if lamp:
+        scenes.area_light("lamp", (0.0, 0.0, 3.0), 1.0, 500.0, dynamic=False)
+    if emissive:
+        glow = bpy.data.materials.new("glow")
+        if glow.node_tree is None:  # Blender before 5.0 makes the node tree on request
+            glow.use_nodes = True
+        tree = glow.node_tree
+        bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
+        bsdf.inputs["Emission Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        bsdf.inputs["Emission Strength"].default_value = 5.0
+        scenes.box("glow", (-0.5, 3.0, 0.0), (0.5, 3.2, 1.0), glow)
+    return scene

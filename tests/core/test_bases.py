@@ -1,0 +1,119 @@
+"""GI bases (issue 29): composing a light state's GI from the rest and one basis per dynamic
+light; the bases as named layers of the node's EXR; bake settings with bases."""
+
+import numpy as np
+import pytest
+
+from addon.core import bases, overlay
+from addon.core.exr import CubeMaps, read_cube_exr, read_cube_exr_bytes, write_cube_exr
+from addon.core.settings import BakeSettings
+
+N = 4
+
+
+def maps_with_bases(names, glossy=False, seed=0):
+    rng = np.random.default_rng(seed)
+    layer = lambda: rng.uniform(0, 2, (6, N, N, 3)).astype(np.float16)
+    depth = rng.uniform(0.5, 3, (6, N, N)).astype(np.float32)
+    depth[0, 0, 0] = np.inf
+    b = {name: layer() for name in names}
+    g = {name: layer() for name in names} if glossy else None
+    return CubeMaps(layer(), depth, layer() if glossy else None, b, g)
+
+
+def test_compose_is_rest_plus_each_light_scaled_by_energy_and_colour():
+    rest, lamp, sun = (np.full((2, 3), v, np.float32) for v in (0.5, 1.0, 2.0))
+    state = {"lamp": {"energy": 10.0, "color": [1.0, 0.5, 0.0], "on": True},
+             "sun": {"energy": 3.0, "color": [1.0, 1.0, 1.0], "on": False}}
+    gi = bases.compose({"rest": rest, "lamp": lamp, "sun": sun}, state)
+    assert gi.dtype == np.float32
+    np.testing.assert_allclose(gi[0], [10.5, 5.5, 0.5])  # the sun is off: nothing of it
+    state["sun"]["on"] = True
+    np.testing.assert_allclose(bases.compose({"rest": rest, "lamp": lamp, "sun": sun}, state)[1],
+                               [16.5, 11.5, 6.5])
+
+
+def test_compose_refuses_bases_that_do_not_match_the_lights():
+    b = {"rest": np.zeros(3), "lamp": np.ones(3)}
+    with pytest.raises(ValueError, match=r"no basis for \['new_lamp'\]"):
+        bases.compose(b, {"lamp": {"energy": 1.0}, "new_lamp": {"energy": 1.0}})
+    with pytest.raises(ValueError, match=r"no light for \['lamp'\]"):
+        bases.compose(b, {})
+    with pytest.raises(ValueError, match="rest"):
+        bases.compose({"lamp": np.ones(3)}, {"lamp": {"energy": 1.0}})
+
+
+def test_an_exr_with_bases_round_trips_every_layer(tmp_path):
+    names = ["rest", "Lamp.001", "sun light"]  # a dotted name, a space
+    maps = maps_with_bases(names, glossy=True)
+    write_cube_exr(tmp_path / "m.exr", maps)
+    back = read_cube_exr(tmp_path / "m.exr")
+    assert sorted(back.bases) == sorted(names) and sorted(back.glossy_bases) == sorted(names)
+    for name in names:
+        np.testing.assert_array_equal(back.bases[name], maps.bases[name])
+        np.testing.assert_array_equal(back.glossy_bases[name], maps.glossy_bases[name])
+    np.testing.assert_array_equal(back.gi, maps.gi)
+    np.testing.assert_array_equal(back.glossy, maps.glossy)
+    np.testing.assert_array_equal(back.depth, maps.depth)
+
+
+def test_a_map_without_bases_reads_as_before(tmp_path):
+    maps = maps_with_bases([])
+    write_cube_exr(tmp_path / "m.exr", CubeMaps(maps.gi, maps.depth))
+    back = read_cube_exr(tmp_path / "m.exr")
+    assert back.bases is None and back.glossy_bases is None and back.glossy is None
+
+
+def test_bases_are_sanitised_like_the_gi(tmp_path):
+    maps = maps_with_bases(["rest", "lamp"])
+    bad = maps.bases["lamp"].astype(np.float32)
+    bad[0, 0, 0] = [np.nan, -1.0, np.inf]
+    maps.bases["lamp"] = bad
+    report = write_cube_exr(tmp_path / "m.exr", maps)
+    assert (report.nan, report.negative, report.infinite) == (1, 1, 1)
+    back = read_cube_exr(tmp_path / "m.exr").bases["lamp"][0, 0, 0].astype(np.float32)
+    assert back[0] == 0 and back[1] == 0 and np.isfinite(back[2])
+
+
+def test_a_basis_shaped_unlike_the_gi_is_refused_and_nothing_written(tmp_path):
+    maps = maps_with_bases(["rest"])
+    maps.bases["rest"] = maps.bases["rest"][:, :2]
+    with pytest.raises(ValueError, match="basis.rest"):
+        write_cube_exr(tmp_path / "m.exr", maps)
+    assert not (tmp_path / "m.exr").exists()
+
+
+def test_a_file_whose_faces_disagree_on_their_layers_is_refused(tmp_path):
+    import OpenEXR
+    from addon.core.cube import FACE_NAMES
+    write_cube_exr(tmp_path / "m.exr", maps_with_bases(["rest", "lamp"]))
+    exr = OpenEXR.File(str(tmp_path / "m.exr"), separate_channels=True)
+    parts = []
+    for p in exr.parts:
+        channels = dict(p.channels)
+        if p.name() == FACE_NAMES[3]:
+            for c in "RGB":
+                del channels[f"basis.lamp.{c}"]
+        parts.append(OpenEXR.Part(p.header, channels, p.name()))
+    OpenEXR.File(parts).write(str(tmp_path / "bad.exr"))
+    with pytest.raises(ValueError, match="other basis layers"):
+        read_cube_exr_bytes((tmp_path / "bad.exr").read_bytes(), "bad.exr")
+
+
+def test_settings_without_bases_keep_the_hash_stores_recorded():
+    """Stores baked before bases existed recorded their settings' hash: it must not change."""
+    plain = BakeSettings()
+    assert "bases" not in plain.to_json()
+    assert plain.hash == "9f9aeb376314"  # the default settings' hash before bases existed
+    with_bases = BakeSettings(bases=True)
+    assert with_bases.hash != plain.hash
+    assert BakeSettings.from_json(with_bases.to_json()) == with_bases
+    assert BakeSettings.from_json(plain.to_json()) == plain
+
+
+def test_the_estimate_counts_a_render_and_a_layer_per_basis():
+    plain = overlay.estimate_bake(10, 0.5, 32)
+    two_lights = overlay.estimate_bake(10, 0.5, 32, bases=2)
+    assert two_lights["seconds"] == pytest.approx(3 * plain["seconds"])
+    # RGB half + Z float = 10 bytes a pixel, plus 3 layers (rest and two lights) of 6 bytes.
+    assert two_lights["bytes"] == pytest.approx(plain["bytes"] * 28 / 10, rel=1e-6)
