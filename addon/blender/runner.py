@@ -15,7 +15,7 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ..core import octree as oct, render_task as rt, skipping
+from ..core import bases, octree as oct, render_task as rt, skipping
 from ..core.exr import CubeMaps
 from ..core.settings import BakeSettings, preview_settings, probe_settings
 from ..core.store import Store
@@ -137,6 +137,18 @@ def _run(scene, task, probes, should_cancel):
                                seconds=time.perf_counter() - t0, **kw)
 
     try:
+        if task.previous_maps is not None:
+            try:
+                maps = bases.recomposed(rt.decode_maps(task.previous_maps), task.lights)
+            except rt.InvalidResult:
+                maps = None  # unreadable: rendered as if there were no previous maps
+            if maps is not None:  # an intensity change: composed from the bases, no render
+                data, report = rt.encode_maps(maps)
+                centre = tuple(float(v) for v in (task.centre or box_centre))
+                yield result(rt.BAKED, centre=centre, moved=bool(np.any(centre != box_centre)),
+                             settings_json=task.settings_json, maps=data, composed=True,
+                             previous_light=task.previous_light, sanitised=report.total)
+                return
         apply_light_state(scene, task.lights)
         if task.centre is None:
             point, why = capture_point(scene, tree, task.key)

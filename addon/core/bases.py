@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .exr import CubeMaps
+from .lightkey import canonical_light_state
+
 #: The basis of every emitter that is not a dynamic light.
 REST = "rest"
 #: The parameters of a light that scale its basis; the others are its placement.
@@ -34,6 +37,29 @@ def intensity_scale(params: dict) -> np.ndarray:
         return np.zeros(3)
     color = np.asarray(params.get("color", (1.0, 1.0, 1.0)), dtype=np.float64)[:3]
     return float(params.get("energy", 1.0)) * color
+
+
+def placement(state: dict) -> str:
+    """Canonical JSON of a light state's placement: every parameter but the intensity."""
+    return canonical_light_state({name: {k: v for k, v in params.items() if k not in INTENSITY}
+                                  for name, params in state.items()})
+
+
+def same_placement(a: dict, b: dict) -> bool:
+    """Whether two light states differ in their lights' intensity at most: then the bases of
+    one are the bases of the other."""
+    return placement(a) == placement(b)
+
+
+def recomposed(maps: CubeMaps, state: dict) -> CubeMaps | None:
+    """``maps`` with their GI (and glossy part) composed for ``state`` from their bases; None
+    when they have no bases for exactly the lights of ``state``."""
+    if not maps.bases or set(maps.bases) - {REST} != set(state) or REST not in maps.bases:
+        return None
+    glossy = maps.glossy
+    if maps.glossy_bases and set(maps.glossy_bases) == set(maps.bases):
+        glossy = compose(maps.glossy_bases, state)
+    return CubeMaps(compose(maps.bases, state), maps.depth, glossy, maps.bases, maps.glossy_bases)
 
 
 def compose(bases: dict[str, np.ndarray], state: dict) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import octree as oct
+from . import bases, octree as oct
 from .exr import CubeMaps, Sanitised, cube_exr_bytes, read_cube_exr_bytes
 
 #: Outcomes of a result.
@@ -56,6 +56,9 @@ class RenderTask:
     ancestor, gi_level : for a split decision (``split_tolerance`` not None) the nearest baked
         ancestor's maps and the scene's GI level (the root cube's mean |GI|), the error floor
     preview : deliver a fast low-sample result first, then the final one
+    previous_maps : the EXR bytes of ``previous_light``'s maps when they may hold GI bases
+        and the two light states differ in intensities only: the worker composes the new
+        maps from them and renders nothing (addon.core.bases)
     scene_hash : the content hash of the .blend to render: workers load the scene by hash
     excluded : objects that are not part of the scene (the bounds box): hidden from renders and
         ray casts while the task runs
@@ -76,6 +79,7 @@ class RenderTask:
     gi_level: float | None = None
     preview: bool = False
     excluded: tuple = ()
+    previous_maps: bytes | None = None
 
     @property
     def level(self) -> int:
@@ -96,6 +100,7 @@ class RenderResult:
     centre : the capture point used; ``moved`` when it is not the box centre
     measured : the split error (NOT_NEEDED) or the light-change difference (CARRIED_OVER), from
         ``previous_light`` (CARRIED_OVER: the light key whose maps were carried over)
+    composed : BAKED maps composed from the bases of ``previous_light``'s maps, not rendered
     """
 
     key: int
@@ -116,6 +121,7 @@ class RenderResult:
     background_faces: int = 0
     sanitised: int = 0
     glossy_skipped: str | None = None
+    composed: bool = False
 
     def __post_init__(self):
         if self.outcome not in OUTCOMES:
@@ -131,7 +137,7 @@ def task_for(source, key: int, light: str, settings, *, lights: dict | None = No
 
     The capture point is the recorded one when the node was moved or has maps, else chosen by
     the worker (``validate``; else the box centre). ``previous_light`` names the light key of maps
-    to test for carrying over; ``split_tolerance`` (unless the key is in ``always_bake``) attaches the
+    to test for carrying over (or, baked with bases under the same placement, to compose from); ``split_tolerance`` (unless the key is in ``always_bake``) attaches the
     nearest baked ancestor and the root's GI level for the split test.
     """
     tree = source.tree
@@ -148,12 +154,16 @@ def task_for(source, key: int, light: str, settings, *, lights: dict | None = No
         if a is not None:
             ancestor = Reference(a, tuple(source.centre(a)), source.map_bytes(a, light))
             level = source.gi_level(1 if source.has_maps(1, light) else a, light)
-    return RenderTask(int(key), light, lights if lights is not None else source.light_state(light),
-                      settings.to_json(), tree_params(tree), centre, scene_hash, previous_light,
-                      source.light_state(previous_light) if previous_light else None,
+    lights = lights if lights is not None else source.light_state(light)
+    previous_lights = source.light_state(previous_light) if previous_light else None
+    previous_maps = None
+    if previous_light and settings.bases and bases.same_placement(previous_lights, lights):
+        previous_maps = source.map_bytes(key, previous_light)
+    return RenderTask(int(key), light, lights, settings.to_json(), tree_params(tree), centre,
+                      scene_hash, previous_light, previous_lights,
                       change_tolerance if previous_light else None,
                       split_tolerance if ancestor is not None else None, ancestor, level, preview,
-                      tuple(getattr(source, "excluded", ())))
+                      tuple(getattr(source, "excluded", ())), previous_maps)
 
 
 def gi_level(data: bytes) -> float:

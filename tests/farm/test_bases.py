@@ -1,0 +1,88 @@
+"""A farm over a store baked with GI bases (issue 29): an intensity change (energy, colour,
+on/off) of a dynamic light renders nothing (every node's maps for the new state are composed
+from the bases of its previous maps), and a placement change still renders. A real server with
+one real worker (Cycles), on a Cornell box baked at tiny sizes."""
+
+import json
+import time
+
+import httpx
+import numpy as np
+import pytest
+from websockets.sync.client import connect
+
+from addon.core import bases
+from addon.core.store import Store
+
+from helpers import FarmServer, run_farm
+
+API = "/api/v1"
+LIGHT = "ceiling_light"
+
+
+@pytest.fixture(scope="module")
+def based_store(cornell_blend, tmp_path_factory):
+    out = tmp_path_factory.mktemp("based") / "store"
+    run_farm("bake", cornell_blend, "--out", out, "--depth", "1", "--levels", "0", "--res", "8",
+             "--samples", "8", "--no-denoise", "--bases", check=True)
+    with Store(out) as store:
+        baked = [n.key for n in store.nodes() if store.is_baked(n.key, store.meta["light_key"])]
+    return out, baked
+
+
+def metric(server, name) -> float:
+    text = httpx.get(f"{server.base}{API}/stats").text
+    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
+
+
+def ready_for(ws, light_key, keys, timeout=120):
+    """Wait for node_ready of every key in ``keys`` under ``light_key``."""
+    got, deadline = set(), time.monotonic() + timeout
+    while got != set(keys) and time.monotonic() < deadline:
+        try:
+            event = json.loads(ws.recv(timeout=1))
+        except TimeoutError:
+            continue
+        if event["type"] == "node_ready" and event["light_key"] == light_key:
+            got.add(event["key"])
+    return got
+
+
+def test_an_intensity_change_renders_nothing_and_a_move_renders(based_store, tmp_path):
+    import shutil
+    store = tmp_path / "store"
+    shutil.copytree(based_store[0], store)
+    baked = based_store[1]
+    assert len(baked) >= 2
+    with Store(store) as st:
+        first = st.meta["light_key"]
+    with FarmServer(store, "--write-rate", "0", "--no-progressive", workers=1,
+                    timeout=120) as server, \
+            connect(server.base.replace("http", "ws") + f"{API}/events") as ws:
+        ws.recv(timeout=10)  # hello
+        change = {"energy": 20.0, "color": [1.0, 0.4, 0.1]}
+        answer = httpx.put(f"{server.base}{API}/lights/{LIGHT}", json=change, timeout=30).json()
+        dimmed = answer["light_key"]
+        assert ready_for(ws, dimmed, baked) == set(baked)
+        assert metric(server, "composed_total") == len(baked)
+        assert metric(server, "renders_total") == 0
+        answer = httpx.put(f"{server.base}{API}/lights/{LIGHT}", json={"on": False},
+                           timeout=30).json()
+        assert ready_for(ws, answer["light_key"], baked) == set(baked)
+        assert metric(server, "composed_total") == 2 * len(baked)
+        assert metric(server, "renders_total") == 0
+        # A placement change is a new basis: rendered (the probes may carry some over).
+        moved = httpx.put(f"{server.base}{API}/lights/{LIGHT}",
+                          json={"on": True, "location": [0.3, 0.0, 1.9]}, timeout=30).json()
+        assert ready_for(ws, moved["light_key"], baked[:1]) == set(baked[:1])
+        assert metric(server, "renders_total") + metric(server, "carried_over_total") >= 1
+        assert metric(server, "composed_total") == 2 * len(baked)
+    with Store(store) as st:
+        state = st.light_state(dimmed)
+        for key in baked:
+            maps = st.read_map(key, dimmed)
+            np.testing.assert_allclose(maps.gi.astype(np.float32),
+                                       bases.compose(maps.bases, state), rtol=2e-3, atol=1e-4)
+        base_maps = st.read_map(baked[0], first)
+        np.testing.assert_array_equal(st.read_map(baked[0], dimmed).bases["rest"],
+                                      base_maps.bases["rest"])
