@@ -33,7 +33,7 @@ import numpy as np
 from addon.core import neighbourhood
 from addon.core import octree as oct
 from addon.core import render_task as rt
-from addon.core.lightkey import light_key as light_key_of
+from addon.core.lightkey import light_key
 from addon.core.store import BAKED, Store
 
 from .heat import HeatTable
@@ -122,6 +122,8 @@ class MapTree:
         self.clock = clock
         self._lock = threading.Lock()
         meta = store.meta
+        #: light keys name placements (maps with GI bases): an intensity change keeps the key
+        self.keys_by_placement: bool = store.keys_by_placement
         self.light_key: str = meta.get("light_key") or store.put_light_state({})
         self.split_tolerance: float | None = meta.get("split_tolerance")
         #: objects that are not scene (the bounds box): workers hide them (RenderTask.excluded)
@@ -462,7 +464,11 @@ class MapTree:
                 raise KeyError(name)
             lights = {k: dict(v) for k, v in self.lights.items()}
         lights[name].update(changes)
-        return light_key_of(lights), lights
+        return self.key_of(lights), lights
+
+    def key_of(self, lights: dict) -> str:
+        """The light key of a light state here (of its placement where maps have bases)."""
+        return light_key(lights, intensity=not self.keys_by_placement)
 
     def set_lights(self, lights: dict) -> str:
         """Switch to a new dynamic light state; returns its light key."""
@@ -470,7 +476,7 @@ class MapTree:
             changed = self._switch(lights)
         if changed:
             self._after_switch()
-        return light_key_of(lights)
+        return self.key_of(lights)
 
     def forget_light(self, light: str) -> None:
         """Drop a light state and everything known of its maps (the writer deletes them)."""
@@ -485,8 +491,13 @@ class MapTree:
             self._served_changes += 1
 
     def _switch(self, lights: dict) -> bool:
-        key = light_key_of(lights)
+        """Make ``lights`` current; whether its key (its maps) changed. With GI bases a change
+        of intensities alone keeps the key: the viewers scale the same maps."""
+        key = self.key_of(lights)
+        if self.keys_by_placement:
+            self.light_states[key] = lights  # a key's state: its latest intensities
         if key == self.light_key:
+            self.lights = lights
             return False
         self.light_states.setdefault(key, lights)
         self.light_key, self.lights = key, lights

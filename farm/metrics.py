@@ -39,9 +39,9 @@ class FarmCollector:
         yield counter("previews_total",
                       "fast low-sample renders delivered before the full-quality one",
                       ws.previews if ws else 0)
-        yield counter("composed_total",
-                      "maps composed from GI bases for a new intensity, without a render",
-                      ws.composed if ws else 0)
+        yield counter("bases_carried_total",
+                      "GI bases kept from a node's previous maps on a light change, not rendered",
+                      ws.bases_carried if ws else 0)
         yield counter("carried_over_total",
                       "maps carried over to a new light key without a render",
                       ws.carried_over if ws else 0)

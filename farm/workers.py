@@ -36,8 +36,8 @@ log = logging.getLogger("gimap.farm.workers")
 class WorkerStats:
     renders: int = 0
     previews: int = 0
-    #: maps composed from the GI bases of a node's previous maps (an intensity change)
-    composed: int = 0
+    #: GI bases kept from a node's previous maps, not rendered (a light change moved others)
+    bases_carried: int = 0
     carried_over: int = 0
     not_needed: int = 0
     invalid: int = 0
@@ -260,17 +260,15 @@ class Supervisor:
         baked = result.outcome == rt.BAKED
         self.stats.add(probes=result.probes,
                        previews=int(baked and result.quality == rt.PREVIEW),
-                       renders=int(baked and result.quality != rt.PREVIEW
-                                   and not result.composed),
-                       composed=int(baked and result.composed),
+                       renders=int(baked and result.quality != rt.PREVIEW),
+                       bases_carried=result.bases_carried if baked else 0,
                        carried_over=int(result.outcome == rt.CARRIED_OVER),
                        not_needed=int(result.outcome == rt.NOT_NEEDED),
                        invalid=int(result.outcome == rt.SKIPPED_INVALID))
         level = logging.WARNING if result.outcome == rt.FAILED else logging.INFO
         log.log(level, "node %d (level %d, light %s): %s%s in %.2fs on %s%s", result.key,
                 oct.key_level(result.key), result.light_key[:8], result.outcome,
-                f" ({'composed' if result.composed else result.quality})"
-                if result.outcome == rt.BAKED else "", result.seconds,
+                _quality_text(result) if result.outcome == rt.BAKED else "", result.seconds,
                 worker.ident, f": {result.reason}" if result.reason else "")
 
     def _lost(self, task: Task, error: str) -> None:
@@ -310,6 +308,11 @@ class Supervisor:
                            change_tolerance=self.change_tolerance,
                            split_tolerance=task.split_tolerance,
                            preview=task.preview and self.progressive)
+
+
+def _quality_text(result: rt.RenderResult) -> str:
+    carried = f", {result.bases_carried} bases carried" if result.bases_carried else ""
+    return f" ({result.quality}{carried})"
 
 
 class MapTreeSource:

@@ -28,7 +28,7 @@ from pathlib import Path
 from ..core import blendfile, octree as oct, planning, tempdirs
 from ..core.octree import Octree
 from ..core.settings import DEVICE_CHOICES, BakeSettings, SettingsError, check_depth
-from ..core.store import Store, StoreError
+from ..core.store import PLACEMENT_KEYS, STATE_KEYS, Store, StoreError
 from ..core.tolerances import SPLIT_TOLERANCE
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -258,7 +258,8 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     tree = Octree(lo, hi, depth)
     try:
         store = Store.create(args.out, Path(bpy.data.filepath).stem or scene.name, tree,
-                             settings.resolution)
+                             settings.resolution,
+                             PLACEMENT_KEYS if settings.bases else STATE_KEYS)
     except StoreError as err:
         raise InputError(str(err)) from None
     started = time.perf_counter()

@@ -295,7 +295,7 @@ def render_unrendered_direct(scene, cam, outdir: Path, layer: str, centre, face:
 
 def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSettings,
                 should_cancel: Callable[[], bool] = lambda: False,
-                skip_background: bool = True) -> CubeMaps:
+                skip_background: bool = True, carry=None) -> CubeMaps:
     """Render the six faces at ``centre`` with the camera that render_setup made.
 
     A face that sees nothing (:func:`face_sees_nothing`) is stored as background (GI 0, depth
@@ -303,29 +303,36 @@ def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSett
     nothing. With ``settings.bases`` and dynamic lights in the scene, the faces are rendered
     once for ``rest`` (the dynamic lights hidden) and once per dynamic light alone
     (:func:`alone`); the maps' GI is then the bases composed for the scene's light state.
+    ``carry``: (earlier maps of this capture point, names of their bases that still hold),
+    taken as they are instead of rendered (a light change that moved other lights).
     """
     configure(scene, settings)
-    empty = []
-    for face in range(6):
-        if should_cancel():
-            raise Cancelled()
-        empty.append(skip_background and face_sees_nothing(scene, cam, outdir, layer, centre,
-                                                           face, settings))
+    dynamic = dynamic_light_state(scene) if settings.bases else {}
+    kept, keep = carry if carry is not None and dynamic else (None, ())
+    if kept is not None:  # what the earlier maps saw nothing on is background still
+        empty = [bool(np.all(np.isinf(kept.depth[f]))) for f in range(6)]
+    else:
+        empty = [skip_background and face_sees_nothing(scene, cam, outdir, layer, centre, face,
+                                                       settings) for face in range(6)]
     faces = lambda: _render_faces(scene, cam, outdir, layer, centre, settings, empty,
                                   should_cancel)
-    dynamic = dynamic_light_state(scene) if settings.bases else {}
     if not dynamic:
         return faces()
-    with hidden([scene.objects[name] for name in dynamic]):
-        rest = faces()
-    gi, glossy = {bases.REST: rest.gi}, {bases.REST: rest.glossy}
-    for name in sorted(dynamic):
+    gi = {name: kept.bases[name].astype(np.float32) for name in keep}
+    glossy = {name: (kept.glossy_bases or {}).get(name) for name in keep}
+    depth = kept.depth if kept is not None else None
+    if bases.REST not in gi:
+        with hidden([scene.objects[name] for name in dynamic]):
+            rest = faces()
+        gi[bases.REST], glossy[bases.REST], depth = rest.gi, rest.glossy, rest.depth
+    for name in sorted(set(dynamic) - set(gi)):
         with alone(scene, scene.objects[name]):
             maps = faces()
         gi[name], glossy[name] = maps.gi, maps.glossy
-    return CubeMaps(bases.compose(gi, dynamic), rest.depth,
-                    bases.compose(glossy, dynamic) if settings.glossy else None,
-                    gi, glossy if settings.glossy else None)
+    with_glossy = settings.glossy and all(g is not None for g in glossy.values())
+    return CubeMaps(bases.compose(gi, dynamic), depth,
+                    bases.compose(glossy, dynamic) if with_glossy else None,
+                    gi, glossy if with_glossy else None)
 
 
 def _render_faces(scene, cam, outdir, layer, centre, settings, empty, should_cancel) -> CubeMaps:

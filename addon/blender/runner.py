@@ -137,18 +137,6 @@ def _run(scene, task, probes, should_cancel):
                                seconds=time.perf_counter() - t0, **kw)
 
     try:
-        if task.previous_maps is not None:
-            try:
-                maps = bases.recomposed(rt.decode_maps(task.previous_maps), task.lights)
-            except rt.InvalidResult:
-                maps = None  # unreadable: rendered as if there were no previous maps
-            if maps is not None:  # an intensity change: composed from the bases, no render
-                data, report = rt.encode_maps(maps)
-                centre = tuple(float(v) for v in (task.centre or box_centre))
-                yield result(rt.BAKED, centre=centre, moved=bool(np.any(centre != box_centre)),
-                             settings_json=task.settings_json, maps=data, composed=True,
-                             previous_light=task.previous_light, sanitised=report.total)
-                return
         apply_light_state(scene, task.lights)
         if task.centre is None:
             point, why = capture_point(scene, tree, task.key)
@@ -170,22 +158,41 @@ def _run(scene, task, probes, should_cancel):
                              if outcome == rt.CARRIED_OVER else None,
                              probes=stats.probes, probe_seconds=stats.probe_seconds)
                 return
+            carry = _carried_bases(task) if settings.bases else None
             passes = ([(preview_settings(settings), rt.PREVIEW)] if task.preview else []) + \
                 [(settings, rt.FINAL)]
             for pass_settings, quality in passes:
-                maps = render_node(scene, *face_camera, point, pass_settings, should_cancel)
+                maps = render_node(scene, *face_camera, point, pass_settings, should_cancel,
+                                   carry=carry)
                 data, report = rt.encode_maps(maps)
                 background = int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
                 yield result(rt.BAKED, quality=quality, centre=centre, moved=moved,
                              settings_json=pass_settings.to_json(), maps=data,
                              samples=pass_settings.samples, probes=stats.probes,
                              probe_seconds=stats.probe_seconds, background_faces=background,
-                             sanitised=report.total)
+                             sanitised=report.total,
+                             bases_carried=len(carry[1]) if carry else 0)
                 stats = BakeSummary()  # the probes count once, with the first result
     except Cancelled:
         raise
     except (RuntimeError, OSError, ValueError, KeyError) as err:
         yield result(rt.FAILED, reason=f"{type(err).__name__}: {err}")
+
+
+def _carried_bases(task: rt.RenderTask):
+    """(previous maps, names of the bases they give the new state) for a light change of a
+    store baked with bases: the rest and every light whose placement did not change; None
+    when the previous maps cannot give any (none, unreadable, other lights)."""
+    if task.previous_maps is None:
+        return None
+    try:
+        previous = rt.decode_maps(task.previous_maps)
+    except rt.InvalidResult:
+        return None  # rendered whole, as if there were no previous maps
+    if not bases.usable(previous, task.lights):
+        return None
+    moved = bases.moved(task.previous_lights or {}, task.lights)
+    return previous, [bases.REST] + [n for n in sorted(task.lights) if n not in moved]
 
 
 def bake(scene, store: Store, keys: Iterable[int], settings: BakeSettings, light: str,

@@ -9,7 +9,7 @@ then
     GI = rest + sum over dynamic lights of energy x colour x on x basis,
 
 with no render: :func:`compose`. A light's intensity is its ``energy``, ``color`` and ``on``
-(what :data:`INTENSITY` names); the rest of its parameters (location, rotation, size, spot
+(what lightkey.INTENSITY names); the rest of its parameters (location, rotation, size, spot
 shape) are its placement, which the bases depend on.
 
 Cycles cannot give the bases in one render: its light groups split the Combined pass only
@@ -23,12 +23,10 @@ from __future__ import annotations
 import numpy as np
 
 from .exr import CubeMaps
-from .lightkey import canonical_light_state
+from .lightkey import canonical_light_state, placement as placement_of
 
 #: The basis of every emitter that is not a dynamic light.
 REST = "rest"
-#: The parameters of a light that scale its basis; the others are its placement.
-INTENSITY = ("energy", "color", "on")
 
 
 def intensity_scale(params: dict) -> np.ndarray:
@@ -39,27 +37,18 @@ def intensity_scale(params: dict) -> np.ndarray:
     return float(params.get("energy", 1.0)) * color
 
 
-def placement(state: dict) -> str:
-    """Canonical JSON of a light state's placement: every parameter but the intensity."""
-    return canonical_light_state({name: {k: v for k, v in params.items() if k not in INTENSITY}
-                                  for name, params in state.items()})
+def moved(previous: dict, state: dict) -> list[str]:
+    """The lights of ``state`` whose placement differs from ``previous``'s (or that it lacks):
+    the bases a new light state must render; the others' bases stay valid."""
+    return sorted(name for name in state if name not in previous or
+                  canonical_light_state(placement_of({name: previous[name]}))
+                  != canonical_light_state(placement_of({name: state[name]})))
 
 
-def same_placement(a: dict, b: dict) -> bool:
-    """Whether two light states differ in their lights' intensity at most: then the bases of
-    one are the bases of the other."""
-    return placement(a) == placement(b)
-
-
-def recomposed(maps: CubeMaps, state: dict) -> CubeMaps | None:
-    """``maps`` with their GI (and glossy part) composed for ``state`` from their bases; None
-    when they have no bases for exactly the lights of ``state``."""
-    if not maps.bases or set(maps.bases) - {REST} != set(state) or REST not in maps.bases:
-        return None
-    glossy = maps.glossy
-    if maps.glossy_bases and set(maps.glossy_bases) == set(maps.bases):
-        glossy = compose(maps.glossy_bases, state)
-    return CubeMaps(compose(maps.bases, state), maps.depth, glossy, maps.bases, maps.glossy_bases)
+def usable(maps: CubeMaps | None, state: dict) -> bool:
+    """Whether ``maps`` hold a basis for the rest and for exactly the lights of ``state``."""
+    return bool(maps is not None and maps.bases and REST in maps.bases
+                and set(maps.bases) - {REST} == set(state))
 
 
 def compose(bases: dict[str, np.ndarray], state: dict) -> np.ndarray:

@@ -8,6 +8,10 @@ LIGHT_SIGNIFICANT_DIGITS significant digits (relative noise below 5e-7 vanishes)
 (Rounding is to the nearest 6-significant-digit decimal; two values either side of a rounding
 midpoint still differ, as any quantisation must allow.)
 
+With GI bases (addon.core.bases) the maps depend on the lights' placement alone: the key of such
+a store hashes the placement (:func:`light_key` with ``intensity=False``: every parameter but
+those in :data:`INTENSITY`), and a change of energy, colour or on/off keeps the key and its maps.
+
 Locations are lengths in a scene that may lie far from the origin: they are rounded to
 LIGHT_LOCATION_DECIMALS decimals (1e-6 scene units) and not to significant digits, so that two
 positions 5 cm apart 1e5 m from the origin keep distinct keys (6 significant digits would merge
@@ -25,6 +29,8 @@ from typing import Any
 from .tolerances import (LIGHT_ABSOLUTE_DECIMALS, LIGHT_KEY_HEX_DIGITS, LIGHT_LOCATION_DECIMALS,
                          LIGHT_SIGNIFICANT_DIGITS)
 
+#: The parameters of a light that scale its GI (a basis) rather than change it.
+INTENSITY = ("energy", "color", "on")
 #: Parameters that are positions: quantised absolutely (see the module docstring).
 _LENGTHS = {"location"}
 
@@ -58,9 +64,17 @@ def canonical_light_state(state: dict) -> str:
     return json.dumps(canon, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
 
 
-def light_key(state: dict) -> str:
-    """Short hexadecimal key of a light state (SHA-256 of its canonical JSON)."""
-    digest = hashlib.sha256(canonical_light_state(state).encode("ascii")).hexdigest()
+def placement(state: dict) -> dict:
+    """A light state without its intensities (:data:`INTENSITY`): what GI bases depend on."""
+    return {name: {k: v for k, v in params.items() if k not in INTENSITY}
+            for name, params in state.items()}
+
+
+def light_key(state: dict, intensity: bool = True) -> str:
+    """Short hexadecimal key of a light state (SHA-256 of its canonical JSON); of its placement
+    alone with ``intensity=False`` (a store baked with GI bases)."""
+    text = canonical_light_state(state if intensity else placement(state))
+    digest = hashlib.sha256(text.encode("ascii")).hexdigest()
     return digest[:LIGHT_KEY_HEX_DIGITS]
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import bases, octree as oct
+from . import octree as oct
 from .exr import CubeMaps, Sanitised, cube_exr_bytes, read_cube_exr_bytes
 
 #: Outcomes of a result.
@@ -57,8 +57,8 @@ class RenderTask:
         ancestor's maps and the scene's GI level (the root cube's mean |GI|), the error floor
     preview : deliver a fast low-sample result first, then the final one
     previous_maps : the EXR bytes of ``previous_light``'s maps when they may hold GI bases
-        and the two light states differ in intensities only: the worker composes the new
-        maps from them and renders nothing (addon.core.bases)
+        (baked with bases, the same dynamic lights): the worker renders only the bases of the
+        lights whose placement changed and carries the rest over (addon.core.bases)
     scene_hash : the content hash of the .blend to render: workers load the scene by hash
     excluded : objects that are not part of the scene (the bounds box): hidden from renders and
         ray casts while the task runs
@@ -100,7 +100,7 @@ class RenderResult:
     centre : the capture point used; ``moved`` when it is not the box centre
     measured : the split error (NOT_NEEDED) or the light-change difference (CARRIED_OVER), from
         ``previous_light`` (CARRIED_OVER: the light key whose maps were carried over)
-    composed : BAKED maps composed from the bases of ``previous_light``'s maps, not rendered
+    bases_carried : GI bases of BAKED maps taken from ``previous_light``'s maps, not rendered
     """
 
     key: int
@@ -121,7 +121,7 @@ class RenderResult:
     background_faces: int = 0
     sanitised: int = 0
     glossy_skipped: str | None = None
-    composed: bool = False
+    bases_carried: int = 0
 
     def __post_init__(self):
         if self.outcome not in OUTCOMES:
@@ -137,7 +137,7 @@ def task_for(source, key: int, light: str, settings, *, lights: dict | None = No
 
     The capture point is the recorded one when the node was moved or has maps, else chosen by
     the worker (``validate``; else the box centre). ``previous_light`` names the light key of maps
-    to test for carrying over (or, baked with bases under the same placement, to compose from); ``split_tolerance`` (unless the key is in ``always_bake``) attaches the
+    to test for carrying over (and, baked with bases, whose unchanged bases to keep); ``split_tolerance`` (unless the key is in ``always_bake``) attaches the
     nearest baked ancestor and the root's GI level for the split test.
     """
     tree = source.tree
@@ -157,7 +157,7 @@ def task_for(source, key: int, light: str, settings, *, lights: dict | None = No
     lights = lights if lights is not None else source.light_state(light)
     previous_lights = source.light_state(previous_light) if previous_light else None
     previous_maps = None
-    if previous_light and settings.bases and bases.same_placement(previous_lights, lights):
+    if previous_light and settings.bases and set(previous_lights) == set(lights):
         previous_maps = source.map_bytes(key, previous_light)
     return RenderTask(int(key), light, lights, settings.to_json(), tree_params(tree), centre,
                       scene_hash, previous_light, previous_lights,

@@ -94,6 +94,10 @@ CREATE TABLE IF NOT EXISTS failures (
 """
 
 
+#: What a store's light keys name (meta "light_keys"): a light state, or a placement (GI bases).
+STATE_KEYS, PLACEMENT_KEYS = "state", "placement"
+
+
 class StoreError(RuntimeError):
     """The store cannot be used as asked; the message says why and what to do."""
 
@@ -210,11 +214,13 @@ class Store:
     # -- creation and metadata -------------------------------------------------------------
 
     @classmethod
-    def create(cls, root, scene: str, tree: oct.Octree, resolution: int) -> "Store":
+    def create(cls, root, scene: str, tree: oct.Octree, resolution: int,
+               light_keys: str = STATE_KEYS) -> "Store":
         """Open ``root`` as the store of this tree, creating it if needed.
 
-        An existing store made for other bounds, depth or face resolution is refused: its maps
-        would not fit the new tree.
+        An existing store made for other bounds, depth, face resolution or light keys is
+        refused: its maps would not fit the new tree. ``light_keys``: STATE_KEYS (a key per
+        light state) or PLACEMENT_KEYS (a key per placement: maps baked with GI bases).
         """
         root = Path(root)
         try:
@@ -224,14 +230,16 @@ class Store:
         store = cls(root, _create=True)
         wanted = {"schema_version": SCHEMA_VERSION, "bounds_min": list(tree.bounds_min),
                   "bounds_max": list(tree.bounds_max), "depth": tree.depth,
-                  "resolution": int(resolution)}
+                  "resolution": int(resolution), "light_keys": light_keys}
         have = store._meta()
+        if store.db.execute("SELECT 1 FROM maps LIMIT 1").fetchone():
+            have.setdefault("light_keys", STATE_KEYS)  # maps from before light keys were named
         clash = [k for k, v in wanted.items() if k in have and have[k] != v]
         if clash:
             store.close()
             raise StoreError(
-                f"the store at {root} was made for another tree ({', '.join(clash)} differ): "
-                "bake into a new --out folder or delete this one")
+                f"the store at {root} was made for another tree or other light keys "
+                f"({', '.join(clash)} differ): bake into a new --out folder or delete this one")
         with store.transaction():
             for k, v in {**wanted, "scene": scene, "three_matrix": BLENDER_TO_THREE}.items():
                 store.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (k, json.dumps(v)))
@@ -291,11 +299,23 @@ class Store:
 
     # -- light states and settings ---------------------------------------------------------
 
+    @functools.cached_property
+    def keys_by_placement(self) -> bool:
+        """Whether a light key names a placement (maps with GI bases), not a light state; fixed
+        for the store's life (create refuses another)."""
+        return self.meta.get("light_keys", STATE_KEYS) == PLACEMENT_KEYS
+
+    def light_key_of(self, state: dict) -> str:
+        """The key of a light state in this store (lightkey.light_key)."""
+        return light_key(state, intensity=not self.keys_by_placement)
+
     def put_light_state(self, state: dict) -> str:
-        """Record a light state; returns its key (the same for equal states)."""
-        key = light_key(state)
-        self.db.execute("INSERT OR IGNORE INTO light_states (light_key, state, created) "
-                        "VALUES (?, ?, ?)",
+        """Record a light state; returns its key (the same for equal states). Where keys name
+        placements, the state recorded for a key is the latest put (its intensities)."""
+        key = self.light_key_of(state)
+        update = "UPDATE SET state = excluded.state" if self.keys_by_placement else "NOTHING"
+        self.db.execute("INSERT INTO light_states (light_key, state, created) VALUES (?, ?, ?) "
+                        f"ON CONFLICT (light_key) DO {update}",
                         (key, canonical_light_state(state), time.time()))
         return key
 

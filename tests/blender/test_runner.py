@@ -73,10 +73,10 @@ def test_a_failing_node_is_recorded_and_the_rest_bake(scene, store, monkeypatch)
     light = store.put_light_state({})
     real = render.render_node
 
-    def flaky(scene_, cam, outdir, layer, centre, settings, should_cancel):
+    def flaky(scene_, cam, outdir, layer, centre, settings, should_cancel, **kwargs):
         if tuple(centre) == tuple(store.tree.node_centre(8)):
             raise RuntimeError("render crashed")
-        return real(scene_, cam, outdir, layer, centre, settings, should_cancel)
+        return real(scene_, cam, outdir, layer, centre, settings, should_cancel, **kwargs)
 
     monkeypatch.setattr(runner, "render_node", flaky)
     summary = runner.bake(scene, store, [1, 8, 9], TINY, light, check_validity=False)

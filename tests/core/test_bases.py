@@ -117,3 +117,47 @@ def test_the_estimate_counts_a_render_and_a_layer_per_basis():
     assert two_lights["seconds"] == pytest.approx(3 * plain["seconds"])
     # RGB half + Z float = 10 bytes a pixel, plus 3 layers (rest and two lights) of 6 bytes.
     assert two_lights["bytes"] == pytest.approx(plain["bytes"] * 28 / 10, rel=1e-6)
+
+
+LAMP = {"type": "POINT", "location": [1.0, 2.0, 3.0], "rotation": [0.0, 0.0, 0.0],
+        "energy": 40.0, "color": [1.0, 0.8, 0.6], "on": True}
+
+
+def test_a_placement_key_ignores_intensity_and_a_state_key_does_not():
+    from addon.core.lightkey import light_key
+    dimmed = {"lamp": {**LAMP, "energy": 5.0, "color": [0.2, 0.2, 1.0], "on": False}}
+    moved = {"lamp": {**LAMP, "location": [1.0, 2.0, 3.5]}}
+    assert light_key({"lamp": LAMP}, intensity=False) == light_key(dimmed, intensity=False)
+    assert light_key({"lamp": LAMP}) != light_key(dimmed)
+    assert light_key({"lamp": LAMP}, intensity=False) != light_key(moved, intensity=False)
+    assert bases.moved({"lamp": LAMP}, dimmed) == []
+    assert bases.moved({"lamp": LAMP}, moved) == ["lamp"]
+    assert bases.moved({}, moved) == ["lamp"]
+
+
+def test_maps_give_bases_only_for_exactly_their_lights():
+    maps = maps_with_bases(["rest", "lamp"])
+    assert bases.usable(maps, {"lamp": LAMP})
+    assert not bases.usable(maps, {"lamp": LAMP, "other": LAMP})
+    assert not bases.usable(maps_with_bases(["lamp"]), {"lamp": LAMP})
+    assert not bases.usable(CubeMaps(maps.gi, maps.depth), {"lamp": LAMP})
+
+
+def test_a_store_keyed_by_placement_keeps_a_key_and_its_latest_intensities(tmp_path):
+    from addon.core.octree import Octree
+    from addon.core.store import PLACEMENT_KEYS, Store, StoreError
+    tree = Octree((0, 0, 0), (1, 1, 1), 1)
+    with Store.create(tmp_path / "s", "t", tree, 4, PLACEMENT_KEYS) as store:
+        assert store.keys_by_placement
+        key = store.put_light_state({"lamp": LAMP})
+        dimmed = {"lamp": {**LAMP, "energy": 5.0}}
+        assert store.put_light_state(dimmed) == key
+        assert store.light_state(key)["lamp"]["energy"] == 5.0
+        assert len(store.light_keys_by_use()) == 1
+    with pytest.raises(StoreError, match="light_keys"):  # a bake without bases into it
+        Store.create(tmp_path / "s", "t", tree, 4)
+    with Store.create(tmp_path / "plain", "t", tree, 4) as store:
+        assert not store.keys_by_placement
+        key = store.put_light_state({"lamp": LAMP})
+        assert store.put_light_state({"lamp": {**LAMP, "energy": 5.0}}) != key
+        assert store.light_state(key)["lamp"]["energy"] == 40.0

@@ -48,7 +48,8 @@ def ready_for(ws, light_key, keys, timeout=120):
     return got
 
 
-def test_an_intensity_change_renders_nothing_and_a_move_renders(based_store, tmp_path):
+def test_an_intensity_change_renders_nothing_and_a_move_renders_one_basis(based_store,
+                                                                         tmp_path):
     import shutil
     store = tmp_path / "store"
     shutil.copytree(based_store[0], store)
@@ -56,33 +57,37 @@ def test_an_intensity_change_renders_nothing_and_a_move_renders(based_store, tmp
     assert len(baked) >= 2
     with Store(store) as st:
         first = st.meta["light_key"]
+        assert st.keys_by_placement
     with FarmServer(store, "--write-rate", "0", "--no-progressive", workers=1,
                     timeout=120) as server, \
             connect(server.base.replace("http", "ws") + f"{API}/events") as ws:
         ws.recv(timeout=10)  # hello
-        change = {"energy": 20.0, "color": [1.0, 0.4, 0.1]}
-        answer = httpx.put(f"{server.base}{API}/lights/{LIGHT}", json=change, timeout=30).json()
-        dimmed = answer["light_key"]
-        assert ready_for(ws, dimmed, baked) == set(baked)
-        assert metric(server, "composed_total") == len(baked)
+        for change in ({"energy": 20.0, "color": [1.0, 0.4, 0.1]}, {"on": False}):
+            answer = httpx.put(f"{server.base}{API}/lights/{LIGHT}", json=change,
+                               timeout=30).json()
+            assert answer["light_key"] == first  # the same maps: the viewers scale them
+            event = next(e for e in (json.loads(ws.recv(timeout=10)) for _ in range(50))
+                         if e["type"] == "light_changed")
+            assert all(event["lights"][LIGHT][k] == v for k, v in change.items())
+        time.sleep(1.0)
+        assert metric(server, "queue_depth") == 0
         assert metric(server, "renders_total") == 0
-        answer = httpx.put(f"{server.base}{API}/lights/{LIGHT}", json={"on": False},
-                           timeout=30).json()
-        assert ready_for(ws, answer["light_key"], baked) == set(baked)
-        assert metric(server, "composed_total") == 2 * len(baked)
-        assert metric(server, "renders_total") == 0
-        # A placement change is a new basis: rendered (the probes may carry some over).
+        # A placement change renders the moved light's basis only; the rest's is carried.
         moved = httpx.put(f"{server.base}{API}/lights/{LIGHT}",
                           json={"on": True, "location": [0.3, 0.0, 1.9]}, timeout=30).json()
-        assert ready_for(ws, moved["light_key"], baked[:1]) == set(baked[:1])
-        assert metric(server, "renders_total") + metric(server, "carried_over_total") >= 1
-        assert metric(server, "composed_total") == 2 * len(baked)
+        assert moved["light_key"] != first
+        assert ready_for(ws, moved["light_key"], baked) == set(baked)
+        rendered = metric(server, "renders_total")
+        assert rendered >= 1
+        assert metric(server, "bases_carried_total") == rendered  # one of two bases each
     with Store(store) as st:
-        state = st.light_state(dimmed)
+        state = st.light_state(moved["light_key"])
+        assert state[LIGHT]["on"] is True and state[LIGHT]["energy"] == 20.0
         for key in baked:
-            maps = st.read_map(key, dimmed)
-            np.testing.assert_allclose(maps.gi.astype(np.float32),
-                                       bases.compose(maps.bases, state), rtol=2e-3, atol=1e-4)
-        base_maps = st.read_map(baked[0], first)
-        np.testing.assert_array_equal(st.read_map(baked[0], dimmed).bases["rest"],
-                                      base_maps.bases["rest"])
+            if not st.is_baked(key, moved["light_key"]):
+                continue
+            before, after = st.read_map(key, first), st.read_map(key, moved["light_key"])
+            np.testing.assert_array_equal(after.bases["rest"], before.bases["rest"])
+            assert not np.array_equal(after.bases[LIGHT], before.bases[LIGHT])
+            np.testing.assert_allclose(after.gi.astype(np.float32),
+                                       bases.compose(after.bases, state), rtol=2e-3, atol=1e-4)
