@@ -16,6 +16,9 @@ row 0 on top, so the image is N wide and 6N high.
   and 4N..5N-1 its exponents, encoded like the GI. The format is in docs/transport.md, pinned
   by tests/vectors/rgbe8.json; the viewer decodes it (viewer/src/core/encoding.js), and so do the
   tests (tests/support/transport.py).
+- Maps with GI bases (the manifest's ``bases``) carry the rest's GI where the GI goes and each
+  listed light's basis after the rest: in rgbe8 two more runs each (mantissas, exponents), in
+  exr-half the layers ``basis0``, ``basis1``, ... (R, G, B).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import tempfile
 import numpy as np
 import OpenEXR
 
-from addon.core import rgbe8
+from addon.core import bases, publish, rgbe8
 from addon.core.exr import CubeMaps
 from addon.core.rgbe8 import BACKGROUND_CODE, DEPTH_CODES, DEPTH_MAX, DEPTH_MIN, MANTISSA_STEP  # noqa: F401
 
@@ -45,10 +48,15 @@ def encode(maps: CubeMaps, encoding: str) -> bytes:
 
 
 def _encode_exr(maps: CubeMaps) -> bytes:
-    gi = _stack(maps.gi.astype(np.float16))
+    rest, lights = bases.transport(maps)
+    gi = _stack(rest.astype(np.float16))
     depth = _stack(maps.depth).astype(np.float16)
     channels = {c: np.ascontiguousarray(gi[..., i]) for i, c in enumerate("RGB")}
     channels["A"] = np.ascontiguousarray(depth)
+    for i, basis in enumerate(lights):  # the manifest's bases, in its order
+        layer = _stack(basis.astype(np.float16))
+        channels.update({f"basis{i}.{c}": np.ascontiguousarray(layer[..., k])
+                         for k, c in enumerate("RGB")})
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     # The bindings write to a path only; a private temporary file it is.
     fd, path = tempfile.mkstemp(suffix=".exr")
@@ -63,4 +71,4 @@ def _encode_exr(maps: CubeMaps) -> bytes:
 
 def _encode_rgbe8(maps: CubeMaps) -> bytes:
     # One encoder for the farm and the add-on's Publish for Web (addon/core/rgbe8.py).
-    return rgbe8.encode(maps.gi, maps.depth, maps.glossy)
+    return publish.encode_maps(maps)

@@ -51,6 +51,20 @@ def usable(maps: CubeMaps | None, state: dict) -> bool:
                 and set(maps.bases) - {REST} == set(state))
 
 
+def transport(maps: CubeMaps) -> tuple[np.ndarray, list[np.ndarray]]:
+    """What a map's transport encoding carries as GI: (the rest's GI, each light's basis in
+    the order of :func:`order`) for maps with bases, else (the GI, [])."""
+    if not maps.bases:
+        return maps.gi, []
+    return maps.bases[REST], [maps.bases[name] for name in order(maps.bases)]
+
+
+def order(names) -> list[str]:
+    """The dynamic lights of a set of basis names, in the order transports and manifests list
+    their bases: sorted by name, the rest left out (it comes first, as the plain GI)."""
+    return sorted(set(names) - {REST})
+
+
 def compose(bases: dict[str, np.ndarray], state: dict) -> np.ndarray:
     """GI (float32) of the light state ``state`` (light name -> parameters, as a light state
     holds them) from ``bases`` (basis name -> GI of shape (..., 3), :data:`REST` among them).

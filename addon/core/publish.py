@@ -30,12 +30,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import octree as oct
+from . import bases, octree as oct
 from . import rgbe8, view_lut
 from .atomic import atomic_path
 from .exr import read_cube_exr
 from .lightkey import is_light_key
-from .store import (BAKED, GLTF_NAME, PUBLISHED_NAME, VIEW_NAME, WORLD_NAME, Store, StoreError,
+from .store import (BAKED, GLTF_NAME, PLACEMENT_KEYS, PUBLISHED_NAME, VIEW_NAME, WORLD_NAME,
+                    Store, StoreError,
                     published_relpath)
 
 #: The published folder's format (docs/publish.md); a viewer refuses a newer one.
@@ -91,13 +92,19 @@ def manifest(meta: dict, tree: oct.Octree, resolution: int, light_key: str, ligh
             "lights": lights, "static_lights": meta.get("static_lights", {}),
             "pixel_filter": meta.get("pixel_filter"),
             "gltf_url": gltf_url, "world_url": world_url,
+            # The GI bases the maps carry: the rest and these lights', in this order (maps of
+            # stores without bases carry one GI, for the light key's whole state).
+            "bases": (bases.order(meta.get("dynamic_lights") or ())
+                      if meta.get("light_keys") == PLACEMENT_KEYS else None),
             "view": ({"url": view_url, "size": view_lut.SIZE, "stops": [view_lut.LO, view_lut.HI]}
                      if view_url else None)}
 
 
 def encode_maps(maps) -> bytes:
-    """A node's maps (exr.CubeMaps) in the published encoding."""
-    return rgbe8.encode(maps.gi, maps.depth, maps.glossy)
+    """A node's maps (exr.CubeMaps) in the published encoding (the rest's GI and each light's
+    basis where the maps have bases)."""
+    gi, lights = bases.transport(maps)
+    return rgbe8.encode(gi, maps.depth, maps.glossy, lights)
 
 
 def read_light_keys(path: Path, store: Store) -> list[str]:

@@ -4,7 +4,8 @@ published from Blender and one published by the farm are the same bytes.
 
 Layout: an 8-bit RGB PNG, 3N wide and 6N high (the faces stacked in DESIGN.md's order): GI
 mantissas, then the shared exponent in R, then the depth as a 24-bit code over log(z); with a
-glossy part, its mantissas and exponents follow (5N wide). The PNG is written here (zlib, and
+glossy part, its mantissas and exponents follow (5N wide); with GI bases, the GI runs hold the
+rest's and each dynamic light's basis follows as two more runs (docs/transport.md). The PNG is written here (zlib, and
 per row the filter of the five that gives the smallest sum of absolute values, libpng's
 heuristic), so no image library is needed where Blender's Python runs.
 """
@@ -60,17 +61,22 @@ def depth_code(depth: np.ndarray) -> np.ndarray:
     return np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255], -1).astype(np.uint8)
 
 
-def image(gi: np.ndarray, depth: np.ndarray, glossy: np.ndarray | None = None) -> np.ndarray:
-    """The rgbe8 image (6N, 3N or 5N, 3) uint8 RGB of a node's faces (6, N, N, 3) / (6, N, N)."""
+def image(gi: np.ndarray, depth: np.ndarray, glossy: np.ndarray | None = None,
+          bases=()) -> np.ndarray:
+    """The rgbe8 image (6N, (3 + 2 glossy + 2 len(bases)) N, 3) uint8 RGB of a node's faces
+    (6, N, N, 3) / (6, N, N); ``bases``: the dynamic lights' GI bases, in the manifest's order."""
     blocks = [*rgbe(stack(gi)), depth_code(stack(depth))]
     if glossy is not None:
         blocks += rgbe(stack(glossy))
+    for basis in bases:
+        blocks += rgbe(stack(basis))
     return np.concatenate(blocks, axis=1)
 
 
-def encode(gi: np.ndarray, depth: np.ndarray, glossy: np.ndarray | None = None) -> bytes:
+def encode(gi: np.ndarray, depth: np.ndarray, glossy: np.ndarray | None = None,
+           bases=()) -> bytes:
     """The rgbe8 PNG of a node's faces."""
-    return png(image(gi, depth, glossy))
+    return png(image(gi, depth, glossy, bases))
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:

@@ -99,3 +99,39 @@ def test_rgbe8_puts_the_glossy_part_in_two_more_blocks_like_the_gi():
     decoded = transport.decode(png, "rgbe8")
     np.testing.assert_array_equal(decoded.glossy, decoded.gi)
     assert transport.decode(enc.encode(maps, "rgbe8"), "rgbe8").glossy is None
+
+
+@pytest.mark.parametrize("glossy", [False, True])
+@pytest.mark.parametrize("encoding", ["rgbe8", "exr-half"])
+def test_maps_with_bases_carry_the_rest_where_the_gi_goes_and_each_light_after(glossy,
+                                                                               encoding):
+    """docs/transport.md, "GI bases": the plain layout (the rest's GI as the GI) and each light's
+    basis after it, in the manifest's order (sorted names); the vectors' texels in each basis
+    get the vectors' bytes."""
+    import cv2
+    from addon.core import bases
+    from helpers import load_vectors
+    chunk = load_vectors("rgbe8")["cases"][:6]
+    plain = _vector_maps(chunk)
+    rng = np.random.default_rng(1)
+    other = rng.uniform(0.01, 5, plain.gi.shape).astype(np.float32)
+    layers = {"rest": plain.gi, "b_lamp": plain.gi[::-1].copy(), "a_lamp": other}
+    maps = CubeMaps(plain.gi * 3, plain.depth, plain.gi.copy() if glossy else None, layers)
+    data = enc.encode(maps, encoding)
+    order = bases.order(layers)
+    assert order == ["a_lamp", "b_lamp"]
+    decoded = transport.decode(data, encoding, order)
+    for name, values in layers.items():  # each basis decodes as a plain map of it would
+        alone = transport.decode(enc.encode(CubeMaps(values, plain.depth), encoding), encoding)
+        np.testing.assert_array_equal(decoded.bases[name], alone.gi)
+    if encoding == "rgbe8":
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)[..., ::-1]
+        runs = 5 if glossy else 3
+        assert image.shape == (6, runs + 4, 3)
+        for face, case in enumerate(chunk):  # b_lamp, the second basis: the faces reversed
+            assert image[5 - face, runs + 2].tolist() == case["mantissa"], case["name"]
+            assert image[5 - face, runs + 3].tolist() == [case["exponent"], 0, 0]
+        # A reader that knows nothing of bases reads the plain layout: the rest and the depth.
+        rest_only = enc.encode(CubeMaps(plain.gi, plain.depth, maps.glossy), encoding)
+        plain_image = cv2.imdecode(np.frombuffer(rest_only, np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(image[:, :runs], plain_image[..., ::-1])

@@ -9,9 +9,11 @@ import { decodeRgbe8, DEPTH_MAX, DEPTH_MIN } from '../src/core/encoding.js';
 const { cases } = JSON.parse(readFileSync(new URL('../../tests/vectors/rgbe8.json', import.meta.url)));
 
 // The PNG's pixels as the browser gives them (RGBA, 3N x 6N) for six 1 px faces; 5N wide with
-// each vector's GI bytes as its radiance too.
-function image(six, withRadiance = false) {
-  const width = withRadiance ? 5 : 3;
+// each vector's GI bytes as its radiance too; 2 pixels wider a basis, basis l holding the
+// vector of the face l + 1 faces on (mod 6).
+function image(six, withRadiance = false, bases = 0) {
+  const runs = withRadiance ? 5 : 3;
+  const width = runs + 2 * bases;
   const rgba = new Uint8ClampedArray(width * 6 * 4);
   six.forEach((c, face) => {
     const row = face * width * 4;
@@ -21,6 +23,11 @@ function image(six, withRadiance = false) {
     if (withRadiance) {
       rgba.set([...c.mantissa, 255], row + 12);
       rgba.set([c.exponent, 0, 0, 255], row + 16);
+    }
+    for (let l = 0; l < bases; l++) {
+      const b = six[(face + l + 1) % 6];
+      rgba.set([...b.mantissa, 255], row + (runs + 2 * l) * 4);
+      rgba.set([b.exponent, 0, 0, 255], row + (runs + 2 * l + 1) * 4);
     }
   });
   return rgba;
@@ -66,4 +73,27 @@ test('a 5N-wide map decodes its radiance like the GI', () => {
     });
   });
   assert.equal(decodeRgbe8(image(six), 3, 6).radiance, null);
+});
+
+// GI bases (docs/transport.md): each light's basis in two more runs after the GI, the depth and
+// the radiance; the rest's GI and the depth are where they always were.
+test('maps with bases decode each basis after the runs a plain map has', () => {
+  const six = cases.slice(0, 6);
+  for (const withRadiance of [false, true]) {
+    const width = (withRadiance ? 5 : 3) + 2 * 2;
+    const { data, radiance, bases } = decodeRgbe8(image(six, withRadiance, 2), width, 6, 2);
+    assert.equal(bases.length, 2);
+    assert.equal(radiance !== null, withRadiance);
+    six.forEach((c, face) => {
+      c.decoded_gi.forEach((v, i) => {
+        assert.ok(Math.abs(data[face * 4 + i] - v) <= 1e-6 * Math.abs(v), `${c.name} gi[${i}]`);
+        for (let l = 0; l < 2; l++) {
+          const w = six[(face + l + 1) % 6].decoded_gi[i];
+          assert.ok(Math.abs(bases[l][face * 4 + i] - w) <= 1e-6 * Math.abs(w), `basis ${l}`);
+        }
+      });
+    });
+  }
+  assert.deepEqual(decodeRgbe8(image(six), 3, 6).bases, []);
+  assert.throws(() => decodeRgbe8(image(six, false, 2), 7, 6, 3), /does not hold 3 bases/);
 });
