@@ -22,6 +22,8 @@ export interface Manifest {
   gltf_url: string | null;
   world_url: string | null;
   view: { url: string; size: number; stops: [number, number] } | null;
+  /** The dynamic lights whose GI bases the maps carry, in their order (null: none). */
+  bases?: string[] | null;
   /** Published folders: per light key, the node index's path. */
   nodes?: Record<string, string>;
   /** Published folders: the light states they hold. */
@@ -154,6 +156,11 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   setLightState(key: string): Promise<void>;
   /** A dynamic light's change for every visitor (a farm, the operator's token). */
   changeLight(name: string, update: Partial<LightParams>, token?: string | null): Promise<Response>;
+  /** The lights whose GI bases the maps carry (their intensities need no render). */
+  readonly basisLights: string[];
+  /** A light's energy, colour or on/off for this viewer alone (maps with GI bases). */
+  setIntensity(name: string, update: { energy?: number; color?: [number, number, number];
+                                       on?: boolean }): void;
   /** Frees every texture, listener and connection; the materials are as they were. */
   dispose(): void;
 }

@@ -209,6 +209,14 @@ export class GIMapTree extends THREE.EventDispatcher {
   // A dynamic light's change for every visitor (a farm; the operator's token): the farm's answer.
   changeLight(name, update, token = null) { return this.source.changeLight(name, update, token); }
 
+  // The lights whose GI bases the maps carry: their energy, colour and on/off change the GI
+  // with no render and no request (setIntensity here, changeLight through a farm).
+  get basisLights() { return [...this.client.bases]; }
+
+  // A light's energy, colour or on/off for this viewer alone (a published folder whose maps
+  // carry GI bases): the GI follows in the next frame; 'lightschanged' tells the app.
+  setIntensity(name, update) { this.client.setIntensity(name, update); }
+
   // Frees every texture, listener and connection, and gives the materials back as they were.
   dispose() {
     if (this.disposed) return;

@@ -169,7 +169,11 @@ async function main() {
   hooks.access = access;
   const sending = new Set(); // lights whose change is on its way to the farm
   async function sendLight(name, update) {
-    if (access.localOnly) return;
+    if (access.localOnly) { // this view only: the GI follows where the maps carry the light's basis
+      const intensity = Object.keys(update).every((k) => ['energy', 'color', 'on'].includes(k));
+      if (intensity && gi.basisLights.includes(name)) gi.setIntensity(name, update);
+      return;
+    }
     sending.add(name);
     try { await putLight(name, update); } finally { sending.delete(name); }
   }

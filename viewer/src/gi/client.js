@@ -49,6 +49,10 @@ export class GIClient {
     this.lightSeq = -1;        // sequence number of the last light change applied (-1: none yet)
     this.lightListeners = new Set();
     this.lights = null;        // the farm's dynamic lights (name -> parameters), once told
+    // The dynamic lights whose GI bases the maps carry, in the maps' order (none: one GI for
+    // the light key's whole state); their intensities scale the bases in the shader.
+    this.bases = manifest.bases || [];
+    this.manifestLights = manifest.lights || {};
     this.budgetBytes = budgetBytes;
     this.resident = null;   // ResidentNodes, made with the first map (its face resolution)
     this.cache = new Map(); // map URL (key, light key, content hash) -> resident buffer
@@ -108,6 +112,19 @@ export class GIClient {
     if (!this.disconnect) this.disconnect = this.source.connect((event) => this.onEvent(event));
   }
 
+  // A light's intensity (energy, colour, on) changed here alone, for a folder without a farm
+  // whose maps carry GI bases: the bases are scaled and the app told (onLights), nothing is
+  // fetched. Anything else (a move, a light without a basis) is refused.
+  setIntensity(name, update) {
+    const lights = this.lights || this.manifestLights;
+    if (!this.bases.includes(name)) throw new Error(`gimap: ${name} has no GI basis here`);
+    const other = Object.keys(update).filter((k) => !['energy', 'color', 'on'].includes(k));
+    if (other.length) throw new Error(`gimap: ${other.join(', ')} of ${name} need a farm`);
+    const next = { ...lights, [name]: { ...lights[name], ...update } };
+    this.applyLightState({ type: 'light_changed', seq: this.lightSeq + 1,
+                           light_key: this.lightKey, lights: next });
+  }
+
   // A published light state (a folder without a farm): its GI as a light change would bring
   // it, from the folder's maps. The app sets its direct lights through onLights.
   async setLightKey(key) {
@@ -142,6 +159,7 @@ export class GIClient {
     this.lightSeq = event.seq;
     if (event.lights) {
       this.lights = event.lights;
+      this.scaleBases(event.lights);
       for (const fn of this.lightListeners) fn(event.lights, event.light_key);
     }
     if (event.light_key === this.lightKey) return;
@@ -220,12 +238,25 @@ export class GIClient {
 
   ensureResident(n) {
     if (this.resident) return this.resident;
-    const slotBytes = n * 6 * n * 4 * 2;
+    const slotBytes = n * 6 * n * 4 * 2 * (1 + this.bases.length);
     const slots = Math.max(8, Math.min(254, Math.floor(this.budgetBytes / slotBytes)));
-    this.resident = new ResidentNodes(n, slots);
+    this.resident = new ResidentNodes(n, slots, this.bases.length);
     this.free = Array.from({ length: slots }, (_, i) => slots - 1 - i);
     this.stats.residentBytes = this.resident.bytes;
+    this.scaleBases(this.lights || this.manifestLights);
     return this.resident;
+  }
+
+  // Each basis's factor from the lights' intensities (energy x colour, 0 when off): the GI of
+  // an intensity change, in the next frame, with no request.
+  scaleBases(lights) {
+    if (!this.resident || !this.bases.length) return;
+    this.resident.setBasisScales(this.bases.map((name) => {
+      const l = lights[name] || {};
+      if (l.on === false) return [0, 0, 0];
+      const energy = l.energy ?? 1;
+      return (l.color || [1, 1, 1]).slice(0, 3).map((c) => energy * c);
+    }));
   }
 
   // A slot for a new node: a free one, else the least recently used node's that nothing shows
@@ -260,13 +291,13 @@ export class GIClient {
         const centre = header ? header.split(',').map(Number) : served.centre;
         const blob = await r.blob();
         this.stats.bytes += blob.size;
-        const { n, half, radiance } = await this.decoder.decode(blob);
+        const { n, half, radiance, bases } = await this.decoder.decode(blob, this.bases.length);
         if (this.disposed) throw new Error(`maps ${served.key}: the tree was disposed`);
         const resident = this.ensureResident(n);
         if (n !== resident.n) throw new Error(`maps ${served.key}: ${n} px faces, the set holds ${resident.n}`);
         const slot = this.takeSlot();
         if (slot === null) throw new Error(`maps ${served.key}: every slot is in use`);
-        resident.upload(slot, half);
+        resident.upload(slot, half, bases);
         resident.setEntry(slot, centre);
         const buf = { key: served.key, level: served.level, lightKey: served.light_key,
                       url: served.url, centre, n, slot, lastUsed: this.frame,

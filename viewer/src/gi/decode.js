@@ -1,12 +1,14 @@
 // Decoding a node's rgbe8 maps into what the resident set uploads: {n, half (Uint16Array RGBA:
-// GI, depth), radiance (Uint16Array RGBA half floats, the reflection probe) or null}. In a
+// GI, depth), radiance (Uint16Array RGBA half floats, the reflection probe) or null, bases
+// (one Uint16Array RGBA a dynamic light with a GI basis)}. In a
 // worker (decode_worker.js) by default, so the main thread only uploads; on the main thread
 // where workers are not available, or when asked (`inWorker: false`, the benchmark's before).
 import { decodeRgbe8 } from '../core/encoding.js';
 import { toHalf } from '../core/half.js';
 
-// The rgbe8 PNG's pixels as {n, data: Float32Array RGBA, radiance}, on this thread.
-export async function decodePng(blob) {
+// The rgbe8 PNG's pixels as {n, data: Float32Array RGBA, radiance, bases}, on this thread;
+// lights: how many GI bases the maps carry (the manifest's `bases`).
+export async function decodePng(blob, lights = 0) {
   const bitmap = await createImageBitmap(blob, { colorSpaceConversion: 'none',
                                                 premultiplyAlpha: 'none' });
   const { width, height } = bitmap; // 0 once closed
@@ -15,7 +17,7 @@ export async function decodePng(blob) {
   ctx.drawImage(bitmap, 0, 0);
   const { data } = ctx.getImageData(0, 0, width, height);
   bitmap.close();
-  return decodeRgbe8(data, width, height);
+  return decodeRgbe8(data, width, height, lights);
 }
 
 export class Decoder {
@@ -50,23 +52,24 @@ export class Decoder {
       this.worker = null;
       const waiting = [...this.pending.values()];
       this.pending.clear();
-      for (const p of waiting) this.here(p.blob).then(p.resolve, p.reject);
+      for (const p of waiting) this.here(p.blob, p.lights).then(p.resolve, p.reject);
     };
   }
 
-  async here(blob) {
-    const { n, data, radiance } = await decodePng(blob);
-    return { n, half: toHalf(data), radiance: radiance ? toHalf(radiance) : null };
+  async here(blob, lights = 0) {
+    const { n, data, radiance, bases } = await decodePng(blob, lights);
+    return { n, half: toHalf(data), radiance: radiance ? toHalf(radiance) : null,
+             bases: bases.map((b) => toHalf(b)) };
   }
 
-  decode(blob) {
-    if (!this.inWorker) return this.here(blob);
+  decode(blob, lights = 0) {
+    if (!this.inWorker) return this.here(blob, lights);
     if (!this.worker) this.startWorker();
-    if (!this.worker) return this.here(blob);
+    if (!this.worker) return this.here(blob, lights);
     const id = this.next++;
     return new Promise((resolve, reject) => {
-      this.pending.set(id, { resolve, reject, blob });
-      this.worker.postMessage({ id, blob });
+      this.pending.set(id, { resolve, reject, blob, lights });
+      this.worker.postMessage({ id, blob, lights });
     });
   }
 

@@ -5,12 +5,14 @@
 import { toHalf } from '../core/half.js';
 import { decodePng } from './decode.js';
 
-self.onmessage = async ({ data: { id, blob } }) => {
+self.onmessage = async ({ data: { id, blob, lights } }) => {
   try {
-    const { n, data, radiance } = await decodePng(blob);
+    const { n, data, radiance, bases } = await decodePng(blob, lights);
     const half = toHalf(data);
     const glossy = radiance ? toHalf(radiance) : null;
-    self.postMessage({ id, n, half, radiance: glossy }, [half.buffer, ...(glossy ? [glossy.buffer] : [])]);
+    const layers = bases.map((b) => toHalf(b));
+    self.postMessage({ id, n, half, radiance: glossy, bases: layers },
+                     [half.buffer, ...(glossy ? [glossy.buffer] : []), ...layers.map((b) => b.buffer)]);
   } catch (err) {
     self.postMessage({ id, error: String(err && err.message || err) });
   }

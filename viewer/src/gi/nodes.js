@@ -2,26 +2,37 @@
 // texture array whose layers ("slots") hold the nodes' maps, a slot table (capture point, fade,
 // the slot a node replaced) and a 3D texture mapping the level-L cells around the camera to the
 // slot serving each. WebGL2 gives a fragment shader 16 texture units: the whole resident set
-// takes three, however many nodes it holds.
+// takes three, however many nodes it holds. With GI bases (the manifest's `bases`: L dynamic
+// lights) a slot is 1 + L layers: the rest's GI and the depth, then each light's basis (rgb);
+// the shader scales each basis by its light's intensity (uGiBasisScale) before the blend.
 import * as THREE from 'three';
 
 import { toHalf } from '../core/half.js';
+import { MAX_BASES } from '../shaders/gi_warp.glsl.js';
+
+export { MAX_BASES };
 
 // Slots in the array by default: at 32 px faces, 48 KiB a slot, 6 MiB in all.
 export const DEFAULT_SLOTS = 128;
+
 // The edge of the cell window, in cells: the whole lattice up to level 5, beyond it a window
 // around the camera (cells outside it take the fallback).
 export const MAX_WINDOW = 32;
 
 
 export class ResidentNodes {
-  // n: face resolution of every node; slots: how many nodes the array holds.
-  constructor(n, slots = DEFAULT_SLOTS) {
+  // n: face resolution of every node; slots: how many nodes the array holds; lights: the
+  // dynamic lights whose GI bases each node has (0: one GI a node).
+  constructor(n, slots = DEFAULT_SLOTS, lights = 0) {
+    if (lights > MAX_BASES) throw new Error(`gimap: ${lights} GI bases, at most ${MAX_BASES}`);
     this.n = n;
     this.slots = slots;
+    this.lights = lights;
+    this.layers = 1 + lights; // texture layers a slot
     const layer = n * 6 * n * 4;
     this.layerSize = layer;
-    this.texture = new THREE.DataArrayTexture(new Uint16Array(layer * slots), n, 6 * n, slots);
+    const depth = slots * this.layers;
+    this.texture = new THREE.DataArrayTexture(new Uint16Array(layer * depth), n, 6 * n, depth);
     Object.assign(this.texture, { format: THREE.RGBAFormat, type: THREE.HalfFloatType,
                                   minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
                                   generateMipmaps: false, flipY: false, unpackAlignment: 1 });
@@ -39,12 +50,21 @@ export class ResidentNodes {
       uGiWindowOrigin: { value: new THREE.Vector3() }, uGiWindow: { value: 1 },
       uGiCellsPerAxis: { value: 1 }, uGiBlendOn: { value: false },
       uGiRefSlots: { value: new THREE.Vector4(-1, -1, -1, -1) }, uGiRefCount: { value: 0 },
+      uGiLayers: { value: this.layers },
+      uGiBasisScale: { value: Array.from({ length: MAX_BASES }, () => new THREE.Vector3()) },
     };
   }
 
   // GPU memory of the set, in bytes: the array, the slot table and the cell window.
   get bytes() {
-    return this.layerSize * 2 * this.slots + this.table.byteLength + this.cells.byteLength;
+    return this.layerSize * 2 * this.slots * this.layers + this.table.byteLength
+      + this.cells.byteLength;
+  }
+
+  // Each light's factor on its basis (energy x colour, 0 when off), in the manifest's order.
+  setBasisScales(scales) {
+    const u = this.uniforms.uGiBasisScale.value;
+    for (let l = 0; l < MAX_BASES; l++) u[l].set(...(scales[l] || [0, 0, 0]));
   }
 
   setWindow(w) {
@@ -61,12 +81,18 @@ export class ResidentNodes {
   }
 
   // A node's maps (RGBA, N x 6N, rgb GI, a depth: half floats as a Uint16Array, or a
-  // Float32Array converted here) into a slot.
-  upload(slot, data) {
-    const at = slot * this.layerSize;
-    const layer = this.texture.image.data.subarray(at, at + this.layerSize);
-    if (data instanceof Uint16Array) layer.set(data); else toHalf(data, layer);
-    this.texture.addLayerUpdate(slot);
+  // Float32Array converted here) into a slot; ``bases``: each light's basis alike (rgb).
+  upload(slot, data, bases = []) {
+    if (bases.length !== this.lights) {
+      throw new Error(`gimap: maps with ${bases.length} GI bases, the set holds ${this.lights}`);
+    }
+    [data, ...bases].forEach((values, i) => {
+      const index = slot * this.layers + i;
+      const at = index * this.layerSize;
+      const layer = this.texture.image.data.subarray(at, at + this.layerSize);
+      if (values instanceof Uint16Array) layer.set(values); else toHalf(values, layer);
+      this.texture.addLayerUpdate(index);
+    });
     this.texture.needsUpdate = true;
   }
 

@@ -10,6 +10,9 @@
 
 export const name = 'gi_warp';
 
+// Dynamic lights a tree's GI bases may hold (a uniform array; gi/nodes.js fills it).
+export const MAX_BASES = 8;
+
 // Named tolerances, equal to addon/core/tolerances.py and warp.py.
 export const DEPTH_REL_TOL = 0.01;
 export const DEPTH_TEXEL_TOL = 1.5;
@@ -59,7 +62,9 @@ vec4 giTexel(sampler2D cube, int face, int row, int col, int n) {
 
 // The uniforms of the resident nodes (gi/nodes.js fills them).
 export const declarations = /* glsl */ `
-uniform highp sampler2DArray uGiNodes; // one layer a slot: rgb GI, a planar depth
+uniform highp sampler2DArray uGiNodes; // uGiLayers layers a slot: rgb GI, a planar depth; bases
+uniform int uGiLayers;                 // 1 + the dynamic lights with a GI basis
+uniform vec3 uGiBasisScale[${MAX_BASES}];   // each light's energy x colour (0: off)
 uniform highp sampler2D uGiSlots;      // MAX_SLOTS x 2: (capture point, fade), (previous slot + 1)
 uniform highp sampler3D uGiCells;      // the window of level-L cells: (slot + 1) / 255
 uniform float uGiN;                    // face resolution of every slot
@@ -96,8 +101,15 @@ const float GI_FILL_TOL_SCALE = ${f(HOLE_FILL_TOL_SCALE)};
 const float GI_SOFT_SCALE = ${f(SOFT_DEPTH_SCALE)};
 const float GI_WRAP_FLOOR = ${f(WRAP_FLOOR)};
 
+// A slot's texel: rgb the GI (the rest's plus each light's basis times its intensity: one
+// weighted sum a texel, before any blend), a the depth.
 vec4 giNodeTexel(int slot, int face, int row, int col, int n) {
-  return texelFetch(uGiNodes, ivec3(col, face * n + row, slot), 0);
+  ivec3 at = ivec3(col, face * n + row, slot * uGiLayers);
+  vec4 texel = texelFetch(uGiNodes, at, 0);
+  for (int l = 1; l < uGiLayers; l++) {
+    texel.rgb += uGiBasisScale[l - 1] * texelFetch(uGiNodes, at + ivec3(0, 0, l), 0).rgb;
+  }
+  return texel;
 }
 
 vec3 giSlotCentre(int slot) { return texelFetch(uGiSlots, ivec2(slot, 0), 0).xyz; }
