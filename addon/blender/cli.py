@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..core import blendfile, octree as oct, planning, tempdirs
+from ..core import bases, blendfile, octree as oct, planning, tempdirs
 from ..core.octree import Octree
 from ..core.settings import DEVICE_CHOICES, BakeSettings, SettingsError, check_depth
 from ..core.store import PLACEMENT_KEYS, STATE_KEYS, Store, StoreError
@@ -254,6 +254,10 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     if how:
         print(f"gimap bake: warning: the bounds object {bounds_name!r} is {how}; its box is the "
               "bounds all the same", file=sys.stderr)
+    dynamic = lights.dynamic_light_state(scene)
+    if settings.bases and len(dynamic) > bases.MAX_LIGHTS:
+        raise InputError(f"--bases takes at most {bases.MAX_LIGHTS} dynamic lights; the scene "
+                         f"has {len(dynamic)}: mark fewer lights dynamic")
     _check_writable(args.out)
     tree = Octree(lo, hi, depth)
     try:
@@ -309,8 +313,10 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         export.export_gltf(args.out, scene, exclude=excluded)
         export.export_world(args.out, scene)
         export.export_view(args.out, scene)
+    # What a node holds and costs: one GI, or the rest's and one a dynamic light (a render each).
+    n_bases = 1 + len(state) if settings.bases and state else 0
     result = {**summary.as_dict(), "store": str(args.out.resolve()), "light_key": light,
-              "device": used_device,
+              "device": used_device, "bases": n_bases,
               "total_seconds": round(time.perf_counter() - started, 3)}
     if args.json:
         text = json.dumps(result, sort_keys=True)
@@ -321,6 +327,8 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
                 f"{result['probes']} ({result['probe_seconds']:.1f}s)"
                 + (f"\nglossy pass left out: {result['glossy_skipped']}"
                    if result["glossy_skipped"] else "")
+                + (f"\nGI bases: {n_bases} a node (the rest and {n_bases - 1} dynamic lights): "
+                   f"{n_bases} renders a face" if n_bases else "")
                 + f"\ndevice: {used_device}\nstore: {result['store']}")
     return (EXIT_OK if summary.ok else EXIT_FAILED), text
 

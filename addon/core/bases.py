@@ -27,6 +27,9 @@ from .lightkey import canonical_light_state, placement as placement_of
 
 #: The basis of every emitter that is not a dynamic light.
 REST = "rest"
+#: Dynamic lights a bake with bases takes (the viewer's shader has a uniform for each:
+#: viewer/src/shaders/gi_warp.glsl.js, MAX_BASES).
+MAX_LIGHTS = 8
 
 
 def intensity_scale(params: dict) -> np.ndarray:

@@ -100,3 +100,17 @@ def test_the_cli_stores_the_bases_as_layers(cornell_blend, tmp_path):
     assert sorted(maps.bases) == ["ceiling_light", "rest"]
     np.testing.assert_allclose(bases.compose(maps.bases, state), maps.gi.astype(np.float32),
                                rtol=2e-3, atol=1e-3)
+
+
+def test_too_many_dynamic_lights_for_bases_is_one_line_and_nothing_written(tmp_path):
+    scenes.build_cornell_box()
+    for i in range(8):  # with the ceiling light: nine
+        scenes.area_light(f"extra_{i}", (0.1 * i - 0.4, 0.0, 1.9), 0.1, 5.0)
+    blend = tmp_path / "nine.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = tmp_path / "store"
+    proc = run_farm("bake", blend, "--out", out, *TINY_BAKE, "--bases")
+    assert proc.returncode == 2
+    errors = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(errors) == 1 and "at most 8 dynamic lights" in errors[0], proc.stderr
+    assert not out.exists()

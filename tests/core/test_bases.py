@@ -161,3 +161,10 @@ def test_a_store_keyed_by_placement_keeps_a_key_and_its_latest_intensities(tmp_p
         key = store.put_light_state({"lamp": LAMP})
         assert store.put_light_state({"lamp": {**LAMP, "energy": 5.0}}) != key
         assert store.light_state(key)["lamp"]["energy"] == 40.0
+
+
+def test_the_shader_holds_as_many_bases_as_a_bake_may_make():
+    import re
+    from helpers import ROOT
+    shader = (ROOT / "viewer/src/shaders/gi_warp.glsl.js").read_text()
+    assert int(re.search(r"export const MAX_BASES = (\d+);", shader).group(1)) == bases.MAX_LIGHTS
