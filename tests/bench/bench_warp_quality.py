@@ -93,7 +93,9 @@ def render_ground_truth(scene, cams, seed: int = 0):
     scene.cycles.seed = seed
     im = r.image_settings
     im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
-    scene.compositing_node_group = render._denoise_tree(scene, vl)
+    from addon.blender import compat
+    denoiser = compat.DenoiseCompositor(scene, vl, "Diffuse Indirect")
+    denoiser.use(True)
     data = bpy.data.cameras.new("gt")
     data.sensor_fit, data.angle, data.clip_start = "HORIZONTAL", cams[0].fov_x, 0.01
     obj = bpy.data.objects.new("gt", data)
@@ -131,7 +133,7 @@ def render_ground_truth(scene, cams, seed: int = 0):
         for o in lamps:
             o.hide_render = True
         scene.cycles.max_bounces = 0
-        render._denoise_input(scene.compositing_node_group, "Diffuse Direct")
+        denoiser.feed("Diffuse Direct")
         for cam, frame in zip(cams, frames):
             ch = render_at(cam)
             world = np.stack([ch[f"Composite.Combined.{c}"] for c in "RGB"], -1)

@@ -1,0 +1,354 @@
+"""GI bases (issue 29): GI composed from the bases against GI rendered for the state directly,
+what a bake with bases costs, and what a light change renders.
+
+Each scene is baked twice with the same settings and nodes, in one run: with bases (the rest and
+one basis per dynamic light, `--bases`) and without (today's one map per light state). Then, for
+three intensity settings (dimmed, coloured, one light off), the tree is baked again directly for
+that setting, and its per-node GI compared with the GI composed from the bases (PSNR over each
+node's six faces, peak = the direct node's brightest texel). Noise floor: the baked setting
+rendered twice with two Cycles seeds, compared alike. On the demo the walk's GI term is also
+warped (the blended warp, bench_skipping.warp_walk) from the composed and from the direct tree
+and scored against Cycles' ground truth of that setting (bench_warp_quality's walk, cameras and
+ground truth, rendered for each setting).
+
+Scenes: the demo apartment (two dynamic lamps: the living-room area light and the bedside lamp;
+the sun through its window is static), and a copy of the Japanese Classroom (CC-BY, its sun made
+dynamic as the file marks it, plus a point lamp added under the ceiling, marked dynamic: the
+issue's "a lamp you mark dynamic in a copy"). Renders per light change: a real farm (one worker)
+over the demo's trees, an intensity change and a move of the bedside lamp, counted from its
+metrics, with bases against without.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from addon.core import bases, warp
+from addon.core.octree import Octree
+from addon.core.planning import plan_prebake
+from addon.core.settings import BakeSettings
+from addon.core.store import BAKED, PLACEMENT_KEYS, STATE_KEYS, Store
+
+from common import RESULTS, WORK, table, write
+
+SETTINGS = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bounces=4,
+                        denoise=True)
+#: Per scene: tree depth, prebaked levels (every node of levels 0..K), Cycles samples.
+SCENES = {"demo": (2, 2, 32), "classroom": (2, 1, 64)}
+CLASSROOM_LAMP = "ceiling_lamp"
+
+
+def open_scene(blend):
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    return bpy.context.scene
+
+
+def demo_blend() -> Path:
+    """The demo scene's .blend (``farm scene demo``), built once."""
+    import os
+    import subprocess
+    import sys
+    blend = WORK / "demo.blend"
+    if not blend.is_file():
+        root = Path(__file__).resolve().parents[2]
+        subprocess.run([sys.executable, "-m", "farm", "scene", "demo", str(blend)], check=True,
+                       cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    return blend
+
+
+def classroom_copy() -> Path:
+    """The classroom with its bounds box (bench_classroom) and a dynamic point lamp added."""
+    import bpy
+    from addon.blender.lights import DYNAMIC_PROP
+    from bench_classroom import with_bounds_box
+    path = WORK / "bases_classroom.blend"
+    if path.is_file():
+        return path
+    with_bounds_box(path)
+    bpy.ops.wm.open_mainfile(filepath=str(path), use_scripts=False)
+    from bench_classroom import ROOM
+    lo, hi = np.array(ROOM[0]), np.array(ROOM[1])
+    lamp = bpy.data.objects.new(CLASSROOM_LAMP, bpy.data.lights.new(CLASSROOM_LAMP, "POINT"))
+    lamp.data.energy, lamp.data.shadow_soft_size = 300.0, 0.1
+    lamp.location = tuple((lo + hi) / 2 + np.array([0.0, 0.0, 0.4 * (hi[2] - lo[2])]))
+    lamp[DYNAMIC_PROP] = True
+    bpy.context.scene.collection.objects.link(lamp)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def settings_for(name: str) -> list[tuple[str, dict]]:
+    """The three intensity settings of a scene's dynamic lights (name -> parameter changes)."""
+    if name == "demo":
+        return [("dimmed", {"room_light": {"energy": 45.0}, "bedside_lamp": {"energy": 12.0}}),
+                ("coloured", {"room_light": {"color": [0.35, 0.55, 1.0]},
+                              "bedside_lamp": {"color": [1.0, 0.25, 0.2]}}),
+                ("one off", {"room_light": {"on": False}})]
+    return [("dimmed", {"Sun": {"energy": 3.0}, CLASSROOM_LAMP: {"energy": 100.0}}),
+            ("coloured", {"Sun": {"color": [1.0, 0.55, 0.3]},
+                          CLASSROOM_LAMP: {"color": [0.4, 0.6, 1.0]}}),
+            ("one off", {"Sun": {"on": False}})]
+
+
+def bake(blend, root, depth, levels, settings, bounds=None, changes=None, seed=None):
+    """Bake every node of levels 0..``levels`` into a fresh store at ``root``; the dynamic
+    lights changed by ``changes`` first, Cycles' seed set to ``seed``. (light key, state,
+    seconds, summary)."""
+    from addon.blender import export, lights, runner, scene_query
+    scene = open_scene(blend)
+    if changes:
+        lights.apply_light_state(scene, changes)
+    if seed is not None:
+        scene.cycles.seed = seed
+    lo, hi = scene_query.scene_bounds(scene, bounds)
+    tree = Octree(lo, hi, depth)
+    shutil.rmtree(root, ignore_errors=True)
+    keys = PLACEMENT_KEYS if settings.bases else STATE_KEYS
+    with Store.create(root, Path(blend).stem, tree, settings.resolution, keys) as store:
+        store.set_meta("excluded_objects", [bounds] if bounds else [])
+        state = lights.dynamic_light_state(scene)
+        light = store.put_light_state(state)
+        store.set_meta("light_key", light)
+        store.set_meta("dynamic_lights", sorted(state))
+        store.set_meta("bake_settings", json.loads(settings.to_json()))
+        store.set_meta("blend_path", str(Path(blend).resolve()))  # what a farm renders from
+        t0 = time.perf_counter()
+        summary = runner.bake(scene, store, plan_prebake(tree, levels), settings, light)
+        seconds = time.perf_counter() - t0
+    export.export_gltf(root, scene, exclude=[bounds] if bounds else [])
+    return light, state, seconds, summary
+
+
+def node_maps(root, light) -> dict:
+    with Store(root) as store:
+        return {n.key: (np.array(n.centre), store.read_map(n.key, light))
+                for n in store.nodes() if store.status(n.key, light) == BAKED}
+
+
+def psnr(reference: np.ndarray, test: np.ndarray) -> float:
+    ref, got = reference.astype(np.float64), test.astype(np.float64)
+    mse = float(np.mean((ref - got) ** 2))
+    peak = float(ref.max())
+    return 100.0 if mse == 0 or peak == 0 else 10.0 * np.log10(peak ** 2 / mse)
+
+
+def per_node(direct: dict, composed: dict) -> dict:
+    """PSNR per node present in both, summarised."""
+    values = [psnr(direct[k], composed[k]) for k in sorted(set(direct) & set(composed))]
+    return {"nodes": len(values), "median_db": float(np.median(values)),
+            "min_db": float(np.min(values)), "p10_db": float(np.percentile(values, 10))}
+
+
+def transport_bytes(maps: dict) -> int:
+    from addon.core.publish import encode_maps
+    return sum(len(encode_maps(m)) for _, m in maps.values())
+
+
+def walk_scores(blend, tree, cubes_by_tree: dict, state_label: str, changes) -> dict:
+    """The walk's GI term SSIM against Cycles' ground truth for the setting, per tree."""
+    import walks
+    from addon.blender import lights, scene_query
+    from bench_skipping import warp_walk
+    from bench_warp_quality import FRAMES, WAYPOINTS, cached_ground_truth, walk_cameras
+    scene = open_scene(blend)
+    if changes:
+        lights.apply_light_state(scene, changes)
+    walk = walks.scene_walk(scene, scene_query.scene_bounds(scene, None), WAYPOINTS)
+    _, cams = walk_cameras(walk, FRAMES)
+    frames, _ = cached_ground_truth(f"bases_demo_{state_label}", blend, scene, cams, seed=0)
+    return {name: warp_walk(tree, cubes, cams, frames) for name, cubes in cubes_by_tree.items()}
+
+
+def ref_cubes(maps: dict, gi_of) -> dict:
+    return {k: warp.RefCube(c, gi_of(m).astype(np.float32), m.depth) for k, (c, m) in maps.items()}
+
+
+def scene_run(name: str) -> dict:
+    depth, levels, samples = SCENES[name]
+    plain = dataclasses.replace(SETTINGS, samples=samples)
+    with_bases = dataclasses.replace(plain, bases=True)
+    if name == "demo":
+        blend, bounds = demo_blend(), None
+    else:
+        blend, bounds = classroom_copy(), "RoomBounds"
+    run = lambda label, s, **kw: bake(blend, WORK / f"bases_{name}_{label}", depth, levels, s,
+                                      bounds, **kw)
+    out = {"depth": depth, "levels": levels, "samples": samples}
+    light_b, state, sec_b, sum_b = run("with", with_bases)
+    light_p, _, sec_p, sum_p = run("without", plain)
+    maps_b = node_maps(WORK / f"bases_{name}_with", light_b)
+    maps_p = node_maps(WORK / f"bases_{name}_without", light_p)
+    exr = lambda label: sum(p.stat().st_size for p in (WORK / f"bases_{name}_{label}").glob(
+        "maps/**/*.exr"))
+    out["bake"] = {"lights": sorted(state), "nodes": sum_b.baked,
+                   "seconds_with": sec_b, "seconds_without": sec_p,
+                   "time_ratio": sec_b / sec_p,
+                   "exr_bytes_per_node_with": exr("with") / max(1, sum_b.baked),
+                   "exr_bytes_per_node_without": exr("without") / max(1, sum_p.baked),
+                   "published_bytes_per_node_with": transport_bytes(maps_b) / max(1, len(maps_b)),
+                   "published_bytes_per_node_without":
+                       transport_bytes(maps_p) / max(1, len(maps_p))}
+    print(f"{name}: bake with bases {sec_b:.0f}s, without {sec_p:.0f}s", flush=True)
+    # The baked setting, composed, against the tree baked without bases (two renders' noise),
+    # and that tree against itself with another seed (the floor).
+    _, _, _, _ = run("seed", plain, seed=7)
+    maps_s = node_maps(WORK / f"bases_{name}_seed", light_p)
+    gi = lambda maps: {k: m.gi for k, (_, m) in maps.items()}
+    composed_now = {k: bases.compose(m.bases, state) for k, (_, m) in maps_b.items()}
+    out["baked"] = {"composed": per_node(gi(maps_p), composed_now),
+                    "another_seed": per_node(gi(maps_p), gi(maps_s))}
+    out["settings"] = {}
+    tree = None
+    for label, changes in settings_for(name):
+        new_state = {n: {**p, **changes.get(n, {})} for n, p in state.items()}
+        light_d, _, sec_d, _ = run(label.replace(" ", "_"), plain, changes=changes)
+        maps_d = node_maps(WORK / f"bases_{name}_{label.replace(' ', '_')}", light_d)
+        composed = {k: bases.compose(m.bases, new_state) for k, (_, m) in maps_b.items()}
+        row = {"changes": changes, "per_node": per_node(gi(maps_d), composed),
+               "direct_bake_seconds": sec_d}
+        if name == "demo":
+            with Store(WORK / f"bases_{name}_with") as store:
+                tree = store.tree
+            walk = walk_scores(blend, tree, {
+                "direct": ref_cubes(maps_d, lambda m: m.gi),
+                "composed": ref_cubes(maps_b, lambda m: bases.compose(m.bases, new_state))},
+                label.replace(" ", "_"), changes)
+            row["walk"] = walk
+            row["walk_ssim_change"] = walk["composed"]["ssim_gi"] - walk["direct"]["ssim_gi"]
+        out["settings"][label] = row
+        print(f"{name} {label}: median PSNR {row['per_node']['median_db']:.1f} dB"
+              + (f", walk SSIM change {row['walk_ssim_change']:+.4f}" if "walk" in row else ""),
+              flush=True)
+    return out
+
+
+def light_change_renders() -> dict:
+    """Renders a real farm (one worker) makes for an intensity change and for a move of the
+    bedside lamp, over the demo trees baked with and without bases (copies)."""
+    import httpx
+    from helpers import FarmServer
+
+    def stat(server, name):
+        text = httpx.get(f"{server.base}/api/v1/stats").text
+        return float(next(l.split()[1] for l in text.splitlines()
+                          if l.startswith(f"gimap_{name} ")))
+
+    def settle(server, timeout=1800):
+        """Until the queue has been empty and the worker idle for 5 s running."""
+        deadline, idle = time.monotonic() + timeout, 0
+        while time.monotonic() < deadline and idle < 5:
+            time.sleep(1.0)
+            busy = stat(server, "queue_depth") or stat(server, "workers_busy")
+            idle = 0 if busy else idle + 1
+
+    out = {}
+    for label in ("with", "without"):
+        store = WORK / f"bases_demo_farm_{label}"
+        shutil.rmtree(store, ignore_errors=True)
+        shutil.copytree(WORK / f"bases_demo_{label}", store)
+        counts = {}
+        with FarmServer(store, "--write-rate", "0", "--no-progressive", workers=1,
+                        timeout=300) as server:
+            put = lambda change: httpx.put(f"{server.base}/api/v1/lights/bedside_lamp",
+                                           json=change, timeout=60).raise_for_status()
+            for step, change in (("intensity", {"energy": 15.0, "color": [1.0, 0.6, 0.4]}),
+                                 ("move", {"location": [7.0, 1.6, 0.9]})):
+                before = {n: stat(server, n) for n in ("renders_total", "probe_renders_total",
+                                                       "carried_over_total", "bases_carried_total")}
+                t0 = time.perf_counter()
+                put(change)
+                settle(server)
+                counts[step] = {n.removesuffix("_total"): stat(server, n) - v
+                                for n, v in before.items()}
+                counts[step]["seconds"] = time.perf_counter() - t0
+        out[label] = counts
+        print(f"light changes {label} bases: {counts}", flush=True)
+    return out
+
+
+def report(result: dict, out: Path) -> None:
+    lines = ["# GI bases: composed against rendered, and what they cost", "",
+             __doc__.split("\n\n", 1)[1].strip(), "",
+             f"Bake settings: {SETTINGS.resolution} px faces, denoised, adaptive sampling at "
+             f"{SETTINGS.noise_threshold}; samples and tree per scene below. One run, this "
+             "machine (2 cores, CPU Cycles).", ""]
+    rows = []
+    for name, r in result["scenes"].items():
+        b = r["bake"]
+        rows.append([name, ", ".join(b["lights"]), b["nodes"], f"{b['seconds_with']:.0f}",
+                     f"{b['seconds_without']:.0f}", f"{b['time_ratio']:.2f}",
+                     f"{b['exr_bytes_per_node_with'] / 1024:.1f} / "
+                     f"{b['exr_bytes_per_node_without'] / 1024:.1f}",
+                     f"{b['published_bytes_per_node_with'] / 1024:.1f} / "
+                     f"{b['published_bytes_per_node_without'] / 1024:.1f}"])
+    lines += ["## Bake cost, with bases against without (same run)", ""]
+    lines += table(["scene", "dynamic lights", "nodes", "bake s, with", "bake s, without",
+                    "time ratio", "EXR KiB/node with / without",
+                    "published KiB/node with / without"], rows)
+    lines += ["", "## Composed against rendered", "",
+              "Per-node GI PSNR (dB; median, 10th percentile, minimum over the nodes) of the GI "
+              "composed from the bases against the GI baked directly for the setting. The "
+              "first row of each scene is the noise floor: the baked setting rendered twice "
+              "with two seeds.", ""]
+    rows = []
+    for name, r in result["scenes"].items():
+        f, c = r["baked"]["another_seed"], r["baked"]["composed"]
+        rows.append([name, "baked, another seed (floor)", f"{f['median_db']:.1f}",
+                     f"{f['p10_db']:.1f}", f"{f['min_db']:.1f}", ""])
+        rows.append([name, "baked, composed", f"{c['median_db']:.1f}", f"{c['p10_db']:.1f}",
+                     f"{c['min_db']:.1f}", ""])
+        for label, s in r["settings"].items():
+            p = s["per_node"]
+            walk = (f"{s['walk']['composed']['ssim_gi']:.4f} / "
+                    f"{s['walk']['direct']['ssim_gi']:.4f} ({s['walk_ssim_change']:+.4f})"
+                    if "walk" in s else "")
+            rows.append([name, label, f"{p['median_db']:.1f}", f"{p['p10_db']:.1f}",
+                         f"{p['min_db']:.1f}", walk])
+    lines += table(["scene", "setting", "median PSNR", "p10", "min",
+                    "walk GI SSIM, composed / direct (change)"], rows)
+    farm = result.get("light_changes")
+    if farm:
+        lines += ["", "## What a light change renders (a real farm, one worker, the demo)", ""]
+        rows = []
+        for label, counts in farm.items():
+            for step, c in counts.items():
+                rows.append([f"{label} bases", step, int(c["renders"]), int(c["probe_renders"]),
+                             int(c["carried_over"]), int(c["bases_carried"]),
+                             f"{c['seconds']:.1f}"])
+        lines += table(["tree", "change of the bedside lamp", "node renders", "probe renders",
+                        "carried over", "bases carried", "seconds to settle"], rows)
+    write("bases", result, lines, out)
+
+
+def main(argv=None) -> dict:
+    import argparse
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scene", action="append", help=f"of {', '.join(SCENES)} (default all)")
+    p.add_argument("--no-farm", action="store_true", help="leave out the farm's light changes")
+    p.add_argument("--quick", action="store_true",
+                   help="a smoke run: depth 1, level 0 only, 8 samples (the report says so)")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args([] if argv is None else argv)
+    if args.quick:
+        for name in SCENES:
+            SCENES[name] = (1, 0, 8)
+    result = {"scenes": {}}
+    for name in args.scene or SCENES:
+        result["scenes"][name] = scene_run(name)
+        report(result, args.out)
+    if not args.no_farm and "demo" in result["scenes"]:
+        result["light_changes"] = light_change_renders()
+    report(result, args.out)
+    return result
+
+
+if __name__ == "__main__":
+    import sys
+    main(sys.argv[1:])
