@@ -21,7 +21,7 @@ from ..core.settings import BakeSettings, preview_settings, probe_settings
 from ..core.store import Store
 from .lights import apply_light_state
 from .materials import effective_settings
-from .render import Cancelled, configure, render_node, render_setup
+from .render import Cancelled, alone as render_alone, configure, render_node, render_setup
 from .scene_query import capture_point, excluded
 
 
@@ -334,12 +334,16 @@ def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: Ba
     probe = probe_settings(settings)
     tree = task.octree()
 
-    def render_probe(point, seed=0, lights=None):
+    def render_probe(point, seed=0, lights=None, alone=None):  # skipping.decide's signature
+        plain = lambda: _render_probe(scene, face_camera, point, probe, summary,
+                                      should_cancel, seed)
+        # A basis: the light ``alone`` by itself (render.alone).
+        probe_of = plain if alone is None else lambda: _basis_probe(scene, alone, plain)
         if lights is None:
-            return _render_probe(scene, face_camera, point, probe, summary, should_cancel, seed)
+            return probe_of()
         apply_light_state(scene, lights)
         try:
-            return _render_probe(scene, face_camera, point, probe, summary, should_cancel, seed)
+            return probe_of()
         finally:
             apply_light_state(scene, task.lights)
 
@@ -348,6 +352,12 @@ def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: Ba
                                lambda key: capture_point(scene, tree, key)[0], probes)
     finally:
         configure(scene, settings)
+
+
+def _basis_probe(scene, name: str, render_probe):
+    """``render_probe()`` with the dynamic light ``name`` alone: its basis's probe."""
+    with render_alone(scene, scene.objects[name]):
+        return render_probe()
 
 
 def _settled(summary: BakeSummary) -> int:

@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import cube, octree as oct, render_task as rt, warp
+from . import bases, cube, octree as oct, render_task as rt, warp
+from .settings import BakeSettings
 from .tolerances import (INVALID_BACKFACE_RATIO, MIN_SURFACE_DISTANCE, PROBE_BLOCK,
                          RELATIVE_ERROR_FLOOR, SCENE_LEVEL_FLOOR)
 
@@ -177,13 +178,22 @@ def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth,
 
 # -- the probe decisions of one task ---------------------------------------------------------
 
+def _moved_bases(task) -> list[str]:
+    """The lights whose basis a light change of a store baked with bases changes (none for
+    other stores: their probes compare the whole GI)."""
+    if not BakeSettings.from_json(task.settings_json).bases or task.previous_lights is None:
+        return []
+    return bases.moved(task.previous_lights, task.lights)
+
+
 def decide(task, centre, render_probe, capture_point, probes: dict):
     """Settle a node with probe cubes where ``task`` (render_task.RenderTask) allows, or say it
     must be rendered.
 
-    render_probe(point, seed=0, lights=None) -> CubeMaps : a probe cube at ``point``, under the
-        light state ``lights`` (None: the task's), ``seed`` offsetting Cycles' seed (a second
-        probe of the same point with independent noise)
+    render_probe(point, seed=0, lights=None, alone=None) -> CubeMaps : a probe cube at ``point``,
+        under the light state ``lights`` (None: the task's), ``seed`` offsetting Cycles' seed (a
+        second probe of the same point with independent noise); ``alone``: a dynamic light's
+        name, the probe of its basis (that light alone at unit energy and white)
     capture_point(key) -> point or None : a child's capture point (None: it has no valid one)
     probes : probe cubes by (node key, light key, seed): (capture point, CubeMaps), shared with
         the decisions of other tasks (an adaptive bake probes a node's children once)
@@ -193,9 +203,19 @@ def decide(task, centre, render_probe, capture_point, probes: dict):
     children, or None: render it.
     """
     if task.previous_light is not None and task.change_tolerance is not None:
-        before = render_probe(centre, lights=task.previous_lights)
-        after = render_probe(centre)
-        change = gi_difference(after.gi, before.gi)
+        moved = _moved_bases(task)
+        if moved:
+            # Maps with bases: each moved light's basis alone, before and after. Carried over,
+            # a basis is scaled by whatever intensity comes later, so its own change counts,
+            # not its share of today's total.
+            change = max(gi_difference(
+                render_probe(centre, alone=name).gi,
+                render_probe(centre, lights=task.previous_lights, alone=name).gi)
+                for name in moved)
+        else:
+            before = render_probe(centre, lights=task.previous_lights)
+            after = render_probe(centre)
+            change = gi_difference(after.gi, before.gi)
         if change <= task.change_tolerance:
             return rt.CARRIED_OVER, float(change), None
         return None

@@ -172,9 +172,9 @@ class Probes:
     def __init__(self, gain=1.0, dim=None):
         self.gain, self.dim, self.calls = gain, dim, []
 
-    def __call__(self, point, seed=0, lights=None):
+    def __call__(self, point, seed=0, lights=None, alone=None):
         from addon.core.exr import CubeMaps
-        self.calls.append((tuple(np.round(point, 6)), seed, lights))
+        self.calls.append((tuple(np.round(point, 6)), seed, lights) + ((alone,) if alone else ()))
         gi, depth = room_cube(point)
         gi = gi * (self.gain if lights is None or lights != self.dim else 1.0)
         return CubeMaps(gi.astype(np.float32), depth.astype(np.float32))
@@ -191,6 +191,26 @@ def test_decide_carries_maps_over_when_the_old_and_new_light_agree():
     # The new light adds a third: a re-render.
     brighter = Probes(gain=1.33, dim=old)
     assert skipping.decide(task, (0.5, 0.5, 0.5), brighter, lambda k: None, {}) is None
+
+
+def test_with_bases_a_light_change_probes_each_moved_lights_basis_alone():
+    """Maps with GI bases: the probes compare the basis of each light whose placement changed
+    (that light alone, before and after), not the whole GI: carried over, a basis is scaled by
+    whatever intensity comes later."""
+    from addon.core import render_task as rt
+    from addon.core.settings import BakeSettings
+    lamp = {"location": [0.0, 0.0, 1.0], "energy": 1.0}
+    old = {"lamp": lamp, "sun": {"rotation": [0.0, 0.0, 0.0], "energy": 3.0}}
+    new = {"lamp": {**lamp, "location": [0.5, 0.0, 1.0]}, "sun": {**old["sun"], "energy": 9.0}}
+    task = rt.RenderTask(9, "b" * 16, new, BakeSettings(bases=True).to_json(), ROOM_TREE,
+                         previous_light="a" * 16, previous_lights=old, change_tolerance=0.05)
+    same = Probes()
+    outcome, _, _ = skipping.decide(task, (0.5, 0.5, 0.5), same, lambda k: None, {})
+    assert outcome == rt.CARRIED_OVER
+    # The lamp moved, the sun only brightened (an intensity): the lamp's basis alone, twice.
+    assert [(c[2], c[3:]) for c in same.calls] == [(None, ("lamp",)), (old, ("lamp",))]
+    moved_far = Probes(gain=1.33, dim=old)
+    assert skipping.decide(task, (0.5, 0.5, 0.5), moved_far, lambda k: None, {}) is None
 
 
 def test_decide_skips_a_node_its_ancestor_predicts_with_its_children():
