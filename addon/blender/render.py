@@ -326,9 +326,10 @@ def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSett
             rest = faces()
         gi[bases.REST], glossy[bases.REST], depth = rest.gi, rest.glossy, rest.depth
     for name in sorted(set(dynamic) - set(gi)):
-        with alone(scene, scene.objects[name]):
+        with alone(scene, scene.objects[name]) as energy:
             maps = faces()
-        gi[name], glossy[name] = maps.gi, maps.glossy
+        gi[name] = maps.gi / energy
+        glossy[name] = maps.glossy / energy if maps.glossy is not None else None
     with_glossy = settings.glossy and all(g is not None for g in glossy.values())
     return CubeMaps(bases.compose(gi, dynamic), depth,
                     bases.compose(glossy, dynamic) if with_glossy else None,
@@ -372,21 +373,27 @@ def hidden(objects):
 
 @contextlib.contextmanager
 def alone(scene, light_obj):
-    """Inside, ``light_obj`` is the scene's only emitter, at unit energy and white: its basis.
+    """Inside, ``light_obj`` is the scene's only emitter, white: its basis. Yields the energy
+    it renders at: what a render inside is divided by for the basis (unit energy).
 
     Every other lamp is hidden, the world is invisible to every ray (its light on surfaces
     included) and emissive materials emit nothing; all of it comes back on exit. (Alone: not
-    with the rest's emitters turned down and subtracted, which would add two renders' noise.)"""
+    with the rest's emitters turned down and subtracted, which would add two renders' noise.)
+    The light keeps its own energy (1 where it has none): Cycles' light threshold and
+    indirect clamp are absolute, so at unit energy a 300 W lamp's basis would lose its light
+    samples to the threshold's roulette and escape the clamp its full render meets (measured
+    on the classroom: 29 dB from the direct render, against 44 dB between two seeds)."""
     lamps = [o for o in scene.objects if o.type == "LIGHT" and o is not light_obj]
     data = light_obj.data
     color = tuple(data.color)  # a live array: restored() would save the new value
+    energy = float(data.energy) if data.energy > 0 else 1.0
     with hidden(lamps), restored([(light_obj, "hide_render"), (data, "energy")]), \
             _dark_world(scene), _no_emission(scene):
         light_obj.hide_render = False
-        data.energy, data.color = 1.0, (1.0, 1.0, 1.0)
+        data.energy, data.color = energy, (1.0, 1.0, 1.0)
         _ALONE[scene.name] = True
         try:
-            yield
+            yield energy
         finally:
             _ALONE.pop(scene.name, None)
             data.color = color

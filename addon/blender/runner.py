@@ -354,10 +354,11 @@ def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: Ba
         configure(scene, settings)
 
 
-def _basis_probe(scene, name: str, render_probe):
+def _basis_probe(scene, name: str, render_probe) -> CubeMaps:
     """``render_probe()`` with the dynamic light ``name`` alone: its basis's probe."""
-    with render_alone(scene, scene.objects[name]):
-        return render_probe()
+    with render_alone(scene, scene.objects[name]) as energy:
+        maps = render_probe()
+    return CubeMaps(maps.gi / energy, maps.depth)
 
 
 def _settled(summary: BakeSummary) -> int:

@@ -178,6 +178,34 @@ def split_error(reference: warp.RefCube, centre, probe_gi, probe_depth,
 
 # -- the probe decisions of one task ---------------------------------------------------------
 
+def basis_change(after, before, scale, total) -> float:
+    """A light's GI change as its basis shows it, (6, N, N, 3) each, ``scale`` its RGB
+    intensity, against the whole GI ``total`` (any resolution): RMS of the block means'
+    difference over (RMS(total) + RELATIVE_ERROR_FLOOR x mean(total))."""
+    s = np.asarray(scale, np.float64)
+    a, b = block_means(after * s), block_means(before * s)
+    t = np.asarray(total, np.float64)
+    scale_of_total = np.sqrt(np.mean(t ** 2)) + RELATIVE_ERROR_FLOOR * float(np.mean(np.abs(t)))
+    diff = float(np.sqrt(np.mean((a - b) ** 2)))
+    if scale_of_total <= 0:
+        return 0.0 if diff == 0 else float("inf")
+    return diff / scale_of_total
+
+
+def _total_gi(task):
+    """The node's whole GI under the task's intensities, from the bases of its previous maps
+    (None where the task carries none that fit)."""
+    if task.previous_maps is None:
+        return None
+    try:
+        maps = rt.decode_maps(task.previous_maps)
+    except rt.InvalidResult:
+        return None
+    if not bases.usable(maps, task.lights):
+        return None
+    return bases.compose(maps.bases, task.lights)
+
+
 def _moved_bases(task) -> list[str]:
     """The lights whose basis a light change of a store baked with bases changes (none for
     other stores: their probes compare the whole GI)."""
@@ -204,14 +232,15 @@ def decide(task, centre, render_probe, capture_point, probes: dict):
     """
     if task.previous_light is not None and task.change_tolerance is not None:
         moved = _moved_bases(task)
-        if moved:
-            # Maps with bases: each moved light's basis alone, before and after. Carried over,
-            # a basis is scaled by whatever intensity comes later, so its own change counts,
-            # not its share of today's total.
-            change = max(gi_difference(
+        total = _total_gi(task) if moved else None
+        if total is not None:
+            # Maps with bases: each moved light's basis alone, before and after (the rest's
+            # noise stays out of the difference), its change at the light's intensity
+            # against the node's whole GI: what a visitor of this state would see change.
+            change = max(basis_change(
                 render_probe(centre, alone=name).gi,
-                render_probe(centre, lights=task.previous_lights, alone=name).gi)
-                for name in moved)
+                render_probe(centre, lights=task.previous_lights, alone=name).gi,
+                bases.intensity_scale(task.lights[name]), total) for name in moved)
         else:
             before = render_probe(centre, lights=task.previous_lights)
             after = render_probe(centre)

@@ -194,23 +194,39 @@ def test_decide_carries_maps_over_when_the_old_and_new_light_agree():
 
 
 def test_with_bases_a_light_change_probes_each_moved_lights_basis_alone():
-    """Maps with GI bases: the probes compare the basis of each light whose placement changed
-    (that light alone, before and after), not the whole GI: carried over, a basis is scaled by
-    whatever intensity comes later."""
+    """Maps with GI bases: the probes render the basis of each light whose placement changed
+    (that light alone, before and after: the rest's noise stays out), and its change at the
+    light's intensity is measured against the node's whole GI (composed from the previous
+    maps' bases): a basis that changes by a third matters beside a dim total, not beside a
+    bright one."""
     from addon.core import render_task as rt
+    from addon.core.exr import CubeMaps
     from addon.core.settings import BakeSettings
-    lamp = {"location": [0.0, 0.0, 1.0], "energy": 1.0}
+    gi, depth = room_cube((0.5, 0.5, 0.5))
+    gi, depth = gi.astype(np.float32), depth.astype(np.float32)
+    layers = {"rest": 0.1 * gi, "lamp": gi, "sun": gi}
+    previous, _ = rt.encode_maps(CubeMaps(gi, depth, None, layers))
+    lamp = {"location": [0.0, 0.0, 1.0], "energy": 20.0}
     old = {"lamp": lamp, "sun": {"rotation": [0.0, 0.0, 0.0], "energy": 3.0}}
-    new = {"lamp": {**lamp, "location": [0.5, 0.0, 1.0]}, "sun": {**old["sun"], "energy": 9.0}}
-    task = rt.RenderTask(9, "b" * 16, new, BakeSettings(bases=True).to_json(), ROOM_TREE,
-                         previous_light="a" * 16, previous_lights=old, change_tolerance=0.05)
+
+    def task(sun_energy):
+        new = {"lamp": {**lamp, "location": [0.5, 0.0, 1.0]},
+               "sun": {**old["sun"], "energy": sun_energy}}
+        return rt.RenderTask(9, "b" * 16, new, BakeSettings(bases=True).to_json(), ROOM_TREE,
+                             previous_light="a" * 16, previous_lights=old,
+                             change_tolerance=0.05, previous_maps=previous)
+
     same = Probes()
-    outcome, _, _ = skipping.decide(task, (0.5, 0.5, 0.5), same, lambda k: None, {})
-    assert outcome == rt.CARRIED_OVER
+    outcome, change, _ = skipping.decide(task(9.0), (0.5, 0.5, 0.5), same, lambda k: None, {})
+    assert outcome == rt.CARRIED_OVER and change < 1e-6
     # The lamp moved, the sun only brightened (an intensity): the lamp's basis alone, twice.
     assert [(c[2], c[3:]) for c in same.calls] == [(None, ("lamp",)), (old, ("lamp",))]
-    moved_far = Probes(gain=1.33, dim=old)
-    assert skipping.decide(task, (0.5, 0.5, 0.5), moved_far, lambda k: None, {}) is None
+    # The lamp's basis a third brighter after the move: 20 x 0.33 beside a total of 29: render.
+    moved = Probes(gain=1.33, dim=old)
+    assert skipping.decide(task(9.0), (0.5, 0.5, 0.5), moved, lambda k: None, {}) is None
+    # ... beside a sun of 900: a change no visitor sees, carried over.
+    outcome, change, _ = skipping.decide(task(900.0), (0.5, 0.5, 0.5), moved, lambda k: None, {})
+    assert outcome == rt.CARRIED_OVER and 0 < change < 0.05
 
 
 def test_decide_skips_a_node_its_ancestor_predicts_with_its_children():
