@@ -3,7 +3,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 DEMO := build/demo
-DEMO_BAKE := --depth 3 --levels 1 --res 32 --samples 32
+DEMO_BAKE := --depth 3 --levels 1 --res 32 --samples 32 --bases
 PORT ?= 8000
 WORKERS ?= 1
 

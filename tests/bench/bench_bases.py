@@ -42,6 +42,9 @@ SETTINGS = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bou
 #: Per scene: tree depth, prebaked levels (every node of levels 0..K), Cycles samples.
 SCENES = {"demo": (2, 2, 32), "classroom": (2, 1, 64)}
 CLASSROOM_LAMP = "ceiling_lamp"
+#: The exactness run (demo): levels 0..1 at enough samples (no adaptive stopping) that two
+#: seeds of one render agree past the issue's 40 dB: where the composition's own error shows.
+EXACT = (1, 1, 512)
 
 
 def open_scene(blend):
@@ -170,23 +173,25 @@ def ref_cubes(maps: dict, gi_of) -> dict:
     return {k: warp.RefCube(c, gi_of(m).astype(np.float32), m.depth) for k, (c, m) in maps.items()}
 
 
-def scene_run(name: str) -> dict:
-    depth, levels, samples = SCENES[name]
-    plain = dataclasses.replace(SETTINGS, samples=samples)
+def scene_run(name: str, exact: bool = False) -> dict:
+    """One scene's figures; ``exact``: the EXACT nodes and samples (per node only)."""
+    depth, levels, samples = EXACT if exact else SCENES[name]
+    plain = dataclasses.replace(SETTINGS, samples=samples,
+                                noise_threshold=0.0 if exact else SETTINGS.noise_threshold)
     with_bases = dataclasses.replace(plain, bases=True)
+    name_in_work = f"{name}_exact" if exact else name
     if name == "demo":
         blend, bounds = demo_blend(), None
     else:
         blend, bounds = classroom_copy(), "RoomBounds"
-    run = lambda label, s, **kw: bake(blend, WORK / f"bases_{name}_{label}", depth, levels, s,
-                                      bounds, **kw)
+    work = lambda label: WORK / f"bases_{name_in_work}_{label}"
+    run = lambda label, s, **kw: bake(blend, work(label), depth, levels, s, bounds, **kw)
     out = {"depth": depth, "levels": levels, "samples": samples}
     light_b, state, sec_b, sum_b = run("with", with_bases)
     light_p, _, sec_p, sum_p = run("without", plain)
-    maps_b = node_maps(WORK / f"bases_{name}_with", light_b)
-    maps_p = node_maps(WORK / f"bases_{name}_without", light_p)
-    exr = lambda label: sum(p.stat().st_size for p in (WORK / f"bases_{name}_{label}").glob(
-        "maps/**/*.exr"))
+    maps_b = node_maps(work("with"), light_b)
+    maps_p = node_maps(work("without"), light_p)
+    exr = lambda label: sum(p.stat().st_size for p in work(label).glob("maps/**/*.exr"))
     out["bake"] = {"lights": sorted(state), "nodes": sum_b.baked,
                    "seconds_with": sec_b, "seconds_without": sec_p,
                    "time_ratio": sec_b / sec_p,
@@ -199,7 +204,7 @@ def scene_run(name: str) -> dict:
     # The baked setting, composed, against the tree baked without bases (two renders' noise),
     # and that tree against itself with another seed (the floor).
     _, _, _, _ = run("seed", plain, seed=7)
-    maps_s = node_maps(WORK / f"bases_{name}_seed", light_p)
+    maps_s = node_maps(work("seed"), light_p)
     gi = lambda maps: {k: m.gi for k, (_, m) in maps.items()}
     composed_now = {k: bases.compose(m.bases, state) for k, (_, m) in maps_b.items()}
     out["baked"] = {"composed": per_node(gi(maps_p), composed_now),
@@ -209,12 +214,12 @@ def scene_run(name: str) -> dict:
     for label, changes in settings_for(name):
         new_state = {n: {**p, **changes.get(n, {})} for n, p in state.items()}
         light_d, _, sec_d, _ = run(label.replace(" ", "_"), plain, changes=changes)
-        maps_d = node_maps(WORK / f"bases_{name}_{label.replace(' ', '_')}", light_d)
+        maps_d = node_maps(work(label.replace(" ", "_")), light_d)
         composed = {k: bases.compose(m.bases, new_state) for k, (_, m) in maps_b.items()}
         row = {"changes": changes, "per_node": per_node(gi(maps_d), composed),
                "direct_bake_seconds": sec_d}
-        if name == "demo":
-            with Store(WORK / f"bases_{name}_with") as store:
+        if name == "demo" and not exact:
+            with Store(work("with")) as store:
                 tree = store.tree
             walk = walk_scores(blend, tree, {
                 "direct": ref_cubes(maps_d, lambda m: m.gi),
@@ -256,6 +261,9 @@ def light_change_renders() -> dict:
         counts = {}
         with FarmServer(store, "--write-rate", "0", "--no-progressive", workers=1,
                         timeout=300) as server:
+            if label == "with":
+                out["slider"] = slider_to_screen(server)
+                print(f"slider to screen: {out['slider']}", flush=True)
             put = lambda change: httpx.put(f"{server.base}/api/v1/lights/bedside_lamp",
                                            json=change, timeout=60).raise_for_status()
             for step, change in (("intensity", {"energy": 15.0, "color": [1.0, 0.6, 0.4]}),
@@ -273,6 +281,53 @@ def light_change_renders() -> dict:
     return out
 
 
+SLIDER = """async ([name, energy]) => {
+  const g = window.__gimap, c = g.client;
+  const t0 = performance.now();
+  let tEvent = null, fEvent = null;
+  const applied = new Promise((resolve) => c.onLights((lights) => {
+    if (tEvent === null && lights[name] && lights[name].energy === energy) {
+      tEvent = performance.now(); fEvent = g.state.frames; resolve();
+    }
+  }));
+  const r = await g.gi.changeLight(name, { energy });
+  await applied;
+  await new Promise((resolve) => requestAnimationFrame(() => resolve()));
+  return { status: r.status, request_to_event_ms: tEvent - t0,
+           event_to_next_frame_ms: performance.now() - tEvent,
+           frames_to_draw_it: g.state.frames - fEvent,
+           fetches_after: c.stats.bytes };
+}"""
+
+
+def slider_to_screen(server, repeats: int = 5) -> dict:
+    """A visitor's intensity change in headless Chromium (the viewer app on the farm): ms
+    from the PUT to the light event that sets the basis scales, and from there to the next
+    frame drawn (which uses them: the uniforms are set in the event's handler); bytes fetched
+    meanwhile (none)."""
+    from helpers import CHROMIUM, CHROMIUM_FLAGS
+    from playwright.sync_api import sync_playwright
+    from support.viewer_page import open_viewer
+    runs = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        page = open_viewer(browser, server.base, {"width": 320, "height": 180})
+        # Every map of the first batch in (the bytes after it are the light changes' alone).
+        page.wait_for_function("window.__gimap.client.downloading === 0 && "
+                               "window.__gimap.client.queue.length === 0", timeout=120000)
+        bytes_before = page.evaluate("window.__gimap.client.stats.bytes")
+        for i in range(repeats):
+            runs.append(page.evaluate(SLIDER, ["bedside_lamp", 20.0 + i]))
+        fetched = page.evaluate("window.__gimap.client.stats.bytes") - bytes_before
+        browser.close()
+    return {"runs": runs, "bytes_fetched": fetched,
+            "median_request_to_event_ms": float(np.median([r["request_to_event_ms"]
+                                                           for r in runs])),
+            "median_event_to_next_frame_ms": float(np.median([r["event_to_next_frame_ms"]
+                                                              for r in runs])),
+            "max_frames_to_draw_it": max(r["frames_to_draw_it"] for r in runs)}
+
+
 def report(result: dict, out: Path) -> None:
     lines = ["# GI bases: composed against rendered, and what they cost", "",
              __doc__.split("\n\n", 1)[1].strip(), "",
@@ -282,14 +337,16 @@ def report(result: dict, out: Path) -> None:
     rows = []
     for name, r in result["scenes"].items():
         b = r["bake"]
-        rows.append([name, ", ".join(b["lights"]), b["nodes"], f"{b['seconds_with']:.0f}",
+        rows.append([name, ", ".join(b["lights"]), b["nodes"], r["samples"],
+                     f"{b['seconds_with']:.0f}",
                      f"{b['seconds_without']:.0f}", f"{b['time_ratio']:.2f}",
                      f"{b['exr_bytes_per_node_with'] / 1024:.1f} / "
                      f"{b['exr_bytes_per_node_without'] / 1024:.1f}",
                      f"{b['published_bytes_per_node_with'] / 1024:.1f} / "
                      f"{b['published_bytes_per_node_without'] / 1024:.1f}"])
     lines += ["## Bake cost, with bases against without (same run)", ""]
-    lines += table(["scene", "dynamic lights", "nodes", "bake s, with", "bake s, without",
+    lines += table(["scene", "dynamic lights", "nodes", "samples", "bake s, with",
+                    "bake s, without",
                     "time ratio", "EXR KiB/node with / without",
                     "published KiB/node with / without"], rows)
     lines += ["", "## Composed against rendered", "",
@@ -313,7 +370,28 @@ def report(result: dict, out: Path) -> None:
                          f"{p['min_db']:.1f}", walk])
     lines += table(["scene", "setting", "median PSNR", "p10", "min",
                     "walk GI SSIM, composed / direct (change)"], rows)
+    floors = {n: r["baked"]["another_seed"]["median_db"] for n, r in result["scenes"].items()}
+    worst = {n: min(s["per_node"]["median_db"] for s in r["settings"].values())
+             for n, r in result["scenes"].items()}
+    lines += ["", "Reading: the direct bake is itself a render with noise, so a PSNR near the "
+              "floor (a second seed of the baked setting) is as close as two renders of one "
+              "setting get. Worst setting's median against the floor: "
+              + "; ".join(f"{n} {worst[n]:.1f} dB against {floors[n]:.1f}" for n in floors)
+              + ". The floor is measured at the baked setting only; another setting's render "
+              "has noise of its own (a dimmer sun: less light, the same absolute noise)."]
     farm = result.get("light_changes")
+    slider = (farm or {}).get("slider")
+    if slider:
+        lines += ["", "## A slider to the screen (Chromium, SwiftShader, the viewer app on the "
+                  "farm, 320 x 180)", "",
+                  f"An energy change of the bedside lamp, {len(slider['runs'])} times: the PUT "
+                  f"to the light event {slider['median_request_to_event_ms']:.0f} ms (median), "
+                  f"the event to the next frame {slider['median_event_to_next_frame_ms']:.0f} "
+                  f"ms (a SwiftShader frame); frames from the event to the frame that draws "
+                  f"it: at most {slider['max_frames_to_draw_it']} (1: the next; the basis "
+                  f"scales are set in the event's handler); bytes fetched meanwhile: "
+                  f"{slider['bytes_fetched']}."]
+        farm = {k: v for k, v in farm.items() if k != "slider"}
     if farm:
         lines += ["", "## What a light change renders (a real farm, one worker, the demo)", ""]
         rows = []
@@ -323,7 +401,7 @@ def report(result: dict, out: Path) -> None:
                              int(c["carried_over"]), int(c["bases_carried"]),
                              f"{c['seconds']:.1f}"])
         lines += table(["tree", "change of the bedside lamp", "node renders", "probe renders",
-                        "carried over", "bases carried", "seconds to settle"], rows)
+                        "carried over", "bases carried", "seconds until 5 s idle"], rows)
     write("bases", result, lines, out)
 
 
@@ -332,6 +410,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--scene", action="append", help=f"of {', '.join(SCENES)} (default all)")
     p.add_argument("--no-farm", action="store_true", help="leave out the farm's light changes")
+    p.add_argument("--farm-only", action="store_true",
+                   help="rerun the farm's light changes only, on the trees a full run left")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: depth 1, level 0 only, 8 samples (the report says so)")
     p.add_argument("--out", type=Path, default=RESULTS)
@@ -340,8 +420,16 @@ def main(argv=None) -> dict:
         for name in SCENES:
             SCENES[name] = (1, 0, 8)
     result = {"scenes": {}}
+    if args.farm_only:
+        result = json.loads((args.out / "bases.json").read_text())
+        result["light_changes"] = light_change_renders()
+        report(result, args.out)
+        return result
     for name in args.scene or SCENES:
         result["scenes"][name] = scene_run(name)
+        report(result, args.out)
+    if "demo" in (args.scene or SCENES) and not args.quick:
+        result["scenes"]["demo, 512 samples"] = scene_run("demo", exact=True)
         report(result, args.out)
     if not args.no_farm and "demo" in result["scenes"]:
         result["light_changes"] = light_change_renders()
