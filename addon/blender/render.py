@@ -503,11 +503,15 @@ def face_sees_nothing(scene, cam, outdir: Path, layer: str, centre, face: int,
     return bool(np.all(np.isinf(depth)))
 
 
-def calibrate(scene, settings: BakeSettings, centre) -> float:
-    """Seconds one face takes at these settings (the second of two renders: the first also
-    builds the scene's BVH, which persistent data keeps for the rest of a bake)."""
+def calibrate(scene, settings: BakeSettings, centre, repeats: int = 3) -> float:
+    """Seconds one face takes at these settings: the median of ``repeats`` face renders after
+    a first one (which also builds the scene's BVH, which persistent data keeps for the rest of
+    a bake). One timed render alone is at the mercy of whatever else the machine does."""
     with render_setup(scene, settings) as (cam, outdir, layer):
         render_face(scene, cam, outdir, layer, centre, 0, settings)
-        t0 = time.perf_counter()
-        render_face(scene, cam, outdir, layer, centre, 1, settings)
-        return time.perf_counter() - t0
+        times = []
+        for face in range(1, 1 + repeats):
+            t0 = time.perf_counter()
+            render_face(scene, cam, outdir, layer, centre, face % 6, settings)
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
