@@ -109,6 +109,13 @@ class FarmServer:
         self.stop()
 
 
+def metric(server, name) -> float:
+    """The farm's Prometheus metric ``gimap_<name>`` (GET /api/v1/stats of ``server.base``)."""
+    import httpx
+    text = httpx.get(f"{server.base}/api/v1/stats", timeout=10).text
+    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
+
+
 def wait_for(events, predicate, timeout=120):
     """The first event on a farm's WebSocket ``events`` for which ``predicate`` holds."""
     import time

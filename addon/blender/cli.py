@@ -254,10 +254,10 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     if how:
         print(f"gimap bake: warning: the bounds object {bounds_name!r} is {how}; its box is the "
               "bounds all the same", file=sys.stderr)
-    dynamic = lights.dynamic_light_state(scene)
-    if settings.bases and len(dynamic) > bases.MAX_LIGHTS:
+    state = lights.dynamic_light_state(scene)
+    if settings.bases and len(state) > bases.MAX_LIGHTS:
         raise InputError(f"--bases takes at most {bases.MAX_LIGHTS} dynamic lights; the scene "
-                         f"has {len(dynamic)}: mark fewer lights dynamic")
+                         f"has {len(state)}: mark fewer lights dynamic")
     _check_writable(args.out)
     tree = Octree(lo, hi, depth)
     try:
@@ -268,7 +268,6 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
         raise InputError(str(err)) from None
     started = time.perf_counter()
     with store:
-        state = lights.dynamic_light_state(scene)
         light = store.put_light_state(state)
         store.set_meta("light_key", light)
         store.set_meta("baked_light_key", light)  # kept by the farm's light-state cap

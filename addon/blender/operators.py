@@ -56,13 +56,15 @@ def planned_nodes(context) -> list[int]:
                                  rings=not g.adaptive)
 
 
+def dynamic_count(scene) -> int:
+    """How many lights of ``scene`` are marked dynamic."""
+    return sum(1 for o in scene.objects if o.type == "LIGHT" and o.get(lights.DYNAMIC_PROP))
+
+
 def basis_count(context) -> int:
-    """GI bases a node gets beyond its one map: one per dynamic light (and the rest) when the
-    panel's Light Bases is on; what estimate_bake needs."""
-    if not context.scene.gimap.bases:
-        return 0
-    return sum(1 for o in context.scene.objects
-               if o.type == "LIGHT" and o.get(lights.DYNAMIC_PROP))
+    """The dynamic lights a bake gives a GI basis (0 when the panel's Light Bases is off):
+    what estimate_bake needs."""
+    return dynamic_count(context.scene) if context.scene.gimap.bases else 0
 
 
 def bake_command(blend: Path, out: Path, args: list[str], context=None) -> tuple[list, dict]:

@@ -131,7 +131,7 @@ class GIMAP_PT_lights(GIMAP_PanelMixin, bpy.types.Panel):
                               depress=dynamic)
             op.light = obj.name
         g = context.scene.gimap
-        dynamic = sum(1 for o in lights if o.get(DYNAMIC_PROP, False))
+        dynamic = operators.dynamic_count(context.scene)
         if dynamic:
             self.layout.prop(g, "bases")
             if g.bases:

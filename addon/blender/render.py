@@ -326,10 +326,8 @@ def render_node(scene, cam, outdir: Path, layer: str, centre, settings: BakeSett
             rest = faces()
         gi[bases.REST], glossy[bases.REST], depth = rest.gi, rest.glossy, rest.depth
     for name in sorted(set(dynamic) - set(gi)):
-        with alone(scene, scene.objects[name]) as energy:
-            maps = faces()
-        gi[name] = maps.gi / energy
-        glossy[name] = maps.glossy / energy if maps.glossy is not None else None
+        maps = render_basis(scene, scene.objects[name], faces)
+        gi[name], glossy[name] = maps.gi, maps.glossy
     with_glossy = settings.glossy and all(g is not None for g in glossy.values())
     return CubeMaps(bases.compose(gi, dynamic), depth,
                     bases.compose(glossy, dynamic) if with_glossy else None,
@@ -349,17 +347,13 @@ def _render_faces(scene, cam, outdir, layer, centre, settings, empty, should_can
             gl = np.zeros((n, n, 3), np.float32) if settings.glossy else None
         else:
             g, d, gl = render_face(scene, cam, outdir, layer, centre, face, settings)
-            if _ADD_DIRECT.get(scene.name) and not _ALONE.get(scene.name):
+            if _ADD_DIRECT.get(scene.name):
                 g = g + render_unrendered_direct(scene, cam, outdir, layer, centre, face,
                                                  settings)
         gi.append(g)
         depth.append(d)
         glossy.append(gl)
     return CubeMaps(np.stack(gi), np.stack(depth), np.stack(glossy) if settings.glossy else None)
-
-
-#: Per scene name: a light is rendered alone (alone() is in progress).
-_ALONE: dict = {}
 
 
 @contextlib.contextmanager
@@ -387,16 +381,29 @@ def alone(scene, light_obj):
     data = light_obj.data
     color = tuple(data.color)  # a live array: restored() would save the new value
     energy = float(data.energy) if data.energy > 0 else 1.0
+    # Nothing but the light emits: no world or emissive direct light to add to a face.
+    add_direct = _ADD_DIRECT.get(scene.name)
     with hidden(lamps), restored([(light_obj, "hide_render"), (data, "energy")]), \
             _dark_world(scene), _no_emission(scene):
         light_obj.hide_render = False
         data.energy, data.color = energy, (1.0, 1.0, 1.0)
-        _ALONE[scene.name] = True
+        if add_direct is not None:
+            _ADD_DIRECT[scene.name] = False
         try:
             yield energy
         finally:
-            _ALONE.pop(scene.name, None)
+            if add_direct is not None:
+                _ADD_DIRECT[scene.name] = add_direct
             data.color = color
+
+
+def render_basis(scene, light_obj, render_fn) -> CubeMaps:
+    """``render_fn()`` (CubeMaps) with ``light_obj`` alone, divided by the energy it rendered
+    at: that light's basis (unit energy, white)."""
+    with alone(scene, light_obj) as energy:
+        maps = render_fn()
+    return dataclasses.replace(maps, gi=maps.gi / energy,
+                               glossy=maps.glossy / energy if maps.glossy is not None else None)
 
 
 @contextlib.contextmanager

@@ -21,7 +21,7 @@ from ..core.settings import BakeSettings, preview_settings, probe_settings
 from ..core.store import Store
 from .lights import apply_light_state
 from .materials import effective_settings
-from .render import Cancelled, alone as render_alone, configure, render_node, render_setup
+from .render import Cancelled, configure, render_basis, render_node, render_setup
 from .scene_query import capture_point, excluded
 
 
@@ -183,14 +183,9 @@ def _carried_bases(task: rt.RenderTask):
     """(previous maps, names of the bases they give the new state) for a light change of a
     store baked with bases: the rest and every light whose placement did not change; None
     when the previous maps cannot give any (none, unreadable, other lights)."""
-    if task.previous_maps is None:
-        return None
-    try:
-        previous = rt.decode_maps(task.previous_maps)
-    except rt.InvalidResult:
+    previous = rt.previous_bases(task)
+    if previous is None:
         return None  # rendered whole, as if there were no previous maps
-    if not bases.usable(previous, task.lights):
-        return None
     moved = bases.moved(task.previous_lights or {}, task.lights)
     return previous, [bases.REST] + [n for n in sorted(task.lights) if n not in moved]
 
@@ -338,7 +333,8 @@ def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: Ba
         plain = lambda: _render_probe(scene, face_camera, point, probe, summary,
                                       should_cancel, seed)
         # A basis: the light ``alone`` by itself (render.alone).
-        probe_of = plain if alone is None else lambda: _basis_probe(scene, alone, plain)
+        probe_of = plain if alone is None else \
+            lambda: render_basis(scene, scene.objects[alone], plain)
         if lights is None:
             return probe_of()
         apply_light_state(scene, lights)
@@ -352,13 +348,6 @@ def _probe_decision(scene, task: rt.RenderTask, centre, face_camera, summary: Ba
                                lambda key: capture_point(scene, tree, key)[0], probes)
     finally:
         configure(scene, settings)
-
-
-def _basis_probe(scene, name: str, render_probe) -> CubeMaps:
-    """``render_probe()`` with the dynamic light ``name`` alone: its basis's probe."""
-    with render_alone(scene, scene.objects[name]) as energy:
-        maps = render_probe()
-    return CubeMaps(maps.gi / energy, maps.depth)
 
 
 def _settled(summary: BakeSummary) -> int:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import octree as oct
+from . import bases, octree as oct
 from .exr import CubeMaps, Sanitised, cube_exr_bytes, read_cube_exr_bytes
 
 #: Outcomes of a result.
@@ -164,6 +164,18 @@ def task_for(source, key: int, light: str, settings, *, lights: dict | None = No
                       change_tolerance if previous_light else None,
                       split_tolerance if ancestor is not None else None, ancestor, level, preview,
                       tuple(getattr(source, "excluded", ())), previous_maps)
+
+
+def previous_bases(task: RenderTask) -> CubeMaps | None:
+    """The previous maps ``task`` carries (``previous_maps``) when they hold GI bases for the
+    rest and exactly the task's lights; None otherwise (none, unreadable, other lights)."""
+    if task.previous_maps is None:
+        return None
+    try:
+        maps = decode_maps(task.previous_maps)
+    except InvalidResult:
+        return None
+    return maps if bases.usable(maps, task.lights) else None
 
 
 def gi_level(data: bytes) -> float:

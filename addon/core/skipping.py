@@ -195,15 +195,8 @@ def basis_change(after, before, scale, total) -> float:
 def _total_gi(task):
     """The node's whole GI under the task's intensities, from the bases of its previous maps
     (None where the task carries none that fit)."""
-    if task.previous_maps is None:
-        return None
-    try:
-        maps = rt.decode_maps(task.previous_maps)
-    except rt.InvalidResult:
-        return None
-    if not bases.usable(maps, task.lights):
-        return None
-    return bases.compose(maps.bases, task.lights)
+    maps = rt.previous_bases(task)
+    return None if maps is None else bases.compose(maps.bases, task.lights)
 
 
 def _moved_bases(task) -> list[str]:

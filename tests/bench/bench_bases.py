@@ -35,7 +35,8 @@ from addon.core.planning import plan_prebake
 from addon.core.settings import BakeSettings
 from addon.core.store import BAKED, PLACEMENT_KEYS, STATE_KEYS, Store
 
-from common import RESULTS, WORK, table, write
+from bench_skipping import open_scene
+from common import RESULTS, WORK, demo_blend, table, write
 
 SETTINGS = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bounces=4,
                         denoise=True)
@@ -45,25 +46,6 @@ CLASSROOM_LAMP = "ceiling_lamp"
 #: The exactness run (demo): levels 0..1 at enough samples (no adaptive stopping) that two
 #: seeds of one render agree past the issue's 40 dB: where the composition's own error shows.
 EXACT = (1, 1, 512)
-
-
-def open_scene(blend):
-    import bpy
-    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
-    return bpy.context.scene
-
-
-def demo_blend() -> Path:
-    """The demo scene's .blend (``farm scene demo``), built once."""
-    import os
-    import subprocess
-    import sys
-    blend = WORK / "demo.blend"
-    if not blend.is_file():
-        root = Path(__file__).resolve().parents[2]
-        subprocess.run([sys.executable, "-m", "farm", "scene", "demo", str(blend)], check=True,
-                       cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
-    return blend
 
 
 def classroom_copy() -> Path:
@@ -136,10 +118,13 @@ def node_maps(root, light) -> dict:
 
 
 def psnr(reference: np.ndarray, test: np.ndarray) -> float:
+    """PSNR with the reference's brightest texel as the peak (100 for equal images)."""
+    from skimage.metrics import peak_signal_noise_ratio
     ref, got = reference.astype(np.float64), test.astype(np.float64)
-    mse = float(np.mean((ref - got) ** 2))
     peak = float(ref.max())
-    return 100.0 if mse == 0 or peak == 0 else 10.0 * np.log10(peak ** 2 / mse)
+    if peak == 0 or np.array_equal(ref, got):
+        return 100.0
+    return float(peak_signal_noise_ratio(ref, got, data_range=peak))
 
 
 def per_node(direct: dict, composed: dict) -> dict:
@@ -238,12 +223,7 @@ def light_change_renders() -> dict:
     """Renders a real farm (one worker) makes for an intensity change and for a move of the
     bedside lamp, over the demo trees baked with and without bases (copies)."""
     import httpx
-    from helpers import FarmServer
-
-    def stat(server, name):
-        text = httpx.get(f"{server.base}/api/v1/stats").text
-        return float(next(l.split()[1] for l in text.splitlines()
-                          if l.startswith(f"gimap_{name} ")))
+    from helpers import FarmServer, metric as stat
 
     def settle(server, timeout=1800):
         """Until the queue has been empty and the worker idle for 5 s running."""

@@ -50,18 +50,29 @@ def plot(name: str, draw, out: Path = RESULTS) -> str:
 WORK = Path(__file__).parent / "work"
 
 
+def demo_blend() -> Path:
+    """The demo scene's .blend (``farm scene demo``), built once."""
+    import os
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[2]
+    blend = WORK / "demo.blend"
+    if not blend.is_file():
+        subprocess.run([sys.executable, "-m", "farm", "scene", "demo", str(blend)], check=True,
+                       env={**os.environ, "PYTHONPATH": str(root)}, cwd=root,
+                       capture_output=True)
+    return blend
+
+
 def demo_store(name: str = "demo_d2", *bake_args) -> tuple[Path, Path]:
     """A baked demo-scene store for benchmarks (built once, reused): (blend, store)."""
     import os
     import subprocess
     import sys
     root = Path(__file__).resolve().parents[2]
-    blend = WORK / "demo.blend"
+    blend = demo_blend()
     store = WORK / name
     env = {**os.environ, "PYTHONPATH": str(root)}
-    if not blend.is_file():
-        subprocess.run([sys.executable, "-m", "farm", "scene", "demo", str(blend)], check=True,
-                       env=env, cwd=root, capture_output=True)
     if not (store / "store.sqlite").is_file():
         args = bake_args or ("--depth", "2", "--levels", "1", "--res", "32", "--samples", "32")
         subprocess.run([sys.executable, "-m", "farm", "bake", str(blend), "--out", str(store),

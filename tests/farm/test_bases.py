@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 from addon.core import bases
 from addon.core.store import Store
 
-from helpers import FarmServer, run_farm
+from helpers import FarmServer, metric, run_farm
 
 API = "/api/v1"
 LIGHT = "ceiling_light"
@@ -29,10 +29,6 @@ def based_store(cornell_blend, tmp_path_factory):
         baked = [n.key for n in store.nodes() if store.is_baked(n.key, store.meta["light_key"])]
     return out, baked
 
-
-def metric(server, name) -> float:
-    text = httpx.get(f"{server.base}{API}/stats").text
-    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
 
 
 def ready_for(ws, light_key, keys, timeout=120):

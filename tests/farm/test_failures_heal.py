@@ -9,15 +9,11 @@ import httpx
 
 from addon.core.store import Store
 
-from helpers import FarmServer, run_farm
+from helpers import FarmServer, metric, run_farm
 
 API = "/api/v1"
 SETTINGS = ("--depth", "1", "--res", "16", "--samples", "8", "--no-denoise")
 
-
-def metric(server, name) -> float:
-    text = httpx.get(f"{server.base}{API}/stats").text
-    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
 
 
 def cold_store(cornell_blend, tmp_path):

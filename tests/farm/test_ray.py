@@ -13,7 +13,7 @@ from websockets.sync.client import connect
 
 from addon.core.store import BAKED, Store
 
-from helpers import FarmServer, free_port, run_farm, wait_for
+from helpers import FarmServer, free_port, metric, run_farm, wait_for
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.blender
@@ -32,10 +32,6 @@ def next_ready(events, key, quality="final", timeout=240):
     return wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == key
                     and e["quality"] == quality, timeout)
 
-
-def metric(server, name) -> float:
-    text = httpx.get(f"{server.base}{API}/stats", timeout=10).text
-    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
 
 
 def test_a_farm_with_the_ray_backend_renders_through_actors(cornell_blend, tmp_path):

@@ -17,7 +17,7 @@ from websockets.sync.client import connect
 from addon.core.store import BAKED, Store
 
 from support import transport
-from helpers import FarmServer, run_farm, wait_for
+from helpers import FarmServer, metric, run_farm, wait_for
 
 API = "/api/v1"
 POSITION = (-0.5, -0.5, 0.5)  # in front of the short block, away from the tall one
@@ -298,10 +298,6 @@ def test_oversized_bodies_are_refused(farm):
     r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json=big, timeout=10)
     assert r.status_code == 413
 
-
-def metric(server, name) -> float:
-    text = httpx.get(f"{server.base}{API}/stats").text
-    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
 
 
 def test_workers_are_recycled_after_max_renders(farm):

@@ -6,11 +6,10 @@ from the folder published from the same store and served by nginx alone (this vi
 
 import base64
 
-import httpx
 import numpy as np
 import pytest
 
-from helpers import TEST_VIEWER, FarmServer, run_farm
+from helpers import TEST_VIEWER, FarmServer, metric, run_farm
 from support.nginx import Nginx
 from support.viewer_page import open_viewer, settled
 
@@ -36,12 +35,6 @@ def gi_term(page) -> np.ndarray:
     r = page.evaluate("window.__gimap.linearFrame('GI only', 'warp')")
     a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
     return a[::-1, :, :3].astype(np.float64)
-
-
-def renders(server) -> float:
-    text = httpx.get(f"{server.base}/api/v1/stats").text
-    return float(next(l.split()[1] for l in text.splitlines()
-                      if l.startswith("gimap_renders_total ")))
 
 
 COLOUR = [1.0, 0.5, 0.25]
@@ -78,9 +71,9 @@ def test_an_intensity_change_through_the_farm_renders_nothing_and_fetches_nothin
     requests = []
     page = open_viewer(browser, based_farm.base, VIEWPORT, on_request=requests.append)
     try:
-        rendered = renders(based_farm)
+        rendered = metric(based_farm, "renders_total")
         dim_and_colour(page, requests)
-        assert renders(based_farm) == rendered
+        assert metric(based_farm, "renders_total") == rendered
     finally:
         page.close()
 

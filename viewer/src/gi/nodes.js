@@ -10,11 +10,8 @@ import * as THREE from 'three';
 import { toHalf } from '../core/half.js';
 import { MAX_BASES } from '../shaders/gi_warp.glsl.js';
 
-export { MAX_BASES };
-
 // Slots in the array by default: at 32 px faces, 48 KiB a slot, 6 MiB in all.
 export const DEFAULT_SLOTS = 128;
-
 // The edge of the cell window, in cells: the whole lattice up to level 5, beyond it a window
 // around the camera (cells outside it take the fallback).
 export const MAX_WINDOW = 32;
