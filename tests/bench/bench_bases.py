@@ -219,6 +219,69 @@ def scene_run(name: str, exact: bool = False) -> dict:
     return out
 
 
+#: The setting whose frame the viewer shows against Cycles (the issue: "after a colour change").
+FRAME_SETTING = "coloured"
+
+
+def colour_change_frames() -> dict:
+    """The viewer's frame after a colour change against Cycles' render of that state, with the
+    classroom bench's method (bench_classroom: its camera, size, reference samples, view table and
+    screenshot at rest): the tree baked with bases, its lights changed through the farm (the
+    shader composes the bases), beside the tree baked directly for the state. Copies of the
+    classroom's stores from scene_run, given the view table and the world cube the viewer
+    shows the frame with."""
+    import cv2
+    from addon.blender import export, lights
+    from bench_classroom import CREDIT, REFERENCE_SAMPLES, cycles_reference, viewer_frame
+    from skimage.metrics import structural_similarity
+    blend = classroom_copy()
+    changes = dict(settings_for("classroom"))[FRAME_SETTING]
+    ref_path = WORK / f"bases_classroom_cycles_{FRAME_SETTING}.png"
+    timing = ref_path.with_suffix(".json")
+    if not (ref_path.is_file() and timing.is_file()):
+        timing.write_text(json.dumps({"seconds": cycles_reference(blend, ref_path,
+                                                                  changes=changes)}))
+    grey = lambda path: cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2GRAY) / 255.0  # noqa: E731
+    truth = grey(ref_path)
+    out = {"setting": FRAME_SETTING, "changes": changes, "reference_samples": REFERENCE_SAMPLES,
+           "reference_seconds": json.loads(timing.read_text())["seconds"]}
+    shots, gi_terms = [cv2.imread(str(ref_path))], {}
+    for label, source, put in (("composed", "with", changes),
+                               ("direct", FRAME_SETTING.replace(" ", "_"), None)):
+        store = WORK / f"bases_classroom_frames_{label}"
+        shutil.rmtree(store, ignore_errors=True)
+        shutil.copytree(WORK / f"bases_classroom_{source}", store)
+        scene = open_scene(blend)
+        if put is None:
+            lights.apply_light_state(scene, changes)  # the state this tree was baked in
+        export.export_view(store, scene)
+        export.export_world(store, scene)
+        shot = WORK / f"bases_classroom_viewer_{label}.png"
+        linear = viewer_frame(store, shot, lights=put)
+        gi_terms[label] = linear["gi"]
+        frame = grey(shot)
+        out[label] = {"ssim": float(structural_similarity(truth, frame, data_range=1.0)),
+                      "luminance_ratio": float(frame.mean() / truth.mean())}
+        shots.append(cv2.imread(str(shot)))
+        print(f"classroom frame, {label}: {out[label]}", flush=True)
+    out["ssim_change"] = out["composed"]["ssim"] - out["direct"]["ssim"]
+    # The two GI terms against each other (linear, grey, scaled by the direct one's peak).
+    a, b = (cv2.cvtColor(gi_terms[k].astype(np.float32), cv2.COLOR_RGB2GRAY).astype(np.float64)
+            for k in ("composed", "direct"))
+    peak = float(np.percentile(b, 99.5)) or 1.0
+    out["gi_term_ssim"] = float(structural_similarity(np.clip(a / peak, 0, 1),
+                                                      np.clip(b / peak, 0, 1), data_range=1.0))
+    picture = np.concatenate(shots, axis=1)
+    picture = cv2.copyMakeBorder(picture, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255,) * 3)
+    cv2.putText(picture, f"Cycles {REFERENCE_SAMPLES} spp, {FRAME_SETTING} | viewer, bases "
+                         f"composed | viewer, baked for it | {CREDIT}",
+                (6, picture.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(RESULTS / "bases_classroom.png"), picture)
+    return out
+
+
 def light_change_renders() -> dict:
     """Renders a real farm (one worker) makes for an intensity change and for a move of the
     bedside lamp, over the demo trees baked with and without bases (copies)."""
@@ -359,6 +422,29 @@ def report(result: dict, out: Path) -> None:
               + "; ".join(f"{n} {worst[n]:.1f} dB against {floors[n]:.1f}" for n in floors)
               + ". The floor is measured at the baked setting only; another setting's render "
               "has noise of its own (a dimmer sun: less light, the same absolute noise)."]
+    frames = result.get("frames")
+    if frames:
+        c, d = frames["composed"], frames["direct"]
+        lines += ["", f"## The viewer's frame after a colour change, against Cycles (the "
+                  "classroom)", "",
+                  "bench_classroom's method: its scene camera, 480 x 270, the viewer's frame at "
+                  "rest through the file's view transform against Cycles' Combined render of "
+                  f"the state ({frames['reference_samples']} samples, denoised, "
+                  f"{frames['reference_seconds']:.0f} s), grey SSIM. The setting: "
+                  f"{FRAME_SETTING} ({json.dumps(frames['changes'])}). Composed: the tree "
+                  "baked with bases, the colours put to the farm (same key, nothing "
+                  "rendered; the shader composes). Direct: the tree baked for that state. "
+                  "Both trees are the classroom's above (depth 2, levels 0..1).", ""]
+        lines += table(["viewer's tree", "SSIM against Cycles", "mean luminance / Cycles"],
+                       [["bases, composed in the shader", f"{c['ssim']:.3f}",
+                         f"{c['luminance_ratio']:.2f}"],
+                        ["baked directly for the state", f"{d['ssim']:.3f}",
+                         f"{d['luminance_ratio']:.2f}"]])
+        lines += ["", f"Change: {frames['ssim_change']:+.3f} SSIM (target: within 0.01). "
+                  f"The two viewer GI terms against each other: SSIM "
+                  f"{frames['gi_term_ssim']:.3f}.", "",
+                  "![Cycles, composed, direct](bases_classroom.png)", "",
+                  "Scene: \"Japanese Classroom\" by NovaZeeke, CC-BY 3.0 (a lamp added)."]
     farm = result.get("light_changes")
     slider = (farm or {}).get("slider")
     if slider:
@@ -392,6 +478,9 @@ def main(argv=None) -> dict:
     p.add_argument("--no-farm", action="store_true", help="leave out the farm's light changes")
     p.add_argument("--farm-only", action="store_true",
                    help="rerun the farm's light changes only, on the trees a full run left")
+    p.add_argument("--frames-only", action="store_true",
+                   help="rerun the classroom's frames after a colour change only, on the trees "
+                        "a full run left")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: depth 1, level 0 only, 8 samples (the report says so)")
     p.add_argument("--out", type=Path, default=RESULTS)
@@ -400,13 +489,19 @@ def main(argv=None) -> dict:
         for name in SCENES:
             SCENES[name] = (1, 0, 8)
     result = {"scenes": {}}
-    if args.farm_only:
+    if args.farm_only or args.frames_only:
         result = json.loads((args.out / "bases.json").read_text())
-        result["light_changes"] = light_change_renders()
+        if args.farm_only:
+            result["light_changes"] = light_change_renders()
+        if args.frames_only:
+            result["frames"] = colour_change_frames()
         report(result, args.out)
         return result
     for name in args.scene or SCENES:
         result["scenes"][name] = scene_run(name)
+        report(result, args.out)
+    if "classroom" in result["scenes"] and not args.quick:
+        result["frames"] = colour_change_frames()
         report(result, args.out)
     if "demo" in (args.scene or SCENES) and not args.quick:
         result["scenes"]["demo, 512 samples"] = scene_run("demo", exact=True)

@@ -64,15 +64,20 @@ def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     return path
 
 
-def cycles_reference(blend: Path, out: Path, lamps_only: bool = False, seed: int | None = None) -> float:
+def cycles_reference(blend: Path, out: Path, lamps_only: bool = False, seed: int | None = None,
+                     changes: dict | None = None) -> float:
     """Cycles' render of the scene camera (Combined, denoised): ``out`` (PNG, through the file's
     view transform) and ``out`` with .exr (linear). ``lamps_only``: the lamps' direct light alone
     (no bounce; the world is seen by the camera but lights nothing). ``seed``: Cycles' seed
-    instead of the file's (another draw of the same render: its noise)."""
+    instead of the file's (another draw of the same render: its noise). ``changes``: dynamic
+    lights' parameters set first (lights.apply_light_state)."""
     import bpy
     from addon.blender.export import _png_output
+    from addon.blender.lights import apply_light_state
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
+    if changes:
+        apply_light_state(scene, changes)
     scene.render.engine = "CYCLES"
     scene.cycles.samples = REFERENCE_SAMPLES
     if seed is not None:
@@ -120,12 +125,18 @@ def read_exr(path: Path) -> np.ndarray:
     return rgb[..., :3].astype(np.float64)
 
 
-def viewer_frame(store: Path, out: Path) -> dict:
+def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
     """The viewer's screenshot to ``out`` once its frame at rest has converged; its linear
-    frames at rest (the mean of the samples, viewer/src/accumulate.js), with GI and without."""
+    frames at rest (the mean of the samples, viewer/src/accumulate.js), with GI and without.
+    ``lights``: changes of dynamic lights (name -> parameters) put to the farm first, as an
+    operator would (the store is changed by them)."""
     import base64
+    import httpx
     from playwright.sync_api import sync_playwright
     with FarmServer(store, workers=0, timeout=120) as server, sync_playwright() as p:
+        for name, change in (lights or {}).items():
+            httpx.put(f"{server.base}/api/v1/lights/{name}", json=change,
+                      timeout=60).raise_for_status()
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
         page = browser.new_page(viewport={"width": SIZE[0], "height": SIZE[1]})
         page.goto(f"{server.base}/")
