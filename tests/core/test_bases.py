@@ -8,6 +8,8 @@ from addon.core import bases, overlay
 from addon.core.exr import CubeMaps, read_cube_exr, read_cube_exr_bytes, write_cube_exr
 from addon.core.settings import BakeSettings
 
+from helpers import load_vectors
+
 N = 4
 
 
@@ -19,6 +21,12 @@ def maps_with_bases(names, glossy=False, seed=0):
     b = {name: layer() for name in names}
     g = {name: layer() for name in names} if glossy else None
     return CubeMaps(layer(), depth, layer() if glossy else None, b, g)
+
+
+@pytest.mark.parametrize("case", load_vectors("basis_scale")["cases"])
+def test_a_basis_scales_by_the_vectors(case):
+    """The same hand-worked cases the viewer's basisScale is held to (viewer/test/bases.test.js)."""
+    np.testing.assert_allclose(bases.intensity_scale(case["light"]), case["scale"], atol=1e-12)
 
 
 def test_compose_is_rest_plus_each_light_scaled_by_energy_and_colour():

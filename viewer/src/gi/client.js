@@ -13,6 +13,7 @@
 // the target. Positions come in three.js space and are turned into Blender's by the manifest's
 // matrix (the one the store records). The answers come from a source (gi/sources.js): a farm, or
 // a published folder answered in the browser from its node index.
+import { basisScale } from '../core/bases.js';
 import { encodeKey, keyLevel, Octree, parentKey } from '../core/octree.js';
 import { rankReferences } from '../core/similarity.js';
 import { Space } from '../core/space.js';
@@ -251,12 +252,7 @@ export class GIClient {
   // an intensity change, in the next frame, with no request.
   scaleBases(lights) {
     if (!this.resident || !this.bases.length) return;
-    this.resident.setBasisScales(this.bases.map((name) => {
-      const l = lights[name] || {};
-      if (l.on === false) return [0, 0, 0];
-      const energy = l.energy ?? 1;
-      return (l.color || [1, 1, 1]).slice(0, 3).map((c) => energy * c);
-    }));
+    this.resident.setBasisScales(this.bases.map((name) => basisScale(lights[name])));
   }
 
   // A slot for a new node: a free one, else the least recently used node's that nothing shows
