@@ -73,8 +73,27 @@ def first_gi(url: str) -> dict:
                                timeout=300000)
         timing = page.evaluate("window.__gimap.timing")
         browser.close()
-    return {k: timing[k] / 1000 for k in ("manifest", "gltf", "firstFrame", "firstGi")
+    return {k: timing[k] / 1000 for k in ("manifest", "gltf", "firstLocate", "firstAnswer",
+                                          "firstMap", "firstFrame", "firstGi")
             if isinstance(timing.get(k), (int, float))}
+
+
+def transfer_sizes(base: str, site: Path) -> dict:
+    """Bytes on the wire, from a compressing host, of the scene and of the viewer app's scripts
+    (all of them together)."""
+    import httpx
+    manifest = json.loads((site / "gimap.json").read_text())
+    out = {"glb": {"bytes": 0, "wire_bytes": 0}, "scripts": {"bytes": 0, "wire_bytes": 0}}
+    scripts = sorted((site / "assets").glob("*.js"))
+    for label, rel in (("glb", manifest["gltf_url"]),
+                       *(("scripts", f"assets/{p.name}") for p in scripts)):
+        with httpx.stream("GET", f"{base}/site/{rel}", headers={"Accept-Encoding": "gzip"},
+                          timeout=60) as r:
+            r.raise_for_status()
+            wire = sum(len(chunk) for chunk in r.iter_raw())
+        out[label]["bytes"] += (site / rel).stat().st_size
+        out[label]["wire_bytes"] += wire
+    return out
 
 
 #: The user page's walk: seconds, metres a second (along the camera's view, level).
@@ -126,6 +145,7 @@ def main() -> dict:
     result = {"network": NETWORK, "size": SIZE, "scenes": {}}
     for name, store in stores().items():
         site = work / f"site_{name}"
+        shutil.rmtree(site, ignore_errors=True)  # a first publish (and its size) from nothing
         t0 = time.perf_counter()
         run_farm("publish", store, site, "--viewer", TEST_VIEWER, check=True)
         publish_s = time.perf_counter() - t0
@@ -133,7 +153,11 @@ def main() -> dict:
         run_farm("publish", store, site, "--viewer", TEST_VIEWER, check=True)
         again_s = time.perf_counter() - t0
         row = {"publish_s": publish_s, "publish_again_s": again_s, **sizes(site)}
-        with Nginx(work / f"nginx_{name}", {"/site/": (site, IMMUTABLE), "/app/": (app, None)}) as ng:
+        locations = {"/site/": (site, IMMUTABLE), "/app/": (app, None)}
+        with Nginx(work / f"nginx_{name}_gzip", locations, gzip=True) as ng:
+            row["static_gzip"] = [first_gi(f"{ng.base}/site/") for _ in range(ROUNDS)]
+            row["transfer_gzip"] = transfer_sizes(ng.base, site)
+        with Nginx(work / f"nginx_{name}", locations) as ng:
             row["static"] = [first_gi(f"{ng.base}/site/") for _ in range(ROUNDS)]
             row["user_page"] = {k: user_page(f"{ng.base}/app/index.html", "/site/", k == "worker")
                                 for k in ("main thread", "worker")}
@@ -156,17 +180,49 @@ def report(result: dict) -> dict:
     lines += table(["scene", "nodes", "total", "per node (maps)", "node index", "scene.glb",
                     "viewer app", "publish", "publish again (nothing new)"], rows)
     lines += ["", "## Time to the first GI frame (median of "
-              f"{ROUNDS} fresh browsers, 10 Mbit/s, 40 ms RTT)", ""]
+              f"{ROUNDS} fresh browsers, 10 Mbit/s, 40 ms RTT)", "",
+              "From navigation, in the viewer app: the manifest read, scene.glb loaded, the first "
+              "map in (decoded, on the GPU), the first frame drawn with GI. The last column is "
+              "that first frame's own cost once both the scene and a map are in: what the page "
+              "does for its first frame on SwiftShader, this machine's CPU renderer (compiling "
+              "the shaders, the shadow maps, the frame itself). The compressing host: the same folder from nginx with "
+              "gzip on for scripts, JSON and .glb, as many static hosts and CDNs serve.", ""]
     rows = []
     for name, r in result["scenes"].items():
-        s, f = r["static"], r["farm"]
-        rows.append([name, f"{med(s, 'manifest'):.2f} s", f"{med(s, 'gltf'):.2f} s",
-                     f"**{med(s, 'firstGi'):.2f} s**", f"{med(f, 'firstGi'):.2f} s",
-                     f"{med(s, 'firstGi') / med(f, 'firstGi'):.2f}",
-                     f"<= {TARGETS_S[name]:.0f} s",
-                     "met" if med(s, "firstGi") <= TARGETS_S[name] else "missed"])
-    lines += table(["scene", "static: manifest", "static: scene.glb", "static: first GI",
-                    "farm: first GI", "static / farm", "target", ""], rows)
+        for label, runs in (("nginx", r["static"]), ("nginx, gzip", r.get("static_gzip")),
+                            ("the farm", r["farm"])):
+            if not runs:
+                continue
+            first = med(runs, "firstGi")
+            ready = statistics.median(max(x["gltf"], x.get("firstMap", 0.0)) for x in runs)
+            rows.append([name, label, f"{med(runs, 'manifest'):.2f} s",
+                         f"{med(runs, 'gltf'):.2f} s",
+                         f"{med(runs, 'firstMap'):.2f} s" if all("firstMap" in x for x in runs)
+                         else "", f"**{first:.2f} s**", f"{first - ready:.2f} s",
+                         f"<= {TARGETS_S[name]:.0f} s",
+                         "met" if first <= TARGETS_S[name] else "missed"])
+    lines += table(["scene", "served by", "manifest", "scene.glb", "first map in",
+                    "first GI frame", "of which the first frame itself", "target", ""], rows)
+    wire = [(name, r["transfer_gzip"]) for name, r in result["scenes"].items()
+            if "transfer_gzip" in r]
+    if wire:
+        lines += ["", "Bytes on the wire from the compressing host: " + "; ".join(
+            f"{name}: " + ", ".join(f"{k} {v['bytes'] / 1e6:.2f} -> {v['wire_bytes'] / 1e6:.2f} MB"
+                                    for k, v in w.items()) for name, w in wire) + "."]
+    reading = []
+    for name, r in result["scenes"].items():
+        runs = r.get("static_gzip") or r["static"]
+        data = med(runs, "firstMap") if all("firstMap" in x for x in runs) else None
+        first = med(runs, "firstGi")
+        if data is None:
+            continue
+        reading.append(f"{name}: the first GI frame {first:.2f} s (target {TARGETS_S[name]:.0f} "
+                       f"s, {'met' if first <= TARGETS_S[name] else 'missed'}); what the "
+                       f"network and the page decide, up to the first map in, {data:.2f} s "
+                       f"({'within' if data <= TARGETS_S[name] else 'over'} the target), the "
+                       f"rest the first frame's own work on this CPU renderer")
+    if reading:
+        lines += ["", "Reading, from the compressing host: " + "; ".join(reading) + "."]
     lines += ["", "## The package in a plain three.js page (1280 x 720, from nginx)", "",
               "tests/viewer/user_app/index.html: three.js, GLTFLoader, gimap-three installed from "
               "its packed tarball. The main thread's longest task (PerformanceObserver "

@@ -18,11 +18,18 @@ from helpers import free_port
 IMMUTABLE = "public, max-age=31536000, immutable"
 
 
+#: What a host that compresses compresses (nginx always compresses text/html when on). The maps
+#: (PNG, EXR) are compressed already.
+COMPRESSED_TYPES = "application/javascript text/css application/json model/gltf-binary"
+
+
 class Nginx:
     """nginx on a free loopback port. ``locations``: URL prefix ("/maps/") -> (folder, cache
-    header or None); ``workdir``: its config, logs and temporary folders."""
+    header or None); ``workdir``: its config, logs and temporary folders; ``gzip``: compress
+    responses of COMPRESSED_TYPES, as many static hosts and CDNs do."""
 
-    def __init__(self, workdir, locations: dict[str, tuple[Path, str | None]]):
+    def __init__(self, workdir, locations: dict[str, tuple[Path, str | None]],
+                 gzip: bool = False):
         if shutil.which("nginx") is None:
             raise RuntimeError("nginx is not installed (make test installs nginx-light)")
         self.port = free_port()
@@ -48,6 +55,7 @@ http {{
     include /etc/nginx/mime.types;
     types {{ model/gltf-binary glb; }}
     access_log off;
+    {f"gzip on; gzip_types {COMPRESSED_TYPES}; gzip_min_length 1024;" if gzip else ""}
     client_body_temp_path {self.dir}/body;
     proxy_temp_path {self.dir}/proxy;
     fastcgi_temp_path {self.dir}/fastcgi;
