@@ -1,0 +1,142 @@
+"""What the coarse nodes' maps cost the blended warp on the classroom: their noise and their size.
+
+bench_classroom_gi found that the pixels whose corners are all served by a level-1 node (the
+room's far walls, windows, blackboard and back rows of desks: half the frame) hold the GI term
+back most: given Cycles' GI there, the frame's SSIM gains the most of any kind of pixel. The
+bench_classroom bake renders those nine nodes (levels 0..1) like every other: 32 px faces,
+128 samples with adaptive stopping at 0.05. Here they are baked again, alone, into a fresh store
+(same tree, same file: the file's sun), at more samples without adaptive stopping, at 64 px
+faces, and both; each time the blend's GI term at the scene camera's pixels (the numpy
+reference, addon/core/blend.py, as bench_classroom_gi computes it) uses those nine cubes in
+place of the bake's, every other node as baked.
+
+The score isolates the GI term: Cycles' own frame with its GI term replaced by the blend's (each
+times Cycles' Diffuse Color; bench_classroom's "Cycles' frame with the viewer's GI term"),
+against Cycles' frame, through the file's view transform, grey SSIM; and the median |log2| of
+the blend's GI over Cycles', over every pixel and over the level-1 pixels alone. Run
+bench_classroom first (its store, reference and GI term for the file's sun).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+
+import numpy as np
+
+import bench_classroom as room
+import bench_classroom_gi as gi_bench
+from common import RESULTS, WORK, table, write
+from helpers import run_farm
+
+#: Variants: label -> bake arguments replacing bench_classroom's for levels 0..1.
+VARIANTS = {
+    "as bench_classroom bakes them (32 px, 128 samples, adaptive 0.05)": {},
+    "512 samples, no adaptive stopping": {"--samples": "512", "--noise-threshold": "0"},
+    "64 px faces": {"--res": "64"},
+    "64 px faces, 512 samples, no adaptive stopping": {"--res": "64", "--samples": "512",
+                                                        "--noise-threshold": "0"},
+}
+COARSE_LEVELS = 1
+
+
+def bake_args(changes: dict) -> list[str]:
+    args = list(room.BAKE)
+    for flag, value in changes.items():
+        if flag in args:
+            args[args.index(flag) + 1] = value
+        else:
+            args += [flag, value]
+    return args
+
+
+def coarse_store(index: int, label: str, changes: dict, keys: list[int]):
+    """The coarse nodes baked with ``changes`` into their own store (kept under the work folder,
+    baked again only when its arguments change); (store, seconds)."""
+    slug = hashlib.sha256(json.dumps(changes, sort_keys=True).encode()).hexdigest()[:8]
+    store = WORK / f"classroom_coarse_{index}_{slug}"
+    args = bake_args(changes)
+    done = store / "bench_coarse.json"
+    if not (done.is_file() and json.loads(done.read_text()).get("args") == args):
+        shutil.rmtree(store, ignore_errors=True)
+        t0 = time.perf_counter()
+        run_farm("bake", WORK / f"classroom_box_{index}.blend", "--out", store, *args,
+                 "--nodes", ",".join(map(str, keys)), check=True, timeout=7200)
+        done.write_text(json.dumps({"args": args, "seconds": time.perf_counter() - t0,
+                                    "label": label}))
+    return store, json.loads(done.read_text())["seconds"]
+
+
+def main() -> dict:
+    from addon.core import blend, octree as oct, view_lut
+    index = 0
+    base = WORK / f"classroom_store_{index}"
+    needed = [WORK / f"classroom_box_{index}.blend", base,
+              WORK / f"classroom_gt_{index}_1024.npz", WORK / f"classroom_cycles_{index}.exr"]
+    if not all(p.exists() for p in needed):
+        raise SystemExit("bench coarse_maps needs bench_classroom's files: run it first")
+    positions, normals, camera = gi_bench.camera_geometry(
+        needed[0], WORK / f"classroom_geometry_{index}.npz")
+    truth = np.load(needed[2])
+    cycles_gi, colour = truth["gi"].astype(np.float64), truth["colour"].astype(np.float64)
+    cycles = room.read_exr(needed[3])
+    tree, baked, view = gi_bench.store_cubes(base)
+    keys = [int(k) for level in range(COARSE_LEVELS + 1) for k in tree.level_keys(level)
+            if int(k) in baked]
+    shown = lambda x: view_lut.apply(view, x)  # noqa: E731
+    target = shown(cycles)
+    seen = np.all(np.isfinite(positions), axis=-1)
+    lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
+    rows = []
+    for label, changes in VARIANTS.items():
+        store, seconds = coarse_store(index, label, changes, keys)
+        _, coarse, _ = gi_bench.store_cubes(store)
+        cubes = {**baked, **coarse}
+        gi, _, level = gi_bench.blended_term(tree, cubes, positions, normals, camera)
+        cells, tri = blend.lattice_corners(tree, level, np.nan_to_num(positions).reshape(-1, 3))
+        served = blend.serving_keys(cells, cubes)
+        levels = np.vectorize(lambda k: oct.key_level(int(k)) if k else -1)(served)
+        deepest = np.where(tri > 0, levels, -1).max(axis=1).reshape(seen.shape)
+        error = np.abs(np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4)))
+        coarse_pixels = seen & (deepest <= COARSE_LEVELS)
+        rows.append({"variant": label, "args": bake_args(changes), "nodes": len(coarse),
+                     "bake_seconds": seconds,
+                     "ssim": room.grey_ssim(shown(cycles - colour * (cycles_gi - gi)), target),
+                     "median_abs_log2": float(np.median(error[seen])),
+                     "coarse_median_abs_log2": float(np.median(error[coarse_pixels])),
+                     "coarse_share": float(coarse_pixels.sum() / seen.sum())})
+        print(rows[-1], flush=True)
+    whole = json.loads((base / "bench_bake.json").read_text())["seconds"]
+    result = {"variants": rows, "base_nodes": len(baked), "size": room.SIZE,
+              "whole_bake_seconds": whole}
+    first = rows[0]
+    lines = ["# The coarse nodes' maps: their noise and their size (the classroom)", "",
+             __doc__.split("\n\n", 1)[1].strip(), "",
+             f"The bake has {len(baked)} nodes; the {len(keys)} of levels 0..{COARSE_LEVELS} "
+             f"serve {first['coarse_share']:.0%} of the pixels the camera sees; the whole bake "
+             f"took {whole:.0f} s. A perfect GI term scores 1 here.", "",
+             *table(["levels 0..1 baked with", "their bake (9 nodes alone)",
+                     "SSIM, Cycles' frame with the blend's GI term",
+                     "median abs log2, all pixels", "median abs log2, level-1 pixels"],
+                    [[r["variant"], f"{r['bake_seconds']:.0f} s", f"**{r['ssim']:.3f}**",
+                      f"{r['median_abs_log2']:.3f}", f"{r['coarse_median_abs_log2']:.3f}"]
+                     for r in rows]), "",
+             "Reading: " + "; ".join(
+                 f"{r['variant']}: {r['ssim'] - first['ssim']:+.3f} SSIM for "
+                 f"{r['bake_seconds'] / first['bake_seconds']:.1f}x the nine nodes' bake"
+                 for r in rows[1:]) + ". Both the coarse maps' noise and their texel size "
+             "show in the far half of the frame: at 32 px a level-1 texel on the far walls, "
+             "the windows' frames and the back rows of chairs is wider than they are, and "
+             "the error there is mostly of high frequency. What each adds to the whole "
+             f"bake ({whole:.0f} s): " + "; ".join(
+                 f"{r['variant']} {(r['bake_seconds'] - first['bake_seconds']) / whole:+.0%}"
+                 for r in rows[1:]) + ".", "",
+             f"Scene: {room.CREDIT}."]
+    write("coarse_maps", result, lines, RESULTS)
+    return result
+
+
+if __name__ == "__main__":
+    main()
