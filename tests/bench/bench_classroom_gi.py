@@ -90,7 +90,7 @@ def store_cubes(store: Path):
 
 
 def one_sun(index: int) -> dict:
-    from addon.core import blend, octree as oct, view_lut
+    from addon.core import view_lut
     blend_file = WORK / f"classroom_box_{index}.blend"
     needed = [blend_file, WORK / f"classroom_store_{index}",
               WORK / f"classroom_gt_{index}_1024.npz", WORK / f"classroom_linear_{index}.npz",
@@ -116,10 +116,7 @@ def one_sun(index: int) -> dict:
     log_ratio = np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4))
     shader_vs_numpy = float(np.median(np.abs(lum(linear["gi"]) - lum(gi))[seen]
                                       / (lum(gi)[seen] + 1e-6)))
-    cells, tri = blend.lattice_corners(tree, level, np.nan_to_num(positions).reshape(-1, 3))
-    keys = blend.serving_keys(cells, cubes)
-    levels = np.vectorize(lambda k: oct.key_level(int(k)) if k else -1)(keys)
-    deepest = np.where(tri > 0, levels, -1).max(axis=1).reshape(seen.shape)
+    deepest = deepest_levels(tree, level, cubes, positions)
 
     def kinds(labels, name_of, order) -> list[dict]:
         rows = []
@@ -146,6 +143,16 @@ def one_sun(index: int) -> dict:
         result["more_of_the_tree"] = more_of_the_tree(index, positions, normals, camera,
                                                       frame_ssim, cycles_gi, seen)
     return result
+
+
+def deepest_levels(tree, level, cubes, positions) -> np.ndarray:
+    """Per pixel, the deepest level among the nodes serving its lattice corners that carry
+    weight (-1 where none does): which part of the tree its GI comes from."""
+    from addon.core import blend, octree as oct
+    cells, tri = blend.lattice_corners(tree, level, np.nan_to_num(positions).reshape(-1, 3))
+    keys = blend.serving_keys(cells, cubes)
+    levels = np.vectorize(lambda k: oct.key_level(int(k)) if k else -1)(keys)
+    return np.where(tri > 0, levels, -1).max(axis=1).reshape(positions.shape[:-1])
 
 
 def blended_term(tree, cubes, positions, normals, camera):

@@ -21,15 +21,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
-import time
 
 import numpy as np
 
 import bench_classroom as room
 import bench_classroom_gi as gi_bench
 from common import RESULTS, WORK, table, write
-from helpers import run_farm
 
 #: Variants: label -> bake arguments replacing bench_classroom's for levels 0..1.
 VARIANTS = {
@@ -52,25 +49,17 @@ def bake_args(changes: dict) -> list[str]:
     return args
 
 
-def coarse_store(index: int, label: str, changes: dict, keys: list[int]):
-    """The coarse nodes baked with ``changes`` into their own store (kept under the work folder,
+def coarse_store(index: int, changes: dict, keys: list[int]):
+    """The coarse nodes baked with ``changes`` into their own store (bench_classroom.baked_once:
     baked again only when its arguments change); (store, seconds)."""
     slug = hashlib.sha256(json.dumps(changes, sort_keys=True).encode()).hexdigest()[:8]
     store = WORK / f"classroom_coarse_{index}_{slug}"
-    args = bake_args(changes)
-    done = store / "bench_coarse.json"
-    if not (done.is_file() and json.loads(done.read_text()).get("args") == args):
-        shutil.rmtree(store, ignore_errors=True)
-        t0 = time.perf_counter()
-        run_farm("bake", WORK / f"classroom_box_{index}.blend", "--out", store, *args,
-                 "--nodes", ",".join(map(str, keys)), check=True, timeout=7200)
-        done.write_text(json.dumps({"args": args, "seconds": time.perf_counter() - t0,
-                                    "label": label}))
-    return store, json.loads(done.read_text())["seconds"]
+    bake = [*bake_args(changes), "--nodes", ",".join(map(str, keys))]
+    return store, room.baked_once(WORK / f"classroom_box_{index}.blend", store, bake)
 
 
 def main() -> dict:
-    from addon.core import blend, octree as oct, view_lut
+    from addon.core import view_lut
     index = 0
     base = WORK / f"classroom_store_{index}"
     needed = [WORK / f"classroom_box_{index}.blend", base,
@@ -91,14 +80,11 @@ def main() -> dict:
     lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
     rows = []
     for label, changes in VARIANTS.items():
-        store, seconds = coarse_store(index, label, changes, keys)
+        store, seconds = coarse_store(index, changes, keys)
         _, coarse, _ = gi_bench.store_cubes(store)
         cubes = {**baked, **coarse}
         gi, _, level = gi_bench.blended_term(tree, cubes, positions, normals, camera)
-        cells, tri = blend.lattice_corners(tree, level, np.nan_to_num(positions).reshape(-1, 3))
-        served = blend.serving_keys(cells, cubes)
-        levels = np.vectorize(lambda k: oct.key_level(int(k)) if k else -1)(served)
-        deepest = np.where(tri > 0, levels, -1).max(axis=1).reshape(seen.shape)
+        deepest = gi_bench.deepest_levels(tree, level, cubes, positions)
         error = np.abs(np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4)))
         coarse_pixels = seen & (deepest <= COARSE_LEVELS)
         rows.append({"variant": label, "args": bake_args(changes), "nodes": len(coarse),
