@@ -143,6 +143,8 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   readonly residentBytes: number;
   mode: GIMode;
   view: GIView;
+  /** Reflections of a --glossy tree (default true); false: the GI's rough-lobe term alone. */
+  reflections: boolean;
   url(path: string | null): string | null;
   /** Give root's standard and physical materials the GI; auto: update from the rendering camera. */
   attach(root: Object3D, options?: { auto?: boolean }): AttachResult;

@@ -127,8 +127,9 @@ def read_exr(path: Path) -> np.ndarray:
 
 def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
     """The viewer's screenshot to ``out`` once its frame at rest has converged; its linear
-    frames at rest (the mean of the samples, viewer/src/accumulate.js), with GI and without.
-    ``lights``: changes of dynamic lights (name -> parameters) put to the farm first, as an
+    frames at rest (the mean of the samples, viewer/src/accumulate.js): the GI term alone, the
+    frame with the blended warp, without GI, with the single-node warp and with the blended
+    warp and no reflections. ``lights``: changes of dynamic lights (name -> parameters) put to the farm first, as an
     operator would (the store is changed by them)."""
     import base64
     import httpx
@@ -168,6 +169,9 @@ def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
             page.evaluate(f"window.__gimap.setMode('{mode}')")
             linear[mode] = resting()
         page.screenshot(path=str(out.with_name(out.stem + "_single.png")))
+        # The blended warp with the reflections off (bench_classroom_reflections).
+        page.evaluate("window.__gimap.setMode('warp'); window.__gimap.gi.reflections = false")
+        linear["no reflections"] = resting()
         linear["resident_bytes"] = np.array(page.evaluate("window.__gimap.state.residentBytes"))
         linear["nodes"] = np.array(page.evaluate("window.__gimap.client.cache.size"))
         browser.close()

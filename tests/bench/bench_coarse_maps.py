@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -49,11 +50,16 @@ def bake_args(changes: dict) -> list[str]:
     return args
 
 
+def variant_store(index: int, changes: dict) -> Path:
+    """Where the coarse nodes baked with ``changes`` are kept."""
+    slug = hashlib.sha256(json.dumps(changes, sort_keys=True).encode()).hexdigest()[:8]
+    return WORK / f"classroom_coarse_{index}_{slug}"
+
+
 def coarse_store(index: int, changes: dict, keys: list[int]):
     """The coarse nodes baked with ``changes`` into their own store (bench_classroom.baked_once:
     baked again only when its arguments change); (store, seconds)."""
-    slug = hashlib.sha256(json.dumps(changes, sort_keys=True).encode()).hexdigest()[:8]
-    store = WORK / f"classroom_coarse_{index}_{slug}"
+    store = variant_store(index, changes)
     bake = [*bake_args(changes), "--nodes", ",".join(map(str, keys))]
     return store, room.baked_once(WORK / f"classroom_box_{index}.blend", store, bake)
 

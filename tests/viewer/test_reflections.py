@@ -41,11 +41,22 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
         page = open_viewer(browser, server.base, VIEWPORT)
         assert page.evaluate("Boolean(window.__gimap.client.current.radiance)")
         mirror = shot(page)
+        # An app may turn the reflections off (gi.reflections): the floor then takes the GI's
+        # rough-lobe term, and shows the sky again once they are back on.
+        page.evaluate("window.__gimap.gi.reflections = false")
+        without = shot(page)
+        page.evaluate("window.__gimap.gi.reflections = true")
+        again = shot(page)
         page.evaluate("window.__gimap.setMode('off')")
         black = shot(page)
         page.close()
-    cv2.imwrite(str(artifacts / "viewer_chrome_floor_and_off.png"), np.concatenate([mirror, black], 1))
+    cv2.imwrite(str(artifacts / "viewer_chrome_floor_and_off.png"),
+                np.concatenate([mirror, without, black], 1))
     h = VIEWPORT["height"]
+    lower = slice(int(0.75 * h), None)
+    change = np.abs(mirror[lower].astype(int) - without[lower].astype(int)).mean()
+    assert change > 10, change
+    assert np.abs(mirror[lower].astype(int) - again[lower].astype(int)).mean() < 2
     floor = mirror[int(0.75 * h):].reshape(-1, 3).mean(axis=0)  # BGR
     # The floor mirrors the sky up and ahead (+X and +Z: red and blue, no green).
     assert floor.mean() > 40 and floor[2] > floor[1] + 8 and floor[0] > floor[1] + 8, floor

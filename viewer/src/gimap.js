@@ -89,6 +89,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.sky = null;
     this.lastUpdate = null;
     this.lastPosition = null;
+    this.reflections = true;
     this.ready = false;
     this.disposed = false;
     this.client.firstShown.then(() => {
@@ -193,7 +194,9 @@ export class GIMapTree extends THREE.EventDispatcher {
     const a = client.references(this.space.toBlender(position.toArray()),
                                 this.space.directionToBlender(forward.toArray()));
     if (client.resident) client.resident.setReferences(a.refs.map((r) => r.slot), a.fallback ? a.fallback.slot : -1);
-    assignReflection(this.uniforms, a.refs.find((r) => r.radiance) || null);
+    // reflections false: glossy surfaces take the GI's rough-lobe term alone (cheaper; what a
+    // bake without --glossy gives).
+    assignReflection(this.uniforms, this.reflections ? a.refs.find((r) => r.radiance) || null : null);
     this.uniforms.uGiCamera.value.copy(position);
   }
 

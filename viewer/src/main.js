@@ -283,7 +283,8 @@ async function main() {
   // What a frame shows: when any of it changes, the mean at rest starts again.
   const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
                            giUniforms.uGiMode.value, giUniforms.uGiView.value, client.fade,
-                           client.current && client.current.url, client.cellsVersion, lightsVersion].join();
+                           client.current && client.current.url, client.cellsVersion, lightsVersion,
+                           gi.reflections].join();
   // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
   // shades one of its samples (uGiAtRest).
   const restSample = (k) => { atRest.value = k >= 1; };

@@ -278,6 +278,9 @@ vec4 giAt(vec3 P, vec3 nrm, bool fill) {
 // the surface the node saw in its direction, then refined by bisection; a ray that only ever
 // sees background texels leaves the scene and shows the world cube. Rough surfaces average a
 // 3 x 3 block of radiance texels, wider with roughness. Returns the radiance (0 without a world).
+// A box as wide as GGX's lobe (+-roughness^2 n texels, 5 x 5 taps) was measured on the classroom
+// (tests/bench/results/classroom_reflections.md): it mended the chrome window frames and blurred
+// the chairs, and the viewer's frame scored 0.807 against Cycles where this block gives 0.811.
 vec3 giRadianceAt(sampler2D radiance, float n, vec3 d, float roughness) {
   int face; float row; float col; float z;
   giLocate(d, n, face, row, col, z);
