@@ -48,7 +48,6 @@ def camera_geometry(blend: Path, out: Path) -> tuple[np.ndarray, np.ndarray, np.
         saved = np.load(out)
         return saved["positions"], saved["normals"], saved["camera"]
     import bpy
-    import OpenEXR
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene, layer = bpy.context.scene, bpy.context.view_layer
     cam = room.scene_view(scene.camera)
@@ -58,20 +57,30 @@ def camera_geometry(blend: Path, out: Path) -> tuple[np.ndarray, np.ndarray, np.
     r.resolution_x, r.resolution_y, r.resolution_percentage = cam.width, cam.height, 100
     c.samples, c.use_denoising, c.use_adaptive_sampling = 1, False, False
     c.filter_width, c.max_bounces = 0.01, 0
-    im = r.image_settings
-    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
-    r.filepath = str(out.with_suffix(".exr"))
-    bpy.ops.render.render(write_still=True)
-    ch = {}
-    for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
-        ch.update({k: v.pixels for k, v in part.channels.items()})
+    ch = render_channels(scene, out.with_suffix(".exr"))
     depth = ch[f"{layer.name}.Depth.Z"].astype(np.float64)
     depth[depth >= 1e9] = np.inf
     normals = np.stack([ch[f"{layer.name}.Normal.{a}"] for a in "XYZ"], -1).astype(np.float64)
     positions = cam.positions_from_depth(depth)
     np.savez(out, positions=positions, normals=normals, camera=cam.position)
-    Path(r.filepath).unlink(missing_ok=True)
     return positions, normals, cam.position
+
+
+def render_channels(scene, exr: Path) -> dict:
+    """Render ``scene`` as it is set to a multilayer EXR at ``exr`` (removed after): its
+    channels, by full name ("ViewLayer.Depth.Z")."""
+    import bpy
+    import OpenEXR
+    r = scene.render
+    im = r.image_settings
+    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
+    r.filepath = str(exr)
+    bpy.ops.render.render(write_still=True)
+    channels = {}
+    for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
+        channels.update({k: v.pixels for k, v in part.channels.items()})
+    Path(r.filepath).unlink(missing_ok=True)
+    return channels
 
 
 def store_cubes(store: Path):

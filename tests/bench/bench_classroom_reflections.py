@@ -57,7 +57,6 @@ def light_passes(blend: Path, out: Path, lamps: bool = True) -> dict:
     if out.is_file():
         return dict(np.load(out))
     import bpy
-    import OpenEXR
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene, layer = bpy.context.scene, bpy.context.view_layer
     for kind in ("diffuse", "glossy", "transmission"):
@@ -72,19 +71,12 @@ def light_passes(blend: Path, out: Path, lamps: bool = True) -> dict:
     r.engine, c.device = "CYCLES", "CPU"
     r.resolution_x, r.resolution_y, r.resolution_percentage = *room.SIZE, 100
     c.samples, c.use_denoising = PASS_SAMPLES, False
-    im = r.image_settings
-    im.media_type, im.file_format, im.color_depth = "MULTI_LAYER_IMAGE", "OPEN_EXR_MULTILAYER", "32"
-    r.filepath = str(out.with_suffix(".exr"))
-    bpy.ops.render.render(write_still=True)
-    channels = {}
-    for part in OpenEXR.File(r.filepath, separate_channels=True).parts:
-        channels.update({k: v.pixels for k, v in part.channels.items()})
+    channels = gi_bench.render_channels(scene, out.with_suffix(".exr"))
     prefix = f"{layer.name}."
     names = {k[len(prefix):].rsplit(".", 1)[0] for k in channels if k.startswith(prefix)}
     passes = {n: np.stack([channels[f"{prefix}{n}.{a}"] for a in "RGB"], -1).astype(np.float32)
               for n in sorted(names) if f"{prefix}{n}.R" in channels}
     np.savez_compressed(out, **passes)
-    Path(r.filepath).unlink(missing_ok=True)
     return passes
 
 
