@@ -13,7 +13,6 @@ import io
 import json
 import shutil
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,7 @@ import pytest
 
 from helpers import ROOT, TEST_VIEWER, FarmServer, run_farm
 from support.nginx import Nginx
-from support.viewer_page import open_viewer
+from support.viewer_page import open_viewer, settled
 
 VIEWER = ROOT / "viewer"
 USER_APP = Path(__file__).with_name("user_app") / "index.html"
@@ -76,7 +75,9 @@ def gi_only_frame(browser, base: str, size: dict):
     page.evaluate("window.__gimap.setView('GI only')")
     page.wait_for_function("window.__gimap.client.fade >= 1 && window.__gimap.client.queue.length === 0"
                            " && window.__gimap.client.downloading === 0", timeout=60000)
-    time.sleep(1.0)
+    # Both frames at rest, their samples averaged: a frame caught mid-average on a loaded
+    # machine differs from a converged one by its anti-aliasing alone.
+    settled(page)
     return page, np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
 
 

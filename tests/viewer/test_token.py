@@ -34,6 +34,15 @@ def change(page, farm, value, timeout=20):
     return energy(farm)
 
 
+def prompted(page, prompts, count, timeout=30):
+    """Whether the page has asked ``count`` times, waiting up to ``timeout`` s for the prompt
+    (a refused change is answered first; on a loaded machine that takes its time)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and len(prompts) < count:
+        page.wait_for_timeout(200)
+    return len(prompts) == count
+
+
 def open_viewer(browser, farm, answer):
     page = browser.new_page(viewport=VIEWPORT)
     prompts = []
@@ -62,7 +71,7 @@ def test_without_the_token_a_change_stays_in_the_visitors_view(browser, guarded_
     before = energy(guarded_farm)
     page, prompts = open_viewer(browser, guarded_farm, None)
     assert change(page, guarded_farm, 33.0, timeout=3) == before
-    assert len(prompts) == 1 and page.evaluate("window.__gimap.access.localOnly")
+    assert prompted(page, prompts, 1) and page.evaluate("window.__gimap.access.localOnly")
     assert change(page, guarded_farm, 34.0, timeout=3) == before
     assert len(prompts) == 1  # not asked again
     page.close()
