@@ -129,8 +129,8 @@ def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
     """The viewer's screenshot to ``out`` once its frame at rest has converged; its linear
     frames at rest (the mean of the samples, viewer/src/accumulate.js): the GI term alone, the
     frame with the blended warp, without GI, with the single-node warp and with the blended
-    warp and no reflections. ``lights``: changes of dynamic lights (name -> parameters) put to the farm first, as an
-    operator would (the store is changed by them)."""
+    warp and no reflections. ``lights``: changes of dynamic lights (name -> parameters) put
+    to the farm first, as an operator would (the store is changed by them)."""
     import base64
     import httpx
     from playwright.sync_api import sync_playwright

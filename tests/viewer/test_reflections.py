@@ -57,8 +57,8 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
     change = np.abs(mirror[lower].astype(int) - without[lower].astype(int)).mean()
     assert change > 10, change
     assert np.abs(mirror[lower].astype(int) - again[lower].astype(int)).mean() < 2
-    floor = mirror[int(0.75 * h):].reshape(-1, 3).mean(axis=0)  # BGR
+    floor = mirror[lower].reshape(-1, 3).mean(axis=0)  # BGR
     # The floor mirrors the sky up and ahead (+X and +Z: red and blue, no green).
     assert floor.mean() > 40 and floor[2] > floor[1] + 8 and floor[0] > floor[1] + 8, floor
     # Without the maps a metal has neither diffuse GI nor a reflection here: black.
-    assert black[int(0.75 * h):].mean() < 0.25 * floor.mean(), black[int(0.75 * h):].mean()
+    assert black[lower].mean() < 0.25 * floor.mean(), black[lower].mean()
