@@ -84,7 +84,7 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--denoise", action=argparse.BooleanOptionalAction, default=d.denoise,
                    help="denoise the GI pass with OpenImageDenoise")
     p.add_argument("--glossy", action=argparse.BooleanOptionalAction, default=d.glossy,
-                   help="also store the radiance each node sees (Cycles Combined): the reflection probe that mirrors and metals show in the viewer; left out when no material is glossy")
+                   help="also store the radiance each node sees (Cycles Combined): the reflection probe that mirrors and metals show in the viewer (on by default); left out when no material is glossy")
     p.add_argument("--bases", action=argparse.BooleanOptionalAction, default=d.bases,
                    help="also store a GI basis per dynamic light (that light alone, unit energy, white) and the rest, so that a light's energy, colour and on/off scale the maps with no render; one more render per dynamic light")
     p.add_argument("--no-prebake", action="store_true",

@@ -33,7 +33,10 @@ class BakeSettings:
     noise_threshold : adaptive-sampling noise threshold; 0 turns adaptive sampling off
     max_bounces : Cycles total light bounces
     denoise : run OpenImageDenoise (compositor Denoise node) on the GI pass
-    glossy : also store the radiance each node sees (Combined pass), the viewer's reflection probe
+    glossy : also store the radiance each node sees (Combined pass), the viewer's reflection probe;
+        on by default (left out where no material is glossy: addon.blender.materials), since
+        on a real room it is worth 0.064 SSIM against Cycles (tests/bench/results/
+        classroom_reflections.md: the viewer's frame with and without it)
     bases : also store a GI basis per dynamic light and the rest (addon.core.bases): a render
         per basis, so that the lights' energy, colour and on/off scale maps with no render
     """
@@ -43,7 +46,7 @@ class BakeSettings:
     noise_threshold: float = 0.05
     max_bounces: int = 4
     denoise: bool = True
-    glossy: bool = False
+    glossy: bool = True
     bases: bool = False
 
     def __post_init__(self):

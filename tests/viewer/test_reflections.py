@@ -36,7 +36,8 @@ def chrome_floor_scene(path):
 def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
     blend = chrome_floor_scene(tmp_path / "chrome.blend")
     store = tmp_path / "store"
-    run_farm("bake", blend, "--out", store, *TINY_BAKE, "--glossy", check=True)
+    # The bake's defaults store the radiance (--glossy) where a material is glossy.
+    run_farm("bake", blend, "--out", store, *TINY_BAKE, check=True)
     with FarmServer(store, workers=0) as server:
         page = open_viewer(browser, server.base, VIEWPORT)
         assert page.evaluate("Boolean(window.__gimap.client.current.radiance)")
