@@ -7,7 +7,9 @@ The viewer (headless Chromium, SwiftShader, GI warp) at the scene camera against
 Combined render of that camera (1024 samples, denoised, the file's AgX view transform), both
 480 x 270; SSIM (scikit-image, on the grey images) and mean luminance, at two sun positions (the
 file's, and the sun turned 60 degrees about Z and 15 degrees higher: a second bake). The picture
-puts them side by side, one row per sun.
+puts them side by side, one row per sun. `run_all.py classroom --sun 0` runs one sun alone (an
+hour from nothing on a 2-core machine): the other rows are kept from the last results, each with
+the bake it was made with.
 
 Both frames are shown through the file's own view transform: Cycles' by Blender, the viewer's by
 the table the bake makes with Blender's colour management (view.png). At rest the viewer
@@ -45,8 +47,9 @@ from support.bpy_scenes import box_object
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
 ROOM = ((-4.6, -6.1, -0.05), (4.6, 6.1, 3.15))  # around the room's walls (Mesh042)
 SIZE = (480, 270)
-BAKE = ("--depth", "3", "--levels", "1", "--res", "32", "--samples", "128", "--bounds",
-        "RoomBounds", "--glossy")
+#: The bake: the tree's depth and the bounds box, every other setting the bake's default (what an
+#: artist gets: 64 px faces, 64 samples with adaptive stopping, reflections).
+BAKE = ("--depth", "3", "--levels", "1", "--bounds", "RoomBounds")
 #: Sun rotations (XYZ Euler, radians) added to the file's: its own, and turned and raised.
 FILE_SUN = "the file's sun"
 SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
@@ -287,9 +290,39 @@ def one_sun(index: int, turn) -> dict:
     return run
 
 
-def main() -> dict:
+def kept_run(index: int, name: str) -> dict:
+    """Sun ``index``'s row (and its row of the picture, as "pair") from the last results."""
+    try:
+        last = json.loads((RESULTS / "classroom.json").read_text())
+        run = dict(last["suns"][name])
+        picture = cv2.imread(str(RESULTS / "classroom.png"))
+        run["pair"] = picture[index * SIZE[1]:(index + 1) * SIZE[1]]
+    except (OSError, KeyError, ValueError, TypeError):
+        raise SystemExit(f"bench_classroom: no earlier results for {name!r} to keep: run every "
+                         "sun (no --sun)") from None
+    run.setdefault("bake", last["bake"])  # results written before each sun named its bake
+    return run
+
+
+def bakes_line(runs: dict) -> list[str]:
+    """The bake's arguments, or each sun's where they differ."""
+    bakes = {name: "`" + " ".join(r["bake"]) + "`" for name, r in runs.items()}
+    if len(set(bakes.values())) == 1:
+        return [f"Bake: {next(iter(bakes.values()))}."]
+    return ["Bakes (each sun's row was made in its own run):", "",
+            *[f"- {name}: {bake}" for name, bake in bakes.items()]]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import argparse
+    parser = argparse.ArgumentParser(prog="bench_classroom")
+    parser.add_argument("--sun", type=int, action="append", choices=range(len(SUNS)),
+                        help="run this sun alone (0: the file's; repeatable); the others' rows "
+                             "are kept from the last results")
+    chosen = parser.parse_args(argv or []).sun or range(len(SUNS))
     WORK.mkdir(parents=True, exist_ok=True)
-    runs = {name: one_sun(i, turn) for i, (name, turn) in enumerate(SUNS.items())}
+    runs = {name: {**one_sun(i, turn), "bake": list(BAKE)} if i in chosen else kept_run(i, name)
+            for i, (name, turn) in enumerate(SUNS.items())}
     pair = np.concatenate([r.pop("pair") for r in runs.values()], axis=0)
     pair = cv2.copyMakeBorder(pair, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
     cv2.putText(pair, f"Cycles {REFERENCE_SAMPLES} spp | viewer, single-node warp | viewer, "
@@ -306,7 +339,7 @@ def main() -> dict:
              f"{r['resident_nodes']} nodes, {r['resident_bytes'] / 2 ** 20:.1f} MiB",
              f"{r['reference_seconds']:.0f} s"] for name, r in runs.items()]
     lines = ["# A real scene: the viewer against Cycles", "", __doc__.strip(), "",
-             "Bake: `" + " ".join(BAKE) + "`.", "",
+             *bakes_line(runs), "",
              *table(["sun", "SSIM, viewer (blended warp) against Cycles",
                      "SSIM, viewer with the single-node warp",
                      "SSIM, viewer with Cycles' own GI term (a perfect GI term)",

@@ -3,10 +3,10 @@
 bench_classroom_gi found that the pixels whose corners are all served by a level-1 node (the
 room's far walls, windows, blackboard and back rows of desks: half the frame) hold the GI term
 back most: given Cycles' GI there, the frame's SSIM gains the most of any kind of pixel. The
-bench_classroom bake renders those nine nodes (levels 0..1) like every other: 32 px faces,
-128 samples with adaptive stopping at 0.05. Here they are baked again, alone, into a fresh store
-(same tree, same file: the file's sun), at more samples without adaptive stopping, at 64 px
-faces, and both; each time the blend's GI term at the scene camera's pixels (the numpy
+bench_classroom bake renders those nine nodes (levels 0..1) like every other, at the bake's
+defaults: 64 px faces, 64 samples with adaptive stopping at 0.05. Here they are baked again,
+alone, into a fresh store (same tree, same file: the file's sun), at 512 samples without adaptive
+stopping, at 128 px faces, and both; each time the blend's GI term at the scene camera's pixels (the numpy
 reference, addon/core/blend.py, as bench_classroom_gi computes it) uses those nine cubes in
 place of the bake's, every other node as baked.
 
@@ -31,11 +31,11 @@ from common import RESULTS, WORK, table, write
 
 #: Variants: label -> bake arguments replacing bench_classroom's for levels 0..1.
 VARIANTS = {
-    "as bench_classroom bakes them (32 px, 128 samples, adaptive 0.05)": {},
+    "as bench_classroom bakes them (the defaults: 64 px, 64 samples, adaptive 0.05)": {},
     "512 samples, no adaptive stopping": {"--samples": "512", "--noise-threshold": "0"},
-    "64 px faces": {"--res": "64"},
-    "64 px faces, 512 samples, no adaptive stopping": {"--res": "64", "--samples": "512",
-                                                        "--noise-threshold": "0"},
+    "128 px faces": {"--res": "128"},
+    "128 px faces, 512 samples, no adaptive stopping": {"--res": "128", "--samples": "512",
+                                                         "--noise-threshold": "0"},
 }
 COARSE_LEVELS = 1
 
@@ -118,10 +118,9 @@ def main() -> dict:
              "Reading: " + "; ".join(
                  f"{r['variant']}: {r['ssim'] - first['ssim']:+.3f} SSIM for "
                  f"{r['bake_seconds'] / first['bake_seconds']:.1f}x the nine nodes' bake"
-                 for r in rows[1:]) + ". Both the coarse maps' noise and their texel size "
-             "show in the far half of the frame: at 32 px a level-1 texel on the far walls, "
-             "the windows' frames and the back rows of chairs is wider than they are, and "
-             "the error there is mostly of high frequency. What each adds to the whole "
+                 for r in rows[1:]) + ". The level-1 pixels (the far walls, the windows' frames, "
+             "the back rows of chairs) against all the pixels say how much of it is the coarse "
+             "maps' noise and texel size. What each adds to the whole "
              f"bake ({whole:.0f} s): " + "; ".join(
                  f"{r['variant']} {(r['bake_seconds'] - first['bake_seconds']) / whole:+.0%}"
                  for r in rows[1:]) + ".", "",

@@ -29,7 +29,9 @@ from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE, SCENE_LEVEL_FLOOR, SPL
 from common import WORK, demo_store, plot, scene_blend, table, write
 
 DEPTH = 3
-BAKE = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bounces=4, denoise=True)
+#: The GI term is what this measures: no glossy pass (the bake's default stores one too).
+BAKE = BakeSettings(resolution=32, samples=32, noise_threshold=0.05, max_bounces=4, denoise=True,
+                    glossy=False)
 #: The scenes (bench_warp_quality's, with its walks and cached ground truth).
 SCENES = ("demo", "courtyard", "classroom")
 #: Split tolerances of the sweep (derived from the full tree and a probe of every node).

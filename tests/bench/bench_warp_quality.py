@@ -56,7 +56,9 @@ LATENCIES_MS = (250, 125, 80, 50, 40)
 DEPTHS = (2, 3, 4)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(75)
 GT_SAMPLES = 1024  # no adaptive stopping: every pixel gets them all
-BAKE = BakeSettings(resolution=48, samples=64, noise_threshold=0.02, max_bounces=4, denoise=True)
+#: The GI term is what this measures: no glossy pass (the bake's default stores one too).
+BAKE = BakeSettings(resolution=48, samples=64, noise_threshold=0.02, max_bounces=4, denoise=True,
+                    glossy=False)
 METHODS = ("copy", "3D image warping", "texture warp, 1 ref", "texture warp, 3 refs + fill",
            "blended warp")
 #: three.js LightProbeGrid spacings (metres). Our depth-3 maps take 2.2 MB, a 0.15 m grid as
