@@ -110,10 +110,10 @@ def test_a_file_whose_faces_disagree_on_their_layers_is_refused(tmp_path):
 
 def test_settings_without_bases_keep_the_hash_stores_recorded():
     """Stores baked before bases existed recorded their settings' hash: it must not change."""
-    plain = BakeSettings()
+    plain = BakeSettings(glossy=False)  # the defaults then (reflections came on later)
     assert "bases" not in plain.to_json()
     assert plain.hash == "9f9aeb376314"  # the default settings' hash before bases existed
-    with_bases = BakeSettings(bases=True)
+    with_bases = BakeSettings(glossy=False, bases=True)
     assert with_bases.hash != plain.hash
     assert BakeSettings.from_json(with_bases.to_json()) == with_bases
     assert BakeSettings.from_json(plain.to_json()) == plain
