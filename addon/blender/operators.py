@@ -309,7 +309,7 @@ class GIMAP_OT_calibrate(bpy.types.Operator):
         g.seconds_per_face = render.calibrate(context.scene, g.bake_settings(),
                                             tree.node_centre(1))
         est = core_overlay.estimate_bake(len(planned_nodes(context)), g.seconds_per_face,
-                                         g.resolution, basis_count(context))
+                                         g.resolution, basis_count(context), g.glossy)
         self.report({"INFO"}, f"About {est['seconds']:.0f}s and {est['bytes'] / 2**20:.1f} MiB")
         return {"FINISHED"}
 

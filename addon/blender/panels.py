@@ -54,7 +54,7 @@ class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
         row = layout.row(align=True)
         if g.seconds_per_face > 0:
             est = core_overlay.estimate_bake(nodes, g.seconds_per_face, g.resolution,
-                                             operators.basis_count(context))
+                                             operators.basis_count(context), g.glossy)
             row.label(text=f"≈ {est['seconds']:.0f} s, {est['bytes'] / 2 ** 20:.1f} MiB")
         row.operator("gimap.calibrate", text="Estimate", icon="TIME")
         row = layout.row(align=True)

@@ -54,14 +54,19 @@ def box_lines(tree: oct.Octree, statuses: dict[int, str], max_level: int,
     return vertices, np.repeat(colors, 24, axis=0), keys
 
 
-def estimate_bake(n_nodes: int, seconds_per_face: float, resolution: int, bases: int = 0) -> dict:
+def estimate_bake(n_nodes: int, seconds_per_face: float, resolution: int, bases: int = 0,
+                  glossy: bool = False) -> dict:
     """Bake time and disk size of ``n_nodes`` nodes from a calibration render's time per face.
 
     Disk: six faces of N x N pixels, RGB half + Z float = 10 bytes a pixel, ZIP-compressed to
     about 0.6 of that (measured on the demo scene's maps). ``bases``: the dynamic lights a bake
     with bases renders a basis for; each face is rendered once more per light and for the rest,
-    and each basis adds an RGB half layer (6 bytes a pixel) to the node's file.
+    and each basis adds an RGB half layer (6 bytes a pixel) to the node's file. ``glossy``: the
+    radiance is stored too, an RGB half layer more, and one more per basis (an upper bound: a
+    scene with no glossy material stores none). The calibration render's time already has the
+    glossy pass when the settings do.
     """
     layers = 1 + bases if bases else 0
+    per_pixel = 10 + 6 * layers + (6 + 6 * layers if glossy else 0)
     return {"seconds": 6.0 * seconds_per_face * n_nodes * (1 + bases),
-            "bytes": int(n_nodes * 6 * resolution * resolution * (10 + 6 * layers) * 0.6)}
+            "bytes": int(n_nodes * 6 * resolution * resolution * per_pixel * 0.6)}

@@ -45,6 +45,7 @@ def test_property_defaults_and_limits(scene):
     fresh = type(g).bl_rna.properties
     assert fresh["max_depth"].default == 3 and fresh["resolution"].default == 64
     assert fresh["denoise"].default is True and fresh["bounds_source"].default == "SCENE"
+    assert fresh["glossy"].default is True  # reflections, as the command line bakes them
     g.max_depth = 99
     assert g.max_depth == 16  # limits are in the definitions: bad values cannot be typed in
     g.resolution = 0

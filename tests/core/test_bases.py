@@ -125,6 +125,11 @@ def test_the_estimate_counts_a_render_and_a_layer_per_basis():
     assert two_lights["seconds"] == pytest.approx(3 * plain["seconds"])
     # RGB half + Z float = 10 bytes a pixel, plus 3 layers (rest and two lights) of 6 bytes.
     assert two_lights["bytes"] == pytest.approx(plain["bytes"] * 28 / 10, rel=1e-6)
+    # The radiance (reflections) is one more RGB half layer, and one per basis with bases.
+    assert overlay.estimate_bake(10, 0.5, 32, glossy=True)["bytes"] == pytest.approx(
+        plain["bytes"] * 16 / 10, rel=1e-6)
+    assert overlay.estimate_bake(10, 0.5, 32, bases=2, glossy=True)["bytes"] == pytest.approx(
+        plain["bytes"] * 52 / 10, rel=1e-6)
 
 
 LAMP = {"type": "POINT", "location": [1.0, 2.0, 3.0], "rotation": [0.0, 0.0, 0.0],
