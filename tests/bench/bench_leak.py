@@ -38,6 +38,8 @@ import bench_warp_quality as quality
 DEPTHS = (2, 3)
 WIDTH, HEIGHT, FOV = 128, 72, math.radians(90)
 METHODS = ("copy", "3D image warping", "texture warp, 3 refs + fill", "blended warp")
+#: Ours, held to the target: the viewer's blended warp and the single-node warp it falls back on.
+OURS = ("texture warp, 3 refs + fill", "blended warp")
 GRID_SPACINGS = (0.5, 1.0)  # metres between LightProbeGrid probes
 ALBEDO = 0.8  # the two rooms' one material
 TARGET = 0.01
@@ -135,8 +137,7 @@ def main() -> dict:
         for m in METHODS:
             rows.append([depth, m, f"{100 * d['leak'][m]:.2f}%", f"{100 * d['peak'][m]:.2f}%",
                          f"{d['lit_ratio'][m]:.2f}",
-                         "yes" if m.startswith("texture") and d["leak"][m] <= TARGET else
-                         ("no" if m.startswith("texture") else "")])
+                         ("yes" if d["leak"][m] <= TARGET else "no") if m in OURS else ""])
     lines = ["# Light leaks through a 10 cm wall", "", __doc__.strip(), "",
              f"Cycles ({quality.GT_SAMPLES} spp, denoised): lit room mean GI {lit_cycles:.4f}, dark room "
              f"{dark_cycles:.2e} ({100 * dark_cycles / lit_cycles:.3f}% of the lit room: its "
@@ -149,7 +150,7 @@ def main() -> dict:
                      "leak (dark / lit, Cycles' lit)", "brightest 1% in a dark view / lit",
                      "lit room / Cycles"], grid_rows), "",
              "![The dark room 25 cm from the shared wall, looking at it: Cycles, copy, 3D image "
-             "warping, our warp (rows: depth 2, depth 3); then LightProbeGrid at each spacing; "
+             "warping, the single-node texture warp, the blended warp (rows: depth 2, depth 3); then LightProbeGrid at each spacing; "
              "exposed for the lit room](leak.png)"]
     write("leak", result, lines)
     return result
