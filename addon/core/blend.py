@@ -16,9 +16,13 @@ surface point P with normal n:
 3. **Blend.** weight = trilinear x wrap x acceptance, wrap = ((dot(normalize(c - P), n) + 1) /
    2)^2 + WRAP_FLOOR with c the node's capture point (where it saw from: the side of the surface
    it is on); GI = the weighted mean over the corners. This is DDGI's structure with a per-texel
-   depth test in place of its distance moments.
-4. **Fallback.** Where no corner accepts P: the single-node warp of the paper's ranked
-   references, its hole fill and the parent cube (warp.warp).
+   depth test in place of its distance moments. DDGI's floor of 0.2 (DESIGN.md's example) is
+   0 here: a node behind P's surface saw the surface's other side, which the depth test accepts
+   where a wall is thinner than its tolerance (tolerances.WRAP_FLOOR).
+4. **Fallback.** Where the corners' weights sum to less than FALLBACK_WEIGHT (none accepts P, or
+   only nodes that see it from behind or askance): the single-node warp of the paper's ranked
+   references, its hole fill and the parent cube (warp.warp), weighted by what the corners lack
+   of FALLBACK_WEIGHT, so that a point goes over to it continuously.
 
 The paper's equation 1 names a node by (level, i, j, k) packed into one number that collides
 across levels; nodes here are octree.py's locational codes, which do not.
@@ -32,7 +36,7 @@ import numpy as np
 
 from . import octree as oct
 from . import warp
-from .tolerances import SOFT_DEPTH_SCALE, WRAP_FLOOR
+from .tolerances import FALLBACK_WEIGHT, SOFT_DEPTH_SCALE, WRAP_FLOOR
 
 #: Code of the per-pixel "used" map beside warp.py's: GI blended from the nodes around P.
 BLENDED = 5
@@ -183,12 +187,21 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
     nrm = None if normals is None else np.asarray(normals, np.float64).reshape(-1, 3)[rows]
     _, weights, values = corner_weights(p[rows], nrm, tree, level, cubes)
     total = weights.sum(axis=1)
-    ok = total > 0
-    gi[rows[ok]] = np.einsum("mc,mck->mk", weights[ok], values[ok]) / total[ok, None]
+    summed = np.einsum("mc,mck->mk", weights, values)
+    ok = total >= FALLBACK_WEIGHT
+    gi[rows[ok]] = summed[ok] / total[ok, None]
     used[rows[ok]] = BLENDED
-    rest = rows[~ok]
-    if len(rest):
-        fb_gi, fb_used = warp.warp(p[rest].reshape(-1, 1, 3), refs, fill=fill, fallback=fallback)
-        gi[rest] = fb_gi.reshape(-1, 3)
-        used[rest] = fb_used.reshape(-1)
+    short = np.flatnonzero(~ok)
+    if len(short):
+        # The fallback fills in what the corners lack of FALLBACK_WEIGHT (step 4), so a point
+        # goes over to it continuously; where it finds nothing, the corners' GI stands alone.
+        fb_gi, fb_used = warp.warp(p[rows[short]].reshape(-1, 1, 3), refs, fill=fill,
+                                   fallback=fallback)
+        fb_gi, fb_used = fb_gi.reshape(-1, 3).astype(np.float64), fb_used.reshape(-1)
+        found = fb_used != warp.HOLE
+        w = total[short]
+        fb_w = np.where(found, FALLBACK_WEIGHT - w, 0.0)
+        mixed = (summed[short] + fb_w[:, None] * fb_gi) / np.maximum(w + fb_w, 1e-30)[:, None]
+        gi[rows[short]] = np.where((w + fb_w > 0)[:, None], mixed, 0.0)
+        used[rows[short]] = np.where(found | (w <= 0), fb_used, BLENDED)
     return gi.reshape(shape + (3,)).astype(np.float32), used.reshape(shape)

@@ -63,8 +63,14 @@ def luminance(gi, q=None) -> float:
     return float(lum.mean() if q is None else np.percentile(lum, q))
 
 
-def main() -> dict:
+def main(argv=None) -> dict:
+    import argparse
     import bpy
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--reuse-bakes", action="store_true",
+                   help="read the maps of the last run where nothing they depend on changed "
+                        "(after a change to the warp, not to the bake)")
+    quality.REUSE_BAKES = p.parse_args([] if argv is None else argv).reuse_bakes
     from addon.blender import scene_query, scenes
     WORK.mkdir(parents=True, exist_ok=True)
     blend = scenes.build_and_save("two_rooms", WORK / "two_rooms.blend")

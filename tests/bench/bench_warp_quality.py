@@ -30,6 +30,7 @@ albedo x (direct + GI).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import shutil
 import time
@@ -146,21 +147,47 @@ def render_ground_truth(scene, cams, seed: int = 0):
     return frames
 
 
+#: Set by a bench's --reuse-bakes: bake_nodes keeps a store it made before for the same request.
+REUSE_BAKES = False
+
+
 def bake_nodes(scene, tree: Octree, keys, root: Path, bounds: str | None = None,
                settings: BakeSettings | None = None):
     """Bake ``keys`` into a fresh store at ``root`` with ``settings`` (default BAKE):
     ({key: RefCube}, summary, seconds). The ``bounds`` box object is not scene (hidden from
-    renders and rays, as the CLI does)."""
+    renders and rays, as the CLI does).
+
+    With REUSE_BAKES, a store at ``root`` that this function made for the same scene lights,
+    tree, keys, bounds and settings is read instead (its summary and bake time as recorded):
+    for rerunning a bench after a change to the warp, not to the bake."""
     settings = settings or BAKE
     from addon.blender import lights, runner
-    shutil.rmtree(root, ignore_errors=True)
-    with Store.create(root, root.name, tree, settings.resolution) as store:
-        store.set_meta("excluded_objects", [bounds] if bounds else [])
-        light = store.put_light_state(lights.dynamic_light_state(scene))
-        t0 = time.perf_counter()
-        summary = runner.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)),
-                              settings, light)
-        seconds = time.perf_counter() - t0
+    state = lights.dynamic_light_state(scene)
+    request = {"tree": [list(tree.bounds_min), list(tree.bounds_max), tree.depth],
+               "keys": sorted(int(k) for k in keys), "bounds": bounds,
+               "settings": json.loads(settings.to_json()), "lights": state}
+    made = None
+    if REUSE_BAKES and (root / "store.sqlite").is_file():
+        with Store(root) as store:
+            made = store.meta.get("bench_bake")
+    if made is not None and made["request"] == json.loads(json.dumps(request)):
+        summary = runner.BakeSummary(**made["summary"])
+        seconds = made["seconds"]
+        print(f"{root.name}: reusing the {summary.baked} maps baked before", flush=True)
+    else:
+        shutil.rmtree(root, ignore_errors=True)
+        with Store.create(root, root.name, tree, settings.resolution) as store:
+            store.set_meta("excluded_objects", [bounds] if bounds else [])
+            light = store.put_light_state(state)
+            t0 = time.perf_counter()
+            summary = runner.bake(scene, store, sorted(keys, key=lambda k: (oct.key_level(k), k)),
+                                  settings, light)
+            seconds = time.perf_counter() - t0
+            store.set_meta("bench_bake", {"request": request, "seconds": seconds, "summary": {
+                k: getattr(summary, k) for k in ("planned", "baked", "already", "skipped",
+                                                 "failed")}})
+    with Store(root) as store:
+        light = store.light_key_of(state)
         cubes = {}
         for k in keys:
             if store.is_baked(k, light):
@@ -266,7 +293,7 @@ def scores(gi, frame):
 
 def main(argv=None) -> dict:
     """Every benchmark scene (no arguments, as run_all does) or the one given (see --help)."""
-    global DEPTHS, GT_SAMPLES
+    global DEPTHS, GT_SAMPLES, REUSE_BAKES
     import argparse
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--scene", action="append",
@@ -280,7 +307,11 @@ def main(argv=None) -> dict:
                    help="ground-truth samples (a quick run: fewer; the report says how many)")
     p.add_argument("--keep", action="store_true",
                    help="keep the other scenes of the report already in --out (rerun some only)")
+    p.add_argument("--reuse-bakes", action="store_true",
+                   help="read the maps of the last run where nothing they depend on changed "
+                        "(after a change to the warp, not to the bake)")
     args = p.parse_args([] if argv is None else argv)
+    REUSE_BAKES = args.reuse_bakes
     DEPTHS, GT_SAMPLES = tuple(args.depths), args.gt_samples
     names = args.scene or list(SCENES)
     results = {}

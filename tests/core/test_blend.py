@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from addon.core import blend, cube, warp
 from addon.core import octree as oct
-from addon.core.tolerances import SOFT_DEPTH_SCALE
+from addon.core.tolerances import FALLBACK_WEIGHT, SOFT_DEPTH_SCALE
 from support.geometry import cube_depth, first_hits, view_positions
 
 from helpers import room_with_pillar, textured_cube
@@ -59,16 +59,24 @@ def test_one_node_is_the_single_node_warp():
     positions = view_positions(mesh, cam)
     gi, used = blend.blended_warp(positions, None, tree, 0, {1: ref}, refs=[ref], fill=True)
     expected, expected_used = warp.warp(positions, [ref], fill=True)
+    seen = np.all(np.isfinite(positions), axis=-1)
+    total = np.zeros(seen.shape)
+    total[seen] = blend.corner_weights(positions[seen], None, tree, 0, {1: ref})[1].sum(axis=1)
+    whole, none = seen & (total >= FALLBACK_WEIGHT), seen & (total == 0)
     single = expected_used == 0
-    assert ((used == blend.BLENDED) | ~single).all()  # all it accepts, the blend accepts
+    # The corners' GI alone where they weigh enough; where they weigh nothing, warp.warp's.
+    assert (used[whole] == blend.BLENDED).all()
+    assert_array_equal(used[none], expected_used[none])
+    assert_allclose(gi[none], expected[none], rtol=1e-6)
+    # In between warp.warp fills in (its code); all warp.warp accepts, the blend takes.
+    between = seen & ~whole & ~none
+    assert_array_equal(used[between], expected_used[between])
+    assert not (single & none).any()
     # Accepted in the soft band only: the rims of the disocclusion behind the pillar, which
     # warp.warp's hole fill takes from the texels beside them; a quarter of those at most.
     extra = (used == blend.BLENDED) & ~single
     assert (expected_used[extra] == warp.FILLED).all()
     assert extra.sum() <= 0.25 * (expected_used == warp.FILLED).sum()
-    # Elsewhere the fallback is warp.warp (hole fill here), code for code.
-    assert_array_equal(used[~(single | extra)], expected_used[~(single | extra)])
-    assert_allclose(gi[~(single | extra)], expected[~(single | extra)], rtol=1e-6)
     # Where it accepts, the blend is the same bilinear GI but where a tap is in the soft band.
     close = np.all(np.isclose(gi, expected, rtol=1e-5), axis=-1)
     assert close[single].mean() > 0.98
@@ -208,6 +216,57 @@ def test_the_trilinear_weights_are_the_lattice_cell_centres():
     # Beyond the outermost centres the corners are clamped onto them (weights still sum to 1).
     assert_allclose(tri[2].sum(), 1.0)
     assert {oct.decode_key(int(k))[1:] for k in cells[2]} == {(0, 1, 1)}
+
+
+def two_rooms():
+    """open_room() parted by a 10 cm wall at x = 0.3 .. 0.4."""
+    wall = trimesh.creation.box(extents=(0.1, 6.0, 4.0))
+    wall.apply_translation((0.35, 0.0, 0.0))
+    return trimesh.util.concatenate([open_room(), wall])
+
+
+def test_a_node_behind_a_thin_wall_lends_it_almost_nothing():
+    """Two rooms of one 8 x 6 x 4 m box share a 10 cm wall (x = 0.3 .. 0.4): the west room's
+    nodes hold GI 1, the east room's GI 0. On the wall's east face the west nodes' depth test
+    accepts (the wall is thinner than its tolerance there), so only the wrap term keeps their
+    light out: with DDGI's floor of 0.2 it let 13% through; ours lets at most 2%."""
+    mesh = two_rooms()
+    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 1)
+    cubes = {int(k): field_cube(mesh, tree.node_centre(int(k)), 16,
+                                1.0 if tree.node_centre(int(k))[0] < 0 else 0.0)
+             for k in tree.level_keys(1)}
+    rng = np.random.default_rng(5)
+    points = np.column_stack([np.full(200, 0.4 + 1e-6), rng.uniform(-2.0, 2.0, 200),
+                              rng.uniform(-1.5, 1.5, 200)])
+    normals = np.tile((1.0, 0.0, 0.0), (200, 1))
+    lit = field(points)[:, 1]
+    blind, _ = blend.blended_warp(points[:, None], None, tree, 1, cubes)
+    assert (blind[:, 0, 1] / lit).mean() > 0.3  # without normals the west nodes are let in
+    gi, used = blend.blended_warp(points[:, None], normals[:, None], tree, 1, cubes)
+    assert (used == blend.BLENDED).all()
+    assert (gi[:, 0, 1] / lit).max() < 0.02
+
+
+def test_the_fallback_fills_in_where_the_corners_weigh_little():
+    """The only node (the root, its capture point moved east of the wall) sees the wall's west
+    face from behind: its depth test accepts, its wrap term gives it a weight near 0. The
+    paper's reference in the west room then gives the GI, not that node (the east room's 0)."""
+    mesh = two_rooms()
+    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 0)
+    behind = field_cube(mesh, (2.0, 0.5, 0.3), 16, 0.0)
+    seeing = field_cube(mesh, (-2.0, 0.0, 0.0), 16, 1.0)
+    rng = np.random.default_rng(6)
+    points = np.column_stack([np.full(100, 0.3 - 1e-6), rng.uniform(-1.0, 1.0, 100),
+                              rng.uniform(-1.0, 1.0, 100)])
+    normals = np.tile((-1.0, 0.0, 0.0), (100, 1))
+    _, weights, _ = blend.corner_weights(points, normals, tree, 0, {1: behind})
+    total = weights.sum(axis=1)
+    assert (total > 0).all() and (total < 0.2 * FALLBACK_WEIGHT).all()
+    gi, used = blend.blended_warp(points[:, None], normals[:, None], tree, 0, {1: behind},
+                                  refs=[seeing], fill=False)
+    assert (used == 0).all()  # the reference's code
+    ratio = gi[:, 0, 1] / field(points)[:, 1]
+    assert_allclose(ratio, 1.0 - total / FALLBACK_WEIGHT, rtol=2e-3)  # bilinear texels
 
 
 def test_soft_acceptance_fades_across_the_tolerance():

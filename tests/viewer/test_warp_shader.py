@@ -215,8 +215,8 @@ def test_debug_views_show_exactly_what_the_warp_did(page, view, n_refs, fill):
 def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
     """The blend (blend.blended_warp) over a depth-2 tree in the room with the pillar, one leaf
     skipped (its parent serves it) and the capture points moved off the lattice: the shader's
-    corners, soft depth test, wrap term and fallback give numpy's GI within 1% where both blend,
-    and the same codes."""
+    corners, soft depth test, wrap term and fallback (filling in where the corners weigh little)
+    give numpy's GI within 1% where both find GI, and the same codes."""
     mesh = room_with_pillar()
     tree = oct.Octree((-4.0, -3.0, -2.0), (4.0, 3.0, 2.0), 2)
     rng = np.random.default_rng(11)
@@ -248,9 +248,10 @@ def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
     codes = np.rint(out[..., 3]).astype(int)
     agree = codes == used
     assert agree.mean() >= 0.99, f"codes agree on {agree.mean():.4f} of pixels"
-    both = agree & (used == blend.BLENDED)
     rel = np.abs(out[..., :3] - expected) / np.maximum(np.abs(expected), 1e-6)
-    assert np.mean(rel[both] <= 0.01) >= 0.995, f"largest relative error {rel[both].max():.4f}"
+    for both in (agree & (used == blend.BLENDED), agree & (used >= 0) & (used != blend.BLENDED)):
+        assert both.sum() > 20  # the fallback, mixed in or alone, is compared too
+        assert np.mean(rel[both] <= 0.01) >= 0.995, f"largest relative error {rel[both].max():.4f}"
     import cv2
     from support.preview import tonemap
     row = np.concatenate([tonemap(expected), tonemap(out[..., :3])], axis=1)

@@ -18,9 +18,11 @@ export const DEPTH_REL_TOL = 0.01;
 export const DEPTH_TEXEL_TOL = 1.5;
 export const HOLE_FILL_TOL_SCALE = 4.0;
 export const HOLE_FILL_RADIUS = 2;
-// addon/core/tolerances.py: SOFT_DEPTH_SCALE and WRAP_FLOOR (the blend's soft test and wrap).
+// addon/core/tolerances.py: SOFT_DEPTH_SCALE and WRAP_FLOOR (the blend's soft test and wrap),
+// FALLBACK_WEIGHT (the corners' weight below which the fallback fills in).
 export const SOFT_DEPTH_SCALE = 2.0;
-export const WRAP_FLOOR = 0.2;
+export const WRAP_FLOOR = 0.0;
+export const FALLBACK_WEIGHT = 0.2;
 // Steps of a reflected ray's march through a node's depth (giReflect), before its bisection.
 export const REFLECT_STEPS = 16;
 
@@ -100,6 +102,7 @@ const float GI_DEPTH_TEXEL_TOL = ${f(DEPTH_TEXEL_TOL)};
 const float GI_FILL_TOL_SCALE = ${f(HOLE_FILL_TOL_SCALE)};
 const float GI_SOFT_SCALE = ${f(SOFT_DEPTH_SCALE)};
 const float GI_WRAP_FLOOR = ${f(WRAP_FLOOR)};
+const float GI_FALLBACK_WEIGHT = ${f(FALLBACK_WEIGHT)};
 
 // A slot's texel: rgb the GI (the rest's plus each light's basis times its intensity: one
 // weighted sum a texel, before any blend), a the depth.
@@ -263,13 +266,15 @@ vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
   return vec4(0.0, 0.0, 0.0, -1.0);
 }
 
-// The GI at P with normal nrm: the blend where a corner accepts P (code 5), else the fallback.
+// The GI at P with normal nrm: the blend where the corners weigh GI_FALLBACK_WEIGHT or more
+// (code 5); below it the fallback fills in what they lack of it (its code), as blend.py does.
 vec4 giAt(vec3 P, vec3 nrm, bool fill) {
-  if (uGiBlendOn) {
-    vec4 b = giBlendCorners(P, nrm);
-    if (b.a > 0.0) return vec4(b.rgb, 5.0);
-  }
-  return giWarp(P, uGiRefCount, fill, uGiRefSlots);
+  if (!uGiBlendOn) return giWarp(P, uGiRefCount, fill, uGiRefSlots);
+  vec4 b = giBlendCorners(P, nrm);
+  if (b.a >= GI_FALLBACK_WEIGHT) return vec4(b.rgb, 5.0);
+  vec4 w = giWarp(P, uGiRefCount, fill, uGiRefSlots);
+  if (w.a < -0.5) return b.a > 0.0 ? vec4(b.rgb, 5.0) : w;
+  return vec4((b.rgb * b.a + w.rgb * (GI_FALLBACK_WEIGHT - b.a)) / GI_FALLBACK_WEIGHT, w.a);
 }
 
 // Reflections (mirrors, metals, glossy floors): the radiance a node saw (its glossy part, Cycles'
