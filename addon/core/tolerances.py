@@ -73,17 +73,19 @@ SOFT_DEPTH_SCALE = 2.0
 #: The blend's wrap term for the normal, ((dot(to the node, n) + 1) / 2)^2 + WRAP_FLOOR. DDGI adds
 #: 0.2 (DESIGN.md's example) because its probes store irradiance by direction; ours store the GI of
 #: the surface each texel saw, and a node behind P's surface sees its other side, whose GI is not
-#: P's. Behind a wall thinner than the depth tolerance (10 cm at 1.4 m, 48 px) the depth test
-#: accepts that side, and the floor let it through: 2.19% leak on bench_leak's 10 cm wall at
-#: depth 2, 0.15% without it; the classroom's and the demo's walks lose nothing (0.702 -> 0.703,
-#: 0.953 -> 0.955 GI SSIM at 4 updates/s). So no floor: a node straight behind weighs nothing.
+#: P's. Behind a wall thinner than the depth tolerance (at 48 px it passes 10 cm from 1.4 m away)
+#: the depth test accepts that side, and the floor let it through: bench_leak's 10 cm wall
+#: leaked 2.19% at depth 2, 0.15% without it, and the walks lost nothing (numpy on the benches'
+#: maps, GI SSIM at 4 updates/s: classroom 0.702 -> 0.703, demo 0.953 -> 0.955). So no floor:
+#: a node straight behind the surface weighs nothing.
 WRAP_FLOOR = 0.0
 
 #: The blend's fallback (DESIGN.md, "Warping in the viewer", step 4) fills in where the corners'
 #: weights sum to less than this, weighted by what they lack of it (a corner seeing P head on,
-#: wholly accepted, weighs its trilinear weight). Taken over only where no corner accepts P, the
-#: fallback left points seen by nothing but a far ancestor behind them, with a weight of 0.003,
-#: to that ancestor: bench_leak's lit room got 0.88 of Cycles' GI at depth 3, 0.99 with 0.2.
-#: The warp_quality walks at 4 updates/s, GI SSIM with 0 -> 0.2: classroom 0.703 -> 0.719, demo
-#: 0.914 -> 0.943 (depth 3) and 0.955 -> 0.955 (depth 2); bench_leak's leak stays 0.15%.
+#: wholly accepted, weighs its trilinear weight). While it took over only where no corner
+#: accepted P, a point seen by nothing but a far ancestor from behind (weight 0.003) got that
+#: ancestor's GI: bench_leak's lit room had 0.88 of Cycles' GI at depth 3, 0.99 with 0.2. The
+#: walks at 4 updates/s, GI SSIM with 0 -> 0.2: classroom 0.703 -> 0.719 (warp_quality_blended),
+#: demo 0.914 -> 0.943 at depth 3 and 0.955 -> 0.955 at depth 2 (numpy on older maps); the
+#: leak stays 0.15%. Higher values help the classroom (0.736 at 1) and cost the demo (-0.01).
 FALLBACK_WEIGHT = 0.2

@@ -470,8 +470,8 @@ def limits(label, scene, tree, walk, times, cams, frames, bounds) -> dict:
                     BAKE, resolution=2 * BAKE.resolution),
                 f"{4 * BAKE.samples} samples": dataclasses.replace(BAKE, samples=4 * BAKE.samples)}
     out = {}
-    for i, (name, settings) in enumerate(variants.items()):
-        cubes, _, seconds = bake_nodes(scene, tree, needed, WORK / f"limits_{label}_{i}", bounds,
+    for n, (name, settings) in enumerate(variants.items()):
+        cubes, _, seconds = bake_nodes(scene, tree, needed, WORK / f"limits_{label}_{n}", bounds,
                                        settings)
         rows, oracle, holes = [], [], []
         for i, (cam, frame) in enumerate(zip(cams, frames)):
