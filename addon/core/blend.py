@@ -170,7 +170,8 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
     normals : (H, W, 3) float64 unit surface normals, or None (no wrap term)
     tree : the store's octree; level : L, the lattice's level (the camera's served level)
     cubes : node key -> RefCube for every node with maps that may serve a corner
-    refs, fill, fallback : the fallback where no corner accepts P (warp.warp's arguments)
+    refs, fill, fallback : warp.warp's arguments: the fallback, which fills in where the corners'
+        weights sum to less than FALLBACK_WEIGHT (and stands alone where they sum to 0)
 
     Returns
     -------

@@ -57,13 +57,26 @@ REFERENCE_SAMPLES = 1024
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
+
+
 def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
+    """The classroom with its bounds box and the sun turned by ``turn``, saved at ``path``.
+    Saved again only when what it is made of changed (the shared file, the room, the turn), so
+    that its mtime, which keys bench_warp_quality's cached ground truth, stays put; the recipe
+    is kept beside it. Returns ``path``; the scene is left open."""
     import bpy
+    recipe = json.dumps({"source": [CLASSROOM.stat().st_mtime_ns, CLASSROOM.stat().st_size],
+                         "room": ROOM, "turn": list(turn)})
+    kept = path.with_suffix(".recipe.json")
+    if path.is_file() and kept.is_file() and kept.read_text() == recipe:
+        bpy.ops.wm.open_mainfile(filepath=str(path), use_scripts=False)
+        return path
     bpy.ops.wm.open_mainfile(filepath=str(CLASSROOM), use_scripts=False)
     box_object("RoomBounds", *ROOM, hide_viewport=True, hide_render=True)
     sun = bpy.data.objects["Sun"]
     sun.rotation_euler = [a + b for a, b in zip(sun.rotation_euler, turn)]
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    kept.write_text(recipe)
     return path
 
 

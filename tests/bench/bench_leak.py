@@ -67,9 +67,7 @@ def main(argv=None) -> dict:
     import argparse
     import bpy
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--reuse-bakes", action="store_true",
-                   help="read the maps of the last run where nothing they depend on changed "
-                        "(after a change to the warp, not to the bake)")
+    p.add_argument("--reuse-bakes", action="store_true", help=quality.REUSE_BAKES_HELP)
     quality.REUSE_BAKES = p.parse_args([] if argv is None else argv).reuse_bakes
     from addon.blender import scene_query, scenes
     WORK.mkdir(parents=True, exist_ok=True)

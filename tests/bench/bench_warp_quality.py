@@ -149,6 +149,8 @@ def render_ground_truth(scene, cams, seed: int = 0):
 
 #: Set by a bench's --reuse-bakes: bake_nodes keeps a store it made before for the same request.
 REUSE_BAKES = False
+REUSE_BAKES_HELP = ("read the maps of the last run where nothing they depend on changed "
+                    "(after a change to the warp, not to the bake)")
 
 
 def bake_nodes(scene, tree: Octree, keys, root: Path, bounds: str | None = None,
@@ -307,9 +309,7 @@ def main(argv=None) -> dict:
                    help="ground-truth samples (a quick run: fewer; the report says how many)")
     p.add_argument("--keep", action="store_true",
                    help="keep the other scenes of the report already in --out (rerun some only)")
-    p.add_argument("--reuse-bakes", action="store_true",
-                   help="read the maps of the last run where nothing they depend on changed "
-                        "(after a change to the warp, not to the bake)")
+    p.add_argument("--reuse-bakes", action="store_true", help=REUSE_BAKES_HELP)
     args = p.parse_args([] if argv is None else argv)
     REUSE_BAKES = args.reuse_bakes
     DEPTHS, GT_SAMPLES = tuple(args.depths), args.gt_samples
