@@ -69,7 +69,7 @@ demo: setup viewer
 	$(PY) -m farm bake $(DEMO)/demo.blend --out $(DEMO)/store $(DEMO_BAKE); \
 	rc=$$?; echo "demo bake took $$(( $$(date +%s) - start ))s; store: $(abspath $(DEMO))/store"; \
 	test $$rc -eq 0
-	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS) --split-tolerance 0.2
+	$(PY) -m farm serve --store $(DEMO)/store --port $(PORT) --workers $(WORKERS) --split-tolerance 0.05
 
 test: setup viewer chromium nginx blenders
 	cd viewer && node --test test/

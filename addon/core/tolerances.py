@@ -57,9 +57,12 @@ SCENE_LEVEL_FLOOR = 0.3
 
 #: Default split tolerance: a node is baked when its ancestor's warped cube misses its (or a
 #: child's) probe on some face by more than this relative RMS. tests/bench/results/skipping.md
-#: chose it from its sweep: the demo walk's SSIM stays within 0.005 of the full tree's with
-#: about a third of the renders, and the courtyard's within 0.005 too.
-SPLIT_TOLERANCE = 0.2
+#: chose it from its sweep, scored with the viewer's blended warp: the largest tolerance at
+#: which every scene's walk keeps its GI SSIM within 0.005 of the full tree's (the demo's with
+#: 73% of the renders). The blend takes each surface's GI from the nodes around it, so it
+#: misses a skipped node's detail more than the single-node warp did: at 0.2, the default
+#: before it, the demo's walk lost 0.025 and the classroom's 0.060.
+SPLIT_TOLERANCE = 0.05
 
 #: Default light-change tolerance: a baked node is re-rendered after a light change when its
 #: probes under the old and the new light state differ by more than this relative RMS.

@@ -5,9 +5,10 @@ Three scenes at depth 3: the demo apartment (closed rooms), the courtyard (large
 the Japanese Classroom (sun and sky through windows), on bench_warp_quality's walks.
 Full tree: every node of levels 0..3 (capture points moved off geometry, invalid ones skipped,
 as in any bake). Adaptive: levels 0..1 always, deeper nodes only where the parent's warped cube
-misses the node's probe by more than the split tolerance. Both trees are warped (3 references +
-hole fill + parent fallback, the viewer's method) along the same walk and compared with Cycles
-ground truth. Then the demo's bedside lamp moves by half a metre and dims: every baked node of
+misses the node's probe by more than the split tolerance. Both trees are warped with the
+viewer's method, the blended warp (a skipped node's cells served by its nearest baked ancestor,
+the paper's references as its fallback), along the same walk and compared with Cycles ground
+truth. Then the demo's bedside lamp moves by half a metre and dims: every baked node of
 the adaptive tree is checked with probes, and the re-renders are counted per room.
 """
 
@@ -274,7 +275,8 @@ def report(result, out) -> dict:
              f"samples), or one of its children's, on some face by more than "
              f"{result['split_tolerance']:.0%} (relative RMS of 4 x 4 texel block means; the "
              f"floor is {SCENE_LEVEL_FLOOR:.0%} of the root cube's mean GI). SSIM/PSNR of the GI term "
-             "(composite in brackets) along a walk, 3 references + hole fill, against Cycles.", ""]
+             "(composite in brackets) along a walk, the blended warp (the viewer's: a skipped "
+             "node's cells are served by its nearest baked ancestor), against Cycles.", ""]
     header = ["scene (depth)", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
               "moved", "sky faces", "disk MB", "SSIM GI (composite)", "PSNR GI"]
     rows = []
@@ -334,11 +336,11 @@ def report(result, out) -> dict:
         changes = [x["noise-aware"]["ssim_gi_change"] for x in sweep]
         lines += [f"Where {name} misses: every tolerance that halves the renders "
                   f"({sweep[0]['tolerance']:.2f} to {sweep[-1]['tolerance']:.2f}) loses "
-                  f"{-max(changes):.4f} to {-min(changes):.4f} of the walk's GI SSIM: the loss "
-                  "hardly moves with the tolerance, so it is in nodes that even the tightest of "
-                  "them skips, not in a threshold set too loose. The likely cause (not yet "
-                  "measured apart): the probes compare 4 x 4-texel block means of 16 px faces, "
-                  "coarser than the GI detail a deeper node adds at these 128 x 72 views.", ""]
+                  f"{-max(changes):.4f} to {-min(changes):.4f} of the walk's GI SSIM. Nodes "
+                  f"whose probes their ancestor predicts to within {sweep[0]['tolerance']:.0%} "
+                  "still carry that much of the walk: the blended warp takes each surface's GI "
+                  "from the nodes around it, so a skipped node's own detail is missed wherever "
+                  "it would have served.", ""]
     for name in names:
         per = result["scenes"][name]
         lines.append(f"- {name}: a probe costs {per['probe_seconds_each']:.3f} s, a node "
