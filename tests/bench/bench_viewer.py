@@ -45,14 +45,27 @@ def first_frames(name: str, blend: Path) -> dict:
         page.wait_for_function("window.__gimap.timing && window.__gimap.timing.firstGi",
                                timeout=300000)
         timing = page.evaluate("window.__gimap.timing")
+        # SwiftShader draws a 1280 x 720 frame in seconds: the walk is drawn smaller, for more
+        # frames (its requests depend on where the camera goes, not on the frame's size).
+        page.set_viewport_size({"width": WALK_SIZE[0], "height": WALK_SIZE[1]})
         timing["walk"] = walk(page)
         browser.close()
     timing["glb_bytes"] = (store / "scene.glb").stat().st_size
     return timing
 
 
-#: The walk of walk(): this many seconds, from the scene camera along its view, level.
+#: The walk of walk(): this many seconds, from the scene camera along its view, level, drawn at
+#: WALK_SIZE.
 WALK_S, WALK_SPEED = 10.0, 0.8
+WALK_SIZE = (320, 180)
+
+#: The stock three.js materials in place of the viewer's (GI patch and all), as a three.js app
+#: without this library draws the scene: what "GI off" in the viewer's own shader is not, since
+#: that shader holds its GI code whatever the mode (a uniform picks the mode).
+STOCK_MATERIALS = """() => { window.__gimap.scene.traverse((o) => {
+  for (const m of (o.isMesh ? [].concat(o.material) : [])) {
+    m.onBeforeCompile = () => {}; m.customProgramCacheKey = () => 'stock'; m.needsUpdate = true;
+  } }); }"""
 
 
 def walk(page) -> dict:
@@ -118,12 +131,19 @@ def main() -> dict:
                 page.evaluate(f"window.__gimap.setMode('{mode}')")
                 page.evaluate("window.__gimap.timeFrames(1)")
                 times[mode].append(page.evaluate(f"window.__gimap.timeFrames({FRAMES})"))
+        # Last, since the viewer's materials do not come back: the frame without this library.
+        page.evaluate(STOCK_MATERIALS)
+        page.evaluate("window.__gimap.timeFrames(1)")  # compiles the stock programs
+        times["stock"] = [page.evaluate(f"window.__gimap.timeFrames({FRAMES})")
+                          for _ in range(ROUNDS)]
         browser.close()
     firsts = {"demo": first_frames("demo", _demo_blend())}
     if CLASSROOM.is_file():
         firsts["classroom"] = first_frames("classroom", CLASSROOM)
     warp, off = statistics.median(times["warp"]), statistics.median(times["off"])
-    result = {"frame_ms": {"warp": warp, "off": off}, "ratio": warp / off,
+    stock = statistics.median(times["stock"])
+    result = {"frame_ms": {"warp": warp, "off": off, "stock": stock}, "ratio": warp / off,
+              "ratio_stock": warp / stock,
               "rounds": times, "upgrades": upgrades, "first_frames": firsts}
     size = lambda b: f"{b / 2 ** 20:.1f} MiB" if b >= 2 ** 20 else f"{b / 1024:.0f} KiB"  # noqa: E731
     first_rows = [[name, size(t['glb_bytes']), f"{t['manifest']:.0f}",
@@ -131,11 +151,17 @@ def main() -> dict:
                    f"{t['firstMap']:.0f}", f"{t['firstGi']:.0f}"] for name, t in firsts.items()]
     lines = ["# Viewer", "",
              "Headless Chromium, WebGL2 on SwiftShader (CPU rendering), 1280 x 720, the Cornell "
-             f"box; median of {ROUNDS} alternating rounds of {FRAMES} frames.", "",
+             f"box; median of {ROUNDS} alternating rounds of {FRAMES} frames (warp, off), then "
+             f"{ROUNDS} rounds with the stock three.js materials in place of the viewer's: the "
+             "frame a three.js app draws without this library. The viewer's shader holds its GI "
+             "code whatever the mode (a uniform picks it), and on SwiftShader its \"GI off\" "
+             "costs nearly what the warp does: the stock frame is the one to compare with.", "",
              *table(["measure", "value"], [
                  ["frame time, GI warp", f"{warp:.0f} ms"],
-                 ["frame time, GI off", f"{off:.0f} ms"],
+                 ["frame time, GI off (the viewer's shader, its GI mode off)", f"{off:.0f} ms"],
+                 ["frame time, stock three.js materials (no GI library)", f"{stock:.0f} ms"],
                  ["ratio warp / off", f"{warp / off:.2f}"],
+                 ["ratio warp / stock", f"{warp / stock:.2f}"],
                  ["node-ready event to upgraded frame",
                   ", ".join(f"node {u['key']}: {u['ms']:.0f} ms" for u in upgrades) or "none seen"],
              ]), "",
@@ -151,7 +177,7 @@ def main() -> dict:
                     first_rows), "",
              "## A walk", "",
              f"From the first GI frame, the camera walks {WALK_S:.0f} s at {WALK_SPEED} m/s along "
-             "its view, level, through the frame loop (the farm renders what the batches queue "
+             f"its view, level, drawn at {WALK_SIZE[0]} x {WALK_SIZE[1]}, through the frame loop (the farm renders what the batches queue "
              "meanwhile): bytes of maps fetched a second, batches sent, resident nodes and "
              "their GPU memory (the texture array), and the nodes the walk asks for: the "
              "blended warp's batches (the cells around each position, with their root paths) "
@@ -163,6 +189,11 @@ def main() -> dict:
                       f"{t['walk']['residentBytes'] / 2 ** 20:.1f} MiB",
                       t["walk"]["nodes_blended"], t["walk"]["nodes_single"]]
                      for name, t in firsts.items()]), "",
+             "On SwiftShader the viewer's frame takes seconds (the table above; the smaller "
+             "walk's frames too), so the walk draws a few frames only and stays in the camera's "
+             "first cells: its batches and bytes are not yet a visitor's walk (a GPU, or a "
+             "cheaper frame, would make them one).",
+             "",
              "The viewer asks for the camera's node before its first frame and waits up to "
              "1.5 s for the maps, so the first lit frame has GI and its shaders are compiled "
              "once. Before that change the first frame had no GI and the frame that first bound "

@@ -310,6 +310,9 @@ def main(argv=None) -> dict:
     p.add_argument("--keep", action="store_true",
                    help="keep the other scenes of the report already in --out (rerun some only)")
     p.add_argument("--reuse-bakes", action="store_true", help=REUSE_BAKES_HELP)
+    p.add_argument("--no-limits", action="store_true",
+                   help="leave out what limits ours (its bakes at twice the face size and four "
+                        "times the samples take most of a run)")
     args = p.parse_args([] if argv is None else argv)
     REUSE_BAKES = args.reuse_bakes
     DEPTHS, GT_SAMPLES = tuple(args.depths), args.gt_samples
@@ -321,7 +324,8 @@ def main(argv=None) -> dict:
         results = {k: v for k, v in json.loads(old.read_text()).items()
                    if k not in map(scene_label, names)}
     for name in names:
-        results[scene_label(name)] = run_scene(name, args.bounds, args.frames)
+        results[scene_label(name)] = run_scene(name, args.bounds, args.frames,
+                                               limits_too=not args.no_limits)
         report(results, args.out)  # after each scene: a long run keeps what it has done
     return report(results, args.out)
 
@@ -369,7 +373,8 @@ def walk_cameras(walk, frames: int):
     return times, cams
 
 
-def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dict:
+def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES,
+              limits_too: bool = True) -> dict:
     import bpy
     import walks
     from addon.blender import scene_query
@@ -448,8 +453,9 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES) -> dic
         store = glb_store(label, blend, bounds)
     result["probe_grid"] = probe_grid_scores(store, cams, frames_gt,
                                            grid_spacings(lo, hi, glb_triangles(store)))
-    result["limits"] = limits(label, scene, Octree(lo, hi, LIMITS_DEPTH), walk, times, cams,
-                              frames_gt, bounds)
+    if limits_too:
+        result["limits"] = limits(label, scene, Octree(lo, hi, LIMITS_DEPTH), walk, times, cams,
+                                  frames_gt, bounds)
     return result
 
 
