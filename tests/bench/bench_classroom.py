@@ -65,7 +65,8 @@ def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     that its mtime, which keys bench_warp_quality's cached ground truth, stays put; the recipe
     is kept beside it. Returns ``path``; the scene is left open."""
     import bpy
-    recipe = json.dumps({"source": [CLASSROOM.stat().st_mtime_ns, CLASSROOM.stat().st_size],
+    source = CLASSROOM.stat()
+    recipe = json.dumps({"source": [source.st_mtime_ns, source.st_size],
                          "room": ROOM, "turn": list(turn)})
     kept = path.with_suffix(".recipe.json")
     if path.is_file() and kept.is_file() and kept.read_text() == recipe:

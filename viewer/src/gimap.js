@@ -78,7 +78,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.source = source;
     this.client = new GIClient(manifest, source, budgetBytes, { decodeInWorker });
     this.space = this.client.space; // the one Blender <-> three.js conversion
-    this.uniforms = { ...reflectionUniforms(), uGiMode: { value: MODES.warp }, uGiView: { value: 0 },
+    this.uniforms = { ...reflectionUniforms(), uGiView: { value: 0 },
                       uGiCamera: { value: new THREE.Vector3() },
                       uGiToBlender: { value: new THREE.Matrix4().set(...this.space.inverseElements()) } };
     Object.assign(this.uniforms, this.client.ensureResident(manifest.resolution).uniforms);
@@ -89,7 +89,12 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.sky = null;
     this.lastUpdate = null;
     this.lastPosition = null;
-    this.reflections = true;
+    // What the materials' GI programs are compiled for (material.js): the mode, reflections
+    // once a node with a radiance cube is in use (a tree baked without --glossy never pays
+    // for the march), fades while a node fades in, and the layers of a slot.
+    this.variant = { mode: MODES.warp, reflections: false, fades: false,
+                     layers: this.client.resident.layers };
+    this.wantReflections = true;
     this.ready = false;
     this.disposed = false;
     this.client.firstShown.then(() => {
@@ -125,10 +130,28 @@ export class GIMapTree extends THREE.EventDispatcher {
 
   set mode(name) {
     if (!(name in MODES)) throw new RangeError(`GI mode ${name}: one of ${Object.keys(MODES).join(', ')}`);
-    this.uniforms.uGiMode.value = MODES[name];
+    this.setVariant({ mode: MODES[name] });
   }
 
-  get mode() { return Object.keys(MODES).find((m) => MODES[m] === this.uniforms.uGiMode.value); }
+  get mode() { return Object.keys(MODES).find((m) => MODES[m] === this.variant.mode); }
+
+  // Reflections on glossy surfaces from the nodes' radiance cubes (default true); false: they
+  // take the GI's rough-lobe term alone (cheaper; what a bake without --glossy gives).
+  set reflections(on) {
+    this.wantReflections = Boolean(on);
+    if (!on) this.setVariant({ reflections: false });
+  }
+
+  get reflections() { return this.wantReflections; }
+
+  // A new variant for every patched material: each compiles it at its next use (three.js keeps
+  // the programs of the variants already met).
+  setVariant(change) {
+    const next = { ...this.variant, ...change };
+    if (Object.keys(next).every((k) => next[k] === this.variant[k])) return;
+    Object.assign(this.variant, next);
+    for (const m of this.materials) m.needsUpdate = true;
+  }
 
   set view(name) {
     if (!(name in VIEWS)) throw new RangeError(`GI view ${name}: one of ${Object.keys(VIEWS).join(', ')}`);
@@ -146,7 +169,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     root.traverse((o) => {
       if (!o.isMesh) return;
       for (const m of Array.isArray(o.material) ? o.material : [o.material]) {
-        if (patchMaterial(m, this.uniforms)) {
+        if (patchMaterial(m, this.uniforms, this.variant)) {
           if (!this.materials.has(m)) patched.push(m);
           this.materials.add(m);
         } else if (m && !takesGi(m)) skipped.push({ material: m, mesh: o });
@@ -190,13 +213,14 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.lastPosition = position;
     const { client } = this;
     client.update(position.toArray(), velocity.toArray(), step);
+    this.setVariant({ fades: client.fading.size > 0 });
     const forward = camera.getWorldDirection(new THREE.Vector3());
     const a = client.references(this.space.toBlender(position.toArray()),
                                 this.space.directionToBlender(forward.toArray()));
     if (client.resident) client.resident.setReferences(a.refs.map((r) => r.slot), a.fallback ? a.fallback.slot : -1);
-    // reflections false: glossy surfaces take the GI's rough-lobe term alone (cheaper; what a
-    // bake without --glossy gives).
-    assignReflection(this.uniforms, this.reflections ? a.refs.find((r) => r.radiance) || null : null);
+    const mirror = this.wantReflections ? a.refs.find((r) => r.radiance) || null : null;
+    if (mirror) this.setVariant({ reflections: true });
+    assignReflection(this.uniforms, mirror);
     this.uniforms.uGiCamera.value.copy(position);
   }
 

@@ -282,7 +282,7 @@ async function main() {
 
   // What a frame shows: when any of it changes, the mean at rest starts again.
   const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
-                           giUniforms.uGiMode.value, giUniforms.uGiView.value, client.fade,
+                           gi.mode, giUniforms.uGiView.value, client.fade,
                            client.current && client.current.url, client.cellsVersion, lightsVersion,
                            gi.reflections].join();
   // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
@@ -351,11 +351,11 @@ async function main() {
     };
     // Benchmarks: the frame in linear light (readback.js) in a view and GI mode.
     hooks.linearFrame = (view = 'final', mode = 'warp') => {
-      const kept = [giUniforms.uGiView.value, giUniforms.uGiMode.value];
+      const kept = [giUniforms.uGiView.value, gi.mode];
       giUniforms.uGiView.value = VIEWS[view];
-      giUniforms.uGiMode.value = MODES[mode];
+      gi.mode = mode;
       const frame = linearFrame(renderer, scene, camera);
-      [giUniforms.uGiView.value, giUniforms.uGiMode.value] = kept;
+      [giUniforms.uGiView.value, gi.mode] = kept;
       return frame;
     };
   }

@@ -38,21 +38,20 @@ const f = (x) => x.toFixed(6);
 
 // Face maths alone (the sky box uses it on a plain cube texture).
 export const faceFunctions = /* glsl */ `
-const vec3 GI_RIGHT[6] = vec3[6](vec3(0., -1., 0.), vec3(0., 1., 0.), vec3(1., 0., 0.),
-                                 vec3(-1., 0., 0.), vec3(1., 0., 0.), vec3(1., 0., 0.));
-const vec3 GI_UP[6] = vec3[6](vec3(0., 0., 1.), vec3(0., 0., 1.), vec3(0., 0., 1.),
-                              vec3(0., 0., 1.), vec3(0., -1., 0.), vec3(0., 1., 0.));
-
 // Face (major axis; ties go to x, then y), continuous texel (row, col) and planar depth of the
-// offset d from a cube's centre.
+// offset d from a cube's centre. Each face's right and up axes (addon/core/cube.py), written as
+// selects: +X (-y, z), -X (y, z), +Y (x, z), -Y (-x, z), +Z (x, -y), -Z (x, y). A table indexed
+// by the face (a constant array) cost a CPU-rendered frame 12% more: SwiftShader keeps
+// dynamically indexed arrays in memory.
 void giLocate(vec3 d, float n, out int face, out float row, out float col, out float z) {
   vec3 a = abs(d);
   int axis = (a.x >= a.y && a.x >= a.z) ? 0 : ((a.y >= a.z) ? 1 : 2);
   float comp = axis == 0 ? d.x : (axis == 1 ? d.y : d.z);
   face = 2 * axis + (comp < 0.0 ? 1 : 0);
   z = abs(comp);
-  float x = dot(d, GI_RIGHT[face]) / z;
-  float y = dot(d, GI_UP[face]) / z;
+  float sgn = comp < 0.0 ? -1.0 : 1.0;
+  float x = (axis == 0 ? -sgn * d.y : (axis == 1 ? sgn * d.x : d.x)) / z;
+  float y = (axis == 2 ? -sgn * d.y : d.z) / z;
   row = (1.0 - y) * 0.5 * n;
   col = (x + 1.0) * 0.5 * n;
 }
@@ -95,6 +94,12 @@ function cornerCode() {
 }
 
 export const functions = /* glsl */ `
+#ifndef GI_FADE
+#define GI_FADE 1
+#endif
+#ifndef GI_LAYERS
+#define GI_LAYERS uGiLayers
+#endif
 ${declarations}
 ${faceFunctions}
 const float GI_DEPTH_REL_TOL = ${f(DEPTH_REL_TOL)};
@@ -106,10 +111,12 @@ const float GI_FALLBACK_WEIGHT = ${f(FALLBACK_WEIGHT)};
 
 // A slot's texel: rgb the GI (the rest's plus each light's basis times its intensity: one
 // weighted sum a texel, before any blend), a the depth.
+// GI_LAYERS: uGiLayers, or the same count compiled in (material.js's variant: a loop of known
+// length, none for a tree without bases).
 vec4 giNodeTexel(int slot, int face, int row, int col, int n) {
-  ivec3 at = ivec3(col, face * n + row, slot * uGiLayers);
+  ivec3 at = ivec3(col, face * n + row, slot * GI_LAYERS);
   vec4 texel = texelFetch(uGiNodes, at, 0);
-  for (int l = 1; l < uGiLayers; l++) {
+  for (int l = 1; l < GI_LAYERS; l++) {
     texel.rgb += uGiBasisScale[l - 1] * texelFetch(uGiNodes, at + ivec3(0, 0, l), 0).rgb;
   }
   return texel;
@@ -156,15 +163,20 @@ vec4 giSampleNode(int slot, vec3 centre, vec3 P, int test) {
 
 // A slot's sample with its fade: a node that replaced another (the slot table's previous slot)
 // is mixed with it where both accept; where one rejects, the other is used whole (a hole
-// never darkens the picture).
+// never darkens the picture). Compiled in only while a node fades (GI_FADE: material.js's
+// variant): the second sample of every corner costs a CPU-rendered frame a third of its time.
 vec4 giSampleEntry(int slot, vec4 entry, vec3 P, int test) {
   vec4 r = giSampleNode(slot, entry.xyz, P, test);
+#if GI_FADE
   if (entry.w >= 1.0) return r;
   int prev = int(texelFetch(uGiSlots, ivec2(slot, 1), 0).x + 0.5) - 1;
   if (prev < 0) return r;
   vec4 q = giSampleNode(prev, giSlotCentre(prev), P, test);
   if (r.a > 0.0 && q.a > 0.0) return mix(q, r, entry.w);
   return r.a > 0.0 ? r : q;
+#else
+  return r;
+#endif
 }
 
 vec4 giSampleSlot(int slot, vec3 P, int test) {

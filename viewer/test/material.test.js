@@ -1,0 +1,52 @@
+// The GI patch of a three.js material: its variant (GI mode, reflections, fades, layers) is
+// compiled in and keys the program, and unpatching gives the material back as it was.
+import assert from 'node:assert/strict';
+import { test } from 'node:test';
+import * as THREE from 'three';
+
+import { PATCH_KEY, patchMaterial, patchShader, unpatchMaterial, variantDefines } from '../src/gi/material.js';
+
+const WARP = { mode: 2, reflections: false, fades: false, layers: 1 };
+
+// What three.js hands onBeforeCompile for a MeshStandardMaterial.
+const standardShader = () => ({ uniforms: {}, vertexShader: THREE.ShaderLib.physical.vertexShader,
+                                fragmentShader: THREE.ShaderLib.physical.fragmentShader });
+
+test('the variant is compiled in as defines, before the GI code', () => {
+  const shader = standardShader();
+  patchShader(shader, { uGiView: { value: 0 } }, { ...WARP, mode: 0, layers: 3 });
+  const f = shader.fragmentShader;
+  for (const line of ['#define GI_MODE 0', '#define GI_REFLECT 0', '#define GI_FADE 0', '#define GI_LAYERS 3']) {
+    assert.ok(f.includes(line), line);
+  }
+  assert.ok(f.indexOf('#define GI_MODE') < f.indexOf('vec4 giAt('));
+  // The GI's calls sit under the mode's #if: mode 0 leaves the frame's shading three.js's own.
+  const lights = f.slice(f.indexOf('vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);'), f.indexOf('#include <lights_fragment_end>'));
+  assert.ok(lights.indexOf('#if GI_MODE == 2') < lights.indexOf('giAt('));
+  assert.ok(shader.uniforms.uGiView);
+});
+
+test('each variant has its own program key; unpatching restores the material', () => {
+  const material = new THREE.MeshStandardMaterial();
+  const own = () => 'app';
+  material.customProgramCacheKey = own;
+  const variant = { ...WARP };
+  assert.equal(patchMaterial(material, {}, variant), true);
+  const warpKey = material.customProgramCacheKey();
+  assert.ok(warpKey.startsWith('app|') && warpKey.includes(PATCH_KEY));
+  variant.mode = 0;
+  const offKey = material.customProgramCacheKey();
+  assert.notEqual(offKey, warpKey);
+  variant.mode = 2;
+  variant.fades = true;
+  assert.notEqual(material.customProgramCacheKey(), warpKey);
+  variant.fades = false;
+  assert.equal(material.customProgramCacheKey(), warpKey);
+  unpatchMaterial(material);
+  assert.equal(material.customProgramCacheKey, own);
+  assert.equal(material.userData.gimap, undefined);
+});
+
+test('a variant without a layer count compiles one layer, never zero', () => {
+  assert.ok(variantDefines({ mode: 2 }).includes('#define GI_LAYERS 1'));
+});
