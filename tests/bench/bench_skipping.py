@@ -280,7 +280,10 @@ def report(result, out) -> dict:
     header = ["scene (depth)", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
               "moved", "sky faces", "disk MB", "SSIM GI (composite)", "PSNR GI"]
     rows = []
-    for name, per in result["scenes"].items():
+    # SCENES' order, whatever order the JSON (written with sorted keys) or --keep left them in.
+    names = sorted(result["scenes"], key=lambda n: SCENES.index(n) if n in SCENES else len(SCENES))
+    for name in names:
+        per = result["scenes"][name]
         for mode in ("full", "adaptive"):
             r = per[mode]
             label = f"{name} ({per.get('depth', result['depth'])})"
@@ -295,7 +298,6 @@ def report(result, out) -> dict:
                      f"{a['ssim_gi'] - f['ssim_gi']:+.4f} ({a['ssim_composite'] - f['ssim_composite']:+.4f})",
                      f"{a['psnr_gi'] - f['psnr_gi']:+.1f}"])
     lines += table(header, rows) + [""]
-    names = list(result["scenes"])
     lines += ["## Split tolerance sweep", "",
               "Replayed on the full tree's maps with a probe at every node, and a second probe "
               "with another seed (an adaptive bake is deterministic: its maps are the full "

@@ -59,9 +59,10 @@ def first_frames(name: str, blend: Path) -> dict:
 WALK_S, WALK_SPEED = 10.0, 0.8
 WALK_SIZE = (320, 180)
 
-#: The stock three.js materials in place of the viewer's (GI patch and all), as a three.js app
-#: without this library draws the scene: what "GI off" in the viewer's own shader is not, since
-#: that shader holds its GI code whatever the mode (a uniform picks the mode).
+#: No node is fading in (the viewer's frame at rest, not one that samples twice a corner).
+NO_FADE = "window.__gimap.client.fading.size === 0"
+#: The stock three.js materials in place of the viewer's (GI patch and the app's soft shadows),
+#: as a three.js app without this library draws the scene.
 STOCK_MATERIALS = """() => { window.__gimap.scene.traverse((o) => {
   for (const m of (o.isMesh ? [].concat(o.material) : [])) {
     m.onBeforeCompile = () => {}; m.customProgramCacheKey = () => 'stock'; m.needsUpdate = true;
@@ -108,6 +109,21 @@ def walk(page) -> dict:
     return out
 
 
+def walk_notes(firsts: dict) -> list[str]:
+    """What the walk's table says: whether the frames kept pace with the walk, and whether its
+    batches were needed (the nodes its cells ask for against those already resident)."""
+    notes = []
+    for name, t in firsts.items():
+        w = t["walk"]
+        pace = ("kept pace" if w["seconds"] <= 1.2 * WALK_S
+                else f"took {w['seconds']:.1f} s (SwiftShader's frames are slower than the walk)")
+        covered = (f"its cells ask for {w['nodes_blended']} nodes and {w['resident']} are resident "
+                   "at its end" + (", all asked for by batches before it (the camera's "
+                                   "neighbourhood)" if not w["batches"] else ""))
+        notes.append(f"- {name}: the {WALK_S:.0f} s walk {pace}; {w['batches']} batches, {covered}.")
+    return notes
+
+
 def main() -> dict:
     blend = WORK / "cornell.blend"
     if not blend.is_file():
@@ -128,6 +144,8 @@ def main() -> dict:
         times = {"warp": [], "off": []}
         for _ in range(ROUNDS):  # alternate, so drift in the machine's speed hits both alike
             for mode in ("warp", "off"):
+                # A frame at rest, not one while a node fades in (whose variant samples twice).
+                page.wait_for_function(NO_FADE, timeout=120000)
                 page.evaluate(f"window.__gimap.setMode('{mode}')")
                 page.evaluate("window.__gimap.timeFrames(1)")
                 times[mode].append(page.evaluate(f"window.__gimap.timeFrames({FRAMES})"))
@@ -145,6 +163,17 @@ def main() -> dict:
     result = {"frame_ms": {"warp": warp, "off": off, "stock": stock}, "ratio": warp / off,
               "ratio_stock": warp / stock,
               "rounds": times, "upgrades": upgrades, "first_frames": firsts}
+    write("viewer", result, report(result))
+    return result
+
+
+def report(result: dict) -> list[str]:
+    """The markdown of a run's result (main's, or viewer.json's)."""
+    warp, off, stock = (result["frame_ms"][k] for k in ("warp", "off", "stock"))
+    upgrades = result["upgrades"]
+    order = ("demo", "classroom")  # as run (the JSON's keys are sorted)
+    firsts = dict(sorted(result["first_frames"].items(),
+                         key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
     size = lambda b: f"{b / 2 ** 20:.1f} MiB" if b >= 2 ** 20 else f"{b / 1024:.0f} KiB"  # noqa: E731
     first_rows = [[name, size(t['glb_bytes']), f"{t['manifest']:.0f}",
                    f"{t['gltf']:.0f}", f"{t['firstFrame']:.0f}", f"{t['firstAnswer']:.0f}",
@@ -153,9 +182,10 @@ def main() -> dict:
              "Headless Chromium, WebGL2 on SwiftShader (CPU rendering), 1280 x 720, the Cornell "
              f"box; median of {ROUNDS} alternating rounds of {FRAMES} frames (warp, off), then "
              f"{ROUNDS} rounds with the stock three.js materials in place of the viewer's: the "
-             "frame a three.js app draws without this library. The viewer's shader holds its GI "
-             "code whatever the mode (a uniform picks it), and on SwiftShader its \"GI off\" "
-             "costs nearly what the warp does: the stock frame is the one to compare with.", "",
+             "frame a three.js app draws without this library. Each GI mode is compiled into the "
+             "materials' programs (viewer/src/gi/material.js), so \"GI off\" is three.js's "
+             "shading with the viewer's soft shadows; the frames are timed with no node fading "
+             "in (a fade compiles a second sample a corner in).", "",
              *table(["measure", "value"], [
                  ["frame time, GI warp", f"{warp:.0f} ms"],
                  ["frame time, GI off (the viewer's shader, its GI mode off)", f"{off:.0f} ms"],
@@ -189,18 +219,14 @@ def main() -> dict:
                       f"{t['walk']['residentBytes'] / 2 ** 20:.1f} MiB",
                       t["walk"]["nodes_blended"], t["walk"]["nodes_single"]]
                      for name, t in firsts.items()]), "",
-             "On SwiftShader the viewer's frame takes seconds (the table above; the smaller "
-             "walk's frames too), so the walk draws a few frames only and stays in the camera's "
-             "first cells: its batches and bytes are not yet a visitor's walk (a GPU, or a "
-             "cheaper frame, would make them one).",
+             *walk_notes(firsts),
              "",
              "The viewer asks for the camera's node before its first frame and waits up to "
              "1.5 s for the maps, so the first lit frame has GI and its shaders are compiled "
              "once. Before that change the first frame had no GI and the frame that first bound "
              "the cube textures re-compiled the fragment shader on SwiftShader (the first GI "
              "frame came at 8.8 s on the demo and 11.3 s on the classroom)."]
-    write("viewer", result, lines)
-    return result
+    return lines
 
 
 if __name__ == "__main__":
