@@ -54,7 +54,8 @@ def first_frames(name: str, blend: Path) -> dict:
     return timing
 
 
-#: The walk of walk(): this many seconds, from the scene camera along its view, level, drawn at
+#: The walk of walk(): this many seconds at this speed, level, to and fro between the scene
+#: camera and its mirror image through the bounds' centre (the walk stays in the tree), drawn at
 #: WALK_SIZE.
 WALK_S, WALK_SPEED = 10.0, 0.8
 WALK_SIZE = (320, 180)
@@ -70,9 +71,10 @@ STOCK_MATERIALS = """() => { window.__gimap.scene.traverse((o) => {
 
 
 def walk(page) -> dict:
-    """Walk the camera WALK_S seconds at WALK_SPEED m/s along its view (level), through the
-    frame loop: the bytes of maps fetched a second, the batches sent, the nodes resident and
-    their GPU memory; and the nodes the walk asks the farm for, the blended warp's batches
+    """Walk the camera WALK_S seconds at WALK_SPEED m/s, level, to and fro through the centre of
+    the tree's bounds (from the scene camera to its mirror image there), through the frame loop:
+    the bytes of maps fetched a second, the batches sent, the nodes resident and their GPU
+    memory; and the nodes the walk asks the farm for, the blended warp's batches
     (neighbourhood.around at each frame's position) against the camera's root path alone (the
     single-node design before it)."""
     from addon.core import neighbourhood
@@ -80,14 +82,20 @@ def walk(page) -> dict:
     out = page.evaluate("""async ([seconds, speed]) => {
       const g = window.__gimap, c = g.client;
       const frame = () => new Promise((r) => requestAnimationFrame(() => r()));
-      const dir = new g.camera.position.constructor();
-      g.camera.getWorldDirection(dir); dir.y = 0; dir.normalize();
       const start = g.camera.position.clone(), bytes0 = c.stats.bytes, asked0 = c.asked;
+      const mid = c.bounds.min.map((v, a) => 0.5 * (v + c.bounds.max[a]));
+      const dir = new g.camera.position.constructor(...c.space.toThree(mid)).sub(start);
+      dir.y = 0;
+      const leg = 2 * dir.length(); // to the mirror image of the start through the centre
+      if (leg < 1e-6) g.camera.getWorldDirection(dir);
+      dir.y = 0; dir.normalize();
       const t0 = performance.now(), path = [];
       while (performance.now() - t0 < seconds * 1000) {
         const t = (performance.now() - t0) / 1000;
-        const p = start.clone().addScaledVector(dir, speed * t);
-        const target = p.clone().add(dir);
+        const u = leg > 1e-6 ? (speed * t) % (2 * leg) : speed * t;
+        const along = u <= leg || leg < 1e-6 ? u : 2 * leg - u;
+        const p = start.clone().addScaledVector(dir, along);
+        const target = p.clone().addScaledVector(dir, u <= leg || leg < 1e-6 ? 1 : -1);
         g.camera.position.copy(p); g.controls.target.copy(target); g.controls.update();
         path.push(c.space.toBlender(p.toArray()));
         await frame();
@@ -206,10 +214,11 @@ def report(result: dict) -> list[str]:
                      "first locate answered ms", "first map decoded ms", "first GI frame ms"],
                     first_rows), "",
              "## A walk", "",
-             f"From the first GI frame, the camera walks {WALK_S:.0f} s at {WALK_SPEED} m/s along "
-             f"its view, level, drawn at {WALK_SIZE[0]} x {WALK_SIZE[1]}, through the frame loop (the farm renders what the batches queue "
-             "meanwhile): bytes of maps fetched a second, batches sent, resident nodes and "
-             "their GPU memory (the texture array), and the nodes the walk asks for: the "
+             f"From the first GI frame, the camera walks {WALK_S:.0f} s at {WALK_SPEED} m/s, "
+             "level, to and fro from the scene camera through the centre of the tree's bounds "
+             f"to its mirror image there, drawn at {WALK_SIZE[0]} x {WALK_SIZE[1]}, through the "
+             "frame loop (the farm renders what the batches queue meanwhile): bytes of maps "
+             "fetched a second, batches sent, resident nodes and their GPU memory (the texture array), and the nodes the walk asks for: the "
              "blended warp's batches (the cells around each position, with their root paths) "
              "against the camera's root path alone (the single-node design).", "",
              *table(["scene", "seconds", "maps fetched", "batches", "resident nodes",
