@@ -128,7 +128,8 @@ def walk_notes(firsts: dict) -> list[str]:
         covered = (f"its cells ask for {w['nodes_blended']} nodes and {w['resident']} are resident "
                    "at its end" + (", all asked for by batches before it (the camera's "
                                    "neighbourhood)" if not w["batches"] else ""))
-        notes.append(f"- {name}: the {WALK_S:.0f} s walk {pace}; {w['batches']} batches, {covered}.")
+        batches = f"{w['batches']} batch" + ("" if w["batches"] == 1 else "es")
+        notes.append(f"- {name}: the {WALK_S:.0f} s walk {pace}; {batches}, {covered}.")
     return notes
 
 
