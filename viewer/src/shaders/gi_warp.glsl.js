@@ -164,7 +164,7 @@ vec4 giSampleNode(int slot, vec3 centre, vec3 P, int test) {
 // A slot's sample with its fade: a node that replaced another (the slot table's previous slot)
 // is mixed with it where both accept; where one rejects, the other is used whole (a hole
 // never darkens the picture). Compiled in only while a node fades (GI_FADE: material.js's
-// variant): the second sample of every corner costs a CPU-rendered frame a third of its time.
+// variant): the second sample of every corner cost a CPU-rendered frame two fifths of its time.
 vec4 giSampleEntry(int slot, vec4 entry, vec3 P, int test) {
   vec4 r = giSampleNode(slot, entry.xyz, P, test);
 #if GI_FADE
