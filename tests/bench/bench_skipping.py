@@ -27,7 +27,7 @@ from addon.core.settings import BakeSettings
 from addon.core.store import BAKED, Store
 from addon.core.tolerances import LIGHT_CHANGE_TOLERANCE, SCENE_LEVEL_FLOOR, SPLIT_TOLERANCE
 
-from common import WORK, demo_store, plot, scene_blend, table, write
+from common import WORK, demo_store, in_order, plot, scene_blend, table, write
 
 DEPTH = 3
 #: The GI term is what this measures: no glossy pass (the bake's default stores one too).
@@ -280,8 +280,7 @@ def report(result, out) -> dict:
     header = ["scene (depth)", "tree", "node renders", "probes", "bake s", "not needed", "invalid",
               "moved", "sky faces", "disk MB", "SSIM GI (composite)", "PSNR GI"]
     rows = []
-    # SCENES' order, whatever order the JSON (written with sorted keys) or --keep left them in.
-    names = sorted(result["scenes"], key=lambda n: SCENES.index(n) if n in SCENES else len(SCENES))
+    names = in_order(result["scenes"], SCENES)
     for name in names:
         per = result["scenes"][name]
         for mode in ("full", "adaptive"):

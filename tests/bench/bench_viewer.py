@@ -18,7 +18,7 @@ import httpx
 
 from playwright.sync_api import sync_playwright
 
-from common import WORK, table, write
+from common import WORK, in_order, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
 
 ROUNDS, FRAMES = 4, 5
@@ -86,16 +86,17 @@ def walk(page) -> dict:
       const mid = c.bounds.min.map((v, a) => 0.5 * (v + c.bounds.max[a]));
       const dir = new g.camera.position.constructor(...c.space.toThree(mid)).sub(start);
       dir.y = 0;
-      const leg = 2 * dir.length(); // to the mirror image of the start through the centre
-      if (leg < 1e-6) g.camera.getWorldDirection(dir);
-      dir.y = 0; dir.normalize();
+      // To the mirror image of the start through the centre and back; a camera at the centre
+      // walks along its view, one way.
+      const leg = dir.length() > 1e-6 ? 2 * dir.length() : Infinity;
+      if (leg === Infinity) { g.camera.getWorldDirection(dir); dir.y = 0; }
+      dir.normalize();
       const t0 = performance.now(), path = [];
       while (performance.now() - t0 < seconds * 1000) {
         const t = (performance.now() - t0) / 1000;
-        const u = leg > 1e-6 ? (speed * t) % (2 * leg) : speed * t;
-        const along = u <= leg || leg < 1e-6 ? u : 2 * leg - u;
-        const p = start.clone().addScaledVector(dir, along);
-        const target = p.clone().addScaledVector(dir, u <= leg || leg < 1e-6 ? 1 : -1);
+        const u = (speed * t) % (2 * leg), back = u > leg;
+        const p = start.clone().addScaledVector(dir, back ? 2 * leg - u : u);
+        const target = p.clone().addScaledVector(dir, back ? -1 : 1);
         g.camera.position.copy(p); g.controls.target.copy(target); g.controls.update();
         path.push(c.space.toBlender(p.toArray()));
         await frame();
@@ -180,9 +181,8 @@ def report(result: dict) -> list[str]:
     """The markdown of a run's result (main's, or viewer.json's)."""
     warp, off, stock = (result["frame_ms"][k] for k in ("warp", "off", "stock"))
     upgrades = result["upgrades"]
-    order = ("demo", "classroom")  # as run (the JSON's keys are sorted)
-    firsts = dict(sorted(result["first_frames"].items(),
-                         key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
+    firsts = {n: result["first_frames"][n]
+              for n in in_order(result["first_frames"], ("demo", "classroom"))}
     size = lambda b: f"{b / 2 ** 20:.1f} MiB" if b >= 2 ** 20 else f"{b / 1024:.0f} KiB"  # noqa: E731
     first_rows = [[name, size(t['glb_bytes']), f"{t['manifest']:.0f}",
                    f"{t['gltf']:.0f}", f"{t['firstFrame']:.0f}", f"{t['firstAnswer']:.0f}",
@@ -219,8 +219,8 @@ def report(result: dict) -> list[str]:
              "level, to and fro from the scene camera through the centre of the tree's bounds "
              f"to its mirror image there, drawn at {WALK_SIZE[0]} x {WALK_SIZE[1]}, through the "
              "frame loop (the farm renders what the batches queue meanwhile): bytes of maps "
-             "fetched a second, batches sent, resident nodes and their GPU memory (the texture array), and the nodes the walk asks for: the "
-             "blended warp's batches (the cells around each position, with their root paths) "
+             "fetched a second, batches sent, resident nodes and their GPU memory (the texture "
+             "array), and the nodes the walk asks for: the blended warp's batches (the cells around each position, with their root paths) "
              "against the camera's root path alone (the single-node design).", "",
              *table(["scene", "seconds", "maps fetched", "batches", "resident nodes",
                      "resident set (GPU)", "nodes asked for, blended", "nodes asked for, single node"],

@@ -33,6 +33,13 @@ def write(name: str, result: dict, lines: list[str], out: Path = RESULTS) -> Non
     print("\n".join(lines), flush=True)
 
 
+def in_order(names, order) -> list:
+    """``names`` in ``order`` (those it lacks last, as they came): a result's scenes as run,
+    whatever order its JSON (written with sorted keys) or a partial rerun left them in."""
+    names = list(names)
+    return sorted(names, key=lambda n: order.index(n) if n in order else len(order))
+
+
 def plot(name: str, draw, out: Path = RESULTS) -> str:
     """Save a matplotlib figure drawn by ``draw(ax)`` to <out>/<name>.png; returns the file name."""
     import matplotlib

@@ -86,12 +86,12 @@ export const PATCH_KEY = `gimap-${fnv1a([VERTEX_COMMON, VERTEX_PROJECT, FRAGMENT
 // node), whether reflections are drawn, whether a node is fading in (the second sample a fade
 // takes) and the texture layers a slot holds (1 + the GI bases). Its defines and its part of
 // the program key.
-export function variantDefines({ mode, reflections, fades, layers }) {
-  return [`#define GI_MODE ${mode | 0}`, `#define GI_REFLECT ${reflections ? 1 : 0}`,
-          `#define GI_FADE ${fades ? 1 : 0}`, `#define GI_LAYERS ${Math.max(1, layers | 0)}`].join('\n');
-}
-const variantKey = ({ mode, reflections, fades, layers }) => (
-  `m${mode | 0}r${reflections ? 1 : 0}f${fades ? 1 : 0}l${Math.max(1, layers | 0)}`);
+const variantValues = ({ mode, reflections, fades, layers }) => ({
+  GI_MODE: mode | 0, GI_REFLECT: reflections ? 1 : 0, GI_FADE: fades ? 1 : 0,
+  GI_LAYERS: Math.max(1, layers | 0) });
+export const variantDefines = (variant) => Object.entries(variantValues(variant))
+  .map(([name, value]) => `#define ${name} ${value}`).join('\n');
+const variantKey = (variant) => Object.values(variantValues(variant)).join('.');
 
 function insertAfter(source, anchor, code, stage) {
   const at = source.indexOf(anchor);
