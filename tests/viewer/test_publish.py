@@ -147,6 +147,7 @@ def test_a_plain_three_app_shows_gi_from_the_package_and_disposes_cleanly(browse
     assert seen["resident"] > 0 and seen["bytes"] > 0
     assert seen["worker"] == worker  # off the main thread, unbundled too (or not, when asked)
     assert seen["warp"] > seen["off"] + 5, seen  # the GI lights the box
+    assert seen["precompiled"] >= 2, seen  # attach's auto mode compiled a fade's variant ahead
     after = page.evaluate("window.disposeAll()")
     before = result["before"]
     assert after == before, (before, after)

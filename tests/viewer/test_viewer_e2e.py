@@ -64,6 +64,27 @@ def test_gi_arrives_and_lights_the_ceiling_direct_light_does_not_reach(viewer, a
     assert stats["bytes"] > 0 and stats["fresh"]
 
 
+def test_a_fades_programs_are_compiled_before_the_first_fade(viewer):
+    """After the first GI the viewer compiles the variant a fade switches to (GIMapTree.precompile):
+    switching to it then compiles no program; a variant not met before does."""
+    viewer.wait_for_function("window.__gimap.gi.precompiled.size >= 2", timeout=60000)
+    counts = viewer.evaluate("""(() => {
+        const g = window.__gimap, gi = g.gi, r = g.renderer;
+        const count = () => r.info.programs.length;
+        const before = count();
+        gi.setVariant({ fades: !gi.variant.fades });
+        r.render(g.scene, g.camera);
+        const twin = count();
+        gi.setVariant({ mode: 1 });
+        r.render(g.scene, g.camera);
+        return [before, twin, count()];
+    })()""")
+    viewer.evaluate("window.__gimap.setMode('warp')")
+    before, twin, other = counts
+    assert twin == before, counts
+    assert other > twin, counts  # the count does see a compile
+
+
 def look_at_the_red_wall(page):
     """Camera inside the box looking at the red wall (Blender x = -1; three.js x = -1)."""
     page.evaluate("""(() => { const g = window.__gimap;

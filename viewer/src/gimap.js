@@ -16,7 +16,7 @@ import * as THREE from 'three';
 
 import { GIClient, GPU_BUDGET_BYTES } from './gi/client.js';
 import { assignReflection, disposeShared, reflectionUniforms } from './gi/cubes.js';
-import { patchMaterial, takesGi, unpatchMaterial } from './gi/material.js';
+import { patchMaterial, takesGi, unpatchMaterial, variantKey } from './gi/material.js';
 import { FarmSource, folderUrl, StaticSource } from './gi/sources.js';
 import { VIEWS } from './shaders/gi_warp.glsl.js';
 import { skyBox } from './sky.js';
@@ -95,6 +95,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.variant = { mode: MODES.warp, reflections: false, fades: false,
                      layers: this.client.resident.layers };
     this.wantReflections = true;
+    this.precompiled = new Set(); // variantKey of each variant precompile has compiled
     this.ready = false;
     this.disposed = false;
     this.client.firstShown.then(() => {
@@ -153,6 +154,37 @@ export class GIMapTree extends THREE.EventDispatcher {
     for (const m of this.materials) m.needsUpdate = true;
   }
 
+  // Compiles the patched materials' programs for the variant a fade switches to (a node
+  // starting to fade in, or the last fade ending), so that an upgrade is not held up by a
+  // compile: tens of milliseconds on a GPU, seconds on a CPU rasteriser. Once per variant;
+  // returns a promise that resolves when the driver has the programs (without
+  // KHR_parallel_shader_compile, at once). attach (auto) calls it after the frames that follow
+  // the first GI; an app that updates the tree itself calls it after drawing a frame.
+  precompile(renderer, scene, camera) {
+    const twin = { ...this.variant, fades: !this.variant.fades };
+    const key = this.twinKey();
+    if (!this.ready || this.disposed || this.precompiled.has(key)) return Promise.resolve();
+    this.precompiled.add(variantKey(this.variant)); // the current one is compiled by now
+    this.precompiled.add(key);
+    const kept = { ...this.variant };
+    this.setVariant(twin);
+    // compile() makes each material's program for the current variant (what a render would);
+    // the variant then goes back, and the next frame finds its own program in three's cache.
+    const compiled = renderer.compile(scene, camera);
+    const programs = [...this.materials].filter((m) => compiled.has(m))
+      .map((m) => renderer.properties.get(m).currentProgram).filter(Boolean);
+    this.setVariant(kept);
+    return new Promise((resolve) => {
+      const check = () => {
+        if (this.disposed || programs.every((p) => p.isReady())) resolve();
+        else setTimeout(check, 10);
+      };
+      check();
+    });
+  }
+
+  twinKey() { return variantKey({ ...this.variant, fades: !this.variant.fades }); }
+
   set view(name) {
     if (!(name in VIEWS)) throw new RangeError(`GI view ${name}: one of ${Object.keys(VIEWS).join(', ')}`);
     this.uniforms.uGiView.value = VIEWS[name];
@@ -180,6 +212,9 @@ export class GIMapTree extends THREE.EventDispatcher {
       root.onBeforeRender = (renderer, scene, camera, ...rest) => {
         previous.call(root, renderer, scene, camera, ...rest);
         this.update(camera);
+        if (this.ready && !this.precompiled.has(this.twinKey())) {
+          setTimeout(() => this.precompile(renderer, scene, camera)); // after the frame
+        }
       };
     }
     this.attached.push({ root, previous });

@@ -316,6 +316,7 @@ async function main() {
     mark('firstFrame'); // the first lit frame (direct light; its shaders compiled)
     if (client.current && !('firstGi' in timing)) { mark('firstGi'); Object.assign(timing, client.marks); }
     client.frameShown(performance.now());
+    gi.precompile(renderer, scene, camera); // a fade's programs, before the first fade needs them
     state.giReady = Boolean(client.current);
     fpsFrames++;
     fpsTime += dt;
@@ -362,6 +363,7 @@ async function main() {
   state.ready = true;
   hooks.camera = camera;
   hooks.scene = scene;
+  hooks.renderer = renderer;
   hooks.controls = controls;
   // Ask for the camera's node before the first frame and give its maps a moment (locate and
   // map are a few hundred ms on a local farm): the first frame then has GI, and its shaders are

@@ -91,7 +91,7 @@ const variantValues = ({ mode, reflections, fades, layers }) => ({
   GI_LAYERS: Math.max(1, layers | 0) });
 export const variantDefines = (variant) => Object.entries(variantValues(variant))
   .map(([name, value]) => `#define ${name} ${value}`).join('\n');
-const variantKey = (variant) => Object.values(variantValues(variant)).join('.');
+export const variantKey = (variant) => Object.values(variantValues(variant)).join('.');
 
 function insertAfter(source, anchor, code, stage) {
   const at = source.indexOf(anchor);
