@@ -20,9 +20,12 @@ surface point P with normal n:
    0 here: a node behind P's surface saw the surface's other side, which the depth test accepts
    where a wall is thinner than its tolerance (tolerances.WRAP_FLOOR).
 4. **Fallback.** Where the corners' weights sum to less than FALLBACK_WEIGHT (none accepts P, or
-   only nodes that see it from behind or askance): the single-node warp of the paper's ranked
-   references, its hole fill and the parent cube (warp.warp), weighted by what the corners lack
-   of FALLBACK_WEIGHT, so that a point goes over to it continuously.
+   only nodes that see it from behind or askance): the nearest of the paper's ranked references
+   that accepts P, else the parent cube without a depth test (fallback_warp), weighted by what
+   the corners lack of FALLBACK_WEIGHT, so that a point goes over to it continuously. The
+   paper's hole fill is left out: on the three benchmark walks the blend scored as well or
+   better without it (tests/bench/results/fallback.md), and on a CPU rasteriser its ring of
+   taps cost the viewer's frame a seventh of its time.
 
 The paper's equation 1 names a node by (level, i, j, k) packed into one number that collides
 across levels; nodes here are octree.py's locational codes, which do not.
@@ -160,8 +163,8 @@ def corner_weights(points, normals, tree: oct.Octree, level: int,
 
 
 def blended_warp(positions, normals, tree: oct.Octree, level: int,
-                 cubes: Mapping[int, warp.RefCube], refs=(), fill: bool = True,
-                 fallback: warp.RefCube | None = None):
+                 cubes: Mapping[int, warp.RefCube], refs=(),
+                 fallback: warp.RefCube | None = None, fill: bool = False):
     """The blended warp of a target view (module docstring).
 
     Parameters
@@ -170,13 +173,14 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
     normals : (H, W, 3) float64 unit surface normals, or None (no wrap term)
     tree : the store's octree; level : L, the lattice's level (the camera's served level)
     cubes : node key -> RefCube for every node with maps that may serve a corner
-    refs, fill, fallback : warp.warp's arguments: the fallback, which fills in where the corners'
+    refs, fallback : step 4's fallback (fallback_warp), which fills in where the corners'
         weights sum to less than FALLBACK_WEIGHT (and stands alone where they sum to 0)
+    fill : the paper's hole fill in the fallback too (not the viewer's; bench_fallback)
 
     Returns
     -------
     gi : (H, W, 3) float32
-    used : (H, W) int8, BLENDED where the corners gave the GI, else warp.warp's codes
+    used : (H, W) int8, BLENDED where the corners gave the GI, else fallback_warp's codes
     """
     positions = np.asarray(positions, dtype=np.float64)
     shape = positions.shape[:-1]
@@ -196,9 +200,7 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
     if len(short):
         # The fallback fills in what the corners lack of FALLBACK_WEIGHT (step 4), so a point
         # goes over to it continuously; where it finds nothing, the corners' GI stands alone.
-        fb_gi, fb_used = warp.warp(p[rows[short]].reshape(-1, 1, 3), refs, fill=fill,
-                                   fallback=fallback)
-        fb_gi, fb_used = fb_gi.reshape(-1, 3).astype(np.float64), fb_used.reshape(-1)
+        fb_gi, fb_used = fallback_warp(p[rows[short]], refs, fallback, fill)
         found = fb_used != warp.HOLE
         w = total[short]
         fb_w = np.where(found, FALLBACK_WEIGHT - w, 0.0)
@@ -206,3 +208,21 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
         gi[rows[short]] = np.where((w + fb_w > 0)[:, None], mixed, 0.0)
         used[rows[short]] = np.where(found | (w <= 0), fb_used, BLENDED)
     return gi.reshape(shape + (3,)).astype(np.float32), used.reshape(shape)
+
+
+def fallback_warp(points, refs=(), fallback: warp.RefCube | None = None, fill: bool = False):
+    """Step 4's fallback at ``points`` (m, 3): the nearest of the ranked ``refs`` that accepts
+    the point (warp.warp's step 4), else the ``fallback`` cube (the parent) without a depth
+    test. With ``fill``, warp.warp whole: its hole fill between the two, as the paper has it.
+
+    Returns (gi (m, 3) float64, used (m,) int8: the rank used, warp.FILLED, warp.FALLBACK or
+    warp.HOLE).
+    """
+    gi, used = warp.warp(points.reshape(-1, 1, 3), refs, fill=fill, fallback=fallback)
+    gi, used = gi.reshape(-1, 3).astype(np.float64), used.reshape(-1)
+    if not fill and fallback is not None:
+        hole = np.flatnonzero(used == warp.HOLE)
+        values, ok = warp.sample_cube(fallback, points[hole], depth_test=False)
+        gi[hole[ok]] = values[ok]
+        used[hole[ok]] = warp.FALLBACK
+    return gi, used

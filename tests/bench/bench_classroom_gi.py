@@ -173,7 +173,7 @@ def blended_term(tree, cubes, positions, normals, camera):
     served, parent = cubes[path[-1]], (cubes[path[-2]] if len(path) > 1 else None)
     level = oct.key_level(path[-1])
     gi, used = blend.blended_warp(positions, normals, tree, level, cubes,
-                                  refs=[served] + ([parent] if parent else []), fill=True,
+                                  refs=[served] + ([parent] if parent else []),
                                   fallback=parent)
     return gi.astype(np.float64), used, level
 

@@ -91,7 +91,7 @@ def warp_walk(tree, cubes, cams, frames):
         _, ranked, parent = viewer_references(tree, cubes, cam, cam.position, ahead)
         level = max(oct.key_level(k) for k in tree.leaf_path(cam.position) if k in cubes)
         gi, _ = blend.blended_warp(frame["positions"], frame.get("normals"), tree, level, cubes,
-                                   refs=ranked, fill=True, fallback=parent)
+                                   refs=ranked, fallback=parent)
         rows.append(scores(np.asarray(gi, np.float64), frame))
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 

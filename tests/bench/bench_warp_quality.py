@@ -373,46 +373,90 @@ def walk_cameras(walk, frames: int):
     return times, cams
 
 
-def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES,
-              limits_too: bool = True) -> dict:
+#: Seconds ahead on the walk of the neighbour the viewer prefetches.
+LOOKAHEAD = 0.5
+
+
+@dataclasses.dataclass
+class SceneWalk:
+    """A benchmark scene opened in bpy, with its walk and the walk's cameras."""
+    label: str
+    blend: Path
+    bounds: str | None
+    store: Path | None  # a store with the scene's scene.glb, where one is at hand
+    title: str
+    lo: np.ndarray
+    hi: np.ndarray
+    walk: object  # walks.Walk
+    times: list
+    cams: list
+
+
+def open_walk(name: str, bounds: str | None = None, frames: int = FRAMES) -> SceneWalk:
+    """Open scene ``name`` (SCENES or a .blend) in bpy; its bounds, walk and ``frames`` cameras."""
     import bpy
     import walks
     from addon.blender import scene_query
-    label = scene_label(name)
     blend, bounds, waypoints, store, title = scene_setup(name, bounds)
     bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
     scene = bpy.context.scene
     lo, hi = scene_query.scene_bounds(scene, bounds)
     walk = walks.scene_walk(scene, (lo, hi), waypoints)
     times, cams = walk_cameras(walk, frames)
-    frames_gt, gt_seconds = cached_ground_truth(label, blend, scene, cams, seed=0)
+    return SceneWalk(scene_label(name), blend, bounds, store, title, lo, hi, walk, times, cams)
+
+
+def reopened_scene(blend: Path):
+    """``blend`` opened again: a clean scene to bake (the ground truth's renders changed it)."""
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)
+    return bpy.context.scene
+
+
+def walk_nodes(tree: Octree, walk, times) -> set:
+    """The nodes a walk's viewer meets at any latency benchmarked: the leaf paths it stands in
+    and prefetches, and the cells its blended warp's batches name (their rings at the leaf
+    level) with their ancestors."""
+    needed = set()
+    for t in times:
+        for lat in (0, *LATENCIES_MS):
+            for when in (t - lat / 1000, t - lat / 1000 + LOOKAHEAD):
+                needed.update(tree.leaf_path(walk.at(max(when, 0))[0]))
+    for t in times:
+        for cell in batch_cells(tree, walk.at(t)[0]):
+            needed.update(oct.path_keys(cell))
+    return needed
+
+
+def quality_work(label: str, depth: int) -> Path:
+    """The work folder of a scene's bake at ``depth`` (bench_fallback reads it again)."""
+    return WORK / (f"quality_d{depth}" if label == "demo" else f"quality_{label}_d{depth}")
+
+
+def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES,
+              limits_too: bool = True) -> dict:
+    w = open_walk(name, bounds, frames)
+    label, blend, bounds, store, walk, times, cams = (w.label, w.blend, w.bounds, w.store,
+                                                      w.walk, w.times, w.cams)
+    import bpy
+    frames_gt, gt_seconds = cached_ground_truth(label, blend, bpy.context.scene, cams, seed=0)
     # The ground truth's own noise: some of the frames with another seed, scored like a method.
     every = max(1, len(cams) // NOISE_FRAMES)
-    again, _ = cached_ground_truth(label, blend, scene, cams[::every], seed=1)
+    again, _ = cached_ground_truth(label, blend, bpy.context.scene, cams[::every], seed=1)
     noise = [scores(b["gi"].astype(np.float64), a) for a, b in zip(frames_gt[::every], again)]
-    bpy.ops.wm.open_mainfile(filepath=str(blend), use_scripts=False)  # a clean scene to bake
-    scene = bpy.context.scene
-    result = {"title": title, "frames": len(cams), "latencies_ms": LATENCIES_MS, "depths": {},
+    scene = reopened_scene(blend)
+    result = {"title": w.title, "frames": len(cams), "latencies_ms": LATENCIES_MS, "depths": {},
               "bake": {}, "walk": {"source": walk.source, "length_m": walk.length,
                                    "seconds": walk.duration,
                                    "points": np.round(walk.points, 3).tolist()},
-              "bounds": [list(lo), list(hi)], "ground_truth_seconds": gt_seconds,
+              "bounds": [list(w.lo), list(w.hi)], "ground_truth_seconds": gt_seconds,
               "ground_truth_noise": {k: float(np.mean([r[k] for r in noise])) for k in noise[0]},
               "noise_frames": len(again)}
     worst = None
     for depth in DEPTHS:
-        tree = Octree(lo, hi, depth)
-        lookahead = 0.5  # seconds: the neighbour the viewer prefetches
-        needed = set()
-        for t in times:
-            for lat in (0, *LATENCIES_MS):
-                for when in (t - lat / 1000, t - lat / 1000 + lookahead):
-                    needed.update(tree.leaf_path(walk.at(max(when, 0))[0]))
-        # What the blended warp's batches name along the walk (their rings at the leaf level).
-        for t in times:
-            for cell in batch_cells(tree, walk.at(t)[0]):
-                needed.update(oct.path_keys(cell))
-        work = WORK / (f"quality_d{depth}" if label == "demo" else f"quality_{label}_d{depth}")
+        tree = Octree(w.lo, w.hi, depth)
+        needed = walk_nodes(tree, walk, times)
+        work = quality_work(label, depth)
         cubes, summary, seconds = bake_nodes(scene, tree, needed, work, bounds)
         result["bake"][depth] = {"nodes": len(needed), "baked": summary.baked,
                                  "skipped": summary.skipped, "seconds": seconds}
@@ -422,7 +466,7 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES,
             for i, (t, cam, frame) in enumerate(zip(times, cams, frames_gt)):
                 then = max(t - lat / 1000, 0)
                 refs = viewer_references(tree, cubes, cam, walk.at(then)[0],
-                                         walk.at(then + lookahead)[0])
+                                         walk.at(then + LOOKAHEAD)[0])
                 if refs is None:
                     continue
                 served, ranked, parent = refs
@@ -452,10 +496,10 @@ def run_scene(name: str, bounds: str | None = None, frames: int = FRAMES,
     if store is None:
         store = glb_store(label, blend, bounds)
     result["probe_grid"] = probe_grid_scores(store, cams, frames_gt,
-                                           grid_spacings(lo, hi, glb_triangles(store)))
+                                           grid_spacings(w.lo, w.hi, glb_triangles(store)))
     if limits_too:
-        result["limits"] = limits(label, scene, Octree(lo, hi, LIMITS_DEPTH), walk, times, cams,
-                                  frames_gt, bounds)
+        result["limits"] = limits(label, scene, Octree(w.lo, w.hi, LIMITS_DEPTH), walk, times,
+                                  cams, frames_gt, bounds)
     return result
 
 
@@ -588,12 +632,17 @@ def blended(tree, cubes, position, frame, ranked, parent):
     """The blended warp of ``frame`` with the nodes a batch at ``position`` brought (the cells'
     serving nodes and their ancestors among ``cubes``), the paper's references as fallback."""
     from addon.core import blend
+    return blend.blended_warp(frame["positions"], frame.get("normals"), tree, tree.depth,
+                              batch_cubes(tree, cubes, position), refs=ranked,
+                              fallback=parent)[0]
+
+
+def batch_cubes(tree, cubes, position) -> dict:
+    """Of ``cubes``, those a batch at ``position`` brings: its cells' nodes and their ancestors."""
     have = set()
     for cell in batch_cells(tree, position):
         have.update(k for k in oct.path_keys(cell) if k in cubes)
-    return blend.blended_warp(frame["positions"], frame.get("normals"), tree, tree.depth,
-                              {k: cubes[k] for k in have}, refs=ranked, fill=True,
-                              fallback=parent)[0]
+    return {k: cubes[k] for k in have}
 
 
 def warp_order(cam, candidates, diagonal):

@@ -241,7 +241,7 @@ def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
     normals[flip] *= -1
     normals = normals.reshape(positions.shape)
     expected, used = blend.blended_warp(positions, normals, tree, 2, cubes, refs=[ref],
-                                        fill=True, fallback=cubes[1] if 1 in cubes else None)
+                                        fallback=cubes[1] if 1 in cubes else None)
     assert (used == blend.BLENDED).mean() > 0.9
     out = run_shader(page, positions, [ref], None, True, lattice=(tree, 2, cubes),
                      normals=normals)

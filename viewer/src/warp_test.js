@@ -18,11 +18,12 @@ const floatTexture = (data, width, height) => {
 };
 
 // spec: {width, height, positions: flat xyzw (w = 1 where a surface is seen), normals: flat
-//        xyzw or null, fill,
+//        xyzw or null, fill (the single-node warp's hole fill and parent, without a lattice),
 //        nodes: [{centre, png: base64 of the rgbe8 PNG as the farm sends it, fade, previous}]
 //          (slot i is nodes[i], decoded by the viewer's own decoder, +inf background included),
 //        refs: [slot] best first, parent: slot or -1 (the fallback),
-//        lattice: null or {bounds: {min, max}, level, cells: slot per cell (i fastest)},
+//        lattice: null (the single-node warp, giWarp) or {bounds: {min, max}, level, cells:
+//          slot per cell (i fastest)} (the blended warp, giAt),
 //        view: optional debug view (VIEWS) drawn over a grey 0.5 "final" colour}
 window.runWarp = async (spec) => {
   const { width, height } = spec;
@@ -65,7 +66,8 @@ window.runWarp = async (spec) => {
       void main() {
         vec4 p = texelFetch(uPositions, ivec2(gl_FragCoord.xy), 0);
         if (p.w < 0.5) { outColor = vec4(0.0, 0.0, 0.0, -2.0); return; }
-        outColor = giAt(p.xyz, texelFetch(uNormals, ivec2(gl_FragCoord.xy), 0).xyz, ${fill});
+        outColor = ${spec.lattice ? 'giAt(p.xyz, texelFetch(uNormals, ivec2(gl_FragCoord.xy), 0).xyz)'
+                                  : `giWarp(p.xyz, uGiRefCount, ${fill}, uGiRefSlots)`};
         if (uView != 0) outColor = vec4(giDebugView(uView, outColor, vec3(0.5)), outColor.a);
       }`,
   });

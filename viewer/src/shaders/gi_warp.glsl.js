@@ -251,11 +251,10 @@ vec4 giFillNeighbourhood(int slot, vec3 P) {
   return vec4(0.0);
 }
 
-// The paper's ranked references (warp.py): rgb = GI, a = code (rank 0..2 of the reference
-// used, 3 filled, 4 fallback, -1 hole). refs: slots best first (-1 unused), .w the parent.
-vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
-  // Of the references that accept P, the nearest to P (ties: the better ranked); a reference
-  // is sampled only when it is nearer than the best accepted so far (warp.py, step 4).
+// The paper's ranked references (warp.py, step 4): of those that accept P, the nearest to P
+// (ties: the better ranked); a reference is sampled only when it is nearer than the best
+// accepted so far. rgb = GI, a = the rank used (0..2), -1 where none accepts.
+vec4 giNearestRef(vec3 P, int count, ivec4 refs) {
   vec4 best = vec4(0.0, 0.0, 0.0, -1.0);
   float bestDist = 1e38;
   for (int i = 0; i < 3; i++) {
@@ -266,25 +265,38 @@ vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
     vec4 r = giSampleSlot(slot, P, 1);
     if (r.a > 0.0) { best = vec4(r.rgb, float(i)); bestDist = dist; }
   }
-  if (best.a > -0.5) return best;
-  if (fill && count > 0) {
+  return best;
+}
+
+// The parent's cube without a depth test (code 4), where nothing else answers; -1 without one.
+vec4 giParentUntested(vec3 P, int parent) {
+  vec4 r = parent >= 0 ? giSampleSlot(parent, P, 0) : vec4(0.0);
+  return r.a > 0.0 ? vec4(r.rgb, 4.0) : vec4(0.0, 0.0, 0.0, -1.0);
+}
+
+// The single-node warp (warp.py): rgb = GI, a = code (rank 0..2 of the reference used, 3
+// filled, 4 fallback, -1 hole). refs: slots best first (-1 unused), .w the parent.
+vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
+  vec4 best = giNearestRef(P, count, refs);
+  if (best.a > -0.5 || !fill) return best;
+  if (count > 0) {
     vec4 r = giFillNeighbourhood(refs[0], P);
     if (r.a > 0.0) return vec4(r.rgb, 3.0);
   }
-  if (fill && refs.w >= 0) {
-    vec4 r = giSampleSlot(refs.w, P, 0);
-    if (r.a > 0.0) return vec4(r.rgb, 4.0);
-  }
-  return vec4(0.0, 0.0, 0.0, -1.0);
+  return giParentUntested(P, refs.w);
 }
 
 // The GI at P with normal nrm: the blend where the corners weigh GI_FALLBACK_WEIGHT or more
-// (code 5); below it the fallback fills in what they lack of it (its code), as blend.py does.
-vec4 giAt(vec3 P, vec3 nrm, bool fill) {
-  if (!uGiBlendOn) return giWarp(P, uGiRefCount, fill, uGiRefSlots);
-  vec4 b = giBlendCorners(P, nrm);
+// (code 5); below it the fallback fills in what they lack of it (its code), as blend.py does:
+// the nearest ranked reference that accepts P, else the parent untested; before the lattice is
+// known (uGiBlendOn), the fallback alone. No hole fill (the single-node warp's, giWarp): on the
+// three scenes' walks the blend scored as well or better without it (blend.py's docstring),
+// and its ring of taps cost a CPU-rasterised frame a seventh of its time.
+vec4 giAt(vec3 P, vec3 nrm) {
+  vec4 b = uGiBlendOn ? giBlendCorners(P, nrm) : vec4(0.0);
   if (b.a >= GI_FALLBACK_WEIGHT) return vec4(b.rgb, 5.0);
-  vec4 w = giWarp(P, uGiRefCount, fill, uGiRefSlots);
+  vec4 w = giNearestRef(P, uGiRefCount, uGiRefSlots);
+  if (w.a < -0.5) w = giParentUntested(P, uGiRefSlots.w);
   if (w.a < -0.5) return b.a > 0.0 ? vec4(b.rgb, 5.0) : w;
   return vec4((b.rgb * b.a + w.rgb * (GI_FALLBACK_WEIGHT - b.a)) / GI_FALLBACK_WEIGHT, w.a);
 }

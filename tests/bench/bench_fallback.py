@@ -1,0 +1,127 @@
+"""The blended warp's fallback, part by part: what each is worth on the three walks.
+
+Where the corners' weights sum to less than FALLBACK_WEIGHT (no node around P sees it, or only
+askance), the blend takes what they lack from a fallback (addon/core/blend.py, step 4). The
+paper's single-node warp gives one: its ranked references (the nearest that accepts P), its hole
+fill (the mean of a ring of the best reference's texels around P's, under a looser depth test)
+and the parent's cube without a depth test. This benchmark scores the blended warp's GI term
+with the fallback cut down part by part, on bench_warp_quality's walks (its scenes, frames,
+ground truth and depth-3 bakes, read again where bench_warp_quality left them), at 4 updates/s
+and with the leaf ready:
+
+- the viewer's: the ranked references, then the parent untested;
+- with the hole fill between them (the paper's whole warp: the fallback before 22 December);
+- the ranked references alone (no parent: where they accept nothing the corners stand alone);
+- the served node alone;
+- none: the corners' weights alone, renormalised.
+
+SSIM on Reinhard-tone-mapped images, of the GI term and of the composite albedo x (direct + GI),
+as bench_warp_quality scores them. The share of pixels below FALLBACK_WEIGHT is the fallback's
+reach; "holes" are pixels left with no GI at all.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import bench_warp_quality as quality
+from addon.core import blend, warp
+from addon.core.octree import Octree
+from addon.core.tolerances import FALLBACK_WEIGHT
+
+from common import in_order, table, write
+
+DEPTH = 3
+LATENCIES_MS = (250, 0)
+#: name -> the fallback's arguments from (ranked references, parent).
+VARIANTS = {
+    "ranked references, then the parent untested (the viewer's)":
+        lambda ranked, parent: dict(refs=ranked, fallback=parent),
+    "with the hole fill between them (the paper's warp)":
+        lambda ranked, parent: dict(refs=ranked, fallback=parent, fill=True),
+    "ranked references alone": lambda ranked, parent: dict(refs=ranked),
+    "the served node alone": lambda ranked, parent: dict(refs=ranked[:1]),
+    "none (the corners alone)": lambda ranked, parent: dict(),
+}
+
+
+def run_scene(name: str) -> dict:
+    w = quality.open_walk(name)
+    import bpy
+    frames_gt, _ = quality.cached_ground_truth(w.label, w.blend, bpy.context.scene, w.cams, seed=0)
+    tree = Octree(w.lo, w.hi, DEPTH)
+    quality.REUSE_BAKES = True  # bench_warp_quality's bake, where it left one
+    cubes, summary, seconds = quality.bake_nodes(quality.reopened_scene(w.blend), tree,
+                                                 quality.walk_nodes(tree, w.walk, w.times),
+                                                 quality.quality_work(w.label, DEPTH), w.bounds)
+    result = {"title": w.title, "frames": len(w.cams), "nodes": summary.baked, "latencies": {}}
+    for lat in LATENCIES_MS:
+        rows = {v: [] for v in VARIANTS}
+        short = holes = seen = 0
+        for t, cam, frame in zip(w.times, w.cams, frames_gt):
+            then = max(t - lat / 1000, 0)
+            refs = quality.viewer_references(tree, cubes, cam, w.walk.at(then)[0],
+                                             w.walk.at(then + quality.LOOKAHEAD)[0])
+            if refs is None:
+                continue
+            _, ranked, parent = refs
+            have = quality.batch_cubes(tree, cubes, w.walk.at(then)[0])
+            positions, normals = frame["positions"], frame.get("normals")
+            visible = np.all(np.isfinite(positions), axis=-1)
+            total = np.zeros(visible.shape)
+            total[visible] = blend.corner_weights(positions[visible], None if normals is None
+                                                  else normals[visible], tree, DEPTH,
+                                                  have)[1].sum(axis=1)
+            short += int((total[visible] < FALLBACK_WEIGHT).sum())
+            seen += int(visible.sum())
+            for variant, args in VARIANTS.items():
+                gi, used = blend.blended_warp(positions, normals, tree, DEPTH, have,
+                                              **args(ranked, parent))
+                rows[variant].append(quality.scores(np.asarray(gi, np.float64), frame))
+                if variant == next(iter(VARIANTS)):
+                    holes += int((used[visible] == warp.HOLE).sum())
+        result["latencies"][str(lat)] = {
+            "below_threshold": short / max(seen, 1), "holes": holes / max(seen, 1),
+            "variants": {v: {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
+                         for v, rs in rows.items()}}
+        for v, r in result["latencies"][str(lat)]["variants"].items():
+            print(f"{w.label} {lat} ms: {v}: GI {r['ssim_gi']:.4f}", flush=True)
+    return result
+
+
+def report(result: dict) -> list[str]:
+    lines = ["# The blended warp's fallback, part by part", "",
+             *__doc__.split("\n\n", 1)[1].strip().split("\n"), ""]
+    for label in in_order(result["scenes"], list(quality.SCENES)):
+        r = result["scenes"][label]
+        lines += [f"## {r['title']}", "",
+                  f"Depth {DEPTH}, {r['nodes']} nodes baked, {r['frames']} frames.", ""]
+        lats = r["latencies"]
+        header = ["fallback"] + [("leaf ready" if lat == "0" else f"{lat} ms") + ": SSIM GI "
+                                 "(composite)" for lat in lats]
+        rows = []
+        for v in VARIANTS:
+            cells = []
+            for lat in lats:
+                s = lats[lat]["variants"][v]
+                cells.append(f"{s['ssim_gi']:.4f} ({s['ssim_composite']:.4f})")
+            rows.append([v, *cells])
+        lines += table(header, rows)
+        lines += ["", "Pixels below the threshold (the fallback's reach): " + ", ".join(
+            f"{('leaf ready' if lat == '0' else lat + ' ms')} {lats[lat]['below_threshold']:.1%}"
+            for lat in lats) + "; left with no GI by the viewer's fallback: " + ", ".join(
+            f"{lats[lat]['holes']:.2%}" for lat in lats) + ".", ""]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import argparse
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scene", action="append", choices=quality.SCENES,
+                   help="one of the scenes (repeatable; default all three)")
+    names = p.parse_args(argv or []).scene or list(quality.SCENES)
+    result = {"scenes": {}, "depth": DEPTH}
+    for name in names:
+        result["scenes"][quality.scene_label(name)] = run_scene(name)
+    write("fallback", result, report(result))
+    return result
