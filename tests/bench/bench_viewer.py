@@ -9,6 +9,7 @@ on a GPU; the ratio is the figure to read.
 
 from __future__ import annotations
 
+import json
 import shutil
 import statistics
 import time
@@ -48,7 +49,12 @@ def first_frames(name: str, blend: Path) -> dict:
         # SwiftShader draws a 1280 x 720 frame in seconds: the walk is drawn smaller, for more
         # frames (its requests depend on where the camera goes, not on the frame's size).
         page.set_viewport_size({"width": WALK_SIZE[0], "height": WALK_SIZE[1]})
+        pose = page.evaluate(POSE)
         timing["walk"] = walk(page)
+        if name == "classroom":
+            page.set_viewport_size({"width": 1280, "height": 720})
+            page.evaluate(f"({SET_POSE})({json.dumps(pose)})")  # back to the scene camera
+            timing["frames"] = frame_times(page, ROOM_ROUNDS, ROOM_FRAMES)
         browser.close()
     timing["glb_bytes"] = (store / "scene.glb").stat().st_size
     return timing
@@ -68,6 +74,34 @@ STOCK_MATERIALS = """() => { window.__gimap.scene.traverse((o) => {
   for (const m of (o.isMesh ? [].concat(o.material) : [])) {
     m.onBeforeCompile = () => {}; m.customProgramCacheKey = () => 'stock'; m.needsUpdate = true;
   } }); }"""
+
+
+def frame_times(page, rounds: int, frames: int) -> dict:
+    """Milliseconds a frame, per round: GI warp and GI off alternating (so drift in the
+    machine's speed hits both alike), then the stock three.js materials. The viewer's materials
+    do not come back after the stock round: call it last on a page."""
+    times = {"warp": [], "off": []}
+    for _ in range(rounds):
+        for mode in ("warp", "off"):
+            # A frame at rest, not one while a node fades in (whose variant samples twice).
+            page.wait_for_function(NO_FADE, timeout=120000)
+            page.evaluate(f"window.__gimap.setMode('{mode}')")
+            page.evaluate("window.__gimap.timeFrames(1)")
+            times[mode].append(page.evaluate(f"window.__gimap.timeFrames({frames})"))
+    page.evaluate(STOCK_MATERIALS)
+    page.evaluate("window.__gimap.timeFrames(1)")  # compiles the stock programs
+    times["stock"] = [page.evaluate(f"window.__gimap.timeFrames({frames})") for _ in range(rounds)]
+    return times
+
+
+#: The camera's position and orbit target (three.js space), and setting them again.
+POSE = "[window.__gimap.camera.position.toArray(), window.__gimap.controls.target.toArray()]"
+SET_POSE = """([p, t]) => { const g = window.__gimap;
+  g.camera.position.fromArray(p); g.controls.target.fromArray(t); g.controls.update(); }"""
+
+#: The classroom's frame is timed too (a real room: glossy and matte materials, 1280 x 720), in
+#: fewer rounds, since SwiftShader draws it in seconds.
+ROOM_ROUNDS, ROOM_FRAMES = 2, 3
 
 
 def walk(page) -> dict:
@@ -151,19 +185,7 @@ def main() -> dict:
         # Cold store: the root, then each level down to the leaf, is rendered on demand.
         page.wait_for_function("window.__gimap.client.current.level === 2", timeout=180000)
         upgrades = page.evaluate("window.__gimap.client.upgrades")
-        times = {"warp": [], "off": []}
-        for _ in range(ROUNDS):  # alternate, so drift in the machine's speed hits both alike
-            for mode in ("warp", "off"):
-                # A frame at rest, not one while a node fades in (whose variant samples twice).
-                page.wait_for_function(NO_FADE, timeout=120000)
-                page.evaluate(f"window.__gimap.setMode('{mode}')")
-                page.evaluate("window.__gimap.timeFrames(1)")
-                times[mode].append(page.evaluate(f"window.__gimap.timeFrames({FRAMES})"))
-        # Last, since the viewer's materials do not come back: the frame without this library.
-        page.evaluate(STOCK_MATERIALS)
-        page.evaluate("window.__gimap.timeFrames(1)")  # compiles the stock programs
-        times["stock"] = [page.evaluate(f"window.__gimap.timeFrames({FRAMES})")
-                          for _ in range(ROUNDS)]
+        times = frame_times(page, ROUNDS, FRAMES)
         browser.close()
     firsts = {"demo": first_frames("demo", _demo_blend())}
     if CLASSROOM.is_file():
@@ -175,6 +197,26 @@ def main() -> dict:
               "rounds": times, "upgrades": upgrades, "first_frames": firsts}
     write("viewer", result, report(result))
     return result
+
+
+def room_frames(firsts: dict) -> list[str]:
+    """The classroom's frame times (first_frames' "frames"), where the run timed them."""
+    rows = []
+    for name, t in firsts.items():
+        if "frames" not in t:
+            continue
+        warp, off, stock = (statistics.median(t["frames"][k]) for k in ("warp", "off", "stock"))
+        rows.append([name, f"{warp:.0f} ms", f"{off:.0f} ms", f"{stock:.0f} ms",
+                     f"{warp / off:.2f}", f"{warp / stock:.2f}"])
+    if not rows:
+        return []
+    return [f"A real room, timed the same way after its walk (median of {ROOM_ROUNDS} rounds of "
+            f"{ROOM_FRAMES} frames, 1280 x 720, its scene camera; its store is first_frames' "
+            "small prebake): the Cornell box has no glossy material, so its frame has no "
+            "reflection march compiled in (viewer/src/gi/material.js, mayReflect); the "
+            "classroom's desks, window frames and floor have one.", "",
+            *table(["scene", "warp", "GI off", "stock three.js", "warp / off", "warp / stock"],
+                   rows), ""]
 
 
 def report(result: dict) -> list[str]:
@@ -204,6 +246,7 @@ def report(result: dict) -> list[str]:
                  ["node-ready event to upgraded frame",
                   ", ".join(f"node {u['key']}: {u['ms']:.0f} ms" for u in upgrades) or "none seen"],
              ]), "",
+             *room_frames(firsts),
              "## Time to the first frame", "",
              "A fresh browser at 1280 x 720, milliseconds from navigation start: the manifest, "
              "scene.glb fetched and parsed, the first lit frame (direct light, shaders "

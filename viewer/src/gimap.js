@@ -16,7 +16,7 @@ import * as THREE from 'three';
 
 import { GIClient, GPU_BUDGET_BYTES } from './gi/client.js';
 import { assignReflection, disposeShared, reflectionUniforms } from './gi/cubes.js';
-import { patchMaterial, takesGi, unpatchMaterial, variantKey } from './gi/material.js';
+import { patchMaterial, reflectionsStale, takesGi, unpatchMaterial, variantKey } from './gi/material.js';
 import { FarmSource, folderUrl, StaticSource } from './gi/sources.js';
 import { VIEWS } from './shaders/gi_warp.glsl.js';
 import { skyBox } from './sky.js';
@@ -255,6 +255,9 @@ export class GIMapTree extends THREE.EventDispatcher {
     if (client.resident) client.resident.setReferences(a.refs.map((r) => r.slot), a.fallback ? a.fallback.slot : -1);
     const mirror = this.wantReflections ? a.refs.find((r) => r.radiance) || null : null;
     if (mirror) this.setVariant({ reflections: true });
+    if (this.variant.reflections) { // a material made glossy (or matte) since it compiled
+      for (const m of this.materials) if (reflectionsStale(m)) m.needsUpdate = true;
+    }
     assignReflection(this.uniforms, mirror);
     this.uniforms.uGiCamera.value.copy(position);
   }

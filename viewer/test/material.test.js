@@ -4,7 +4,8 @@ import assert from 'node:assert/strict';
 import { test } from 'node:test';
 import * as THREE from 'three';
 
-import { PATCH_KEY, patchMaterial, patchShader, unpatchMaterial, variantDefines } from '../src/gi/material.js';
+import { PATCH_KEY, patchMaterial, patchShader, reflectionsStale, unpatchMaterial,
+         variantDefines } from '../src/gi/material.js';
 
 const WARP = { mode: 2, reflections: false, fades: false, layers: 1 };
 
@@ -49,4 +50,34 @@ test('each variant has its own program key; unpatching restores the material', (
 
 test('a variant without a layer count compiles one layer, never zero', () => {
   assert.ok(variantDefines({ mode: 2 }).includes('#define GI_LAYERS 1'));
+});
+
+test('reflections are compiled into the materials that may show them, and follow a change', () => {
+  const variant = { ...WARP, reflections: true };
+  const key = (m) => m.customProgramCacheKey();
+  const compiled = (m) => {
+    const shader = standardShader();
+    m.onBeforeCompile(shader, null);
+    return shader.fragmentShader;
+  };
+  const matte = new THREE.MeshStandardMaterial({ roughness: 0.9, metalness: 0 });
+  const glossy = new THREE.MeshStandardMaterial({ roughness: 0.3, metalness: 0 });
+  const metal = new THREE.MeshStandardMaterial({ roughness: 0.9, metalness: 1 });
+  const mapped = new THREE.MeshStandardMaterial({ roughness: 0.9, roughnessMap: new THREE.Texture() });
+  for (const m of [matte, glossy, metal, mapped]) patchMaterial(m, {}, variant);
+  assert.ok(compiled(matte).includes('#define GI_REFLECT 0'));
+  for (const m of [glossy, metal, mapped]) assert.ok(compiled(m).includes('#define GI_REFLECT 1'));
+  const matteKey = key(matte);
+  variant.reflections = false;
+  assert.equal(key(matte), matteKey); // the same program with reflections on or off
+  const plainGlossy = key(glossy);
+  variant.reflections = true;
+  assert.notEqual(key(glossy), plainGlossy);
+  // An app makes the matte material glossy: its key is stale until three asks for it again.
+  assert.equal(reflectionsStale(matte), false);
+  matte.roughness = 0.2;
+  assert.equal(reflectionsStale(matte), true);
+  assert.notEqual(key(matte), matteKey);
+  assert.equal(reflectionsStale(matte), false);
+  assert.ok(compiled(matte).includes('#define GI_REFLECT 1'));
 });

@@ -9,7 +9,8 @@
 // chosen by uniforms: on a CPU rasteriser (SwiftShader) a frame costs what the shader holds,
 // whatever a uniform chooses. With the GI code in place and its mode off, the Cornell box's
 // frame took 7.6 s, against 0.72 s with the mode compiled in (0.68 s for three.js's stock
-// materials).
+// materials). For the same reason the reflection march is compiled only into the materials
+// that may show it (mayReflect): a matte material never runs it.
 import * as THREE from 'three';
 
 import { functions } from '../shaders/gi_warp.glsl.js';
@@ -124,6 +125,24 @@ export function patchShader(shader, uniforms, variant) {
 // Whether a material takes the GI: three's physically based ones (standard and physical).
 export const takesGi = (material) => Boolean(material && material.isMeshStandardMaterial);
 
+// Whether a material's reflections are compiled in: the shader marches a reflected ray only
+// where metalness > 0.01 or roughness < 0.5 (FRAGMENT_LIGHTS), and three's maps only lower
+// them (it multiplies by a map's texels), so a matte material without a roughness map never
+// reaches the march. A CPU rasteriser pays for the march wherever it is compiled in.
+export const mayReflect = (material) => material.metalness > 0.01 || material.roughness < 0.5
+  || Boolean(material.roughnessMap);
+
+// The variant a material compiles: the tree's, its reflections only where they may show.
+const materialVariant = (material, variant) => (
+  { ...variant, reflections: Boolean(variant.reflections) && mayReflect(material) });
+
+// Whether a material's reflections were keyed for other values than it now has (an app made a
+// matte material glossy, or the reverse): it then needs a new program (needsUpdate).
+export const reflectionsStale = (material) => {
+  const kept = material.userData.gimap;
+  return Boolean(kept) && kept.reflects !== undefined && kept.reflects !== mayReflect(material);
+};
+
 // Patch one material (once); returns whether it takes the GI. Its own onBeforeCompile runs
 // first, then the GI's; unpatchMaterial puts back what it had. `variant` ({mode, reflections,
 // fades, layers}) is read at each compile: after changing it, set the material's needsUpdate.
@@ -138,9 +157,13 @@ export function patchMaterial(material, uniforms, variant) {
   material.userData.gimap = { previous, previousKey };
   material.onBeforeCompile = function onBeforeCompile(shader, renderer) {
     previous.call(this, shader, renderer);
-    patchShader(shader, uniforms, variant);
+    patchShader(shader, uniforms, materialVariant(material, variant));
   };
-  material.customProgramCacheKey = () => `${ownKey()}|${PATCH_KEY}|${variantKey(variant)}`;
+  // three asks for the key at each program change; what it keyed is kept for reflectionsStale.
+  material.customProgramCacheKey = () => {
+    material.userData.gimap.reflects = mayReflect(material);
+    return `${ownKey()}|${PATCH_KEY}|${variantKey(materialVariant(material, variant))}`;
+  };
   material.needsUpdate = true;
   return true;
 }
