@@ -20,12 +20,10 @@ surface point P with normal n:
    0 here: a node behind P's surface saw the surface's other side, which the depth test accepts
    where a wall is thinner than its tolerance (tolerances.WRAP_FLOOR).
 4. **Fallback.** Where the corners' weights sum to less than FALLBACK_WEIGHT (none accepts P, or
-   only nodes that see it from behind or askance): the nearest of the paper's ranked references
-   that accepts P, else the parent cube without a depth test (fallback_warp), weighted by what
-   the corners lack of FALLBACK_WEIGHT, so that a point goes over to it continuously. The
-   paper's hole fill is left out: on the three benchmark walks the blend scored as well or
-   better without it (tests/bench/results/fallback.md), and on a CPU rasteriser its ring of
-   taps cost the viewer's frame a seventh of its time.
+   only nodes that see it from behind or askance): the single-node warp of the paper's ranked
+   references, its hole fill and the parent cube (warp.warp), weighted by what the corners lack
+   of FALLBACK_WEIGHT, so that a point goes over to it continuously. Each of its parts and the
+   threshold are measured on the three benchmark walks in tests/bench/results/fallback.md.
 
 The paper's equation 1 names a node by (level, i, j, k) packed into one number that collides
 across levels; nodes here are octree.py's locational codes, which do not.
@@ -164,7 +162,7 @@ def corner_weights(points, normals, tree: oct.Octree, level: int,
 
 def blended_warp(positions, normals, tree: oct.Octree, level: int,
                  cubes: Mapping[int, warp.RefCube], refs=(),
-                 fallback: warp.RefCube | None = None, fill: bool = False):
+                 fallback: warp.RefCube | None = None, fill: bool = True):
     """The blended warp of a target view (module docstring).
 
     Parameters
@@ -173,9 +171,9 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
     normals : (H, W, 3) float64 unit surface normals, or None (no wrap term)
     tree : the store's octree; level : L, the lattice's level (the camera's served level)
     cubes : node key -> RefCube for every node with maps that may serve a corner
-    refs, fallback : step 4's fallback (fallback_warp), which fills in where the corners'
-        weights sum to less than FALLBACK_WEIGHT (and stands alone where they sum to 0)
-    fill : the paper's hole fill in the fallback too (not the viewer's; bench_fallback)
+    refs, fallback, fill : step 4's fallback (fallback_warp), which fills in where the corners'
+        weights sum to less than FALLBACK_WEIGHT (and stands alone where they sum to 0); fill
+        False leaves its hole fill out (bench_fallback)
 
     Returns
     -------
@@ -210,10 +208,10 @@ def blended_warp(positions, normals, tree: oct.Octree, level: int,
     return gi.reshape(shape + (3,)).astype(np.float32), used.reshape(shape)
 
 
-def fallback_warp(points, refs=(), fallback: warp.RefCube | None = None, fill: bool = False):
-    """Step 4's fallback at ``points`` (m, 3): the nearest of the ranked ``refs`` that accepts
-    the point (warp.warp's step 4), else the ``fallback`` cube (the parent) without a depth
-    test. With ``fill``, warp.warp whole: its hole fill between the two, as the paper has it.
+def fallback_warp(points, refs=(), fallback: warp.RefCube | None = None, fill: bool = True):
+    """Step 4's fallback at ``points`` (m, 3): warp.warp of the ranked ``refs``, its hole fill
+    and the ``fallback`` cube (the parent) untested. Without ``fill``: the nearest of the refs
+    that accepts the point, else the parent untested (the hole fill alone left out).
 
     Returns (gi (m, 3) float64, used (m,) int8: the rank used, warp.FILLED, warp.FALLBACK or
     warp.HOLE).

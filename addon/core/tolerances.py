@@ -91,4 +91,9 @@ WRAP_FLOOR = 0.0
 #: walks at 4 updates/s, GI SSIM with 0 -> 0.2: classroom 0.703 -> 0.719 (warp_quality_blended),
 #: demo 0.914 -> 0.943 at depth 3 and 0.955 -> 0.955 at depth 2 (numpy on older maps); the
 #: leak stays 0.15%. Higher values help the classroom (0.736 at 1) and cost the demo (-0.01).
-FALLBACK_WEIGHT = 0.2
+#: Measured again on the maps of 22 December (bench_fallback, depth 3, 4 updates/s), 0.2 ->
+#: 0.5: classroom 0.719 -> 0.731, demo 0.9569 -> 0.9568, courtyard 0.9729 -> 0.9728; at 1 the
+#: demo and the courtyard lose 0.003 and 0.004. A cluttered room's corners seldom see P whole
+#: (27% of its pixels weigh less than 0.2): where they weigh little, the paper's references,
+#: depth-tested from nearer, are the better half.
+FALLBACK_WEIGHT = 0.5

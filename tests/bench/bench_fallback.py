@@ -1,22 +1,23 @@
-"""The blended warp's fallback, part by part: what each is worth on the three walks.
+"""The blended warp's fallback, part by part, and its threshold, on the three walks.
 
-Where the corners' weights sum to less than FALLBACK_WEIGHT (no node around P sees it, or only
-askance), the blend takes what they lack from a fallback (addon/core/blend.py, step 4). The
-paper's single-node warp gives one: its ranked references (the nearest that accepts P), its hole
-fill (the mean of a ring of the best reference's texels around P's, under a looser depth test)
-and the parent's cube without a depth test. This benchmark scores the blended warp's GI term
-with the fallback cut down part by part, on bench_warp_quality's walks (its scenes, frames,
-ground truth and depth-3 bakes, read again where bench_warp_quality left them), at 4 updates/s
-and with the leaf ready:
+Where the corners' weights sum to less than FALLBACK_WEIGHT (no node around P sees it whole, or
+only askance), the blend takes what they lack from a fallback (addon/core/blend.py, step 4):
+the paper's single-node warp, its ranked references (the nearest that accepts P), its hole fill
+(the mean of a ring of the best reference's texels around P's, under a looser depth test) and
+the parent's cube without a depth test. This benchmark scores the blended warp's GI term with
+the fallback cut down part by part, and with the threshold moved, on bench_warp_quality's walks
+(its scenes, frames, ground truth and depth-3 bakes, read again where bench_warp_quality left
+them), at 4 updates/s and with the leaf ready:
 
-- the viewer's: the ranked references, then the parent untested;
-- with the hole fill between them (the paper's whole warp: the fallback before 22 December);
-- the ranked references alone (no parent: where they accept nothing the corners stand alone);
+- the viewer's: the ranked references, the hole fill, then the parent untested;
+- without the hole fill;
+- the ranked references alone (no fill, no parent: where they accept nothing, the corners
+  stand alone);
 - the served node alone;
 - none: the corners' weights alone, renormalised.
 
 SSIM on Reinhard-tone-mapped images, of the GI term and of the composite albedo x (direct + GI),
-as bench_warp_quality scores them. The share of pixels below FALLBACK_WEIGHT is the fallback's
+as bench_warp_quality scores them. The share of pixels below the threshold is the fallback's
 reach; "holes" are pixels left with no GI at all.
 """
 
@@ -35,14 +36,15 @@ DEPTH = 3
 LATENCIES_MS = (250, 0)
 #: name -> the fallback's arguments from (ranked references, parent).
 VARIANTS = {
-    "ranked references, then the parent untested (the viewer's)":
+    "the paper's warp: ranked references, hole fill, the parent untested (the viewer's)":
         lambda ranked, parent: dict(refs=ranked, fallback=parent),
-    "with the hole fill between them (the paper's warp)":
-        lambda ranked, parent: dict(refs=ranked, fallback=parent, fill=True),
-    "ranked references alone": lambda ranked, parent: dict(refs=ranked),
-    "the served node alone": lambda ranked, parent: dict(refs=ranked[:1]),
+    "without the hole fill": lambda ranked, parent: dict(refs=ranked, fallback=parent, fill=False),
+    "ranked references alone": lambda ranked, parent: dict(refs=ranked, fill=False),
+    "the served node alone": lambda ranked, parent: dict(refs=ranked[:1], fill=False),
     "none (the corners alone)": lambda ranked, parent: dict(),
 }
+#: Thresholds tried with the viewer's fallback, at the first latency.
+THRESHOLDS = (0.2, 0.35, 0.5, 0.7, 1.0)
 
 
 def run_scene(name: str) -> dict:
@@ -57,6 +59,7 @@ def run_scene(name: str) -> dict:
     result = {"title": w.title, "frames": len(w.cams), "nodes": summary.baked, "latencies": {}}
     for lat in LATENCIES_MS:
         rows = {v: [] for v in VARIANTS}
+        sweep = {}
         short = holes = seen = 0
         for t, cam, frame in zip(w.times, w.cams, frames_gt):
             then = max(t - lat / 1000, 0)
@@ -80,13 +83,32 @@ def run_scene(name: str) -> dict:
                 rows[variant].append(quality.scores(np.asarray(gi, np.float64), frame))
                 if variant == next(iter(VARIANTS)):
                     holes += int((used[visible] == warp.HOLE).sum())
+            if lat == LATENCIES_MS[0]:
+                for threshold in THRESHOLDS:
+                    gi, _ = with_threshold(threshold, blend.blended_warp, positions, normals, tree,
+                                           DEPTH, have, refs=ranked, fallback=parent)
+                    sweep.setdefault(str(threshold), []).append(
+                        quality.scores(np.asarray(gi, np.float64), frame))
         result["latencies"][str(lat)] = {
             "below_threshold": short / max(seen, 1), "holes": holes / max(seen, 1),
             "variants": {v: {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
                          for v, rs in rows.items()}}
+        if sweep:
+            result["thresholds"] = {t: {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
+                                    for t, rs in sweep.items()}
         for v, r in result["latencies"][str(lat)]["variants"].items():
             print(f"{w.label} {lat} ms: {v}: GI {r['ssim_gi']:.4f}", flush=True)
     return result
+
+
+def with_threshold(threshold, fn, *args, **kwargs):
+    """``fn`` called with blend.py's FALLBACK_WEIGHT set to ``threshold``."""
+    kept = blend.FALLBACK_WEIGHT
+    blend.FALLBACK_WEIGHT = threshold
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        blend.FALLBACK_WEIGHT = kept
 
 
 def report(result: dict) -> list[str]:

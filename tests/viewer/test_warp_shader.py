@@ -242,7 +242,7 @@ def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
     normals = normals.reshape(positions.shape)
     expected, used = blend.blended_warp(positions, normals, tree, 2, cubes, refs=[ref],
                                         fallback=cubes[1] if 1 in cubes else None)
-    assert (used == blend.BLENDED).mean() > 0.9
+    assert (used == blend.BLENDED).mean() > 0.6  # most blended; the rest is the fallback's
     out = run_shader(page, positions, [ref], None, True, lattice=(tree, 2, cubes),
                      normals=normals)
     codes = np.rint(out[..., 3]).astype(int)

@@ -22,7 +22,7 @@ export const HOLE_FILL_RADIUS = 2;
 // FALLBACK_WEIGHT (the corners' weight below which the fallback fills in).
 export const SOFT_DEPTH_SCALE = 2.0;
 export const WRAP_FLOOR = 0.0;
-export const FALLBACK_WEIGHT = 0.2;
+export const FALLBACK_WEIGHT = 0.5;
 // Steps of a reflected ray's march through a node's depth (giReflect), before its bisection.
 export const REFLECT_STEPS = 16;
 
@@ -225,7 +225,16 @@ ${[0, 1, 2, 3, 4, 5, 6, 7].map((c) => `  giAddCorner(s${c}, t${c}, P, nrm, total
 }
 
 // Hole fill: mean GI of the texels in the nearest square ring (radius 1, then 2) around P's
-// texel in the best cube that pass a depth test GI_FILL_TOL_SCALE times looser.
+// texel in the best cube that pass a depth test GI_FILL_TOL_SCALE times looser. The ring is
+// walked as its four sides (8 rad taps), not as its square with the inside skipped: a CPU
+// rasteriser runs every iteration of a loop, skipped or not.
+void giFillTap(int slot, int face, int rr, int cc, int ni, float z, float tol,
+               inout vec3 total, inout float count) {
+  if (rr < 0 || rr >= ni || cc < 0 || cc >= ni) return;
+  vec4 texel = giNodeTexel(slot, face, rr, cc, ni);
+  if (abs(texel.a - z) <= tol) { total += texel.rgb; count += 1.0; }
+}
+
 vec4 giFillNeighbourhood(int slot, vec3 P) {
   int face; float row; float col; float z;
   vec3 d = P - giSlotCentre(slot);
@@ -237,14 +246,11 @@ vec4 giFillNeighbourhood(int slot, vec3 P) {
   for (int rad = 1; rad <= ${HOLE_FILL_RADIUS}; rad++) {
     vec3 total = vec3(0.0);
     float count = 0.0;
-    for (int dr = -rad; dr <= rad; dr++) {
-      for (int dc = -rad; dc <= rad; dc++) {
-        if (max(abs(dr), abs(dc)) != rad) continue;
-        int rr = r0 + dr, cc = c0 + dc;
-        if (rr < 0 || rr >= ni || cc < 0 || cc >= ni) continue;
-        vec4 texel = giNodeTexel(slot, face, rr, cc, ni);
-        if (abs(texel.a - z) <= tol) { total += texel.rgb; count += 1.0; }
-      }
+    for (int t = -rad; t < rad; t++) { // each side from a corner up to the next one
+      giFillTap(slot, face, r0 - rad, c0 + t, ni, z, tol, total, count);   // top, left to right
+      giFillTap(slot, face, r0 + t, c0 + rad, ni, z, tol, total, count);   // right, downwards
+      giFillTap(slot, face, r0 + rad, c0 - t, ni, z, tol, total, count);   // bottom, leftwards
+      giFillTap(slot, face, r0 - t, c0 - rad, ni, z, tol, total, count);   // left, upwards
     }
     if (count > 0.0) return vec4(total / count, 1.0);
   }
@@ -287,16 +293,12 @@ vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
 }
 
 // The GI at P with normal nrm: the blend where the corners weigh GI_FALLBACK_WEIGHT or more
-// (code 5); below it the fallback fills in what they lack of it (its code), as blend.py does:
-// the nearest ranked reference that accepts P, else the parent untested; before the lattice is
-// known (uGiBlendOn), the fallback alone. No hole fill (the single-node warp's, giWarp): on the
-// three scenes' walks the blend scored as well or better without it (blend.py's docstring),
-// and its ring of taps cost a CPU-rasterised frame a seventh of its time.
+// (code 5); below it the single-node warp fills in what they lack of it (its code), as
+// blend.py does; before the lattice is known (uGiBlendOn), the single-node warp alone.
 vec4 giAt(vec3 P, vec3 nrm) {
   vec4 b = uGiBlendOn ? giBlendCorners(P, nrm) : vec4(0.0);
   if (b.a >= GI_FALLBACK_WEIGHT) return vec4(b.rgb, 5.0);
-  vec4 w = giNearestRef(P, uGiRefCount, uGiRefSlots);
-  if (w.a < -0.5) w = giParentUntested(P, uGiRefSlots.w);
+  vec4 w = giWarp(P, uGiRefCount, true, uGiRefSlots);
   if (w.a < -0.5) return b.a > 0.0 ? vec4(b.rgb, 5.0) : w;
   return vec4((b.rgb * b.a + w.rgb * (GI_FALLBACK_WEIGHT - b.a)) / GI_FALLBACK_WEIGHT, w.a);
 }
