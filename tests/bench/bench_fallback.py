@@ -133,6 +133,13 @@ def report(result: dict) -> list[str]:
             f"{('leaf ready' if lat == '0' else lat + ' ms')} {lats[lat]['below_threshold']:.1%}"
             for lat in lats) + "; left with no GI by the viewer's fallback: " + ", ".join(
             f"{lats[lat]['holes']:.2%}" for lat in lats) + ".", ""]
+        if "thresholds" in r:
+            lines += [f"The viewer's fallback with the threshold moved ({LATENCIES_MS[0]} ms):", "",
+                      *table(["threshold (FALLBACK_WEIGHT)", "SSIM GI (composite)"],
+                             [[t + (" (the viewer's)" if float(t) == FALLBACK_WEIGHT else ""),
+                               f"{s['ssim_gi']:.4f} ({s['ssim_composite']:.4f})"]
+                              for t, s in sorted(r["thresholds"].items(),
+                                                 key=lambda item: float(item[0]))]), ""]
     return lines
 
 
