@@ -1,5 +1,6 @@
 // Type declarations of gimap-three (src/index.js).
-import { Camera, EventDispatcher, IUniform, Material, Mesh, Object3D, WebGLRenderer } from 'three';
+import { Camera, EventDispatcher, IUniform, Material, Mesh, Object3D, WebGLRenderer,
+         WebGLRenderTarget } from 'three';
 
 /** GI modes: off, copy (no parallax), warp (the blended warp), single node (the paper's references). */
 export const MODES: { off: 0; copy: 1; warp: 2; 'single node': 3 };
@@ -153,8 +154,10 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   /** Per frame, from the camera the frame is rendered with (attach's auto mode does it). */
   update(camera: Camera, dt?: number): void;
   /** Compile the programs of the variant the next fade switches to (once per variant; attach's
-   *  auto mode does it): call after drawing a frame. Resolves when the driver has them. */
-  precompile(renderer: WebGLRenderer, scene: Object3D, camera: Camera): Promise<void>;
+   *  auto mode does it), for the render target the scene is drawn into (null: the canvas): call
+   *  after drawing a frame. Resolves when the driver has them. */
+  precompile(renderer: WebGLRenderer, scene: Object3D, camera: Camera,
+             target?: WebGLRenderTarget | null): Promise<void>;
   /** Ask for the camera's nodes and wait until the first are shown, at most ms. */
   prefetch(camera: Camera, ms?: number): Promise<void>;
   /** A published light state (one of lightKeys). */

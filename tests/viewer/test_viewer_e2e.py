@@ -68,15 +68,17 @@ def test_a_fades_programs_are_compiled_before_the_first_fade(viewer):
     """After the first GI the viewer compiles the variant a fade switches to (GIMapTree.precompile):
     switching to it then compiles no program; a variant not met before does."""
     viewer.wait_for_function("window.__gimap.gi.precompiled.size >= 2", timeout=60000)
+    # The app's own frame (timeFrames draws it as the frame loop does: into the view
+    # transform's target, then to the canvas), without the loop's update in between.
     counts = viewer.evaluate("""(() => {
         const g = window.__gimap, gi = g.gi, r = g.renderer;
         const count = () => r.info.programs.length;
         const before = count();
         gi.setVariant({ fades: !gi.variant.fades });
-        r.render(g.scene, g.camera);
+        g.timeFrames(1);
         const twin = count();
         gi.setVariant({ mode: 1 });
-        r.render(g.scene, g.camera);
+        g.timeFrames(1);
         return [before, twin, count()];
     })()""")
     viewer.evaluate("window.__gimap.setMode('warp')")

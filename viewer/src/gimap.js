@@ -156,11 +156,13 @@ export class GIMapTree extends THREE.EventDispatcher {
 
   // Compiles the patched materials' programs for the variant a fade switches to (a node
   // starting to fade in, or the last fade ending), so that an upgrade is not held up by a
-  // compile: tens of milliseconds on a GPU, seconds on a CPU rasteriser. Once per variant;
-  // returns a promise that resolves when the driver has the programs (without
-  // KHR_parallel_shader_compile, at once). attach (auto) calls it after the frames that follow
-  // the first GI; an app that updates the tree itself calls it after drawing a frame.
-  precompile(renderer, scene, camera) {
+  // compile: tens of milliseconds on a GPU, seconds on a CPU rasteriser. `target`: the render
+  // target the app draws the scene into (null: the canvas), since three's programs depend on
+  // it (tone mapping, output colour space). Once per variant; returns a promise that resolves
+  // when the driver has the programs (without KHR_parallel_shader_compile, at once). attach
+  // (auto) calls it after the frames that follow the first GI; an app that updates the tree
+  // itself calls it after drawing a frame.
+  precompile(renderer, scene, camera, target = null) {
     const twin = { ...this.variant, fades: !this.variant.fades };
     const key = this.twinKey();
     if (!this.ready || this.disposed || this.precompiled.has(key)) return Promise.resolve();
@@ -170,7 +172,10 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.setVariant(twin);
     // compile() makes each material's program for the current variant (what a render would);
     // the variant then goes back, and the next frame finds its own program in three's cache.
+    const drawing = renderer.getRenderTarget();
+    renderer.setRenderTarget(target);
     const compiled = renderer.compile(scene, camera);
+    renderer.setRenderTarget(drawing);
     const programs = [...this.materials].filter((m) => compiled.has(m))
       .map((m) => renderer.properties.get(m).currentProgram).filter(Boolean);
     this.setVariant(kept);
@@ -213,7 +218,8 @@ export class GIMapTree extends THREE.EventDispatcher {
         previous.call(root, renderer, scene, camera, ...rest);
         this.update(camera);
         if (this.ready && !this.precompiled.has(this.twinKey())) {
-          setTimeout(() => this.precompile(renderer, scene, camera)); // after the frame
+          const target = renderer.getRenderTarget(); // where this frame is drawn
+          setTimeout(() => this.precompile(renderer, scene, camera, target)); // after the frame
         }
       };
     }

@@ -316,7 +316,8 @@ async function main() {
     mark('firstFrame'); // the first lit frame (direct light; its shaders compiled)
     if (client.current && !('firstGi' in timing)) { mark('firstGi'); Object.assign(timing, client.marks); }
     client.frameShown(performance.now());
-    gi.precompile(renderer, scene, camera); // a fade's programs, before the first fade needs them
+    // A fade's programs, before the first fade needs them (for the target the frame is drawn into).
+    gi.precompile(renderer, scene, camera, pass ? pass.target : null);
     state.giReady = Boolean(client.current);
     fpsFrames++;
     fpsTime += dt;
