@@ -186,7 +186,11 @@ def kill_workers(server, tries=20):
 
 
 def test_a_killed_worker_is_replaced_and_its_task_completes(farm):
-    assert farm.worker_pids()
+    # A worker that has started (on a loaded machine the farm answers before its worker does).
+    deadline = time.time() + 120
+    while not (farm.worker_pids() and httpx.get(f"{farm.base}{API}/workers").json()["workers"]):
+        assert time.time() < deadline, "no worker started"
+        time.sleep(0.2)
     with connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:
         events.recv(timeout=10)
         httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 45.0})
