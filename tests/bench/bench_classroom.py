@@ -76,6 +76,7 @@ def with_bounds_box(path: Path, turn=(0.0, 0.0, 0.0)) -> Path:
     box_object("RoomBounds", *ROOM, hide_viewport=True, hide_render=True)
     sun = bpy.data.objects["Sun"]
     sun.rotation_euler = [a + b for a, b in zip(sun.rotation_euler, turn)]
+    path.parent.mkdir(parents=True, exist_ok=True)  # a fresh clone has no work folder yet
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     kept.write_text(recipe)
     return path

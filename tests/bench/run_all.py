@@ -29,6 +29,8 @@ def main() -> int:
         print(f"== {path.stem}", flush=True)
         spec = importlib.util.spec_from_file_location(path.stem, path)
         module = importlib.util.module_from_spec(spec)
+        # Registered before it runs, as an import would: dataclasses look their module up there.
+        sys.modules[path.stem] = module
         spec.loader.exec_module(module)
         module.main(options) if options else module.main()
         reports.append(path.stem.removeprefix("bench_"))
