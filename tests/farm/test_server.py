@@ -200,9 +200,10 @@ def test_a_killed_worker_is_replaced_and_its_task_completes(farm):
         # kill may hit a worker recycling or starting): a second change.
         r = httpx.put(f"{farm.base}{API}/lights/ceiling_light", json={"energy": 47.0})
         new = r.json()["light_key"]
-        answer = locate(farm).json()
-        wait_for(events, lambda e: e["type"] == "node_ready" and e["key"] == answer["leaf"]
-                 and e["light_key"] == new, timeout=180)
+        # Locate until the leaf is served fresh: on a cold store (this test alone) a locate
+        # queues the next node down its path, not the leaf.
+        answer, _ = walk_to_leaf(farm, events)
+    assert answer["served"]["light_key"] == new
     assert set(farm.worker_pids()).isdisjoint(killed)
     deadline = time.time() + 30
     while time.time() < deadline and metric(farm, "worker_restarts_total") < 1:

@@ -163,8 +163,8 @@ export class GIMapTree extends THREE.EventDispatcher {
   // (auto) calls it after the frames that follow the first GI; an app that updates the tree
   // itself calls it after drawing a frame.
   precompile(renderer, scene, camera, target = null) {
-    const twin = { ...this.variant, fades: !this.variant.fades };
-    const key = this.twinKey();
+    const twin = this.twin();
+    const key = variantKey(twin);
     if (!this.ready || this.disposed || this.precompiled.has(key)) return Promise.resolve();
     this.precompiled.add(variantKey(this.variant)); // the current one is compiled by now
     this.precompiled.add(key);
@@ -188,7 +188,10 @@ export class GIMapTree extends THREE.EventDispatcher {
     });
   }
 
-  twinKey() { return variantKey({ ...this.variant, fades: !this.variant.fades }); }
+  // The variant a fade switches to: the current one with its fades turned over.
+  twin() { return { ...this.variant, fades: !this.variant.fades }; }
+
+  twinKey() { return variantKey(this.twin()); }
 
   set view(name) {
     if (!(name in VIEWS)) throw new RangeError(`GI view ${name}: one of ${Object.keys(VIEWS).join(', ')}`);
