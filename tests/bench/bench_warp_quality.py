@@ -24,7 +24,7 @@ the camera itself. Methods side by side on the same maps:
 - three.js LightProbeGrid, the peer a web developer would pick today (its own table).
 
 SSIM and PSNR on Reinhard-tone-mapped images, of the GI term and of the composite
-albedo x (direct + GI).
+albedo x (direct + GI), over the pixels where the GI term is defined (:func:`scores`).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+from skimage.metrics import structural_similarity
 
 from addon.core import cube, octree as oct, warp
 from addon.core.octree import Octree
@@ -279,17 +279,35 @@ def forward_splat(ref, cam, positions=None):
     return img
 
 
+def gi_defined(frame) -> np.ndarray:
+    """(H, W) bool: the pixels where the ground truth's GI term is defined. Not where Cycles'
+    depth finds no surface: the sky, and glass it sees through (the classroom's windows; 4% of
+    its pixels), where no method has a point to warp, yet Cycles' GI pass holds the glass's
+    diffuse light. Not where the Diffuse Color is 0 (metal, clear glass: 1.3% of the
+    classroom's pixels): Cycles' light passes are divided by that colour and left 0 where it
+    is 0, while a warp gives the light arriving there, which the viewer multiplies by 0."""
+    return np.all(np.isfinite(frame["positions"]), -1) & np.any(frame["albedo"] > 0, -1)
+
+
 def scores(gi, frame):
-    gt_gi = frame["gi"]
+    """SSIM and PSNR of the GI term ``gi`` and of its composite against the ground truth's,
+    where the GI term is defined (gi_defined): both sides' GI are 0 elsewhere, and the SSIM map
+    and the squared error are averaged over the defined pixels alone. Before 23 December every
+    pixel counted: the classroom's windows and chrome cost every method alike (the blended
+    warp's walk GI 0.73 then, 0.82 now, on the same maps)."""
+    defined = gi_defined(frame)
+    keep = defined[..., None]
+    gi, gt_gi = np.where(keep, gi, 0.0), np.where(keep, frame["gi"], 0.0)
     comp = frame["albedo"] * (frame["direct"] + gi)
     gt_comp = frame["albedo"] * (frame["direct"] + gt_gi)
     out = {}
     for name, a, b in (("gi", gi, gt_gi), ("composite", comp, gt_comp)):
         ta, tb = tonemap(a).astype(np.float64) / 255, tonemap(b).astype(np.float64) / 255
-        out[f"ssim_{name}"] = structural_similarity(ta, tb, channel_axis=-1, data_range=1.0,
-                                                    win_size=7)
-        mse = np.mean((ta - tb) ** 2)
-        out[f"psnr_{name}"] = 100.0 if mse == 0 else peak_signal_noise_ratio(tb, ta, data_range=1.0)
+        _, ssim = structural_similarity(ta, tb, channel_axis=-1, data_range=1.0, win_size=7,
+                                        full=True)
+        out[f"ssim_{name}"] = float(ssim.mean(axis=-1)[defined].mean()) if defined.any() else 1.0
+        mse = np.mean((ta - tb)[defined] ** 2) if defined.any() else 0.0
+        out[f"psnr_{name}"] = 100.0 if mse == 0 else float(10 * np.log10(1.0 / mse))
     return out
 
 
@@ -668,8 +686,11 @@ def report(results: dict, out: Path = RESULTS) -> dict:
              "our maps hold (Diffuse Indirect, plus the world's and emitters' direct light where "
              "a scene has them). Node maps "
              f"{BAKE.resolution} px, {BAKE.samples} samples, denoised. SSIM of the GI term "
-             "(and of the composite albedo x (direct + GI)), Reinhard-tone-mapped; updates per "
-             "second = 1000 / latency. Run one scene: `tests/bench/run_all.py warp_quality "
+             "(and of the composite albedo x (direct + GI)), Reinhard-tone-mapped, over the "
+             "pixels where the GI term is defined: a surface Cycles' depth finds, with a "
+             "diffuse colour (since 23 December; before, every pixel counted, and the "
+             "classroom's windows, seen through, and its chrome cost every method alike); "
+             "updates per second = 1000 / latency. Run one scene: `tests/bench/run_all.py warp_quality "
              "--scene FILE.blend [--bounds BOX] --out DIR`.", "",
              "## Summary: at 4 updates/s (250 ms), deepest tree", ""]
     rows = []
