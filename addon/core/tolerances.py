@@ -95,5 +95,7 @@ WRAP_FLOOR = 0.0
 #: 0.5: classroom 0.719 -> 0.731, demo 0.9569 -> 0.9568, courtyard 0.9729 -> 0.9728; at 1 the
 #: demo and the courtyard lose 0.003 and 0.004. A cluttered room's corners seldom see P whole
 #: (27% of its pixels weigh less than 0.2): where they weigh little, the paper's references,
-#: depth-tested from nearer, are the better half.
+#: depth-tested from nearer, are the better half. Scored where the GI term is defined (23
+#: December), 0.2 / 0.5 / 1 give the classroom 0.804 / 0.822 / 0.832, the demo 0.9723 / 0.9719 /
+#: 0.9694 and the courtyard 0.9830 / 0.9823 / 0.9727: 0.5 still.
 FALLBACK_WEIGHT = 0.5
