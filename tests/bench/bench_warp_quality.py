@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from skimage.metrics import structural_similarity
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from addon.core import cube, octree as oct, warp
 from addon.core.octree import Octree
@@ -305,9 +305,11 @@ def scores(gi, frame):
         ta, tb = tonemap(a).astype(np.float64) / 255, tonemap(b).astype(np.float64) / 255
         _, ssim = structural_similarity(ta, tb, channel_axis=-1, data_range=1.0, win_size=7,
                                         full=True)
-        out[f"ssim_{name}"] = float(ssim.mean(axis=-1)[defined].mean()) if defined.any() else 1.0
-        mse = np.mean((ta - tb)[defined] ** 2) if defined.any() else 0.0
-        out[f"psnr_{name}"] = 100.0 if mse == 0 else float(10 * np.log10(1.0 / mse))
+        ta, tb, ssim = ta[defined], tb[defined], ssim[defined]
+        same = np.array_equal(ta, tb)  # nothing defined, or no difference
+        out[f"ssim_{name}"] = 1.0 if same else float(ssim.mean())
+        out[f"psnr_{name}"] = 100.0 if same else float(
+            peak_signal_noise_ratio(tb, ta, data_range=1.0))
     return out
 
 
