@@ -123,7 +123,13 @@ export interface GIMapTreeOptions {
   budgetBytes?: number;
   /** Decode maps in a worker, off the main thread (default true). */
   decodeInWorker?: boolean;
+  /** The GI's fraction of the frame's width and height, in (0, 1] (default DEFAULT_RESOLUTION):
+   *  below 1 a GI pass computes it into a smaller target and the materials upsample it. */
+  resolution?: number;
 }
+
+/** The GI's fraction of the frame's width and height unless an app says otherwise. */
+export const DEFAULT_RESOLUTION: number;
 
 export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   /** A farm (its address) or a published folder (`python -m farm publish`). */
@@ -144,6 +150,8 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   readonly residentBytes: number;
   mode: GIMode;
   view: GIView;
+  /** The GI's fraction of the frame's width and height, in (0, 1]; 1: at every fragment. */
+  resolution: number;
   /** Reflections of a --glossy tree (default true); false: the GI's rough-lobe term alone. */
   reflections: boolean;
   url(path: string | null): string | null;
@@ -153,6 +161,9 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   loadSky(): Promise<Mesh | null>;
   /** Per frame, from the camera the frame is rendered with (attach's auto mode does it). */
   update(camera: Camera, dt?: number): void;
+  /** The GI pass of a render (the patched materials start it before the first of them is
+   *  drawn; an app need not call it). */
+  renderGiPass(renderer: WebGLRenderer, scene: Object3D, camera: Camera): void;
   /** Compile the programs of the variant the next fade switches to (once per variant; attach's
    *  auto mode does it), for the render target the scene is drawn into (null: the canvas): call
    *  after drawing a frame. Resolves when the driver has them. */

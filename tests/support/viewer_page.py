@@ -3,6 +3,8 @@ the panel hidden, and screenshots taken once it has drawn a few more frames."""
 
 from __future__ import annotations
 
+import base64
+
 import cv2
 import numpy as np
 
@@ -36,3 +38,10 @@ def shot(page, frames: int = 3) -> np.ndarray:
     """A screenshot (BGR) once a change just made is drawn and the frame has settled."""
     settled(page, frames)
     return cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)
+
+
+def linear_frame(page, view: str = "final", mode: str = "warp") -> np.ndarray:
+    """The viewer's frame in linear light (viewer/src/readback.js), top row first, RGB."""
+    r = page.evaluate(f"window.__gimap.linearFrame({view!r}, {mode!r})")
+    a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
+    return a[::-1, :, :3].astype(np.float64)

@@ -2,7 +2,6 @@
 the canvas is the table's lookup of the linear frame, as numpy does it (addon/core/view_lut.py);
 a store without the table falls back to three.js's AgX."""
 
-import base64
 import shutil
 
 import cv2
@@ -11,15 +10,9 @@ import numpy as np
 
 from addon.core import view_lut
 from helpers import FarmServer
-from support.viewer_page import open_viewer, shot
+from support.viewer_page import linear_frame, open_viewer, shot
 
 VIEWPORT = {"width": 320, "height": 240}
-
-
-def linear_frame(page) -> np.ndarray:
-    r = page.evaluate("window.__gimap.linearFrame('final', 'warp')")
-    a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
-    return a[::-1, :, :3].astype(np.float64)  # top row first, as a screenshot
 
 
 def test_the_canvas_is_the_scene_view_transform_of_the_linear_frame(browser, cornell_store,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import ROOT
-from support.viewer_page import settled
+from support.viewer_page import linear_frame, settled
 
 EXPECTED = ROOT / "tests" / "viewer" / "expected"
 VIEWPORT = {"width": 480, "height": 320}
@@ -87,6 +87,29 @@ def test_a_fades_programs_are_compiled_before_the_first_fade(viewer):
     assert other > twin, counts  # the count does see a compile
 
 
+def test_the_gi_pass_gives_the_frame_the_gi_at_every_fragment_gives(viewer, artifacts):
+    """Below resolution 1 the GI comes from a GI pass into a smaller target, upsampled by the
+    frame's materials (viewer/src/gimap.js, material.js): the frame is the one the GI computed
+    at every fragment gives, to within what the upsample loses at the edges of surfaces."""
+    look_at_the_red_wall(viewer)
+    frames = {}
+    for r in (1, 0.5, 0.25):
+        viewer.evaluate(f"window.__gimap.setResolution({r})")
+        frames[r] = linear_frame(viewer)
+        if r < 1:
+            size = viewer.evaluate("[window.__gimap.gi.passTarget.width, window.__gimap.gi.passTarget.height]")
+            assert size == [round(VIEWPORT["width"] * r), round(VIEWPORT["height"] * r)]
+    off = linear_frame(viewer, mode="off")
+    full = frames[1]
+    tone = lambda f: np.clip(255 * (f / (1 + f)) ** (1 / 2.2), 0, 255).astype(np.uint8)  # noqa: E731
+    cv2.imwrite(str(artifacts / "gi_pass.png"), cv2.cvtColor(
+        np.hstack([tone(full), tone(frames[0.5]), tone(frames[0.25])]), cv2.COLOR_RGB2BGR))
+    error = {r: np.abs(frames[r] - full).mean() / full.mean() for r in (0.5, 0.25)}
+    gi_share = np.abs(full - off).mean() / full.mean()
+    assert gi_share > 0.2, gi_share  # the GI is a good part of the frame: the test can see it
+    assert error[0.5] < 0.01 and error[0.25] < 0.02, error
+
+
 def look_at_the_red_wall(page):
     """Camera inside the box looking at the red wall (Blender x = -1; three.js x = -1)."""
     page.evaluate("""(() => { const g = window.__gimap;
@@ -96,6 +119,8 @@ def look_at_the_red_wall(page):
 
 
 def test_debug_views_show_what_they_say(viewer, artifacts):
+    # The debug views show each fragment's own warp: the final frame too, to compare with.
+    viewer.evaluate("window.__gimap.setResolution(1)")
     look_at_the_red_wall(viewer)
     final = shot(viewer, artifacts / "viewer_red_wall_final.png").astype(float)
     views = {}

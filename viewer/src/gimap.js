@@ -12,11 +12,18 @@
 // indirect light: per fragment the blended warp of the nodes around it (DESIGN.md, "Warping in
 // the viewer"). Events: 'ready' (the first GI is on screen), 'nodeready' (a node the farm
 // rendered), 'lightschanged' (any visitor's light change, or a published state chosen).
+//
+// The GI is computed at `resolution` of the frame's pixels (default DEFAULT_RESOLUTION): in each
+// render of the scene, before its first patched material is drawn, a GI pass draws the scene
+// into a smaller target, and the frame's materials upsample it (material.js). The materials'
+// onBeforeRender starts it, so an app renders as it did. At 1 the materials compute the GI at
+// every fragment, as they do under the debug views.
 import * as THREE from 'three';
 
 import { GIClient, GPU_BUDGET_BYTES } from './gi/client.js';
 import { assignReflection, disposeShared, reflectionUniforms } from './gi/cubes.js';
-import { patchMaterial, reflectionsStale, takesGi, unpatchMaterial, variantKey } from './gi/material.js';
+import { PASSES, passTwin, patchMaterial, reflectionsStale, syncTwin, takesGi, unpatchMaterial,
+         variantKey } from './gi/material.js';
 import { FarmSource, folderUrl, StaticSource } from './gi/sources.js';
 import { VIEWS } from './shaders/gi_warp.glsl.js';
 import { skyBox } from './sky.js';
@@ -25,6 +32,10 @@ import { skyBox } from './sky.js';
 // single node (the paper's ranked references alone, the warp before the blend).
 export const MODES = { off: 0, copy: 1, warp: 2, 'single node': 3 };
 export { VIEWS };
+
+// The fraction of the frame's width and height the GI is computed at, unless an app says
+// otherwise (tests/bench/results/viewer.md measures its frame time and its error).
+export const DEFAULT_RESOLUTION = 0.25;
 
 const MANIFEST = 'gimap.json';
 
@@ -61,10 +72,20 @@ export async function loadManifest(url = './') {
   return { manifest, source: new StaticSource(base, manifest) };
 }
 
+// The view rays of a projection (material.js, giPlaneDepth): NDC xy' gives xy = xy' * (x, y) +
+// (z, w) of `into`, the ray's direction at view depth 1 (perspective; three's projection has
+// x_ndc = (P00 x + P20 z) / -z) or its origin (orthographic; x_ndc = P00 x + P30).
+export function passRay(projection, into) {
+  const e = projection.elements; // column-major: e[0] P00, e[5] P11, e[8] P20, e[9] P21, e[12] P30, e[13] P31
+  const perspective = e[15] === 0;
+  return into.set(1 / e[0], 1 / e[5], (perspective ? e[8] : -e[12]) / e[0], (perspective ? e[9] : -e[13]) / e[5]);
+}
+
 export class GIMapTree extends THREE.EventDispatcher {
   // url: a farm (its address) or a published folder; options.budgetBytes: GPU memory of the
   // resident nodes (default 8 MiB); options.decodeInWorker: decode maps off the main thread
-  // (default true).
+  // (default true); options.resolution: the GI's fraction of the frame's width and height
+  // (default DEFAULT_RESOLUTION; 1: at every fragment).
   static async load(url = './', options = {}) {
     const { manifest, source } = await loadManifest(url);
     const tree = new GIMapTree(manifest, source, options);
@@ -72,7 +93,8 @@ export class GIMapTree extends THREE.EventDispatcher {
     return tree;
   }
 
-  constructor(manifest, source, { budgetBytes = GPU_BUDGET_BYTES, decodeInWorker = true } = {}) {
+  constructor(manifest, source, { budgetBytes = GPU_BUDGET_BYTES, decodeInWorker = true,
+                                  resolution = DEFAULT_RESOLUTION } = {}) {
     super();
     this.manifest = manifest;
     this.source = source;
@@ -80,7 +102,9 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.space = this.client.space; // the one Blender <-> three.js conversion
     this.uniforms = { ...reflectionUniforms(), uGiView: { value: 0 },
                       uGiCamera: { value: new THREE.Vector3() },
-                      uGiToBlender: { value: new THREE.Matrix4().set(...this.space.inverseElements()) } };
+                      uGiToBlender: { value: new THREE.Matrix4().set(...this.space.inverseElements()) },
+                      uGiPass: { value: null }, uGiPassViewport: { value: new THREE.Vector4() },
+                      uGiRay: { value: new THREE.Vector4() } };
     Object.assign(this.uniforms, this.client.ensureResident(manifest.resolution).uniforms);
     const diagonal = Math.hypot(...manifest.bounds.max.map((v, a) => v - manifest.bounds.min[a]));
     this.uniforms.uGiReach.value = diagonal; // how far a reflected ray is marched
@@ -93,7 +117,15 @@ export class GIMapTree extends THREE.EventDispatcher {
     // once a node with a radiance cube is in use (a tree baked without --glossy never pays
     // for the march), fades while a node fades in, and the layers of a slot.
     this.variant = { mode: MODES.warp, reflections: false, fades: false,
-                     layers: this.client.resident.layers };
+                     layers: this.client.resident.layers, pass: PASSES.inline };
+    this.giResolution = 1;
+    this.passTarget = null; // the GI pass's target (renderGiPass)
+    this.passUnsupported = false; // no float colour buffer: the GI inline
+    this.passing = false; // inside the GI pass's render
+    this.passFrame = -1; // the renderer's frame count after the last GI pass
+    this.renderHooks = new Map(); // patched material -> its own onBeforeRender
+    this.twins = new Map(); // material -> its GI pass twin
+    this.resolution = resolution;
     this.wantReflections = true;
     this.precompiled = new Set(); // variantKey of each variant precompile has compiled
     this.ready = false;
@@ -134,6 +166,26 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.setVariant({ mode: MODES[name] });
   }
 
+  // The GI's fraction of the frame's width and height, in (0, 1]: below 1 a GI pass computes it
+  // and the materials upsample it.
+  set resolution(fraction) {
+    const r = Number(fraction);
+    if (!(r > 0 && r <= 1)) throw new RangeError(`GI resolution ${fraction}: a fraction in (0, 1]`);
+    this.giResolution = r;
+    this.setVariant({});
+  }
+
+  get resolution() { return this.giResolution; }
+
+  // The pass the materials compile: the GI pass's upsample where the resolution is below 1, GI
+  // is on, the final frame is viewed (the debug views show each fragment's own warp) and the
+  // renderer has a float colour buffer; else inline.
+  passFor(variant) {
+    const upsampled = this.giResolution < 1 && variant.mode !== MODES.off && !this.passUnsupported
+      && this.uniforms.uGiView.value === VIEWS.final;
+    return upsampled ? PASSES.upsampled : PASSES.inline;
+  }
+
   get mode() { return Object.keys(MODES).find((m) => MODES[m] === this.variant.mode); }
 
   // Reflections on glossy surfaces from the nodes' radiance cubes (default true); false: they
@@ -149,6 +201,7 @@ export class GIMapTree extends THREE.EventDispatcher {
   // the programs of the variants already met).
   setVariant(change) {
     const next = { ...this.variant, ...change };
+    next.pass = this.passFor(next);
     if (Object.keys(next).every((k) => next[k] === this.variant[k])) return;
     Object.assign(this.variant, next);
     for (const m of this.materials) m.needsUpdate = true;
@@ -175,8 +228,19 @@ export class GIMapTree extends THREE.EventDispatcher {
     const drawing = renderer.getRenderTarget();
     renderer.setRenderTarget(target);
     const compiled = renderer.compile(scene, camera);
+    const materials = [...this.materials];
+    if (this.variant.pass === PASSES.upsampled && this.passTarget) { // and the GI pass's twins
+      renderer.setRenderTarget(this.passTarget);
+      const restore = this.passMaterials(scene);
+      try {
+        for (const m of renderer.compile(scene, camera)) compiled.add(m);
+      } finally {
+        restore();
+      }
+      materials.push(...this.twins.values());
+    }
     renderer.setRenderTarget(drawing);
-    const programs = [...this.materials].filter((m) => compiled.has(m))
+    const programs = materials.filter((m) => compiled.has(m))
       .map((m) => renderer.properties.get(m).currentProgram).filter(Boolean);
     this.setVariant(kept);
     return new Promise((resolve) => {
@@ -196,6 +260,7 @@ export class GIMapTree extends THREE.EventDispatcher {
   set view(name) {
     if (!(name in VIEWS)) throw new RangeError(`GI view ${name}: one of ${Object.keys(VIEWS).join(', ')}`);
     this.uniforms.uGiView.value = VIEWS[name];
+    this.setVariant({});
   }
 
   get view() { return Object.keys(VIEWS).find((v) => VIEWS[v] === this.uniforms.uGiView.value); }
@@ -210,7 +275,10 @@ export class GIMapTree extends THREE.EventDispatcher {
       if (!o.isMesh) return;
       for (const m of Array.isArray(o.material) ? o.material : [o.material]) {
         if (patchMaterial(m, this.uniforms, this.variant)) {
-          if (!this.materials.has(m)) patched.push(m);
+          if (!this.materials.has(m)) {
+            patched.push(m);
+            this.hookGiPass(m);
+          }
           this.materials.add(m);
         } else if (m && !takesGi(m)) skipped.push({ material: m, mesh: o });
       }
@@ -218,6 +286,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     const previous = root.onBeforeRender;
     if (auto && root.isScene) {
       root.onBeforeRender = (renderer, scene, camera, ...rest) => {
+        if (this.passing) return; // the GI pass's own render
         previous.call(root, renderer, scene, camera, ...rest);
         this.update(camera);
         if (this.ready && !this.precompiled.has(this.twinKey())) {
@@ -228,6 +297,105 @@ export class GIMapTree extends THREE.EventDispatcher {
     }
     this.attached.push({ root, previous });
     return { patched, skipped };
+  }
+
+  // The GI pass starts from the first patched material drawn in a render (three's
+  // onBeforeRender, called before each draw; a nested render there is what three's Reflector
+  // does), once a render: renderer.info.render.frame counts renders, the pass's own included.
+  hookGiPass(material) {
+    const own = material.onBeforeRender;
+    this.renderHooks.set(material, own);
+    material.onBeforeRender = (renderer, scene, camera, ...rest) => {
+      own.call(material, renderer, scene, camera, ...rest);
+      if (!this.passing && renderer.info.render.frame !== this.passFrame) this.renderGiPass(renderer, scene, camera);
+    };
+  }
+
+  // The GI pass: the GI of `scene`'s surfaces seen from `camera` into a target `resolution`
+  // times the bound target's viewport, for the materials to upsample. Nothing to do where the
+  // GI is computed inline.
+  renderGiPass(renderer, scene, camera) {
+    if (this.disposed || this.variant.pass !== PASSES.upsampled) return;
+    if (renderer.xr.isPresenting || !this.passTargetFor(renderer)) return;
+    const viewport = renderer.getCurrentViewport(this.uniforms.uGiPassViewport.value);
+    const width = Math.max(1, Math.ceil(viewport.z * this.giResolution));
+    const height = Math.max(1, Math.ceil(viewport.w * this.giResolution));
+    if (this.passTarget.width !== width || this.passTarget.height !== height) this.passTarget.setSize(width, height);
+    const drawing = renderer.getRenderTarget();
+    const { shadowMap } = renderer;
+    const kept = { background: scene.background, autoClear: renderer.autoClear,
+                   shadowAuto: shadowMap.autoUpdate, shadowNeeds: shadowMap.needsUpdate,
+                   clearColor: renderer.getClearColor(new THREE.Color()), clearAlpha: renderer.getClearAlpha() };
+    const restore = this.passMaterials(scene);
+    // Depth 0 (alpha) where nothing is drawn; the shadow maps are the frame's to draw.
+    scene.background = null;
+    renderer.autoClear = false;
+    shadowMap.autoUpdate = false;
+    shadowMap.needsUpdate = false;
+    renderer.setClearColor(0x000000, 0);
+    this.passing = true;
+    try {
+      renderer.setRenderTarget(this.passTarget);
+      renderer.clear();
+      renderer.render(scene, camera);
+    } finally {
+      this.passing = false;
+      restore();
+      scene.background = kept.background;
+      renderer.autoClear = kept.autoClear;
+      shadowMap.autoUpdate = kept.shadowAuto;
+      shadowMap.needsUpdate = kept.shadowNeeds;
+      renderer.setClearColor(kept.clearColor, kept.clearAlpha);
+      renderer.setRenderTarget(drawing);
+      this.passFrame = renderer.info.render.frame;
+    }
+    this.uniforms.uGiPass.value = this.passTarget.texture;
+    passRay(camera.projectionMatrix, this.uniforms.uGiRay.value);
+  }
+
+  // The GI pass's target, made at the first pass: half float, or null (and the GI inline from
+  // then on) where the renderer cannot draw into float colour buffers.
+  passTargetFor(renderer) {
+    if (this.passTarget) return this.passTarget;
+    if (!renderer.extensions.has('EXT_color_buffer_float') && !renderer.extensions.has('EXT_color_buffer_half_float')) {
+      console.warn('gimap: no float colour buffer; the GI is computed at every fragment');
+      this.passUnsupported = true;
+      this.setVariant({});
+      return null;
+    }
+    this.passTarget = new THREE.WebGLRenderTarget(1, 1, {
+      type: THREE.HalfFloatType, minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
+      generateMipmaps: false, depthBuffer: true });
+    return this.passTarget;
+  }
+
+  // Gives scene's meshes their GI pass twins (their other materials draw depth, no colour);
+  // returns what puts the scene back as it was.
+  passMaterials(scene) {
+    const swapped = [];
+    const muted = new Set();
+    const twinOf = (m) => {
+      if (!this.materials.has(m)) {
+        if (m && m.colorWrite) muted.add(m);
+        return m;
+      }
+      let twin = this.twins.get(m);
+      if (!twin) {
+        twin = passTwin(m, this.uniforms, this.variant);
+        this.twins.set(m, twin);
+      }
+      return syncTwin(twin);
+    };
+    scene.traverseVisible((o) => {
+      if (!o.material) return;
+      swapped.push([o, o.material]);
+      o.material = Array.isArray(o.material) ? o.material.map(twinOf) : twinOf(o.material);
+    });
+    for (const m of muted) m.colorWrite = false;
+    return () => {
+      for (const [o, m] of swapped) o.material = m;
+      for (const m of muted) m.colorWrite = true;
+    };
   }
 
   // The world's sky as a background box (null when the world is dark); reflected rays that
@@ -301,7 +469,13 @@ export class GIMapTree extends THREE.EventDispatcher {
       unpatchMaterial(m);
       m.dispose();
     }
+    for (const [m, own] of this.renderHooks) m.onBeforeRender = own;
+    this.renderHooks.clear();
     this.materials.clear();
+    for (const twin of this.twins.values()) twin.dispose();
+    this.twins.clear();
+    if (this.passTarget) this.passTarget.dispose();
+    this.passTarget = null;
     for (const { root, previous } of this.attached) root.onBeforeRender = previous;
     this.attached = [];
     if (this.sky) {

@@ -53,7 +53,9 @@ function patchDirectLight(material) {
 
 async function main() {
   let lightsVersion = 0; // counts light changes (the frame's signature below)
-  const gi = await GIMapTree.load('./'); // a farm here, or a published folder
+  // ?resolution=: the GI's fraction of the frame's width and height (gimap.js; default its own).
+  const asked = new URLSearchParams(window.location.search).get('resolution');
+  const gi = await GIMapTree.load('./', asked ? { resolution: Number(asked) } : {}); // a farm, or a published folder
   mark('manifest');
   const { manifest, client, space } = gi;
   const giUniforms = gi.uniforms;
@@ -151,6 +153,7 @@ async function main() {
   const gui = new GUI({ title: 'GI Map Tree' });
   gui.add(state, 'view', Object.keys(VIEWS)).onChange((v) => { gi.view = v; });
   gui.add(state, 'mode', Object.keys(MODES)).name('GI').onChange((v) => { gi.mode = v; });
+  gui.add(gi, 'resolution', [1, 0.5, 0.25]).name('GI resolution');
   // A published folder holds its light states' GI: choosing one is a light change here.
   if (gi.lightKeys.length > 1) {
     state.lightState = gi.lightKey;
@@ -226,6 +229,7 @@ async function main() {
   client.onLights(showFarmLights);
   hooks.setMode = (m) => { state.mode = m; gi.mode = m; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   hooks.setView = (v) => { state.view = v; gi.view = v; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
+  hooks.setResolution = (r) => { gi.resolution = r; gui.controllersRecursive().forEach((c) => c.updateDisplay()); };
   for (const [name, params] of Object.entries(manifest.lights)) {
     const folder = gui.addFolder(`light: ${name}`);
     const p = { x: params.location[0], y: params.location[1], z: params.location[2],
@@ -282,7 +286,7 @@ async function main() {
 
   // What a frame shows: when any of it changes, the mean at rest starts again.
   const signature = () => [camera.matrixWorld.elements, camera.projectionMatrix.elements,
-                           gi.mode, giUniforms.uGiView.value, client.fade,
+                           gi.mode, gi.resolution, giUniforms.uGiView.value, client.fade,
                            client.current && client.current.url, client.cellsVersion, lightsVersion,
                            gi.reflections].join();
   // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
@@ -353,11 +357,11 @@ async function main() {
     };
     // Benchmarks: the frame in linear light (readback.js) in a view and GI mode.
     hooks.linearFrame = (view = 'final', mode = 'warp') => {
-      const kept = [giUniforms.uGiView.value, gi.mode];
-      giUniforms.uGiView.value = VIEWS[view];
+      const kept = [gi.view, gi.mode];
+      gi.view = view;
       gi.mode = mode;
       const frame = linearFrame(renderer, scene, camera);
-      [giUniforms.uGiView.value, gi.mode] = kept;
+      [gi.view, gi.mode] = kept;
       return frame;
     };
   }

@@ -11,12 +11,24 @@
 // frame took 7.6 s, against 0.72 s with the mode compiled in (0.68 s for three.js's stock
 // materials). For the same reason the reflection march is compiled only into the materials
 // that may show it (mayReflect): a matte material never runs it.
+//
+// The GI pass (the variant's pass; gimap.js, `resolution` below 1): the GI is computed at a
+// fraction of the frame's pixels, by twins of the materials (passTwin) drawn into a smaller
+// target, and the frame's materials take it from there (giUpsample): the GI's code then runs
+// at a quarter of the frame's pixels or fewer. The GI maps' texels are coarse (32 px a cube
+// face for a room), so the GI seldom changes within a few of the frame's pixels. Where it does,
+// at the edges of surfaces, the upsample keeps the GI of the fragment's own surface (its
+// plane), as a joint bilateral upsample keeps that of its depth.
 import * as THREE from 'three';
 
 import { functions } from '../shaders/gi_warp.glsl.js';
 
 const VERTEX_COMMON = 'out vec3 vGiWorld;';
 const VERTEX_PROJECT = 'vGiWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;';
+// The upsample's depth test: a GI pass texel is the fragment's own surface where its depth is
+// within this fraction of the depth the fragment's plane has along that texel's ray.
+export const UPSAMPLE_DEPTH_TOL = 0.01;
+
 const FRAGMENT_COMMON = `in vec3 vGiWorld;
 uniform int uGiView, uGiReflSlot;
 uniform vec3 uGiCamera;
@@ -24,12 +36,62 @@ uniform mat4 uGiToBlender;
 uniform sampler2D uGiRefl, uGiSky;
 uniform float uGiReach, uGiSkyN;
 uniform bool uGiHasRefl, uGiHasSky;
-${functions}`;
+${functions}
+#if GI_PASS == 2
+uniform highp sampler2D uGiPass;  // the GI pass: rgb the GI, a the view depth (0: nothing drawn)
+uniform vec4 uGiPassViewport;     // the frame's viewport (x, y, width, height), in its pixels
+uniform vec4 uGiRay;              // view rays from NDC (gimap.js, passRay)
+
+// The view depth at which the ray through NDC xy' meets the plane dot(nv, X) = plane; xy is
+// xy' * uGiRay.xy + uGiRay.zw: the ray t (xy, -1) from the eye (perspective), or (xy, 0) - t z
+// (orthographic).
+float giPlaneDepth(vec3 nv, float plane, vec2 xy) {
+  float across = isOrthographic ? -nv.z : dot(nv, vec3(xy, -1.0));
+  float along = isOrthographic ? plane - dot(nv.xy, xy) : plane;
+  return abs(across) > 1e-20 ? along / across : 1e30;
+}
+
+// One texel of the upsample: kept (its bilinear weight) where its depth is on the plane; the
+// nearest to the plane so far in case none is.
+void giUpsampleTap(ivec2 at, vec2 xy, float bilinear, vec3 nv, float plane, float tol,
+                   inout vec3 total, inout float weight, inout vec3 nearest, inout float nearestErr) {
+  vec4 s = texelFetch(uGiPass, at, 0);
+  float err = s.a > 0.0 ? abs(s.a - giPlaneDepth(nv, plane, xy)) : 1e30;
+  float w = err <= tol ? bilinear : 0.0;
+  total += w * s.rgb;
+  weight += w;
+  if (err < nearestErr) { nearestErr = err; nearest = s.rgb; }
+}
+
+// The GI at the fragment from the GI pass (frag: gl_FragCoord.xy; view: the fragment's view-space
+// position; nv: its geometric normal, view space). Of the pass's four texels around it
+// (bilinear weights), those on the fragment's plane: each texel's depth against the depth the
+// plane has along that texel's own ray, within UPSAMPLE_DEPTH_TOL of it (a slanted floor keeps
+// its texels; a chair in front of a wall does not lend the wall its GI). Where none is, the
+// texel nearest to the plane (a surface narrower than the pass's texels).
+vec3 giUpsample(vec2 frag, vec3 view, vec3 nv) {
+  vec2 size = vec2(textureSize(uGiPass, 0));
+  vec2 p = (frag - uGiPassViewport.xy) / uGiPassViewport.zw * size - 0.5;
+  vec2 b = floor(p);
+  vec2 f = p - b, g = 1.0 - f;
+  ivec2 last = ivec2(size) - 1;
+  ivec2 lo = clamp(ivec2(b), ivec2(0), last), hi = clamp(ivec2(b) + 1, ivec2(0), last);
+  vec2 xy0 = ((vec2(lo) + 0.5) / size * 2.0 - 1.0) * uGiRay.xy + uGiRay.zw;
+  vec2 xy1 = ((vec2(hi) + 0.5) / size * 2.0 - 1.0) * uGiRay.xy + uGiRay.zw;
+  float plane = dot(nv, view), tol = ${UPSAMPLE_DEPTH_TOL.toFixed(6)} * -view.z;
+  vec3 total = vec3(0.0), nearest = vec3(0.0);
+  float weight = 0.0, nearestErr = 1e30;
+  giUpsampleTap(lo, xy0, g.x * g.y, nv, plane, tol, total, weight, nearest, nearestErr);
+  giUpsampleTap(ivec2(hi.x, lo.y), vec2(xy1.x, xy0.y), f.x * g.y, nv, plane, tol, total, weight, nearest, nearestErr);
+  giUpsampleTap(ivec2(lo.x, hi.y), vec2(xy0.x, xy1.y), g.x * f.y, nv, plane, tol, total, weight, nearest, nearestErr);
+  giUpsampleTap(hi, xy1, f.x * f.y, nv, plane, tol, total, weight, nearest, nearestErr);
+  return weight > 0.0 ? total / weight : nearest;
+}
+#endif`;
 // GI at P in the variant's mode (GI_MODE: MODES in gimap.js; the blend's wrap term wants the
 // surface's normal in Blender space: three's normal (view space, after normal maps), back to
 // world, then the manifest's matrix).
-const FRAGMENT_LIGHTS = `
-vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
+const GI_TERM = `
 #if GI_MODE != 0
 vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world
 #endif
@@ -40,6 +102,27 @@ if (uGiBlendOn || uGiRefCount > 0) giA = giAt(giP, giNormal);
 if (uGiRefCount > 0) giA = giWarp(giP, uGiRefCount, true, uGiRefSlots);
 #elif GI_MODE == 1
 if (uGiRefCount > 0) giA = vec4(giCopy(uGiRefSlots.x, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, giP), 0.0);
+#endif
+`;
+// The GI pass's fragment (GI_PASS 1): the GI term and the view depth, as soon as the normal is
+// known (after three's normal maps), and none of the lighting after it.
+const FRAGMENT_PASS = `
+#if GI_PASS == 1
+{
+  vec4 giA = vec4(0.0);
+${GI_TERM}
+  gl_FragColor = vec4(giA.rgb, vViewPosition.z);
+  return;
+}
+#endif
+`;
+const FRAGMENT_LIGHTS = `
+vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
+#if GI_PASS == 2 && GI_MODE != 0
+vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world (reflections)
+giA = vec4(giUpsample(gl_FragCoord.xy, -vViewPosition, geometryNormal), 5.0);
+#else
+${GI_TERM}
 #endif
 // Reflections from the node's radiance cube, into three.js's own indirect specular (its
 // Fresnel and roughness terms), where the specular lobe is worth a march; a rougher lobe sees
@@ -67,7 +150,8 @@ const FRAGMENT_OPAQUE = 'if (uGiView != 0) gl_FragColor.rgb = giDebugView(uGiVie
 // The anchors the patch needs, in every three.js release the package supports.
 export const ANCHORS = {
   vertex: ['#include <common>', '#include <project_vertex>'],
-  fragment: ['#include <common>', '#include <lights_fragment_end>', '#include <opaque_fragment>'],
+  fragment: ['#include <common>', '#include <normal_fragment_maps>', '#include <lights_fragment_end>',
+             '#include <opaque_fragment>'],
 };
 
 function fnv1a(text) {
@@ -81,18 +165,23 @@ function fnv1a(text) {
 
 // What changes the patched shader: its code. The program cache key is made of it.
 export const PATCH_KEY = `gimap-${fnv1a([VERTEX_COMMON, VERTEX_PROJECT, FRAGMENT_COMMON,
-                                         FRAGMENT_LIGHTS, FRAGMENT_OPAQUE].join('\n'))}`;
+                                         FRAGMENT_PASS, FRAGMENT_LIGHTS, FRAGMENT_OPAQUE].join('\n'))}`;
 
 // A variant of the patch: the GI mode (MODES in gimap.js: 0 off, 1 copy, 2 warp, 3 single
 // node), whether reflections are drawn, whether a node is fading in (the second sample a fade
-// takes) and the texture layers a slot holds (1 + the GI bases). Its defines and its part of
-// the program key.
-const variantValues = ({ mode, reflections, fades, layers }) => ({
+// takes), the texture layers a slot holds (1 + the GI bases) and the pass (PASSES). Its
+// defines and its part of the program key.
+const variantValues = ({ mode, reflections, fades, layers, pass }) => ({
   GI_MODE: mode | 0, GI_REFLECT: reflections ? 1 : 0, GI_FADE: fades ? 1 : 0,
-  GI_LAYERS: Math.max(1, layers | 0) });
+  GI_LAYERS: Math.max(1, layers | 0), GI_PASS: pass | 0 });
 export const variantDefines = (variant) => Object.entries(variantValues(variant))
   .map(([name, value]) => `#define ${name} ${value}`).join('\n');
 export const variantKey = (variant) => Object.values(variantValues(variant)).join('.');
+
+// The passes a material's program is compiled for: the GI computed at each fragment (inline),
+// the GI pass's twin (it writes the GI and the depth), the frame's material taking the GI from
+// the GI pass (upsampled).
+export const PASSES = { inline: 0, gi: 1, upsampled: 2 };
 
 function insertAfter(source, anchor, code, stage) {
   const at = source.indexOf(anchor);
@@ -117,6 +206,7 @@ export function patchShader(shader, uniforms, variant) {
   const at = f.indexOf(end);
   if (at < 0) throw new Error(`gimap: the fragment shader has no "${end}"`);
   f = `${f.slice(0, at)}${FRAGMENT_LIGHTS}${f.slice(at)}`;
+  f = insertAfter(f, '#include <normal_fragment_maps>', FRAGMENT_PASS, 'fragment');
   f = insertAfter(f, '#include <opaque_fragment>', FRAGMENT_OPAQUE, 'fragment');
   shader.vertexShader = v;
   shader.fragmentShader = f;
@@ -132,9 +222,17 @@ export const takesGi = (material) => Boolean(material && material.isMeshStandard
 export const mayReflect = (material) => material.metalness > 0.01 || material.roughness < 0.5
   || Boolean(material.roughnessMap);
 
-// The variant a material compiles: the tree's, its reflections only where they may show.
-const materialVariant = (material, variant) => (
-  { ...variant, reflections: Boolean(variant.reflections) && mayReflect(material) });
+// Whether a material's GI may come from the GI pass: an opaque one. The pass draws opaque
+// surfaces; a transparent or transmissive one is drawn over them and computes its GI inline.
+export const takesPass = (material) => !material.transparent && !(material.transmission > 0);
+
+// The variant a material compiles: the tree's, its reflections only where they may show, the
+// upsample only where the GI pass draws the material's surface; `pass` forces a pass (a twin's).
+const materialVariant = (material, variant, pass = null) => ({
+  ...variant,
+  reflections: Boolean(variant.reflections) && mayReflect(material),
+  pass: pass ?? (variant.pass === PASSES.upsampled && !takesPass(material) ? PASSES.inline : variant.pass | 0),
+});
 
 // Whether a material's reflections were keyed for other values than it now has (an app made a
 // matte material glossy, or the reverse): it then needs a new program (needsUpdate).
@@ -145,8 +243,9 @@ export const reflectionsStale = (material) => {
 
 // Patch one material (once); returns whether it takes the GI. Its own onBeforeCompile runs
 // first, then the GI's; unpatchMaterial puts back what it had. `variant` ({mode, reflections,
-// fades, layers}) is read at each compile: after changing it, set the material's needsUpdate.
-export function patchMaterial(material, uniforms, variant) {
+// fades, layers, pass}) is read at each compile: after changing it, set the material's
+// needsUpdate. `pass`: the pass it always compiles (the GI pass's twins), else the variant's.
+export function patchMaterial(material, uniforms, variant, pass = null) {
   if (!takesGi(material)) return false;
   if (material.userData.gimap) return true;
   const previous = material.onBeforeCompile;
@@ -157,12 +256,12 @@ export function patchMaterial(material, uniforms, variant) {
   material.userData.gimap = { previous, previousKey };
   material.onBeforeCompile = function onBeforeCompile(shader, renderer) {
     previous.call(this, shader, renderer);
-    patchShader(shader, uniforms, materialVariant(material, variant));
+    patchShader(shader, uniforms, materialVariant(material, variant, pass));
   };
   // three asks for the key at each program change; what it keyed is kept for reflectionsStale.
   material.customProgramCacheKey = () => {
     material.userData.gimap.reflects = mayReflect(material);
-    return `${ownKey()}|${PATCH_KEY}|${variantKey(materialVariant(material, variant))}`;
+    return `${ownKey()}|${PATCH_KEY}|${variantKey(materialVariant(material, variant, pass))}`;
   };
   material.needsUpdate = true;
   return true;
@@ -175,4 +274,45 @@ export function unpatchMaterial(material) {
   material.customProgramCacheKey = kept.previousKey;
   delete material.userData.gimap;
   material.needsUpdate = true;
+}
+
+// What the GI pass takes from a material at every frame: what three reads as uniforms or
+// render state (an app may change it without needsUpdate) and that moves or cuts out the
+// surface the pass sees. What needs a new program comes with the material's version (passTwin).
+const LIVE = ['side', 'opacity', 'alphaTest', 'colorWrite', 'depthTest', 'depthWrite', 'wireframe',
+              'polygonOffset', 'polygonOffsetFactor', 'polygonOffsetUnits', 'clippingPlanes',
+              'clipIntersection', 'map', 'alphaMap', 'normalMap', 'bumpMap', 'bumpScale',
+              'displacementMap', 'displacementScale', 'displacementBias'];
+
+// The GI pass's twin of a patched material: a copy compiled for the GI pass (its GI and depth),
+// with the material's own onBeforeCompile (an app's vertex animation moves the twin alike).
+export function passTwin(material, uniforms, variant) {
+  const kept = material.userData.gimap;
+  const twin = material.clone();
+  twin.userData = {};
+  twin.onBeforeCompile = kept.previous;
+  twin.customProgramCacheKey = kept.previousKey;
+  patchMaterial(twin, uniforms, variant, PASSES.gi);
+  twin.userData.gimap.source = material;
+  twin.userData.gimap.version = material.version;
+  return twin;
+}
+
+// Brings a twin up to its material before a GI pass: all of it when the material's version
+// moved (a change that needs a program: the twin then makes its own), else what LIVE lists.
+// A transparent or transmissive material's twin is not drawn (takesPass).
+export function syncTwin(twin) {
+  const own = twin.userData;
+  const source = own.gimap.source;
+  if (source.version !== own.gimap.version) {
+    twin.copy(source);
+    twin.userData = own;
+    own.gimap.version = source.version;
+    twin.needsUpdate = true;
+  } else {
+    for (const k of LIVE) twin[k] = source[k];
+    if (source.normalScale) twin.normalScale.copy(source.normalScale);
+  }
+  twin.visible = source.visible && takesPass(source);
+  return twin;
 }
