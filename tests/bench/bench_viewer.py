@@ -1,4 +1,6 @@
 """Viewer: frame time with GI warping against GI off (same browser run, ratio) at 1280 x 720,
+with the GI computed at each resolution of the GI pass (viewer/src/gimap.js) and what each
+costs the frame against the GI at every fragment (SSIM, mean error),
 the time from a node-ready event to the first frame that uses the node, and the time to the
 first lit frame and to the first GI frame on the demo and on the classroom (a real scene:
 "Japanese Classroom" by NovaZeeke, CC-BY 3.0, see ../shared/scenes/README.md).
@@ -16,13 +18,17 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 
 from playwright.sync_api import sync_playwright
 
 from common import WORK, in_order, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+from support.viewer_page import linear_frame
 
 ROUNDS, FRAMES = 4, 5
+#: The GI pass's resolutions timed (1: the GI at every fragment, no pass).
+RESOLUTIONS = (1, 0.5, 0.25)
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
 #: A small prebake (the root, the camera's path and its rings): the first map is what is
 #: measured.
@@ -54,6 +60,7 @@ def first_frames(name: str, blend: Path) -> dict:
         if name == "classroom":
             page.set_viewport_size({"width": 1280, "height": 720})
             page.evaluate(f"({SET_POSE})({json.dumps(pose)})")  # back to the scene camera
+            timing["resolution_error"] = resolution_error(page)
             timing["frames"] = frame_times(page, ROOM_ROUNDS, ROOM_FRAMES)
         browser.close()
     timing["glb_bytes"] = (store / "scene.glb").stat().st_size
@@ -77,21 +84,47 @@ STOCK_MATERIALS = """() => { window.__gimap.scene.traverse((o) => {
 
 
 def frame_times(page, rounds: int, frames: int) -> dict:
-    """Milliseconds a frame, per round: GI warp and GI off alternating (so drift in the
-    machine's speed hits both alike), then the stock three.js materials. The viewer's materials
-    do not come back after the stock round: call it last on a page."""
-    times = {"warp": [], "off": []}
+    """Milliseconds a frame, per round: GI warp at each of RESOLUTIONS and GI off alternating
+    (so drift in the machine's speed hits all alike), then the stock three.js materials;
+    "warp" is the library's default resolution. The viewer's materials do not come back after
+    the stock round: call it last on a page."""
+    default = page.evaluate("window.__gimap.gi.resolution")
+    times = {f"warp@{r}": [] for r in RESOLUTIONS} | {"off": []}
     for _ in range(rounds):
-        for mode in ("warp", "off"):
+        for key in times:
+            mode, _, r = key.partition("@")
             # A frame at rest, not one while a node fades in (whose variant samples twice).
             page.wait_for_function(NO_FADE, timeout=120000)
             page.evaluate(f"window.__gimap.setMode('{mode}')")
+            page.evaluate(f"window.__gimap.setResolution({r or default})")
             page.evaluate("window.__gimap.timeFrames(1)")
-            times[mode].append(page.evaluate(f"window.__gimap.timeFrames({frames})"))
+            times[key].append(page.evaluate(f"window.__gimap.timeFrames({frames})"))
+    page.evaluate(f"window.__gimap.setResolution({default})")
+    times["warp"] = times[f"warp@{default}"]
+    times["default_resolution"] = default
     page.evaluate(STOCK_MATERIALS)
     page.evaluate("window.__gimap.timeFrames(1)")  # compiles the stock programs
     times["stock"] = [page.evaluate(f"window.__gimap.timeFrames({frames})") for _ in range(rounds)]
     return times
+
+
+def resolution_error(page) -> dict:
+    """What the GI pass at each of RESOLUTIONS costs the frame: its linear frame against the one
+    with the GI at every fragment, SSIM of their grey (each tone-mapped x / (1 + x), gamma 2.2)
+    and the mean absolute difference over the mean."""
+    from skimage.metrics import structural_similarity
+    default = page.evaluate("window.__gimap.gi.resolution")
+    page.wait_for_function(NO_FADE, timeout=120000)
+    frames = {}
+    for r in RESOLUTIONS:
+        page.evaluate(f"window.__gimap.setResolution({r})")
+        frames[r] = linear_frame(page)
+    page.evaluate(f"window.__gimap.setResolution({default})")
+    grey = lambda f: (np.clip(f / (1 + f), 0, 1) ** (1 / 2.2)) @ [0.2126, 0.7152, 0.0722]  # noqa: E731
+    full = frames[RESOLUTIONS[0]]
+    return {str(r): {"ssim": float(structural_similarity(grey(full), grey(frames[r]), data_range=1.0)),
+                     "error": float(np.abs(frames[r] - full).mean() / full.mean())}
+            for r in RESOLUTIONS[1:]}
 
 
 #: The camera's position and orbit target (three.js space), and setting them again.
@@ -185,6 +218,7 @@ def main() -> dict:
         # Cold store: the root, then each level down to the leaf, is rendered on demand.
         page.wait_for_function("window.__gimap.client.current.level === 2", timeout=180000)
         upgrades = page.evaluate("window.__gimap.client.upgrades")
+        errors = resolution_error(page)
         times = frame_times(page, ROUNDS, FRAMES)
         browser.close()
     firsts = {"demo": first_frames("demo", _demo_blend())}
@@ -193,7 +227,7 @@ def main() -> dict:
     warp, off = statistics.median(times["warp"]), statistics.median(times["off"])
     stock = statistics.median(times["stock"])
     result = {"frame_ms": {"warp": warp, "off": off, "stock": stock}, "ratio": warp / off,
-              "ratio_stock": warp / stock,
+              "ratio_stock": warp / stock, "resolution_error": errors,
               "rounds": times, "upgrades": upgrades, "first_frames": firsts}
     write("viewer", result, report(result))
     return result
@@ -201,13 +235,14 @@ def main() -> dict:
 
 def room_frames(firsts: dict) -> list[str]:
     """The classroom's frame times (first_frames' "frames"), where the run timed them."""
-    rows = []
+    rows, rows_res = [], []
     for name, t in firsts.items():
         if "frames" not in t:
             continue
         warp, off, stock = (statistics.median(t["frames"][k]) for k in ("warp", "off", "stock"))
         rows.append([name, f"{warp:.0f} ms", f"{off:.0f} ms", f"{stock:.0f} ms",
                      f"{warp / off:.2f}", f"{warp / stock:.2f}"])
+        rows_res.append([name, *resolution_cells(t["frames"], t.get("resolution_error"))])
     if not rows:
         return []
     return [f"A real room, timed the same way after its walk (median of {ROOM_ROUNDS} rounds of "
@@ -216,7 +251,25 @@ def room_frames(firsts: dict) -> list[str]:
             "reflection march compiled in (viewer/src/gi/material.js, mayReflect); the "
             "classroom's desks, window frames and floor have one.", "",
             *table(["scene", "warp", "GI off", "stock three.js", "warp / off", "warp / stock"],
-                   rows), ""]
+                   rows), "", "Its frame at each resolution of the GI pass:", "",
+            *table(["scene", *resolution_header()], rows_res), ""]
+
+
+def resolution_header() -> list[str]:
+    return [f"warp / off at {r}" for r in RESOLUTIONS] + [
+        f"SSIM, error against 1, at {r}" for r in RESOLUTIONS[1:]]
+
+
+def resolution_cells(times: dict, errors: dict | None) -> list[str]:
+    """Each resolution's frame time over GI off, then what it costs the frame (resolution_error)."""
+    if "warp@1" not in times:  # a run from before the GI pass
+        return ["-"] * (2 * len(RESOLUTIONS) - 1)
+    off = statistics.median(times["off"])
+    cells = [f"{statistics.median(times[f'warp@{r}']) / off:.2f}" for r in RESOLUTIONS]
+    for r in RESOLUTIONS[1:]:
+        e = (errors or {}).get(str(r))
+        cells.append(f"{e['ssim']:.4f}, {100 * e['error']:.2f}%" if e else "-")
+    return cells
 
 
 def report(result: dict) -> list[str]:
@@ -231,12 +284,19 @@ def report(result: dict) -> list[str]:
                    f"{t['firstMap']:.0f}", f"{t['firstGi']:.0f}"] for name, t in firsts.items()]
     lines = ["# Viewer", "",
              "Headless Chromium, WebGL2 on SwiftShader (CPU rendering), 1280 x 720, the Cornell "
-             f"box; median of {ROUNDS} alternating rounds of {FRAMES} frames (warp, off), then "
+             f"box; median of {ROUNDS} alternating rounds of {FRAMES} frames (the warp at each "
+             "resolution, GI off), then "
              f"{ROUNDS} rounds with the stock three.js materials in place of the viewer's: the "
              "frame a three.js app draws without this library. Each GI mode is compiled into the "
              "materials' programs (viewer/src/gi/material.js), so \"GI off\" is three.js's "
              "shading with the viewer's soft shadows; the frames are timed with no node fading "
-             "in (a fade compiles a second sample a corner in).", "",
+             "in (a fade compiles a second sample a corner in). The GI is computed at "
+             f"{result['rounds'].get('default_resolution', 1)} of the frame's width and height "
+             "(the library's default: a GI pass into a smaller target, upsampled by the "
+             "materials, viewer/src/gimap.js); the second table times each resolution in the "
+             "same rounds, and gives what it costs the frame against the GI computed at every "
+             "fragment (resolution 1): SSIM of the two frames' grey and their mean absolute "
+             "difference over the mean.", "",
              *table(["measure", "value"], [
                  ["frame time, GI warp", f"{warp:.0f} ms"],
                  ["frame time, GI off (the viewer's shader, its GI mode off)", f"{off:.0f} ms"],
@@ -246,6 +306,8 @@ def report(result: dict) -> list[str]:
                  ["node-ready event to upgraded frame",
                   ", ".join(f"node {u['key']}: {u['ms']:.0f} ms" for u in upgrades) or "none seen"],
              ]), "",
+             *table(["scene", *resolution_header()],
+                    [["Cornell box", *resolution_cells(result["rounds"], result.get("resolution_error"))]]), "",
              *room_frames(firsts),
              "## Time to the first frame", "",
              "A fresh browser at 1280 x 720, milliseconds from navigation start: the manifest, "
