@@ -125,6 +125,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.passFrame = -1; // the renderer's frame count after the last GI pass
     this.renderHooks = new Map(); // patched material -> its own onBeforeRender
     this.twins = new Map(); // material -> its GI pass twin
+    this.keptClear = new THREE.Color(); // the app's clear colour, kept over a GI pass
     this.resolution = resolution;
     this.wantReflections = true;
     this.precompiled = new Set(); // variantKey of each variant precompile has compiled
@@ -325,7 +326,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     const { shadowMap } = renderer;
     const kept = { background: scene.background, autoClear: renderer.autoClear,
                    shadowAuto: shadowMap.autoUpdate, shadowNeeds: shadowMap.needsUpdate,
-                   clearColor: renderer.getClearColor(new THREE.Color()), clearAlpha: renderer.getClearAlpha() };
+                   clearColor: renderer.getClearColor(this.keptClear), clearAlpha: renderer.getClearAlpha() };
     const restore = this.passMaterials(scene);
     // Depth 0 (alpha) where nothing is drawn; the shadow maps are the frame's to draw.
     scene.background = null;

@@ -120,7 +120,8 @@ const FRAGMENT_LIGHTS = `
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 #if GI_PASS == 2 && GI_MODE != 0
 vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world (reflections)
-giA = vec4(giUpsample(gl_FragCoord.xy, -vViewPosition, geometryNormal), 5.0);
+// The plane is the surface's own, before normal maps (three's nonPerturbedNormal).
+giA = vec4(giUpsample(gl_FragCoord.xy, -vViewPosition, nonPerturbedNormal), 5.0);
 #else
 ${GI_TERM}
 #endif
