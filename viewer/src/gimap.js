@@ -115,7 +115,8 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.lastPosition = null;
     // What the materials' GI programs are compiled for (material.js): the mode, reflections
     // once a node with a radiance cube is in use (a tree baked without --glossy never pays
-    // for the march), fades while a node fades in, and the layers of a slot.
+    // for the march), fades while a node fades in, the layers of a slot, and the pass
+    // (passFor: the GI pass's upsample below resolution 1).
     this.variant = { mode: MODES.warp, reflections: false, fades: false,
                      layers: this.client.resident.layers, pass: PASSES.inline };
     this.giResolution = 1;
