@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import ROOT
+from support.preview import tonemap
 from support.viewer_page import linear_frame, settled
 
 EXPECTED = ROOT / "tests" / "viewer" / "expected"
@@ -101,9 +102,8 @@ def test_the_gi_pass_gives_the_frame_the_gi_at_every_fragment_gives(viewer, arti
             assert size == [round(VIEWPORT["width"] * r), round(VIEWPORT["height"] * r)]
     off = linear_frame(viewer, mode="off")
     full = frames[1]
-    tone = lambda f: np.clip(255 * (f / (1 + f)) ** (1 / 2.2), 0, 255).astype(np.uint8)  # noqa: E731
     cv2.imwrite(str(artifacts / "gi_pass.png"), cv2.cvtColor(
-        np.hstack([tone(full), tone(frames[0.5]), tone(frames[0.25])]), cv2.COLOR_RGB2BGR))
+        np.hstack([tonemap(full), tonemap(frames[0.5]), tonemap(frames[0.25])]), cv2.COLOR_RGB2BGR))
     error = {r: np.abs(frames[r] - full).mean() / full.mean() for r in (0.5, 0.25)}
     gi_share = np.abs(full - off).mean() / full.mean()
     assert gi_share > 0.2, gi_share  # the GI is a good part of the frame: the test can see it
