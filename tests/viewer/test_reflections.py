@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from helpers import TINY_BAKE, FarmServer, run_farm
-from support.viewer_page import open_viewer, shot
+from support.preview import tonemap
+from support.viewer_page import linear_frame, open_viewer, shot
 
 bpy = pytest.importorskip("bpy")
 
@@ -48,6 +49,11 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
         without = shot(page)
         page.evaluate("window.__gimap.gi.reflections = true")
         again = shot(page)
+        # The GI pass computes the reflections too (viewer/src/gi/material.js): its upsampled
+        # frame is the one the march at every fragment gives, to within the edges.
+        passed = linear_frame(page)
+        page.evaluate("window.__gimap.setResolution(1)")
+        full = linear_frame(page)
         page.evaluate("window.__gimap.setMode('off')")
         black = shot(page)
         page.close()
@@ -61,5 +67,9 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
     floor = mirror[lower].reshape(-1, 3).mean(axis=0)  # BGR
     # The floor mirrors the sky up and ahead (+X and +Z: red and blue, no green).
     assert floor.mean() > 40 and floor[2] > floor[1] + 8 and floor[0] > floor[1] + 8, floor
+    cv2.imwrite(str(artifacts / "viewer_chrome_floor_pass_and_full.png"),
+                cv2.cvtColor(np.hstack([tonemap(passed), tonemap(full)]), cv2.COLOR_RGB2BGR))
+    floor_error = np.abs(passed[lower] - full[lower]).mean() / full[lower].mean()
+    assert floor_error < 0.03, floor_error
     # Without the maps a metal has neither diffuse GI nor a reflection here: black.
     assert black[lower].mean() < 0.25 * floor.mean(), black[lower].mean()

@@ -103,7 +103,8 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.uniforms = { ...reflectionUniforms(), uGiView: { value: 0 },
                       uGiCamera: { value: new THREE.Vector3() },
                       uGiToBlender: { value: new THREE.Matrix4().set(...this.space.inverseElements()) },
-                      uGiPass: { value: null }, uGiPassViewport: { value: new THREE.Vector4() },
+                      uGiPass: { value: null }, uGiPassReflection: { value: null },
+                      uGiPassViewport: { value: new THREE.Vector4() }, uGiPassScale: { value: 1 },
                       uGiRay: { value: new THREE.Vector4() } };
     Object.assign(this.uniforms, this.client.ensureResident(manifest.resolution).uniforms);
     const diagonal = Math.hypot(...manifest.bounds.max.map((v, a) => v - manifest.bounds.min[a]));
@@ -323,6 +324,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     const width = Math.max(1, Math.ceil(viewport.z * this.giResolution));
     const height = Math.max(1, Math.ceil(viewport.w * this.giResolution));
     if (this.passTarget.width !== width || this.passTarget.height !== height) this.passTarget.setSize(width, height);
+    this.uniforms.uGiPassScale.value = width / Math.max(1, viewport.z);
     const drawing = renderer.getRenderTarget();
     const { shadowMap } = renderer;
     const kept = { background: scene.background, autoClear: renderer.autoClear,
@@ -351,12 +353,14 @@ export class GIMapTree extends THREE.EventDispatcher {
       renderer.setRenderTarget(drawing);
       this.passFrame = renderer.info.render.frame;
     }
-    this.uniforms.uGiPass.value = this.passTarget.texture;
+    [this.uniforms.uGiPass.value, this.uniforms.uGiPassReflection.value] = this.passTarget.textures;
     passRay(camera.projectionMatrix, this.uniforms.uGiRay.value);
   }
 
-  // The GI pass's target, made at the first pass: half float, or null (and the GI inline from
-  // then on) where the renderer cannot draw into float colour buffers.
+  // The GI pass's target, made at the first pass: half float, two colour buffers (the GI and the
+  // view depth; the reflected radiance), or null (and the GI inline from then on) where the
+  // renderer cannot draw into float colour buffers. The second costs 8 bytes a pass texel
+  // (0.45 MiB at 1280 x 720 and 0.25) where no material reflects.
   passTargetFor(renderer) {
     if (this.passTarget) return this.passTarget;
     if (!renderer.extensions.has('EXT_color_buffer_float') && !renderer.extensions.has('EXT_color_buffer_half_float')) {
@@ -367,7 +371,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     }
     this.passTarget = new THREE.WebGLRenderTarget(1, 1, {
       type: THREE.HalfFloatType, minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
-      generateMipmaps: false, depthBuffer: true });
+      generateMipmaps: false, depthBuffer: true, count: 2 });
     return this.passTarget;
   }
 

@@ -37,8 +37,14 @@ uniform sampler2D uGiRefl, uGiSky;
 uniform float uGiReach, uGiSkyN;
 uniform bool uGiHasRefl, uGiHasSky;
 ${functions}
+#if GI_PASS == 1
+// The GI pass's second target: the reflected radiance (rgb) where the material reflects.
+layout(location = 1) out highp vec4 giPassReflection;
+uniform float uGiPassScale;       // the pass's pixels over the frame's, across
+#endif
 #if GI_PASS == 2
 uniform highp sampler2D uGiPass;  // the GI pass: rgb the GI, a the view depth (0: nothing drawn)
+uniform highp sampler2D uGiPassReflection; // and the reflected radiance (rgb)
 uniform vec4 uGiPassViewport;     // the frame's viewport (x, y, width, height), in its pixels
 uniform vec4 uGiRay;              // view rays from NDC (gimap.js, passRay)
 
@@ -53,14 +59,22 @@ float giPlaneDepth(vec3 nv, float plane, vec2 xy) {
 
 // One texel of the upsample: kept (its bilinear weight) where its depth is on the plane; the
 // nearest to the plane so far in case none is.
+// Its GI and, where the material reflects, its reflection (giUpsample's out).
 void giUpsampleTap(ivec2 at, vec2 xy, float bilinear, vec3 nv, float plane, float tol,
-                   inout vec3 total, inout float weight, inout vec3 nearest, inout float nearestErr) {
+                   inout vec3 total, inout vec3 reflTotal, inout float weight, inout vec3 nearest,
+                   inout vec3 nearestRefl, inout float nearestErr) {
   vec4 s = texelFetch(uGiPass, at, 0);
+#if GI_REFLECT
+  vec3 r = texelFetch(uGiPassReflection, at, 0).rgb;
+#else
+  vec3 r = vec3(0.0);
+#endif
   float err = s.a > 0.0 ? abs(s.a - giPlaneDepth(nv, plane, xy)) : 1e30;
   float w = err <= tol ? bilinear : 0.0;
   total += w * s.rgb;
+  reflTotal += w * r;
   weight += w;
-  if (err < nearestErr) { nearestErr = err; nearest = s.rgb; }
+  if (err < nearestErr) { nearestErr = err; nearest = s.rgb; nearestRefl = r; }
 }
 
 // The GI at the fragment from the GI pass (frag: gl_FragCoord.xy; view: the fragment's view-space
@@ -68,8 +82,9 @@ void giUpsampleTap(ivec2 at, vec2 xy, float bilinear, vec3 nv, float plane, floa
 // (bilinear weights), those on the fragment's plane: each texel's depth against the depth the
 // plane has along that texel's own ray, within UPSAMPLE_DEPTH_TOL of it (a slanted floor keeps
 // its texels; a chair in front of a wall does not lend the wall its GI). Where none is, the
-// texel nearest to the plane (a surface narrower than the pass's texels).
-vec3 giUpsample(vec2 frag, vec3 view, vec3 nv) {
+// texel nearest to the plane (a surface narrower than the pass's texels). The reflection the
+// pass found comes with the same weights (reflection; zero where the material does not reflect).
+vec3 giUpsample(vec2 frag, vec3 view, vec3 nv, out vec3 reflection) {
   vec2 size = vec2(textureSize(uGiPass, 0));
   vec2 p = (frag - uGiPassViewport.xy) / uGiPassViewport.zw * size - 0.5;
   vec2 b = floor(p);
@@ -79,12 +94,15 @@ vec3 giUpsample(vec2 frag, vec3 view, vec3 nv) {
   vec2 xy0 = ((vec2(lo) + 0.5) / size * 2.0 - 1.0) * uGiRay.xy + uGiRay.zw;
   vec2 xy1 = ((vec2(hi) + 0.5) / size * 2.0 - 1.0) * uGiRay.xy + uGiRay.zw;
   float plane = dot(nv, view), tol = ${UPSAMPLE_DEPTH_TOL.toFixed(6)} * -view.z;
-  vec3 total = vec3(0.0), nearest = vec3(0.0);
+  vec3 total = vec3(0.0), nearest = vec3(0.0), reflTotal = vec3(0.0), nearestRefl = vec3(0.0);
   float weight = 0.0, nearestErr = 1e30;
-  giUpsampleTap(lo, xy0, g.x * g.y, nv, plane, tol, total, weight, nearest, nearestErr);
-  giUpsampleTap(ivec2(hi.x, lo.y), vec2(xy1.x, xy0.y), f.x * g.y, nv, plane, tol, total, weight, nearest, nearestErr);
-  giUpsampleTap(ivec2(lo.x, hi.y), vec2(xy0.x, xy1.y), g.x * f.y, nv, plane, tol, total, weight, nearest, nearestErr);
-  giUpsampleTap(hi, xy1, f.x * f.y, nv, plane, tol, total, weight, nearest, nearestErr);
+  giUpsampleTap(lo, xy0, g.x * g.y, nv, plane, tol, total, reflTotal, weight, nearest, nearestRefl, nearestErr);
+  giUpsampleTap(ivec2(hi.x, lo.y), vec2(xy1.x, xy0.y), f.x * g.y, nv, plane, tol, total, reflTotal, weight,
+                nearest, nearestRefl, nearestErr);
+  giUpsampleTap(ivec2(lo.x, hi.y), vec2(xy0.x, xy1.y), g.x * f.y, nv, plane, tol, total, reflTotal, weight,
+                nearest, nearestRefl, nearestErr);
+  giUpsampleTap(hi, xy1, f.x * f.y, nv, plane, tol, total, reflTotal, weight, nearest, nearestRefl, nearestErr);
+  reflection = weight > 0.0 ? reflTotal / weight : nearestRefl;
   return weight > 0.0 ? total / weight : nearest;
 }
 #endif`;
@@ -104,13 +122,33 @@ if (uGiRefCount > 0) giA = giWarp(giP, uGiRefCount, true, uGiRefSlots);
 if (uGiRefCount > 0) giA = vec4(giCopy(uGiRefSlots.x, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, giP), 0.0);
 #endif
 `;
+// The reflected radiance (giReflect) at the fragment, for three's roughness `roughness` (the
+// march's texel block widens with it), where the variant draws reflections.
+const REFLECTION = `giReflect(uGiReflSlot, uGiRefl, giP,
+    normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-giViewDir, giReflNormal), viewMatrix)),
+    uGiReach, giRoughness, uGiHasSky, uGiSky, uGiSkyN)`;
 // The GI pass's fragment (GI_PASS 1): the GI term and the view depth, as soon as the normal is
-// known (after three's normal maps), and none of the lighting after it.
+// known (after three's normal maps), and none of the lighting after it; and the reflection where
+// the material's reflections are compiled in. The frame's fragment chooses between it and the GI
+// as it would inline (FRAGMENT_LIGHTS), so the pass marches wherever the material may reflect.
 const FRAGMENT_PASS = `
 #if GI_PASS == 1
 {
   vec4 giA = vec4(0.0);
 ${GI_TERM}
+  giPassReflection = vec4(0.0);
+#if GI_REFLECT && (GI_MODE == 2 || GI_MODE == 3)
+  if (uGiHasRefl) {
+    // three's roughness (lights_physical_fragment, after this point): its geometric part from
+    // the normal's change across a pixel, the frame's pixel (the pass's is 1 / uGiPassScale of
+    // them across).
+    vec3 giDxy = max(abs(dFdx(nonPerturbedNormal)), abs(dFdy(nonPerturbedNormal))) * uGiPassScale;
+    float giRoughness = min(max(roughnessFactor, 0.0525) + max(max(giDxy.x, giDxy.y), giDxy.z), 1.0);
+    vec3 giViewDir = isOrthographic ? vec3(0.0, 0.0, 1.0) : normalize(vViewPosition);
+    vec3 giReflNormal = normal;
+    giPassReflection = vec4(${REFLECTION}, 1.0);
+  }
+#endif
   gl_FragColor = vec4(giA.rgb, vViewPosition.z);
   return;
 }
@@ -119,9 +157,10 @@ ${GI_TERM}
 const FRAGMENT_LIGHTS = `
 vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 #if GI_PASS == 2 && GI_MODE != 0
-vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender world (reflections)
-// The plane is the surface's own, before normal maps (three's nonPerturbedNormal).
-giA = vec4(giUpsample(gl_FragCoord.xy, -vViewPosition, nonPerturbedNormal), 5.0);
+// The plane is the surface's own, before normal maps (three's nonPerturbedNormal); the
+// reflection is the pass's too.
+vec3 giPassRefl;
+giA = vec4(giUpsample(gl_FragCoord.xy, -vViewPosition, nonPerturbedNormal, giPassRefl), 5.0);
 #else
 ${GI_TERM}
 #endif
@@ -131,9 +170,13 @@ ${GI_TERM}
 // local; its material struct has a metalness field only in releases after 0.170.)
 #if GI_REFLECT && (GI_MODE == 2 || GI_MODE == 3)
 if (uGiHasRefl && (metalnessFactor > 0.01 || material.roughness < 0.5)) {
-  vec3 giR = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-geometryViewDir, geometryNormal), viewMatrix));
-  radiance += giReflect(uGiReflSlot, uGiRefl, giP, giR, uGiReach,
-                        material.roughness, uGiHasSky, uGiSky, uGiSkyN);
+#if GI_PASS == 2
+  radiance += giPassRefl;
+#else
+  vec3 giViewDir = geometryViewDir, giReflNormal = geometryNormal;
+  float giRoughness = material.roughness;
+  radiance += ${REFLECTION};
+#endif
 } else {
   radiance += giA.rgb;
 }
