@@ -15,9 +15,9 @@
 //
 // The GI is computed at `resolution` of the frame's pixels (default DEFAULT_RESOLUTION): in each
 // render of the scene, before its first patched material is drawn, a GI pass draws the scene
-// into a smaller target, and the frame's materials upsample it (material.js). The materials'
-// onBeforeRender starts it, so an app renders as it did. At 1 the materials compute the GI at
-// every fragment, as they do under the debug views.
+// into a smaller target (the GI, and the reflections' radiance), and the frame's materials
+// upsample it (material.js). The materials' onBeforeRender starts it, so an app renders as it
+// did. At 1 the materials compute the GI at every fragment, as they do under the debug views.
 import * as THREE from 'three';
 
 import { GIClient, GPU_BUDGET_BYTES } from './gi/client.js';
@@ -353,16 +353,20 @@ export class GIMapTree extends THREE.EventDispatcher {
       renderer.setRenderTarget(drawing);
       this.passFrame = renderer.info.render.frame;
     }
-    [this.uniforms.uGiPass.value, this.uniforms.uGiPassReflection.value] = this.passTarget.textures;
+    const [gi, reflection = null] = this.passTarget.textures;
+    this.uniforms.uGiPass.value = gi;
+    this.uniforms.uGiPassReflection.value = reflection;
     passRay(camera.projectionMatrix, this.uniforms.uGiRay.value);
   }
 
-  // The GI pass's target, made at the first pass: half float, two colour buffers (the GI and the
-  // view depth; the reflected radiance), or null (and the GI inline from then on) where the
-  // renderer cannot draw into float colour buffers. The second costs 8 bytes a pass texel
-  // (0.45 MiB at 1280 x 720 and 0.25) where no material reflects.
+  // The GI pass's target, made at the first pass: half float, a colour buffer for the GI and the
+  // view depth, and one for the reflected radiance where reflections are drawn; or null
+  // (and the GI inline from then on) where the renderer cannot draw into float colour buffers.
   passTargetFor(renderer) {
-    if (this.passTarget) return this.passTarget;
+    const count = this.variant.reflections ? 2 : 1;
+    if (this.passTarget && this.passTarget.textures.length === count) return this.passTarget;
+    if (this.passTarget) this.passTarget.dispose(); // reflections turned on or off
+    this.passTarget = null;
     if (!renderer.extensions.has('EXT_color_buffer_float') && !renderer.extensions.has('EXT_color_buffer_half_float')) {
       console.warn('gimap: no float colour buffer; the GI is computed at every fragment');
       this.passUnsupported = true;
@@ -371,7 +375,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     }
     this.passTarget = new THREE.WebGLRenderTarget(1, 1, {
       type: THREE.HalfFloatType, minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
-      generateMipmaps: false, depthBuffer: true, count: 2 });
+      generateMipmaps: false, depthBuffer: true, count });
     return this.passTarget;
   }
 
@@ -480,7 +484,8 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.materials.clear();
     for (const twin of this.twins.values()) twin.dispose();
     this.twins.clear();
-    if (this.passTarget) this.passTarget.dispose();
+    if (this.passTarget) this.passTarget.dispose(); // reflections turned on or off
+    this.passTarget = null;
     this.passTarget = null;
     for (const { root, previous } of this.attached) root.onBeforeRender = previous;
     this.attached = [];

@@ -18,7 +18,8 @@
 // at a quarter of the frame's pixels or fewer. The GI maps' texels are coarse (32 px a cube
 // face for a room), so the GI seldom changes within a few of the frame's pixels. Where it does,
 // at the edges of surfaces, the upsample keeps the GI of the fragment's own surface (its
-// plane), as a joint bilateral upsample keeps that of its depth.
+// plane), as a joint bilateral upsample keeps that of its depth. The reflection march runs in
+// the pass too, and is upsampled alike.
 import * as THREE from 'three';
 
 import { functions } from '../shaders/gi_warp.glsl.js';
@@ -38,7 +39,8 @@ uniform float uGiReach, uGiSkyN;
 uniform bool uGiHasRefl, uGiHasSky;
 ${functions}
 #if GI_PASS == 1
-// The GI pass's second target: the reflected radiance (rgb) where the material reflects.
+// The GI pass's second target: the reflected radiance (rgb) and a 1 (a) where the material
+// reflects.
 layout(location = 1) out highp vec4 giPassReflection;
 uniform float uGiPassScale;       // the pass's pixels over the frame's, across
 #endif
@@ -59,22 +61,23 @@ float giPlaneDepth(vec3 nv, float plane, vec2 xy) {
 
 // One texel of the upsample: kept (its bilinear weight) where its depth is on the plane; the
 // nearest to the plane so far in case none is.
-// Its GI and, where the material reflects, its reflection (giUpsample's out).
+// Its GI and, where the pass's material marched a reflected ray (a: 1; a texel of a matte surface
+// on the same plane has none), its reflection: reflTotal gets (weight x radiance, weight), and
+// the marched texel nearest to the plane is kept in case none is on it.
 void giUpsampleTap(ivec2 at, vec2 xy, float bilinear, vec3 nv, float plane, float tol,
-                   inout vec3 total, inout vec3 reflTotal, inout float weight, inout vec3 nearest,
-                   inout vec3 nearestRefl, inout float nearestErr) {
+                   inout vec3 total, inout vec4 reflTotal, inout float weight, inout vec3 nearest,
+                   inout float nearestErr, inout vec4 nearestRefl, inout float nearestReflErr) {
   vec4 s = texelFetch(uGiPass, at, 0);
-#if GI_REFLECT
-  vec3 r = texelFetch(uGiPassReflection, at, 0).rgb;
-#else
-  vec3 r = vec3(0.0);
-#endif
   float err = s.a > 0.0 ? abs(s.a - giPlaneDepth(nv, plane, xy)) : 1e30;
   float w = err <= tol ? bilinear : 0.0;
   total += w * s.rgb;
-  reflTotal += w * r;
   weight += w;
-  if (err < nearestErr) { nearestErr = err; nearest = s.rgb; nearestRefl = r; }
+  if (err < nearestErr) { nearestErr = err; nearest = s.rgb; }
+#if GI_REFLECT
+  vec4 r = texelFetch(uGiPassReflection, at, 0);
+  reflTotal += w * r.a * vec4(r.rgb, 1.0);
+  if (r.a > 0.0 && err < nearestReflErr) { nearestReflErr = err; nearestRefl = vec4(r.rgb, 1.0); }
+#endif
 }
 
 // The GI at the fragment from the GI pass (frag: gl_FragCoord.xy; view: the fragment's view-space
@@ -83,8 +86,10 @@ void giUpsampleTap(ivec2 at, vec2 xy, float bilinear, vec3 nv, float plane, floa
 // plane has along that texel's own ray, within UPSAMPLE_DEPTH_TOL of it (a slanted floor keeps
 // its texels; a chair in front of a wall does not lend the wall its GI). Where none is, the
 // texel nearest to the plane (a surface narrower than the pass's texels). The reflection the
-// pass found comes with the same weights (reflection; zero where the material does not reflect).
-vec3 giUpsample(vec2 frag, vec3 view, vec3 nv, out vec3 reflection) {
+// pass marched comes with the same weights, over the texels that marched one; where none on
+// the plane did, the marched texel nearest to it (a chrome tube's neighbour on the tube); where
+// none of the four did, a = 0 (reflection: rgb, and a 1 where found).
+vec3 giUpsample(vec2 frag, vec3 view, vec3 nv, out vec4 reflection) {
   vec2 size = vec2(textureSize(uGiPass, 0));
   vec2 p = (frag - uGiPassViewport.xy) / uGiPassViewport.zw * size - 0.5;
   vec2 b = floor(p);
@@ -94,15 +99,18 @@ vec3 giUpsample(vec2 frag, vec3 view, vec3 nv, out vec3 reflection) {
   vec2 xy0 = ((vec2(lo) + 0.5) / size * 2.0 - 1.0) * uGiRay.xy + uGiRay.zw;
   vec2 xy1 = ((vec2(hi) + 0.5) / size * 2.0 - 1.0) * uGiRay.xy + uGiRay.zw;
   float plane = dot(nv, view), tol = ${UPSAMPLE_DEPTH_TOL.toFixed(6)} * -view.z;
-  vec3 total = vec3(0.0), nearest = vec3(0.0), reflTotal = vec3(0.0), nearestRefl = vec3(0.0);
-  float weight = 0.0, nearestErr = 1e30;
-  giUpsampleTap(lo, xy0, g.x * g.y, nv, plane, tol, total, reflTotal, weight, nearest, nearestRefl, nearestErr);
-  giUpsampleTap(ivec2(hi.x, lo.y), vec2(xy1.x, xy0.y), f.x * g.y, nv, plane, tol, total, reflTotal, weight,
-                nearest, nearestRefl, nearestErr);
-  giUpsampleTap(ivec2(lo.x, hi.y), vec2(xy0.x, xy1.y), g.x * f.y, nv, plane, tol, total, reflTotal, weight,
-                nearest, nearestRefl, nearestErr);
-  giUpsampleTap(hi, xy1, f.x * f.y, nv, plane, tol, total, reflTotal, weight, nearest, nearestRefl, nearestErr);
-  reflection = weight > 0.0 ? reflTotal / weight : nearestRefl;
+  vec3 total = vec3(0.0), nearest = vec3(0.0);
+  vec4 reflTotal = vec4(0.0), nearestRefl = vec4(0.0);
+  float weight = 0.0, nearestErr = 1e30, nearestReflErr = 1e30;
+  giUpsampleTap(lo, xy0, g.x * g.y, nv, plane, tol, total, reflTotal, weight, nearest, nearestErr,
+                nearestRefl, nearestReflErr);
+  giUpsampleTap(ivec2(hi.x, lo.y), vec2(xy1.x, xy0.y), f.x * g.y, nv, plane, tol, total, reflTotal,
+                weight, nearest, nearestErr, nearestRefl, nearestReflErr);
+  giUpsampleTap(ivec2(lo.x, hi.y), vec2(xy0.x, xy1.y), g.x * f.y, nv, plane, tol, total, reflTotal,
+                weight, nearest, nearestErr, nearestRefl, nearestReflErr);
+  giUpsampleTap(hi, xy1, f.x * f.y, nv, plane, tol, total, reflTotal, weight, nearest, nearestErr,
+                nearestRefl, nearestReflErr);
+  reflection = reflTotal.a > 0.0 ? vec4(reflTotal.rgb / reflTotal.a, 1.0) : nearestRefl;
   return weight > 0.0 ? total / weight : nearest;
 }
 #endif`;
@@ -159,7 +167,7 @@ vec4 giA = vec4(0.0, 0.0, 0.0, -1.0);
 #if GI_PASS == 2 && GI_MODE != 0
 // The plane is the surface's own, before normal maps (three's nonPerturbedNormal); the
 // reflection is the pass's too.
-vec3 giPassRefl;
+vec4 giPassRefl;
 giA = vec4(giUpsample(gl_FragCoord.xy, -vViewPosition, nonPerturbedNormal, giPassRefl), 5.0);
 #else
 ${GI_TERM}
@@ -171,7 +179,9 @@ ${GI_TERM}
 #if GI_REFLECT && (GI_MODE == 2 || GI_MODE == 3)
 if (uGiHasRefl && (metalnessFactor > 0.01 || material.roughness < 0.5)) {
 #if GI_PASS == 2
-  radiance += giPassRefl;
+  // Where none of the pass's four texels marched (a rod narrower than a texel, against a matte
+  // wall), the GI: what a rough lobe would see (as below), not the black of no reflection.
+  radiance += giPassRefl.a > 0.0 ? giPassRefl.rgb : giA.rgb;
 #else
   vec3 giViewDir = geometryViewDir, giReflNormal = geometryNormal;
   float giRoughness = material.roughness;
