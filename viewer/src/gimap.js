@@ -484,8 +484,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.materials.clear();
     for (const twin of this.twins.values()) twin.dispose();
     this.twins.clear();
-    if (this.passTarget) this.passTarget.dispose(); // reflections turned on or off
-    this.passTarget = null;
+    if (this.passTarget) this.passTarget.dispose();
     this.passTarget = null;
     for (const { root, previous } of this.attached) root.onBeforeRender = previous;
     this.attached = [];

@@ -38,6 +38,15 @@ uniform sampler2D uGiRefl, uGiSky;
 uniform float uGiReach, uGiSkyN;
 uniform bool uGiHasRefl, uGiHasSky;
 ${functions}
+#if GI_REFLECT
+// The radiance the node's cube gives the ray reflected at P (Blender space) for a fragment's view
+// direction and normal (three's view space, after normal maps) and three's roughness (the
+// march's texel block widens with it).
+vec3 giReflectFrom(vec3 P, vec3 viewDir, vec3 nrm, float roughness) {
+  vec3 R = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-viewDir, nrm), viewMatrix));
+  return giReflect(uGiReflSlot, uGiRefl, P, R, uGiReach, roughness, uGiHasSky, uGiSky, uGiSkyN);
+}
+#endif
 #if GI_PASS == 1
 // The GI pass's second target: the reflected radiance (rgb) and a 1 (a) where the material
 // reflects.
@@ -60,10 +69,9 @@ float giPlaneDepth(vec3 nv, float plane, vec2 xy) {
 }
 
 // One texel of the upsample: kept (its bilinear weight) where its depth is on the plane; the
-// nearest to the plane so far in case none is.
-// Its GI and, where the pass's material marched a reflected ray (a: 1; a texel of a matte surface
-// on the same plane has none), its reflection: reflTotal gets (weight x radiance, weight), and
-// the marched texel nearest to the plane is kept in case none is on it.
+// nearest to the plane so far in case none is. Its reflection alike, where the pass's material
+// marched one (a: 1; a texel of a matte surface on the same plane has none): reflTotal gets
+// (weight x radiance, weight), and the marched texel nearest to the plane is kept.
 void giUpsampleTap(ivec2 at, vec2 xy, float bilinear, vec3 nv, float plane, float tol,
                    inout vec3 total, inout vec4 reflTotal, inout float weight, inout vec3 nearest,
                    inout float nearestErr, inout vec4 nearestRefl, inout float nearestReflErr) {
@@ -130,11 +138,6 @@ if (uGiRefCount > 0) giA = giWarp(giP, uGiRefCount, true, uGiRefSlots);
 if (uGiRefCount > 0) giA = vec4(giCopy(uGiRefSlots.x, (uGiToBlender * vec4(uGiCamera, 1.0)).xyz, giP), 0.0);
 #endif
 `;
-// The reflected radiance (giReflect) at the fragment, for three's roughness `roughness` (the
-// march's texel block widens with it), where the variant draws reflections.
-const REFLECTION = `giReflect(uGiReflSlot, uGiRefl, giP,
-    normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-giViewDir, giReflNormal), viewMatrix)),
-    uGiReach, giRoughness, uGiHasSky, uGiSky, uGiSkyN)`;
 // The GI pass's fragment (GI_PASS 1): the GI term and the view depth, as soon as the normal is
 // known (after three's normal maps), and none of the lighting after it; and the reflection where
 // the material's reflections are compiled in. The frame's fragment chooses between it and the GI
@@ -153,8 +156,7 @@ ${GI_TERM}
     vec3 giDxy = max(abs(dFdx(nonPerturbedNormal)), abs(dFdy(nonPerturbedNormal))) * uGiPassScale;
     float giRoughness = min(max(roughnessFactor, 0.0525) + max(max(giDxy.x, giDxy.y), giDxy.z), 1.0);
     vec3 giViewDir = isOrthographic ? vec3(0.0, 0.0, 1.0) : normalize(vViewPosition);
-    vec3 giReflNormal = normal;
-    giPassReflection = vec4(${REFLECTION}, 1.0);
+    giPassReflection = vec4(giReflectFrom(giP, giViewDir, normal, giRoughness), 1.0);
   }
 #endif
   gl_FragColor = vec4(giA.rgb, vViewPosition.z);
@@ -183,9 +185,7 @@ if (uGiHasRefl && (metalnessFactor > 0.01 || material.roughness < 0.5)) {
   // wall), the GI: what a rough lobe would see (as below), not the black of no reflection.
   radiance += giPassRefl.a > 0.0 ? giPassRefl.rgb : giA.rgb;
 #else
-  vec3 giViewDir = geometryViewDir, giReflNormal = geometryNormal;
-  float giRoughness = material.roughness;
-  radiance += ${REFLECTION};
+  radiance += giReflectFrom(giP, geometryViewDir, geometryNormal, material.roughness);
 #endif
 } else {
   radiance += giA.rgb;
