@@ -152,6 +152,9 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   view: GIView;
   /** The GI's fraction of the frame's width and height, in (0, 1]; 1: at every fragment. */
   resolution: number;
+  /** True while the frame drawn is one sample of a mean at rest: the GI at every fragment,
+   *  whatever resolution says (set it before the sample and back after it). */
+  atRest: boolean;
   /** Reflections of a --glossy tree (default true); false: the GI's rough-lobe term alone. */
   reflections: boolean;
   url(path: string | null): string | null;

@@ -121,9 +121,15 @@ class _SceneTreeCompositor:
 
 
 class DenoiseCompositor:
-    """OpenImageDenoise on one pass of a view layer (with its normals) to the composite output:
-    Cycles' own denoiser only touches the Combined pass, so a light pass needs its own Denoise
-    node. :meth:`feed` picks the pass, :meth:`use` turns compositing on or off between renders."""
+    """OpenImageDenoise on one pass of a view layer to the composite output: Cycles' own
+    denoiser only touches the Combined pass, so a light pass needs its own Denoise node.
+    :meth:`feed` picks the pass, :meth:`use` turns compositing on or off between renders.
+
+    No auxiliary images: OpenImageDenoise has no model for normals without an albedo, and Blender
+    drops a Normal input that comes alone (measured on six classroom faces: the same output).
+    A light pass has no albedo of its own; with a white one and the normals, a 64-sample face's
+    median error against 1024 samples went from 4.6% to 4.3% and its mean from 9.6% to 10.1%:
+    the colour alone is kept."""
 
     def __init__(self, scene, view_layer, pass_name: str):
         if has_property(scene, "compositing_node_group"):
@@ -142,7 +148,6 @@ class DenoiseCompositor:
         self.layers.scene = scene
         self.layers.layer = view_layer.name
         self.denoise = new("CompositorNodeDenoise")
-        tree.links.new(pass_socket(self.layers, "Normal"), self.denoise.inputs["Normal"])
         tree.links.new(self.denoise.outputs[0], self._impl.output)
         self.feed(pass_name)
 

@@ -55,7 +55,7 @@ def _settings_targets(scene, view_layer):
              (c, "adaptive_threshold"), (c, "max_bounces"), (c, "use_denoising"),
              (c, "filter_width"), (scene, "compositing_node_group"),
              (view_layer, "use_pass_diffuse_indirect"), (view_layer, "use_pass_diffuse_direct"),
-             (view_layer, "use_pass_z"), (view_layer, "use_pass_normal")]
+             (view_layer, "use_pass_z")]
     return [(o, a) for o, a in pairs if hasattr(o, a)]
 
 
@@ -181,9 +181,6 @@ def render_setup(scene, settings: BakeSettings):
             c.filter_width = 1.0
             view_layer.use_pass_diffuse_indirect = True
             view_layer.use_pass_z = True
-            # Made whatever the settings: probe cubes are always denoised. The render layer node
-            # has a Normal socket only while the pass is on.
-            view_layer.use_pass_normal = True
             # Before the compositor: its render layer node has a socket per pass that is on.
             _ADD_DIRECT[scene.name] = bool(unrendered_sources(scene))
             view_layer.use_pass_diffuse_direct = _ADD_DIRECT[scene.name]
@@ -207,7 +204,6 @@ def render_setup(scene, settings: BakeSettings):
 def configure(scene, settings: BakeSettings) -> None:
     """Set what differs between renders (resolution, sampling, passes, denoising); only inside
     render_setup, which restores all of it."""
-    view_layer = view_layer_of(scene)
     r, c = scene.render, scene.cycles
     r.resolution_x = r.resolution_y = settings.resolution
     c.samples = settings.samples
@@ -218,7 +214,6 @@ def configure(scene, settings: BakeSettings) -> None:
     # The glossy part is the radiance the node sees (the Combined pass), the reflection probe of
     # glossy surfaces in the viewer; Cycles' own denoiser cleans the Combined pass.
     c.use_denoising = settings.glossy and settings.denoise
-    view_layer.use_pass_normal = settings.denoise
     _DENOISERS[scene.name].use(settings.denoise)
 
 

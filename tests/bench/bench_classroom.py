@@ -13,8 +13,10 @@ the bake it was made with.
 
 Both frames are shown through the file's own view transform: Cycles' by Blender, the viewer's by
 the table the bake makes with Blender's colour management (view.png). At rest the viewer
-averages 64 frames, each with a sub-pixel offset from Cycles' pixel filter and the sun drawn over
-its disc (viewer/src/accumulate.js); the screenshot is taken once they are in. Where the difference
+averages 64 frames, each with a sub-pixel offset from Cycles' pixel filter, the sun drawn over
+its disc and the GI at every fragment (viewer/src/accumulate.js, gimap.js's atRest); the
+screenshot is taken once they are in. A moving frame (one frame, its GI from the GI pass at the
+library's default resolution) is scored too. Where the difference
 lies: Cycles renders the lamps' direct light alone too (no bounce, the world seen by the camera
 only; 1024 samples, denoised), and the viewer gives its frame without GI; each side's frame
 minus that is "the rest" (GI, the sky's light, reflections). Mixing one side's direct light with
@@ -147,7 +149,8 @@ def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
     """The viewer's screenshot to ``out`` once its frame at rest has converged; its linear
     frames at rest (the mean of the samples, viewer/src/accumulate.js): the GI term alone, the
     frame with the blended warp, without GI, with the single-node warp and with the blended
-    warp and no reflections. ``lights``: changes of dynamic lights (name -> parameters) put
+    warp and no reflections. A moving frame's screenshot (not refined) to ``out`` with
+    _moving. ``lights``: changes of dynamic lights (name -> parameters) put
     to the farm first, as an operator would (the store is changed by them)."""
     import base64
     import httpx
@@ -171,6 +174,13 @@ def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
 
         converged()
         page.screenshot(path=str(out))
+        # A moving frame: one frame, not refined (no sub-pixel samples, the soft-shadow
+        # estimate, the GI from its pass at the default resolution: gimap.js).
+        page.evaluate("window.__gimap.state.refine = false")
+        frames = page.evaluate("window.__gimap.state.frames")
+        page.wait_for_function(f"window.__gimap.state.frames > {frames + 2}", timeout=120000)
+        page.screenshot(path=str(out.with_name(out.stem + "_moving.png")))
+        page.evaluate("window.__gimap.state.refine = true")
 
         def resting():
             converged()
@@ -282,15 +292,19 @@ def one_sun(index: int, turn) -> dict:
     parts = where_it_lies(store, read_exr(ref_path.with_suffix(".exr")),
                           read_exr(lamps_path.with_suffix(".exr")), linear, gi_term)
     single_path = view_path.with_name(view_path.stem + "_single.png")
-    ref, view, single = (cv2.imread(str(p)) for p in (ref_path, view_path, single_path))
+    moving_path = view_path.with_name(view_path.stem + "_moving.png")
+    ref, view, single, moving = (cv2.imread(str(p))
+                                 for p in (ref_path, view_path, single_path, moving_path))
     grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
-    grey = [grey_of(ref), grey_of(view), grey_of(single)]
+    grey = [grey_of(ref), grey_of(view), grey_of(single), grey_of(moving)]
     ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
     single_ssim = float(structural_similarity(grey[0], grey[2], data_range=1.0))
+    moving_ssim = float(structural_similarity(grey[0], grey[3], data_range=1.0))
     lum = float(grey[1].mean() / grey[0].mean())
     with Store(store) as st:
         nodes = sum(1 for n in st.nodes() if st.is_baked(n.key, st.meta["light_key"]))
-    run = {"ssim": ssim, "single_node_ssim": single_ssim, "luminance_ratio": lum,
+    run = {"ssim": ssim, "single_node_ssim": single_ssim, "moving_ssim": moving_ssim,
+           "luminance_ratio": lum,
            "bake_seconds": bake_s, "baked_nodes": nodes,
            "reference_seconds": ref_s, "where": parts,
            "resident_bytes": int(linear["resident_bytes"]), "resident_nodes": int(linear["nodes"]),
@@ -347,6 +361,7 @@ def main(argv: list[str] | None = None) -> dict:
     cv2.imwrite(str(RESULTS / "classroom.png"), pair)
     result = {"suns": runs, "size": SIZE, "bake": list(BAKE)}
     rows = [[name, f"**{r['ssim']:.3f}**", f"{r['single_node_ssim']:.3f}",
+             f"{r['moving_ssim']:.3f}" if "moving_ssim" in r else "not run",
              f"{r['where']['ours_with_cycles_gi']:.3f}",
              f"{r['ssim'] / r['where']['ours_with_cycles_gi']:.3f}",
              f"{r['luminance_ratio']:.2f}",
@@ -357,6 +372,7 @@ def main(argv: list[str] | None = None) -> dict:
              *bakes_line(runs), "",
              *table(["sun", "SSIM, viewer (blended warp) against Cycles",
                      "SSIM, viewer with the single-node warp",
+                     "SSIM, a moving frame (one frame, not refined; GI from its pass)",
                      "SSIM, viewer with Cycles' own GI term (a perfect GI term)",
                      "blended / perfect", "mean luminance, viewer / Cycles", "bake",
                      "resident set (GPU)", f"Cycles reference ({REFERENCE_SAMPLES} spp)"],

@@ -45,3 +45,13 @@ def linear_frame(page, view: str = "final", mode: str = "warp") -> np.ndarray:
     r = page.evaluate(f"window.__gimap.linearFrame({view!r}, {mode!r})")
     a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
     return a[::-1, :, :3].astype(np.float64)
+
+
+def resting_frame(page, frames: int = 3) -> np.ndarray:
+    """The viewer's mean at rest in linear light (viewer/src/accumulate.js) once it has
+    settled, top row first, RGB; its tree needs the view table (view.png) the bake writes."""
+    settled(page, frames)
+    r = page.evaluate("window.__gimap.restingFrame()")
+    assert r is not None, "no mean at rest: the tree has no view table"
+    a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
+    return a[::-1, :, :3].astype(np.float64)

@@ -8,7 +8,7 @@ import pytest
 
 from helpers import TINY_BAKE, FarmServer, run_farm
 from support.preview import tonemap
-from support.viewer_page import linear_frame, open_viewer, shot
+from support.viewer_page import linear_frame, open_viewer, resting_frame, shot
 
 bpy = pytest.importorskip("bpy")
 
@@ -52,8 +52,12 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
         # The GI pass computes the reflections too (viewer/src/gi/material.js): its upsampled
         # frame is the one the march at every fragment gives, to within the edges.
         passed = linear_frame(page)
+        # At rest each sample of the mean has the GI at every fragment (gimap.js's atRest): the
+        # mean is the one at resolution 1.
+        rest_default = resting_frame(page)
         page.evaluate("window.__gimap.setResolution(1)")
         full = linear_frame(page)
+        rest_full = resting_frame(page)
         page.evaluate("window.__gimap.setMode('off')")
         black = shot(page)
         page.close()
@@ -71,5 +75,9 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
                 cv2.cvtColor(np.hstack([tonemap(passed), tonemap(full)]), cv2.COLOR_RGB2BGR))
     floor_error = np.abs(passed[lower] - full[lower]).mean() / full[lower].mean()
     assert floor_error < 0.03, floor_error
+    rest_error = np.abs(rest_default - rest_full).mean() / rest_full.mean()
+    print("the chrome floor from the GI pass, moving and at rest, against resolution 1:",
+          floor_error, rest_error)
+    assert rest_error < 0.002, rest_error
     # Without the maps a metal has neither diffuse GI nor a reflection here: black.
     assert black[lower].mean() < 0.25 * floor.mean(), black[lower].mean()

@@ -121,6 +121,7 @@ export class GIMapTree extends THREE.EventDispatcher {
     this.variant = { mode: MODES.warp, reflections: false, fades: false,
                      layers: this.client.resident.layers, pass: PASSES.inline };
     this.giResolution = 1;
+    this.still = false; // a sample of a still frame's mean (atRest)
     this.passTarget = null; // the GI pass's target (renderGiPass)
     this.passUnsupported = false; // no float colour buffer: the GI inline
     this.passing = false; // inside the GI pass's render
@@ -180,11 +181,26 @@ export class GIMapTree extends THREE.EventDispatcher {
 
   get resolution() { return this.giResolution; }
 
-  // The pass the materials compile: the GI pass's upsample where the resolution is below 1, GI
-  // is on, the final frame is viewed (the debug views show each fragment's own warp) and the
-  // renderer has a float colour buffer; else inline.
+  // True while the frame being drawn is one sample of a mean at rest (an app that averages
+  // still frames, as the viewer's accumulate.js does): the GI is then computed at every
+  // fragment, whatever `resolution` says, since what shows is the mean, not one frame's time.
+  // The pass loses the detail of what is narrower than its texels (a chair's chrome tubes):
+  // on the classroom at 480 x 270 the frame at rest scored 0.788 against Cycles from the pass
+  // and 0.828 at every fragment (tests/bench/results/classroom.md). Set it before the sample
+  // is drawn and back after it; a moving frame keeps the pass.
+  set atRest(on) {
+    this.still = Boolean(on);
+    this.setVariant({});
+  }
+
+  get atRest() { return this.still; }
+
+  // The pass the materials compile: the GI pass's upsample where the resolution is below 1, the
+  // frame is not a sample at rest, GI is on, the final frame is viewed (the debug views show
+  // each fragment's own warp) and the renderer has a float colour buffer; else inline.
   passFor(variant) {
-    const upsampled = this.giResolution < 1 && variant.mode !== MODES.off && !this.passUnsupported
+    const upsampled = this.giResolution < 1 && !this.still && variant.mode !== MODES.off
+      && !this.passUnsupported
       && this.uniforms.uGiView.value === VIEWS.final;
     return upsampled ? PASSES.upsampled : PASSES.inline;
   }
