@@ -186,8 +186,11 @@ export class GIMapTree extends THREE.EventDispatcher {
   // fragment, whatever `resolution` says, since what shows is the mean, not one frame's time.
   // The pass loses the detail of what is narrower than its texels (a chair's chrome tubes):
   // on the classroom at 480 x 270 the frame at rest scored 0.788 against Cycles from the pass
-  // and 0.829 at every fragment (tests/bench/results/classroom.md). Set it before the sample
-  // is drawn and back after it; a moving frame keeps the pass.
+  // and 0.829 at every fragment (tests/bench/results/classroom.md). The pass drawn at the
+  // frame's full size instead (no program to compile) scored 0.807, and 0.950 against the
+  // frame from every fragment (not explained; a guess: the frame is multisampled, the pass has
+  // one texel a pixel, on one surface, and a thin tube's edges are most of it). Set it before the
+  // sample is drawn and back after it; a moving frame keeps the pass.
   set atRest(on) {
     this.still = Boolean(on);
     this.setVariant({});
