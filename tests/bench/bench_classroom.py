@@ -45,6 +45,7 @@ from common import RESULTS, WORK, table, write
 from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
 from addon.core.store import VIEW_NAME, Store
 from support.bpy_scenes import box_object
+from support.viewer_page import resting_frame, settled
 
 CLASSROOM = Path(__file__).resolve().parents[3] / "shared" / "scenes" / "classroom.blend"
 ROOM = ((-4.6, -6.1, -0.05), (4.6, 6.1, 3.15))  # around the room's walls (Mesh042)
@@ -56,6 +57,8 @@ BAKE = ("--depth", "3", "--levels", "1", "--bounds", "RoomBounds")
 FILE_SUN = "the file's sun"
 SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
 REFERENCE_SAMPLES = 1024
+#: How long the viewer's 64 samples at rest may take (SwiftShader, the GI at every fragment).
+RESTING_MS = 600000
 #: The seed of a second draw of the reference (its own noise; the file's seed gives the first).
 OTHER_SEED = 7
 CREDIT = '"Japanese Classroom" by NovaZeeke, CC-BY 3.0'
@@ -152,7 +155,6 @@ def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
     warp and no reflections. A moving frame's screenshot (not refined) to ``out`` with
     _moving. ``lights``: changes of dynamic lights (name -> parameters) put
     to the farm first, as an operator would (the store is changed by them)."""
-    import base64
     import httpx
     from playwright.sync_api import sync_playwright
     with FarmServer(store, workers=0, timeout=120) as server, sync_playwright() as p:
@@ -167,26 +169,15 @@ def viewer_frame(store: Path, out: Path, lights: dict | None = None) -> dict:
                       "document.getElementById('stats').style.display = 'none'")
         page.wait_for_function("window.__gimap.client.fade >= 1", timeout=60000)
 
-        def converged():
-            frames = page.evaluate("window.__gimap.state.frames")
-            page.wait_for_function(f"window.__gimap.state.frames > {frames + 2} && "
-                                   "window.__gimap.state.converged", timeout=600000)
-
-        converged()
+        settled(page, 2, RESTING_MS)
         page.screenshot(path=str(out))
         # A moving frame: one frame, not refined (no sub-pixel samples, the soft-shadow
         # estimate, the GI from its pass at the default resolution: gimap.js).
         page.evaluate("window.__gimap.state.refine = false")
-        frames = page.evaluate("window.__gimap.state.frames")
-        page.wait_for_function(f"window.__gimap.state.frames > {frames + 2}", timeout=120000)
+        settled(page, 2)
         page.screenshot(path=str(out.with_name(out.stem + "_moving.png")))
         page.evaluate("window.__gimap.state.refine = true")
-
-        def resting():
-            converged()
-            r = page.evaluate("window.__gimap.restingFrame()")
-            a = np.frombuffer(base64.b64decode(r["data"]), np.float32)
-            return a.reshape(r["height"], r["width"], 4)[::-1, :, :3].astype(np.float64)
+        resting = lambda: resting_frame(page, 2, RESTING_MS)  # noqa: E731
 
         # The warp's GI term alone, then the frames with and without GI, and with the
         # single-node warp (its screenshot too).
@@ -297,9 +288,8 @@ def one_sun(index: int, turn) -> dict:
                                  for p in (ref_path, view_path, single_path, moving_path))
     grey_of = lambda img: cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64) / 255  # noqa: E731
     grey = [grey_of(ref), grey_of(view), grey_of(single), grey_of(moving)]
-    ssim = float(structural_similarity(grey[0], grey[1], data_range=1.0))
-    single_ssim = float(structural_similarity(grey[0], grey[2], data_range=1.0))
-    moving_ssim = float(structural_similarity(grey[0], grey[3], data_range=1.0))
+    ssim, single_ssim, moving_ssim = (float(structural_similarity(grey[0], g, data_range=1.0))
+                                      for g in grey[1:])
     lum = float(grey[1].mean() / grey[0].mean())
     with Store(store) as st:
         nodes = sum(1 for n in st.nodes() if st.is_baked(n.key, st.meta["light_key"]))

@@ -26,12 +26,12 @@ def open_viewer(browser, base: str, viewport: dict, on_request=None):
     return page
 
 
-def settled(page, frames: int = 3) -> None:
+def settled(page, frames: int = 3, timeout_ms: int = 180000) -> None:
     """Wait for ``frames`` more frames, so that a change just made is drawn, and for the frames
-    at rest to be averaged (viewer/src/accumulate.js)."""
+    at rest to be averaged (viewer/src/accumulate.js; at once where refinement is off)."""
     seen = page.evaluate("window.__gimap.state.frames")
     page.wait_for_function(f"window.__gimap.state.frames > {seen + frames} && "
-                           "window.__gimap.state.converged", timeout=180000)
+                           "window.__gimap.state.converged", timeout=timeout_ms)
 
 
 def shot(page, frames: int = 3) -> np.ndarray:
@@ -42,16 +42,20 @@ def shot(page, frames: int = 3) -> np.ndarray:
 
 def linear_frame(page, view: str = "final", mode: str = "warp") -> np.ndarray:
     """The viewer's frame in linear light (viewer/src/readback.js), top row first, RGB."""
-    r = page.evaluate(f"window.__gimap.linearFrame({view!r}, {mode!r})")
-    a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
-    return a[::-1, :, :3].astype(np.float64)
+    return _rgb(page.evaluate(f"window.__gimap.linearFrame({view!r}, {mode!r})"))
 
 
-def resting_frame(page, frames: int = 3) -> np.ndarray:
+def resting_frame(page, frames: int = 3, timeout_ms: int = 180000) -> np.ndarray:
     """The viewer's mean at rest in linear light (viewer/src/accumulate.js) once it has
     settled, top row first, RGB; its tree needs the view table (view.png) the bake writes."""
-    settled(page, frames)
+    settled(page, frames, timeout_ms)
     r = page.evaluate("window.__gimap.restingFrame()")
     assert r is not None, "no mean at rest: the tree has no view table"
-    a = np.frombuffer(base64.b64decode(r["data"]), np.float32).reshape(r["height"], r["width"], 4)
-    return a[::-1, :, :3].astype(np.float64)
+    return _rgb(r)
+
+
+def _rgb(frame: dict) -> np.ndarray:
+    """A frame the page read back ({width, height, data: base64 RGBA float32, bottom row
+    first}) as RGB float64, top row first."""
+    a = np.frombuffer(base64.b64decode(frame["data"]), np.float32)
+    return a.reshape(frame["height"], frame["width"], 4)[::-1, :, :3].astype(np.float64)
