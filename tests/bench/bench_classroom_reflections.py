@@ -1,7 +1,7 @@
 """What the viewer's reflections cost its frame on a real room, and how their lookup compares.
 
-bench_classroom finds the viewer's frame with Cycles' own GI term in place of its own at SSIM
-0.912 against Cycles (the file's sun): a perfect GI term leaves 0.09 of the frame's error.
+bench_classroom finds the viewer's frame with Cycles' own GI term in place of its own about 0.09
+SSIM short of Cycles (the file's sun): that much of the frame's error a perfect GI term leaves.
 This benchmark finds where that remainder is: in the reflections. From bench_classroom's files
 (its store, Cycles' reference and GI term, the viewer's linear frames for the file's sun) and
 one more Cycles render of the scene camera with its light passes (Diffuse, Glossy and
@@ -17,13 +17,20 @@ Cycles' Diffuse Color.
 - The frame with Cycles' GI term, with the viewer's reflections, without them (the viewer with
   `gi.reflections = false`), and with Cycles' reflections in their place: what a perfect
   reflection would be worth; the same per kind of pixel (metals: no Diffuse Color; varnished
-  and plastic surfaces: some Glossy Color; the rest).
+  and plastic surfaces: some Glossy Color; the rest). And the reflection as weight times light:
+  the viewer's weight (its reflection over its lookup, per pixel: three.js's Fresnel and
+  roughness terms) times Cycles' glossy light, and Cycles' Glossy Color times the viewer's
+  lookup; each says what the other part costs.
 - The reflection lookup, in numpy (the viewer's giReflect transcribed: the ray marched
   through a node's depth, bisected, the radiance cube read where it meets the surface), scored
   as Cycles' frame with its reflections replaced by Cycles' Glossy Color times the lookup (so
   only the lookup differs): which node's cube (the camera's node, as the viewer; the node
   serving P's nearest lattice corner; the nodes of P's eight corners blended with the GI
-  blend's weights), how wide a rough surface's average is, and the reflection scaled by the
+  blend's weights; the camera's node's march to the point Q the ray meets, then Q's radiance
+  blended from the nodes around Q as the GI is at P, with the wrap term facing back along the
+  ray; the ray marched through each of those nodes' depth, the nearest hit that the node saw
+  itself (its depth there within the GI's tolerance, not a pass behind an edge) giving the
+  radiance), how wide a rough surface's average is, and the reflection scaled by the
   GI at P over the probe's own irradiance (the normalisation of local cube maps). This score
   weighs the lookup by Cycles' Glossy Color, not by three.js's Fresnel and roughness terms, so
   a gain here need not show in the viewer's frame: the shader's giRadianceAt says what a wider
@@ -111,6 +118,15 @@ def reflect(centre, depth, radiance, points, rays, reach, roughness, **lobe):
     """The shader's giReflect for one node (its centre, depth (6, n, n), radiance cube) at
     ``points`` along unit ``rays`` (m, 3). Rays that leave the scene read 0 here (the sky is
     not drawn in; on the classroom under 1% of them)."""
+    at, hit, last = march(centre, depth, points, rays, reach)
+    out = radiance_at(radiance, at - centre, roughness, **lobe)
+    out[~hit & (last > 1e30)] = 0.0
+    return out
+
+
+def march(centre, depth, points, rays, reach):
+    """giReflect's march through one node's depth: (where each ray meets the surface the node
+    saw, or its reach (m, 3); whether it met one (m,); the last depth read (m,))."""
     n = depth.shape[1]
     r = np.arange(len(points))
 
@@ -138,10 +154,7 @@ def reflect(centre, depth, radiance, points, rays, reach, roughness, **lobe):
         mid = 0.5 * (lo + hi)
         w, z = wall(points + mid[:, None] * rays)
         lo, hi = np.where(w <= z, lo, mid), np.where(w <= z, mid, hi)
-    at = np.where(hit[:, None], points + hi[:, None] * rays, points + reach * rays)
-    out = radiance_at(radiance, at - centre, roughness, **lobe)
-    out[~hit & (last > 1e30)] = 0.0
-    return out
+    return np.where(hit[:, None], points + hi[:, None] * rays, points + reach * rays), hit, last
 
 
 def probe_irradiance(radiance, normals) -> np.ndarray:
@@ -216,6 +229,30 @@ def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> d
     mixed[ok] /= total[ok, None]
     mixed[~ok] = one[~ok]
     out["the nodes of P's eight corners, blended as the GI"] = mixed
+    at, hit, _ = march(*own[:2], points, rays, reach)
+    radiance = {k: warp.RefCube(c, r.astype(np.float32), d) for k, (c, d, r) in nodes.items()}
+    _, weights, values = blend.corner_weights(at[hit], -rays[hit], tree, level, radiance)
+    total = weights.sum(axis=1)
+    ok = np.flatnonzero(hit)[total > 0]
+    at_q = now.copy()
+    at_q[ok] = np.einsum("mc,mck->mk", weights, values)[total > 0] / total[total > 0, None]
+    out["the camera's node's march, then the radiance where it meets the surface blended "
+        "from the nodes around it"] = at_q
+    nearest_t, seen_hit = np.full(len(points), np.inf), now.copy()
+    for k in np.unique(np.concatenate([[key], keys[keys != 0]])):
+        rows = np.flatnonzero(np.any(keys == k, axis=1) | (k == key))
+        centre, depth, radiance_k = nodes[int(k)]
+        at, hit, _ = march(centre, depth, points[rows], rays[rows], reach)
+        face, row, col, z = _texel(depth.shape[1], at - centre)
+        clip = lambda x: np.clip(x.astype(np.int64), 0, depth.shape[1] - 1)  # noqa: E731
+        saw = hit & (np.abs(depth[face, clip(row), clip(col)] - z)
+                     <= warp.depth_tolerance(z, depth.shape[1]))
+        t = np.sum((at - points[rows]) * rays[rows], axis=1)
+        better = saw & (t < nearest_t[rows])
+        nearest_t[rows[better]] = t[better]
+        seen_hit[rows[better]] = radiance_at(radiance_k, at[better] - centre, roughness[rows[better]])
+    out["the camera's node and the nodes around P each marched, the nearest hit a node saw"] = \
+        seen_hit
     return out
 
 
@@ -295,6 +332,18 @@ def main() -> dict:
         return {"ssim": ssim(cycles - cycles_refl + glossy_colour * light),
                 "median_abs_log2": float(np.median(err))}
     lookup_rows = [{"variant": k, **scored(val)} for k, val in variants.items()]
+    # The reflection as weight x light: the viewer's weight (three.js's Fresnel and roughness
+    # terms: its reflection over its lookup, per pixel) with Cycles' glossy light, and Cycles'
+    # Glossy Color with the viewer's lookup; each says what the other part costs.
+    lookup = variants[f"the camera's node, {VIEWER_LOBE}"]
+    weight = np.clip(lum(ours_refl[sel]) / np.maximum(lum(lookup), 1e-4), 0.0, 2.0)
+    for label, values in (("the viewer's weights times Cycles' glossy light",
+                           weight[:, None] * glossy_light[sel]),
+                          ("Cycles' Glossy Color times the viewer's lookup (numpy)",
+                           glossy_colour[sel] * lookup)):
+        mixed = np.zeros_like(cycles_refl)
+        mixed[sel] = values
+        frames[f"with Cycles' GI term: {label}"] = ssim(with_gi + mixed)
     for row in lookup_rows:
         print(row, flush=True)
     # With the coarse maps' variants and perfect reflections.

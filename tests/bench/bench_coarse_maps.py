@@ -6,9 +6,11 @@ back most: given Cycles' GI there, the frame's SSIM gains the most of any kind o
 bench_classroom bake renders those nine nodes (levels 0..1) like every other, at the bake's
 defaults: 64 px faces, 64 samples with adaptive stopping at 0.05. Here they are baked again,
 alone, into a fresh store (same tree, same file: the file's sun), at 512 samples without adaptive
-stopping, at 128 px faces, and both; each time the blend's GI term at the scene camera's pixels (the numpy
-reference, addon/core/blend.py, as bench_classroom_gi computes it) uses those nine cubes in
-place of the bake's, every other node as baked.
+stopping and at 128 px faces; each time the blend's GI term at the scene camera's pixels (the
+numpy reference, addon/core/blend.py, as bench_classroom_gi computes it) uses those nine cubes
+in place of the bake's, every other node as baked. (Both at once, 128 px at 512 samples, would
+take the nine nodes half an hour on a 2-core machine, and the viewer's texture array holds one
+face size for every node, so a store can not mix them yet: not baked here.)
 
 The score isolates the GI term: Cycles' own frame with its GI term replaced by the blend's (each
 times Cycles' Diffuse Color; bench_classroom's "Cycles' frame with the viewer's GI term"),
@@ -34,8 +36,6 @@ VARIANTS = {
     "as bench_classroom bakes them (the defaults: 64 px, 64 samples, adaptive 0.05)": {},
     "512 samples, no adaptive stopping": {"--samples": "512", "--noise-threshold": "0"},
     "128 px faces": {"--res": "128"},
-    "128 px faces, 512 samples, no adaptive stopping": {"--res": "128", "--samples": "512",
-                                                         "--noise-threshold": "0"},
 }
 COARSE_LEVELS = 1
 
