@@ -16,8 +16,11 @@ def plan_prebake(tree: oct.Octree, levels: int, start_points=(), rings: bool = T
 
     ``rings``: also the cells around each start point that the blended warp's first frame
     there needs (neighbourhood.around at the leaf level, with their root paths): the scene
-    camera's first frame is then complete, every lattice corner served at the level the viewer
-    works at (an adaptive bake leaves them to its split test).
+    camera's first frame is then complete as the farm's batch would make it, each lattice
+    corner served by the ring of its distance (a far corner by a coarser node, by design; an
+    adaptive bake leaves them to its split test). Not every corner at the leaf level: on the
+    classroom that would take 442 nodes where the rings take 100, for 0.839 against 0.827
+    (tests/bench/results/classroom_gi.md, "More of the tree").
 
     Start points outside the bounds are ignored (a scene camera may stand outside the tree).
     """

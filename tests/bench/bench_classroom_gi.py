@@ -1,8 +1,8 @@
 """Where the blended warp's GI term goes wrong on a real room, pixel by pixel.
 
-bench_classroom measures the viewer's frame against Cycles: with the blended warp SSIM 0.810 /
-0.795 at its two suns, with Cycles' own GI term in its place 0.912 / 0.898. This benchmark takes
-that GI term apart, from bench_classroom's own files (its store, Cycles' GI term for the camera's
+bench_classroom measures the viewer's frame against Cycles at two suns, with the blended warp's
+GI term and with Cycles' own in its place (a perfect GI term). This benchmark takes that GI term
+apart, from bench_classroom's own files (its store, Cycles' GI term for the camera's
 pixels at 1024 samples, the viewer's linear frames), with the numpy reference of the blended warp
 (addon/core/blend.py) at the camera's pixels: their world positions and normals from one more
 Cycles render of the scene camera (1 sample, a 0.01 px filter: the pixel centres). Run
@@ -18,13 +18,18 @@ bench_classroom first.
 - The picture: Cycles' GI term, the blend's, their ratio (blue: too dark, red: too bright), and
   the level serving each pixel (white: the root, red 1, green 2, blue 3).
 - More of the tree (the file's sun): the same bake settings with every node of levels 0..2
-  baked, then every node, each on a copy of the store (baked once, kept under the work
-  folder): what the blend gives where the farm has rendered every cell around what the
-  camera sees.
+  baked, then every level-3 node that a seen pixel's lattice corners name (the frame complete
+  at the lattice's level: what it would be with every node of the tree baked, since no other
+  node serves it), each on a copy of the store (baked once, kept under the work folder): what
+  the blend gives where the farm has rendered every cell around what the camera sees.
+
+`run_all.py classroom_gi --sun 0` takes one sun alone (the other's rows and picture are kept
+from the last results), as bench_classroom does.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -180,11 +185,12 @@ def blended_term(tree, cubes, positions, normals, camera):
 
 def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, seen) -> list:
     """The same term with more of the tree baked (same settings, each step on a copy of the
-    one before): every node of levels 0..2, then every node (what a farm that rendered every
-    cell the camera sees would serve). Rows: nodes, bake seconds of the step, frame SSIM."""
-    import json
+    one before): every node of levels 0..2, then every level-3 node the seen pixels' lattice
+    corners name (what a farm that rendered every cell the camera sees would serve; the frame
+    is then as with every node baked). Rows: nodes, bake seconds of the step, frame SSIM."""
     import time
     from helpers import run_farm
+    from addon.core import blend, octree as oct
     from addon.core.store import Store
     rows, source = [], WORK / f"classroom_store_{index}"
     for level in (2, 3):
@@ -195,9 +201,13 @@ def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, s
             shutil.copytree(source, store)
             with Store(store) as st:
                 light = st.meta["light_key"]
-                keys = [int(k) for lv in range(level + 1) for k in st.tree.level_keys(lv)
-                        if not st.is_baked(int(k), light) and not getattr(
-                            st.node(int(k)), "skip", None)]
+                wanted = [int(k) for lv in range(level + 1) for k in st.tree.level_keys(lv)]
+                if level == st.tree.depth:  # the leaves: those the frame's corners name
+                    cells, tri = blend.lattice_corners(st.tree, level, positions[seen])
+                    named = set(np.unique(cells[tri > 0]).tolist())
+                    wanted = [k for k in wanted if k in named or oct.key_level(k) < level]
+                keys = [k for k in wanted if not st.is_baked(k, light)
+                        and not getattr(st.node(k), "skip", None)]
             t0 = time.perf_counter()
             run_farm("bake", WORK / f"classroom_box_{index}.blend", "--out", store,
                      *room.BAKE, "--nodes", ",".join(map(str, keys)), check=True,
@@ -209,7 +219,10 @@ def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, s
         lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
         error = np.abs(np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4)))[seen]
         done = json.loads(marker.read_text())
-        rows.append({"baked": f"every node of levels 0..{level}", "nodes": len(cubes),
+        baked = (f"every node of levels 0..{level}" if level < tree.depth else
+                 f"every node of levels 0..{level - 1}, and of level {level} those the "
+                 "seen pixels' corners name")
+        rows.append({"baked": baked, "nodes": len(cubes),
                      "added": done["nodes"], "bake_seconds": done["seconds"],
                      "ssim": frame_ssim(gi), "median_abs_log2": float(np.median(error))})
         source = store
@@ -229,8 +242,28 @@ def picture(cycles_gi, gi, log_ratio, deepest, seen) -> np.ndarray:
                            np.concatenate([ratio, levels], axis=1)], axis=0)
 
 
-def main() -> dict:
-    runs = {name: one_sun(i) for i, name in enumerate(room.SUNS)}
+def kept_run(index: int, name: str) -> dict:
+    """Sun ``index``'s results (and its part of the picture) from the last run."""
+    try:
+        run = dict(json.loads((RESULTS / "classroom_gi.json").read_text())["suns"][name])
+        height = 2 * room.SIZE[1]
+        shown = cv2.imread(str(RESULTS / "classroom_gi.png"))[index * height:(index + 1) * height]
+        run["picture"] = np.ascontiguousarray(shown[..., ::-1])
+    except (OSError, KeyError, ValueError, TypeError):
+        raise SystemExit(f"bench_classroom_gi: no earlier results for {name!r} to keep: run every "
+                         "sun (no --sun)") from None
+    return run
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import argparse
+    parser = argparse.ArgumentParser(prog="bench_classroom_gi")
+    parser.add_argument("--sun", type=int, action="append", choices=range(len(room.SUNS)),
+                        help="run this sun alone (0: the file's; repeatable); the others' rows "
+                             "are kept from the last results")
+    chosen = parser.parse_args(argv or []).sun or range(len(room.SUNS))
+    runs = {name: one_sun(i) if i in chosen else kept_run(i, name)
+            for i, name in enumerate(room.SUNS)}
     pictures = [r.pop("picture") for r in runs.values()]
     both = np.concatenate(pictures, axis=0)
     both = cv2.copyMakeBorder(both, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
