@@ -10,7 +10,9 @@ bench_classroom first.
 
 - The numpy blend against the viewer's own GI term (the shader): they agree, so what follows
   is the warp's maths and its maps, not the shader.
-- Per kind of pixel: blended from the nodes around P, or one of the fallbacks (a ranked
+- Per kind of pixel, among those where the GI term shows (Cycles' Diffuse Color not black:
+  metals and glass have none, so their GI term is 0 and any GI there is no error): blended
+  from the nodes around P, or one of the fallbacks (a ranked
   reference, hole fill, the parent); per deepest level among the nodes serving P's corners (a
   level-3 cell not baked is served by its level-2 or level-1 ancestor). For each: its share of
   the pixels, the median |log2| of its GI over Cycles' (0.15: 11 % off), and the frame's SSIM
@@ -38,6 +40,10 @@ import numpy as np
 
 import bench_classroom as room
 from common import RESULTS, WORK, table, write
+
+#: Where Cycles' Diffuse Color is darker than this (luminance) the GI term does not show in the
+#: frame (metals, glass, the sky): the error statistics leave those pixels out.
+DIFFUSE_BLACK = 0.01
 
 LEVEL_COLOURS = {0: (255, 255, 255), 1: (230, 40, 40), 2: (40, 190, 40), 3: (40, 80, 240)}
 USED_NAMES = {5: "blended from the nodes around P", 0: "fallback: the camera's node",
@@ -127,19 +133,20 @@ def one_sun(index: int) -> dict:
 
     seen = np.all(np.isfinite(positions), axis=-1)
     lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
+    shows = seen & (lum(colour) > DIFFUSE_BLACK)
     log_ratio = np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4))
-    shader_vs_numpy = float(np.median(np.abs(lum(linear["gi"]) - lum(gi))[seen]
-                                      / (lum(gi)[seen] + 1e-6)))
+    shader_vs_numpy = float(np.median(np.abs(lum(linear["gi"]) - lum(gi))[shows]
+                                      / (lum(gi)[shows] + 1e-6)))
     deepest = deepest_levels(tree, level, cubes, positions)
 
     def kinds(labels, name_of, order) -> list[dict]:
         rows = []
-        present = set(labels[seen].tolist())
+        present = set(labels[shows].tolist())
         for label in [v for v in order if v in present]:
-            mask = seen & (labels == label)
+            mask = shows & (labels == label)
             fixed = np.where(mask[..., None], cycles_gi, gi)
             rows.append({"kind": name_of(label),
-                         "share": float(mask.sum() / seen.sum()),
+                         "share": float(mask.sum() / shows.sum()),
                          "median_abs_log2": float(np.median(np.abs(log_ratio[mask]))),
                          "mean_log2": float(np.mean(log_ratio[mask])),
                          "ssim_fixed": frame_ssim(fixed)})
@@ -148,14 +155,14 @@ def one_sun(index: int) -> dict:
     result = {"level": level, "nodes": len(cubes), "shader_vs_numpy": shader_vs_numpy,
               "ssim_viewer": room.grey_ssim(shown(linear["warp"]), target),
               "ssim_numpy_blend": frame_ssim(gi), "ssim_perfect": frame_ssim(cycles_gi),
-              "median_abs_log2": float(np.median(np.abs(log_ratio[seen]))),
+              "median_abs_log2": float(np.median(np.abs(log_ratio[shows]))),
               "by_kind": kinds(used, USED_NAMES.get, list(USED_NAMES)),
               "by_level": kinds(deepest, lambda v: f"deepest corner node: level {v}",
                                 range(tree.depth + 1))}
-    result["picture"] = picture(cycles_gi, gi, log_ratio, deepest, seen)
+    result["picture"] = picture(cycles_gi, gi, log_ratio, deepest, shows)
     if index == 0:
         result["more_of_the_tree"] = more_of_the_tree(index, positions, normals, camera,
-                                                      frame_ssim, cycles_gi, seen)
+                                                      frame_ssim, cycles_gi, seen, shows)
     return result
 
 
@@ -183,7 +190,8 @@ def blended_term(tree, cubes, positions, normals, camera):
     return gi.astype(np.float64), used, level
 
 
-def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, seen) -> list:
+def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, seen,
+                     shows) -> list:
     """The same term with more of the tree baked (same settings, each step on a copy of the
     one before): every node of levels 0..2, then every level-3 node the seen pixels' lattice
     corners name (what a farm that rendered every cell the camera sees would serve; the frame
@@ -217,7 +225,7 @@ def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, s
         tree, cubes, _ = store_cubes(store)
         gi, _, _ = blended_term(tree, cubes, positions, normals, camera)
         lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
-        error = np.abs(np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4)))[seen]
+        error = np.abs(np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4)))[shows]
         done = json.loads(marker.read_text())
         baked = (f"every node of levels 0..{level}" if level < tree.depth else
                  f"every node of levels 0..{level - 1}, and of level {level} those the "
@@ -229,12 +237,12 @@ def more_of_the_tree(index, positions, normals, camera, frame_ssim, cycles_gi, s
     return rows
 
 
-def picture(cycles_gi, gi, log_ratio, deepest, seen) -> np.ndarray:
+def picture(cycles_gi, gi, log_ratio, deepest, shows) -> np.ndarray:
     """Cycles' GI term | the blend's (Reinhard, gamma 2.2) over the ratio | the serving level."""
     tone = lambda x: np.clip((x / (1 + x)) ** (1 / 2.2) * 255, 0, 255).astype(np.uint8)  # noqa: E731
     ratio = np.clip(128 + 64 * np.nan_to_num(log_ratio), 0, 255).astype(np.uint8)
     ratio = cv2.applyColorMap(ratio, cv2.COLORMAP_JET)[..., ::-1].copy()
-    ratio[~seen] = 0
+    ratio[~shows] = 0
     levels = np.zeros(gi.shape, np.uint8)
     for level, rgb in LEVEL_COLOURS.items():
         levels[deepest == level] = rgb

@@ -250,7 +250,8 @@ def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> d
         t = np.sum((at - points[rows]) * rays[rows], axis=1)
         better = saw & (t < nearest_t[rows])
         nearest_t[rows[better]] = t[better]
-        seen_hit[rows[better]] = radiance_at(radiance_k, at[better] - centre, roughness[rows[better]])
+        seen_hit[rows[better]] = radiance_at(radiance_k, at[better] - centre,
+                                             roughness[rows[better]])
     out["the camera's node and the nodes around P each marched, the nearest hit a node saw"] = \
         seen_hit
     return out

@@ -15,7 +15,8 @@ face size for every node, so a store can not mix them yet: not baked here.)
 The score isolates the GI term: Cycles' own frame with its GI term replaced by the blend's (each
 times Cycles' Diffuse Color; bench_classroom's "Cycles' frame with the viewer's GI term"),
 against Cycles' frame, through the file's view transform, grey SSIM; and the median |log2| of
-the blend's GI over Cycles', over every pixel and over the level-1 pixels alone. Run
+the blend's GI over Cycles', over every pixel where the GI term shows (Cycles' Diffuse Color not
+black) and over the level-1 pixels among them. Run
 bench_classroom first (its store, reference and GI term for the file's sun).
 """
 
@@ -83,6 +84,7 @@ def main() -> dict:
     shown = lambda x: view_lut.apply(view, x)  # noqa: E731
     target = shown(cycles)
     seen = np.all(np.isfinite(positions), axis=-1)
+    seen &= colour @ [0.2126, 0.7152, 0.0722] > gi_bench.DIFFUSE_BLACK  # where the GI term shows
     lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
     rows = []
     for label, changes in VARIANTS.items():
@@ -111,7 +113,8 @@ def main() -> dict:
              f"took {whole:.0f} s. A perfect GI term scores 1 here.", "",
              *table(["levels 0..1 baked with", "their bake (9 nodes alone)",
                      "SSIM, Cycles' frame with the blend's GI term",
-                     "median abs log2, all pixels", "median abs log2, level-1 pixels"],
+                     "median abs log2, where the GI term shows",
+                     "median abs log2, level-1 pixels"],
                     [[r["variant"], f"{r['bake_seconds']:.0f} s", f"**{r['ssim']:.3f}**",
                       f"{r['median_abs_log2']:.3f}", f"{r['coarse_median_abs_log2']:.3f}"]
                      for r in rows]), "",
