@@ -309,16 +309,33 @@ def one_sun(index: int, turn) -> dict:
     return run
 
 
+def chosen_suns(argv: list[str] | None, prog: str):
+    """The suns a classroom benchmark's command line names with --sun (indices), or all."""
+    import argparse
+    parser = argparse.ArgumentParser(prog=prog)
+    parser.add_argument("--sun", type=int, action="append", choices=range(len(SUNS)),
+                        help="run this sun alone (0: the file's; repeatable); the others' rows "
+                             "are kept from the last results")
+    return parser.parse_args(argv or []).sun or range(len(SUNS))
+
+
+def kept_sun(results: str, index: int, name: str, height: int):
+    """Sun ``index``'s results from benchmark ``results``' last run (RESULTS/results.json),
+    that whole file, and the sun's ``height`` rows of its picture (results.png, BGR)."""
+    try:
+        last = json.loads((RESULTS / f"{results}.json").read_text())
+        run = dict(last["suns"][name])
+        rows = cv2.imread(str(RESULTS / f"{results}.png"))[index * height:(index + 1) * height]
+    except (OSError, KeyError, ValueError, TypeError):
+        raise SystemExit(f"bench_{results}: no earlier results for {name!r} to keep: run every "
+                         "sun (no --sun)") from None
+    return run, last, rows
+
+
 def kept_run(index: int, name: str) -> dict:
     """Sun ``index``'s row (and its row of the picture, as "pair") from the last results."""
-    try:
-        last = json.loads((RESULTS / "classroom.json").read_text())
-        run = dict(last["suns"][name])
-        picture = cv2.imread(str(RESULTS / "classroom.png"))
-        run["pair"] = picture[index * SIZE[1]:(index + 1) * SIZE[1]]
-    except (OSError, KeyError, ValueError, TypeError):
-        raise SystemExit(f"bench_classroom: no earlier results for {name!r} to keep: run every "
-                         "sun (no --sun)") from None
+    run, last, rows = kept_sun("classroom", index, name, SIZE[1])
+    run["pair"] = rows
     run.setdefault("bake", last["bake"])  # results written before each sun named its bake
     return run
 
@@ -333,12 +350,7 @@ def bakes_line(runs: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    import argparse
-    parser = argparse.ArgumentParser(prog="bench_classroom")
-    parser.add_argument("--sun", type=int, action="append", choices=range(len(SUNS)),
-                        help="run this sun alone (0: the file's; repeatable); the others' rows "
-                             "are kept from the last results")
-    chosen = parser.parse_args(argv or []).sun or range(len(SUNS))
+    chosen = chosen_suns(argv, "bench_classroom")
     WORK.mkdir(parents=True, exist_ok=True)
     runs = {name: {**one_sun(i, turn), "bake": list(BAKE)} if i in chosen else kept_run(i, name)
             for i, (name, turn) in enumerate(SUNS.items())}

@@ -252,24 +252,13 @@ def picture(cycles_gi, gi, log_ratio, deepest, shows) -> np.ndarray:
 
 def kept_run(index: int, name: str) -> dict:
     """Sun ``index``'s results (and its part of the picture) from the last run."""
-    try:
-        run = dict(json.loads((RESULTS / "classroom_gi.json").read_text())["suns"][name])
-        height = 2 * room.SIZE[1]
-        shown = cv2.imread(str(RESULTS / "classroom_gi.png"))[index * height:(index + 1) * height]
-        run["picture"] = np.ascontiguousarray(shown[..., ::-1])
-    except (OSError, KeyError, ValueError, TypeError):
-        raise SystemExit(f"bench_classroom_gi: no earlier results for {name!r} to keep: run every "
-                         "sun (no --sun)") from None
+    run, _, rows = room.kept_sun("classroom_gi", index, name, 2 * room.SIZE[1])
+    run["picture"] = np.ascontiguousarray(rows[..., ::-1])
     return run
 
 
 def main(argv: list[str] | None = None) -> dict:
-    import argparse
-    parser = argparse.ArgumentParser(prog="bench_classroom_gi")
-    parser.add_argument("--sun", type=int, action="append", choices=range(len(room.SUNS)),
-                        help="run this sun alone (0: the file's; repeatable); the others' rows "
-                             "are kept from the last results")
-    chosen = parser.parse_args(argv or []).sun or range(len(room.SUNS))
+    chosen = room.chosen_suns(argv, "bench_classroom_gi")
     runs = {name: one_sun(i) if i in chosen else kept_run(i, name)
             for i, name in enumerate(room.SUNS)}
     pictures = [r.pop("picture") for r in runs.values()]

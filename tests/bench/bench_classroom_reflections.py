@@ -124,16 +124,21 @@ def reflect(centre, depth, radiance, points, rays, reach, roughness, **lobe):
     return out
 
 
+def wall_at(centre, depth, q):
+    """The shader's giWallAt: the depth a node (its centre, depth (6, n, n)) saw in the direction
+    of points ``q`` (m, 3), nearest texel, and their own planar depth; ((m,), (m,))."""
+    n = depth.shape[1]
+    face, row, col, z = _texel(n, q - centre)
+    clip = lambda x: np.clip(x.astype(np.int64), 0, n - 1)  # noqa: E731
+    return depth[face, clip(row), clip(col)], z
+
+
 def march(centre, depth, points, rays, reach):
     """giReflect's march through one node's depth: (where each ray meets the surface the node
     saw, or its reach (m, 3); whether it met one (m,); the last depth read (m,))."""
     n = depth.shape[1]
     r = np.arange(len(points))
-
-    def wall(q):
-        face, row, col, z = _texel(n, q - centre)
-        clip = lambda x: np.clip(x.astype(np.int64), 0, n - 1)  # noqa: E731
-        return depth[face, clip(row), clip(col)], z
+    wall = lambda q: wall_at(centre, depth, q)  # noqa: E731
 
     dist = np.linalg.norm(points - centre, axis=1)
     sight = (points - centre) / np.maximum(dist, 1e-12)[:, None]
@@ -243,10 +248,8 @@ def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> d
         rows = np.flatnonzero(np.any(keys == k, axis=1) | (k == key))
         centre, depth, radiance_k = nodes[int(k)]
         at, hit, _ = march(centre, depth, points[rows], rays[rows], reach)
-        face, row, col, z = _texel(depth.shape[1], at - centre)
-        clip = lambda x: np.clip(x.astype(np.int64), 0, depth.shape[1] - 1)  # noqa: E731
-        saw = hit & (np.abs(depth[face, clip(row), clip(col)] - z)
-                     <= warp.depth_tolerance(z, depth.shape[1]))
+        stored, z = wall_at(centre, depth, at)
+        saw = hit & (np.abs(stored - z) <= warp.depth_tolerance(z, depth.shape[1]))
         t = np.sum((at - points[rows]) * rays[rows], axis=1)
         better = saw & (t < nearest_t[rows])
         nearest_t[rows[better]] = t[better]

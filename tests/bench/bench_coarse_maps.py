@@ -83,9 +83,9 @@ def main() -> dict:
             if int(k) in baked]
     shown = lambda x: view_lut.apply(view, x)  # noqa: E731
     target = shown(cycles)
-    seen = np.all(np.isfinite(positions), axis=-1)
-    seen &= colour @ [0.2126, 0.7152, 0.0722] > gi_bench.DIFFUSE_BLACK  # where the GI term shows
     lum = lambda x: x @ [0.2126, 0.7152, 0.0722]  # noqa: E731
+    # The pixels where the GI term shows.
+    seen = np.all(np.isfinite(positions), axis=-1) & (lum(colour) > gi_bench.DIFFUSE_BLACK)
     rows = []
     for label, changes in VARIANTS.items():
         store, seconds = coarse_store(index, changes, keys)
