@@ -152,9 +152,10 @@ export class GIMapTree extends EventDispatcher<GIMapTreeEvents> {
   view: GIView;
   /** The GI's fraction of the frame's width and height, in (0, 1]; 1: at every fragment. */
   resolution: number;
-  /** True while the frame drawn is one sample of a mean at rest: the GI at every fragment,
-   *  whatever resolution says (set it before the sample and back after it). */
-  atRest: boolean;
+  /** True (or the sample's number in its mean, 1, 2, ...) while the frame drawn is one sample
+   *  of a mean at rest: the GI at every fragment, whatever resolution says, and each glossy
+   *  lobe's k-th ray marched (set it before the sample and back to false after it). */
+  atRest: boolean | number;
   /** Reflections of a --glossy tree (default true); false: the GI's rough-lobe term alone. */
   reflections: boolean;
   url(path: string | null): string | null;

@@ -125,11 +125,16 @@ class DenoiseCompositor:
     denoiser only touches the Combined pass, so a light pass needs its own Denoise node.
     :meth:`feed` picks the pass, :meth:`use` turns compositing on or off between renders.
 
-    No auxiliary images: OpenImageDenoise has no model for normals without an albedo, and Blender
-    drops a Normal input that comes alone (measured on six classroom faces: the same output).
-    A light pass has no albedo of its own; with a white one and the normals, a 64-sample face's
-    median error against 1024 samples went from 4.6% to 4.3% and its mean from 9.6% to 10.1%:
-    the colour alone is kept."""
+    Its guides are Cycles' denoising albedo and normal of what each pixel sees
+    (``view_layer.cycles.denoising_store_passes``, which render.render_setup turns on), as
+    Cycles' own denoiser has them for the Combined pass: the denoiser then keeps the edges of
+    surfaces. With the colour alone it smoothed a 64-sample face flat: the classroom's chairs,
+    beams and ceiling fixtures were gone from its GI maps, and the viewer's frame scored SSIM
+    0.832 against Cycles where the guided maps give 0.841 (tests/bench/results/classroom.md).
+    Against 1024 samples, a classroom face's mean error went from 8.5% to 7.9%. Blender drops a
+    Normal input that comes without an Albedo, and takes a constant white albedo (an RGB node)
+    for none.
+    """
 
     def __init__(self, scene, view_layer, pass_name: str):
         if has_property(scene, "compositing_node_group"):
@@ -149,6 +154,9 @@ class DenoiseCompositor:
         self.layers.layer = view_layer.name
         self.denoise = new("CompositorNodeDenoise")
         tree.links.new(self.denoise.outputs[0], self._impl.output)
+        for guide in ("Albedo", "Normal"):
+            tree.links.new(pass_socket(self.layers, f"Denoising {guide}"),
+                           self.denoise.inputs[guide])
         self.feed(pass_name)
 
     def feed(self, pass_name: str) -> None:

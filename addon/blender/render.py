@@ -55,7 +55,7 @@ def _settings_targets(scene, view_layer):
              (c, "adaptive_threshold"), (c, "max_bounces"), (c, "use_denoising"),
              (c, "filter_width"), (scene, "compositing_node_group"),
              (view_layer, "use_pass_diffuse_indirect"), (view_layer, "use_pass_diffuse_direct"),
-             (view_layer, "use_pass_z")]
+             (view_layer, "use_pass_z"), (view_layer.cycles, "denoising_store_passes")]
     return [(o, a) for o, a in pairs if hasattr(o, a)]
 
 
@@ -181,6 +181,9 @@ def render_setup(scene, settings: BakeSettings):
             c.filter_width = 1.0
             view_layer.use_pass_diffuse_indirect = True
             view_layer.use_pass_z = True
+            # The denoiser's guides (compat.DenoiseCompositor): Cycles' denoising albedo and
+            # normal passes.
+            view_layer.cycles.denoising_store_passes = True
             # Before the compositor: its render layer node has a socket per pass that is on.
             _ADD_DIRECT[scene.name] = bool(unrendered_sources(scene))
             view_layer.use_pass_diffuse_direct = _ADD_DIRECT[scene.name]

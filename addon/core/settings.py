@@ -32,7 +32,8 @@ class BakeSettings:
     samples : Cycles samples per pixel (the maximum when adaptive sampling is on)
     noise_threshold : adaptive-sampling noise threshold; 0 turns adaptive sampling off
     max_bounces : Cycles total light bounces
-    denoise : run OpenImageDenoise (compositor Denoise node) on the GI pass
+    denoise : run OpenImageDenoise (compositor Denoise node) on the GI pass, guided by Cycles'
+        denoising albedo and normal passes (addon.blender.compat.DenoiseCompositor)
     glossy : also store the radiance each node sees (Combined pass), the viewer's reflection probe;
         on by default (left out where no material is glossy: addon.blender.materials), since
         on a real room it is worth 0.064 SSIM against Cycles (tests/bench/results/

@@ -88,6 +88,7 @@ def render_ground_truth(scene, cams, seed: int = 0):
     for attr in ("use_pass_diffuse_indirect", "use_pass_diffuse_direct", "use_pass_diffuse_color",
                  "use_pass_z", "use_pass_normal"):
         setattr(vl, attr, True)
+    vl.cycles.denoising_store_passes = True  # the denoiser's guides (compat.DenoiseCompositor)
     r = scene.render
     r.engine, scene.cycles.device = "CYCLES", "CPU"
     r.resolution_x, r.resolution_y, r.resolution_percentage = cams[0].width, cams[0].height, 100

@@ -74,6 +74,26 @@ def test_a_denoised_bake_leaves_the_artists_compositor_as_it_was(cornell_blend, 
                                rtol=0.1)
 
 
+def test_the_denoiser_is_guided_by_cycles_albedo_and_normal(cornell_blend):
+    """The Denoise node takes the denoising albedo and normal passes of the same render; without
+    them (the passes off) it refuses with the pass it lacks and leaves the compositor alone."""
+    bpy.ops.wm.open_mainfile(filepath=str(cornell_blend), use_scripts=False)
+    scene, layer = bpy.context.scene, bpy.context.view_layer
+    layer.use_pass_diffuse_indirect = True
+    groups = len(bpy.data.node_groups)
+    layer.cycles.denoising_store_passes = False
+    with pytest.raises(KeyError, match="Denoising Albedo"):
+        compat.DenoiseCompositor(scene, layer, "Diffuse Indirect")
+    assert len(bpy.data.node_groups) == groups
+    layer.cycles.denoising_store_passes = True
+    with compat.denoise_compositor(scene, layer) as denoiser:
+        linked = {s.name: (l.from_node, l.from_socket.name) for s in denoiser.denoise.inputs
+                  for l in s.links}
+        assert linked["Image"][1] in ("Diffuse Indirect", "DiffInd"), linked
+        for guide in ("Albedo", "Normal"):
+            assert linked[guide] == (denoiser.layers, f"Denoising {guide}"), linked
+
+
 def test_the_store_records_which_blender_saved_and_baked_the_scene(cornell_store,
                                                                     cornell_blend):
     this = bpy.app.version

@@ -81,3 +81,89 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
     assert rest_error < 0.002, rest_error
     # Without the maps a metal has neither diffuse GI nor a reflection here: black.
     assert black[lower].mean() < 0.25 * floor.mean(), black[lower].mean()
+
+
+def band_sky(scene, low: float, high: float, strength: float) -> None:
+    """A black world with a bright band all round: the directions whose z (Blender's up) is
+    between ``low`` and ``high``."""
+    tree = scene.world.node_tree
+    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
+    split = tree.nodes.new("ShaderNodeSeparateXYZ")
+    tree.links.new(tree.nodes.new("ShaderNodeTexCoord").outputs["Generated"], split.inputs[0])
+    above, below = tree.nodes.new("ShaderNodeMath"), tree.nodes.new("ShaderNodeMath")
+    above.operation, below.operation = "GREATER_THAN", "LESS_THAN"
+    above.inputs[1].default_value, below.inputs[1].default_value = low, high
+    both = tree.nodes.new("ShaderNodeMath")
+    both.operation = "MULTIPLY"
+    for node in (above, below):
+        tree.links.new(split.outputs["Z"], node.inputs[0])
+    tree.links.new(above.outputs[0], both.inputs[0])
+    tree.links.new(below.outputs[0], both.inputs[1])
+    tree.links.new(both.outputs[0], bg.inputs["Strength"])
+    bg.inputs["Color"].default_value = (strength, strength, strength, 1.0)
+
+
+def rough_floor_scene(path, size):
+    """A rough metal floor (metallic 1, roughness 0.45) under a black sky with a bright band
+    17 to 30 degrees up; the camera 0.6 m up looking along +X, 25 degrees down, so that the
+    floor mirrors the band across the lower half of the frame. A block behind the camera gives
+    the bounds their height."""
+    from addon.blender import scenes
+    scenes.reset()
+    scene = bpy.context.scene
+    scenes.cycles_defaults(scene)
+    rough = scenes.material("rough metal", (0.9, 0.9, 0.9), roughness=0.45, metallic=1.0)
+    white = scenes.material("white", (0.8, 0.8, 0.8))
+    scenes.box("floor", (-10, -10, -0.1), (10, 10, 0.0), rough)
+    scenes.box("block", (-4.0, -0.5, 0.0), (-3.0, 0.5, 1.0), white)
+    band_sky(scene, 0.3, 0.5, 3.0)
+    scenes.camera("Camera", (0.0, 0.0, 0.6), (65.0, 0.0, -90.0), lens=18.0)
+    scene.render.resolution_x, scene.render.resolution_y = size
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return scene
+
+
+def band_profile(frame) -> np.ndarray:
+    """The lower half's luminance by row (mean over the middle half of the columns), over its
+    peak."""
+    h, w = frame.shape[:2]
+    rows = (frame[h // 2:, w // 4: 3 * w // 4] @ [0.2126, 0.7152, 0.0722]).mean(axis=1)
+    return rows / max(rows.max(), 1e-9)
+
+
+def test_a_rough_metal_floor_at_rest_reflects_its_whole_lobe(browser, tmp_path, artifacts):
+    """A moving frame reads a rough metal's reflection along the mirror ray (a block of texels
+    where the ray meets a surface); at rest each sample marches one ray of GGX's lobe
+    (gimap.js atRest, material.js giReflectFrom), so the mean spreads the sky's band over the
+    rows the lobe reaches, as Cycles does."""
+    import OpenEXR
+    size = (160, 120)
+    scene = rough_floor_scene(tmp_path / "rough.blend", size)
+    scene.cycles.samples, scene.cycles.use_denoising = 64, True
+    r = scene.render
+    r.image_settings.media_type, r.image_settings.file_format = "IMAGE", "OPEN_EXR"
+    r.filepath = str(tmp_path / "cycles.exr")
+    bpy.ops.render.render(write_still=True)
+    with OpenEXR.File(str(tmp_path / "cycles.exr")) as f:
+        cycles = np.asarray(f.channels()["RGBA"].pixels, np.float64)[..., :3]
+    store = tmp_path / "store"
+    run_farm("bake", tmp_path / "rough.blend", "--out", store, *TINY_BAKE, check=True)
+    with FarmServer(store, workers=0) as server:
+        page = open_viewer(browser, server.base, {"width": size[0], "height": size[1]})
+        rest = resting_frame(page)
+        page.evaluate("window.__gimap.state.refine = false")
+        moving = linear_frame(page)
+        page.close()
+    cv2.imwrite(str(artifacts / "viewer_rough_floor_cycles_rest_moving.png"),
+                cv2.cvtColor(np.hstack([tonemap(cycles), tonemap(rest), tonemap(moving)]),
+                             cv2.COLOR_RGB2BGR))
+    profiles = {name: band_profile(f) for name, f in (("cycles", cycles), ("rest", rest),
+                                                      ("moving", moving))}
+    width = {name: int((p > 0.5).sum()) for name, p in profiles.items()}
+    error = {name: float(np.abs(profiles[name] - profiles["cycles"]).mean())
+             for name in ("rest", "moving")}
+    print("rows over half the band's peak (Cycles, at rest, moving):", width,
+          "profile error against Cycles:", error)
+    assert width["rest"] >= 1.3 * width["moving"], width
+    assert abs(width["rest"] - width["cycles"]) < abs(width["moving"] - width["cycles"]), width
+    assert error["rest"] < error["moving"], error

@@ -28,6 +28,17 @@ import { FarmSource, folderUrl, StaticSource } from './gi/sources.js';
 import { VIEWS } from './shaders/gi_warp.glsl.js';
 import { skyBox } from './sky.js';
 
+// The i-th point (i >= 1) of the Halton sequence in base b; 0 for i 0.
+function radicalInverse(i, b) {
+  let f = 1;
+  let r = 0;
+  for (let n = i; n > 0; n = Math.floor(n / b)) {
+    f /= b;
+    r += f * (n % b);
+  }
+  return r;
+}
+
 // GI modes: off, copy (the paper's baseline without parallax), warp (the blended warp) and
 // single node (the paper's ranked references alone, the warp before the blend).
 export const MODES = { off: 0, copy: 1, warp: 2, 'single node': 3 };
@@ -122,6 +133,7 @@ export class GIMapTree extends THREE.EventDispatcher {
                      layers: this.client.resident.layers, pass: PASSES.inline };
     this.giResolution = 1;
     this.still = false; // a sample of a still frame's mean (atRest)
+    this.restSample = 0; // its number in that mean (1, 2, ...), 0 when moving
     this.passTarget = null; // the GI pass's target (renderGiPass)
     this.passUnsupported = false; // no float colour buffer: the GI inline
     this.passing = false; // inside the GI pass's render
@@ -191,9 +203,20 @@ export class GIMapTree extends THREE.EventDispatcher {
   // frame from every fragment (not explained; a guess: the frame is multisampled, the pass has
   // one texel a pixel, on one surface, and a thin tube's edges are most of it). Set it before the
   // sample is drawn and back after it; a moving frame keeps the pass.
+  // A number k >= 1 names the sample in its mean (the app's count, as accumulate.js's): the
+  // reflections then march one ray of each glossy lobe, the k-th of a Halton sequence over it,
+  // so the mean of a still frame's samples holds each lobe's rays marched (material.js,
+  // giReflectFrom). True alone counts the samples itself from the last time it was false.
   set atRest(on) {
-    this.still = Boolean(on);
-    this.setVariant({});
+    const still = Boolean(on);
+    this.restSample = !still ? 0 : typeof on === 'number' ? on : this.restSample + 1;
+    // Bases 11 and 13: accumulate.js draws the pixel's offset and the suns' discs from 2 to 7.
+    this.uniforms.uGiLobe.value.set(radicalInverse(this.restSample, 11),
+                                    radicalInverse(this.restSample, 13), still ? 1 : 0);
+    if (still !== this.still) {
+      this.still = still;
+      this.setVariant({});
+    }
   }
 
   get atRest() { return this.still; }

@@ -292,7 +292,7 @@ async function main() {
   // A sample at rest after the first (refinement at rest, view_transform.js): shaded as Cycles
   // shades one of its samples (uGiAtRest), with the GI at every fragment (gi.atRest); the moving
   // frame (k 0) and every frame drawn outside the mean (k -1: after a sample) keep the GI pass.
-  const restSample = (k) => { atRest.value = k >= 1; gi.atRest = k >= 1; };
+  const restSample = (k) => { atRest.value = k >= 1; gi.atRest = k >= 1 ? k : false; };
   function draw() {
     state.converged = !pass || !state.refine;
     if (!pass) { renderer.render(scene, camera); return; }

@@ -24,7 +24,8 @@ export function disposeShared() { EMPTY.dispose(); }
 export function reflectionUniforms() {
   return { uGiRefl: { value: EMPTY }, uGiReflSlot: { value: 0 },
            uGiHasRefl: { value: false }, uGiReach: { value: 1 },
-           uGiSky: { value: EMPTY }, uGiSkyN: { value: 1 }, uGiHasSky: { value: false } };
+           uGiSky: { value: EMPTY }, uGiSkyN: { value: 1 }, uGiHasSky: { value: false },
+           uGiLobe: { value: new THREE.Vector3() } };
 }
 
 // ref: a resident buffer {slot, radiance (texture)} or null (no reflections this frame).

@@ -37,13 +37,30 @@ uniform mat4 uGiToBlender;
 uniform sampler2D uGiRefl, uGiSky;
 uniform float uGiReach, uGiSkyN;
 uniform bool uGiHasRefl, uGiHasSky;
+uniform vec3 uGiLobe; // a sample at rest: (xi, 1) of its point in GGX's lobe; z 0: a moving frame
 ${functions}
 #if GI_REFLECT
 // The radiance the node's cube gives the ray reflected at P (Blender space) for a fragment's view
-// direction and normal (three's view space, after normal maps) and three's roughness (the
-// march's texel block widens with it).
+// direction and normal (three's view space, after normal maps) and three's roughness. A moving
+// frame marches the mirror ray and averages a block of texels where it ends, a quarter of the
+// lobe wide; a sample at rest marches one ray of the lobe (its half vector drawn from GGX's
+// distribution, alpha = roughness^2, by uGiLobe.xy) and averages the same block there, so that
+// the mean of the samples is the lobe's average with each of its rays marched: where a ray
+// meets a nearer surface than the mirror ray does, and what it sees there. (The block smooths
+// what lies between the samples' rays.)
 vec3 giReflectFrom(vec3 P, vec3 viewDir, vec3 nrm, float roughness) {
-  vec3 R = normalize(mat3(uGiToBlender) * inverseTransformDirection(reflect(-viewDir, nrm), viewMatrix));
+  vec3 dir = reflect(-viewDir, nrm);
+  if (uGiLobe.z > 0.0) {
+    float a2 = pow(roughness, 4.0);
+    float cosT = sqrt((1.0 - uGiLobe.x) / (1.0 + (a2 - 1.0) * uGiLobe.x));
+    float sinT = sqrt(max(0.0, 1.0 - cosT * cosT));
+    float phi = 6.283185307 * uGiLobe.y;
+    vec3 t = normalize(cross(abs(nrm.z) < 0.999 ? vec3(0.0, 0.0, 1.0) : vec3(1.0, 0.0, 0.0), nrm));
+    vec3 h = normalize(sinT * cos(phi) * t + sinT * sin(phi) * cross(nrm, t) + cosT * nrm);
+    vec3 l = reflect(-viewDir, h);
+    dir = dot(l, nrm) > 0.0 ? l : dir; // a ray below the surface: the mirror ray's
+  }
+  vec3 R = normalize(mat3(uGiToBlender) * inverseTransformDirection(dir, viewMatrix));
   return giReflect(uGiReflSlot, uGiRefl, P, R, uGiReach, roughness, uGiHasSky, uGiSky, uGiSkyN);
 }
 #endif

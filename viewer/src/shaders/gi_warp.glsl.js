@@ -360,7 +360,7 @@ vec3 giReflect(int slot, sampler2D radiance, vec3 P, vec3 R, float reach,
   if (!hit) {
     // Out of reach: the sky where the node saw background that way (faces that see only sky
     // are stored without radiance), else what it saw there.
-    if (wall > 1e30) return hasSky ? giRadianceAt(sky, skyN, R, 0.0) : vec3(0.0);
+    if (wall > 1e30) return hasSky ? giRadianceAt(sky, skyN, R, roughness) : vec3(0.0);
     return giRadianceAt(radiance, n, P + reach * R - c, roughness);
   }
   float lo = before, hi = t;
