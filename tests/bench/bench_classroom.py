@@ -53,6 +53,10 @@ SIZE = (480, 270)
 #: The bake: the tree's depth and the bounds box, every other setting the bake's default (what an
 #: artist gets: 64 px faces, 64 samples with adaptive stopping, reflections).
 BAKE = ("--depth", "3", "--levels", "1", "--bounds", "RoomBounds")
+#: What a bake makes beyond its arguments, kept with each store (bench_bake.json): a store made
+#: before the last change of it is baked again. 2 (24 December): the GI maps denoised with
+#: Cycles' denoising albedo and normal as guides (addon/blender/compat.py).
+BAKE_REVISION = 2
 #: Sun rotations (XYZ Euler, radians) added to the file's: its own, and turned and raised.
 FILE_SUN = "the file's sun"
 SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}
@@ -247,15 +251,17 @@ def where_it_lies(store: Path, cycles: np.ndarray, cycles_lamps: np.ndarray, lin
 
 def baked_once(blend: Path, store: Path, bake, also: str | None = None) -> float:
     """``store`` baked from ``blend`` with the bake arguments ``bake``: baked again only when
-    those changed (or the store lacks the file ``also``). Returns the bake's time, kept with the
-    store it made (bench_bake.json)."""
+    those or BAKE_REVISION changed (or the store lacks the file ``also``). Returns the bake's
+    time, kept with the store it made (bench_bake.json)."""
     baked = store / "bench_bake.json"
-    if not (baked.is_file() and json.loads(baked.read_text()).get("bake") == list(bake)
+    kept = json.loads(baked.read_text()) if baked.is_file() else {}
+    if not (kept.get("bake") == list(bake) and kept.get("revision") == BAKE_REVISION
             and (also is None or (store / also).is_file())):
         shutil.rmtree(store, ignore_errors=True)
         t0 = time.perf_counter()
         run_farm("bake", blend, "--out", store, *bake, check=True, timeout=3600)
-        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(bake)}))
+        baked.write_text(json.dumps({"seconds": time.perf_counter() - t0, "bake": list(bake),
+                                     "revision": BAKE_REVISION}))
     return json.loads(baked.read_text())["seconds"]
 
 
