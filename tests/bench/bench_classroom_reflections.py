@@ -24,7 +24,9 @@ Cycles' Diffuse Color.
 - The reflection lookup, in numpy (the viewer's giReflect transcribed: the ray marched
   through a node's depth, bisected, the radiance cube read where it meets the surface), scored
   as Cycles' frame with its reflections replaced by Cycles' Glossy Color times the lookup (so
-  only the lookup differs): which node's cube (the camera's node, as the viewer; the node
+  only the lookup differs): which node's cube (the camera's node, as the viewer: at rest 64
+  rays of GGX's lobe, each marched, as the mean of its samples at rest has them, and moving
+  the mirror ray alone with a block of texels around where it ends; the node
   serving P's nearest lattice corner; the nodes of P's eight corners blended with the GI
   blend's weights; the camera's node's march to the point Q the ray meets, then Q's radiance
   blended from the nodes around Q as the GI is at P, with the wrap term facing back along the
@@ -195,6 +197,39 @@ def node_maps(store: Path) -> tuple:
         return st.tree, nodes
 
 
+def halton(i: int, base: int) -> float:
+    """The i-th point of the Halton sequence in ``base`` (viewer/src/gimap.js radicalInverse)."""
+    f, r = 1.0, 0.0
+    while i > 0:
+        f /= base
+        r += f * (i % base)
+        i //= base
+    return r
+
+
+def lobe_rays(points, normals, camera, roughness, k: int) -> np.ndarray:
+    """The k-th ray of each point's GGX lobe as a sample at rest marches it (material.js
+    giReflectFrom: the half vector from GGX's distribution, alpha = roughness^2, by Halton
+    points in bases 11 and 13; a ray below the surface is the mirror ray)."""
+    view = camera - points
+    view /= np.linalg.norm(view, axis=1)[:, None]
+    mirror = 2 * np.sum(view * normals, 1)[:, None] * normals - view
+    x1, x2 = halton(k, 11), halton(k, 13)
+    a2 = roughness ** 4
+    cos_t = np.sqrt((1 - x1) / (1 + (a2 - 1) * x1))
+    sin_t = np.sqrt(np.maximum(0.0, 1 - cos_t ** 2))
+    up = np.where(np.abs(normals[:, 2:3]) < 0.999, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    t = np.cross(up, normals)
+    t /= np.linalg.norm(t, axis=1)[:, None]
+    b = np.cross(normals, t)
+    phi = 2 * np.pi * x2
+    h = (sin_t * np.cos(phi))[:, None] * t + (sin_t * np.sin(phi))[:, None] * b \
+        + cos_t[:, None] * normals
+    h /= np.linalg.norm(h, axis=1)[:, None]
+    ray = 2 * np.sum(view * h, 1)[:, None] * h - view
+    return np.where((np.sum(ray * normals, 1) > 0)[:, None], ray, mirror)
+
+
 def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> dict:
     """The variants of the lookup (module docstring): name -> radiance (m, 3)."""
     from addon.core import blend, octree as oct, warp
@@ -202,7 +237,9 @@ def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> d
     key = [k for k in tree.leaf_path(camera) if k in nodes][-1]
     level = oct.key_level(key)
     own = nodes[key]
-    out = {}
+    out = {f"the camera's node, {REST_LOBE}": sum(
+        reflect(*own, points, lobe_rays(points, normals, camera, roughness, k), reach, roughness)
+        for k in range(1, REST_SAMPLES + 1)) / REST_SAMPLES}
     for label, lobe in ((VIEWER_LOBE, {}),
                         ("3 x 3 taps over the lobe", {"width": 1.0, "taps": 3}),
                         ("5 x 5 taps over the lobe", {"width": 1.0, "taps": 5}),
@@ -276,7 +313,10 @@ def picture(shown, cycles_refl, ours_refl, cycles, ours_frame) -> None:
 
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-VIEWER_LOBE = "3 x 3 taps over a quarter of the lobe (the viewer)"
+VIEWER_LOBE = "3 x 3 taps over a quarter of the lobe (the viewer's moving frame)"
+REST_LOBE = ("64 rays of GGX's lobe marched, each with 3 x 3 taps over a quarter of the lobe "
+             "(the viewer at rest)")
+REST_SAMPLES = 64  # viewer/src/accumulate.js SAMPLES
 
 
 def main() -> dict:
@@ -339,7 +379,7 @@ def main() -> dict:
     # The reflection as weight x light: the viewer's weight (three.js's Fresnel and roughness
     # terms: its reflection over its lookup, per pixel) with Cycles' glossy light, and Cycles'
     # Glossy Color with the viewer's lookup; each says what the other part costs.
-    lookup = variants[f"the camera's node, {VIEWER_LOBE}"]
+    lookup = variants[f"the camera's node, {REST_LOBE}"]
     weight = np.clip(lum(ours_refl[sel]) / np.maximum(lum(lookup), 1e-4), 0.0, 2.0)
     for label, values in (("the viewer's weights times Cycles' glossy light",
                            weight[:, None] * glossy_light[sel]),
