@@ -354,6 +354,12 @@ def main() -> dict:
         "with Cycles' GI term: reflections off": ssim(
             linear["no reflections"] + colour * (cycles_gi - linear["gi"])),
         "with Cycles' GI term: Cycles' reflections": ssim(with_gi + cycles_refl)}
+    # Cycles' reflections without the passes' noise: its denoised frame less its denoised lamps'
+    # render (direct light alone) less its GI term (both of bench_classroom).
+    lamps = room.read_exr(WORK / f"classroom_cycles_lamps_{index}.exr")
+    frames["the viewer's GI term with Cycles' reflections (its frame less its lamps' render "
+           "less its GI term: denoised)"] = ssim(linear["warp"] - ours_refl
+                                                 + (cycles - lamps - colour * cycles_gi))
     per_kind = [{"kind": name, "share": float(m.mean()),
                  "ours": float(lum(ours_refl)[m].mean()), "cycles": float(lum(cycles_refl)[m].mean()),
                  "ssim": ssim(with_gi + np.where(m[..., None], cycles_refl, ours_refl))}
