@@ -227,10 +227,11 @@ def _read_face(path: Path, layer: str, settings: BakeSettings, light_pass="Diffu
     channels = {}
     for part in exr.parts:
         channels.update({name: ch.pixels for name, ch in part.channels.items()})
-    if settings.denoise:
+    gi = np.stack(compat.pass_channels(channels, layer, light_pass, "RGB"), axis=-1)
+    if settings.denoise and gi.any():
+        # (A face with no light at all stays black: with its guides, the denoiser makes up a
+        # little light from the albedo and normals alone, 0.013 in a Cornell box lit by nothing.)
         gi = np.stack([channels[f"Composite.Combined.{c}"] for c in "RGB"], axis=-1)
-    else:
-        gi = np.stack(compat.pass_channels(channels, layer, light_pass, "RGB"), axis=-1)
     depth = channels[f"{layer}.Depth.Z"].astype(np.float32)
     depth[depth >= CYCLES_BACKGROUND_DEPTH] = np.inf
     glossy = None

@@ -198,7 +198,7 @@ def node_maps(store: Path) -> tuple:
 
 
 def halton(i: int, base: int) -> float:
-    """The i-th point of the Halton sequence in ``base`` (viewer/src/gimap.js radicalInverse)."""
+    """The i-th point of the Halton sequence in ``base`` (viewer/src/core/halton.js)."""
     f, r = 1.0, 0.0
     while i > 0:
         f /= base

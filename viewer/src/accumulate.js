@@ -10,21 +10,11 @@
 // after SAMPLES frames the mean is kept and nothing is rendered until something changes.
 import * as THREE from 'three';
 
+import { halton } from './core/halton.js';
 import { aim } from './lights.js';
 import { ScreenPass } from './screen_pass.js';
 
 export const SAMPLES = 64;
-
-// Radical inverse in base b: the i-th point of a Halton sequence (i >= 1).
-export function halton(i, b) {
-  let f = 1;
-  let r = 0;
-  for (let n = i; n > 0; n = Math.floor(n / b)) {
-    f /= b;
-    r += f * (n % b);
-  }
-  return r;
-}
 
 // Cycles' pixel filters over [-width / 2, width / 2] (intern/cycles/scene/film.cpp).
 const FILTERS = {

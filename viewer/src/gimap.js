@@ -20,6 +20,7 @@
 // did. At 1 the materials compute the GI at every fragment, as they do under the debug views.
 import * as THREE from 'three';
 
+import { halton } from './core/halton.js';
 import { GIClient, GPU_BUDGET_BYTES } from './gi/client.js';
 import { assignReflection, disposeShared, reflectionUniforms } from './gi/cubes.js';
 import { PASSES, passTwin, patchMaterial, reflectionsStale, syncTwin, takesGi, unpatchMaterial,
@@ -27,17 +28,6 @@ import { PASSES, passTwin, patchMaterial, reflectionsStale, syncTwin, takesGi, u
 import { FarmSource, folderUrl, StaticSource } from './gi/sources.js';
 import { VIEWS } from './shaders/gi_warp.glsl.js';
 import { skyBox } from './sky.js';
-
-// The i-th point (i >= 1) of the Halton sequence in base b; 0 for i 0.
-function radicalInverse(i, b) {
-  let f = 1;
-  let r = 0;
-  for (let n = i; n > 0; n = Math.floor(n / b)) {
-    f /= b;
-    r += f * (n % b);
-  }
-  return r;
-}
 
 // GI modes: off, copy (the paper's baseline without parallax), warp (the blended warp) and
 // single node (the paper's ranked references alone, the warp before the blend).
@@ -211,8 +201,8 @@ export class GIMapTree extends THREE.EventDispatcher {
     const still = Boolean(on);
     this.restSample = !still ? 0 : typeof on === 'number' ? on : this.restSample + 1;
     // Bases 11 and 13: accumulate.js draws the pixel's offset and the suns' discs from 2 to 7.
-    this.uniforms.uGiLobe.value.set(radicalInverse(this.restSample, 11),
-                                    radicalInverse(this.restSample, 13), still ? 1 : 0);
+    this.uniforms.uGiLobe.value.set(halton(this.restSample, 11),
+                                    halton(this.restSample, 13), still ? 1 : 0);
     if (still !== this.still) {
       this.still = still;
       this.setVariant({});
