@@ -123,7 +123,7 @@ export class GIMapTree extends THREE.EventDispatcher {
                      layers: this.client.resident.layers, pass: PASSES.inline };
     this.giResolution = 1;
     this.still = false; // a sample of a still frame's mean (atRest)
-    this.restSample = 0; // its number in that mean (1, 2, ...), 0 when moving
+    this.restSample = 0; // the last such sample's number in its mean (1, 2, ...)
     this.passTarget = null; // the GI pass's target (renderGiPass)
     this.passUnsupported = false; // no float colour buffer: the GI inline
     this.passing = false; // inside the GI pass's render
@@ -196,10 +196,10 @@ export class GIMapTree extends THREE.EventDispatcher {
   // A number k >= 1 names the sample in its mean (the app's count, as accumulate.js's): the
   // reflections then march one ray of each glossy lobe, the k-th of a Halton sequence over it,
   // so the mean of a still frame's samples holds each lobe's rays marched (material.js,
-  // giReflectFrom). True alone counts the samples itself from the last time it was false.
+  // giReflectFrom). True alone counts the samples itself (on through the falses between them).
   set atRest(on) {
     const still = Boolean(on);
-    this.restSample = !still ? 0 : typeof on === 'number' ? on : this.restSample + 1;
+    if (still) this.restSample = typeof on === 'number' ? on : this.restSample + 1;
     // Bases 11 and 13: accumulate.js draws the pixel's offset and the suns' discs from 2 to 7.
     this.uniforms.uGiLobe.value.set(halton(this.restSample, 11),
                                     halton(this.restSample, 13), still ? 1 : 0);
