@@ -207,27 +207,26 @@ def halton(i: int, base: int) -> float:
     return r
 
 
-def lobe_rays(points, normals, camera, roughness, k: int) -> np.ndarray:
-    """The k-th ray of each point's GGX lobe as a sample at rest marches it (material.js
+def lobe_rays(normals, rays, roughness, count: int):
+    """Each point's GGX lobe as the samples 1..``count`` at rest march it (material.js
     giReflectFrom: the half vector from GGX's distribution, alpha = roughness^2, by Halton
-    points in bases 11 and 13; a ray below the surface is the mirror ray)."""
-    view = camera - points
-    view /= np.linalg.norm(view, axis=1)[:, None]
-    mirror = 2 * np.sum(view * normals, 1)[:, None] * normals - view
-    x1, x2 = halton(k, 11), halton(k, 13)
-    a2 = roughness ** 4
-    cos_t = np.sqrt((1 - x1) / (1 + (a2 - 1) * x1))
-    sin_t = np.sqrt(np.maximum(0.0, 1 - cos_t ** 2))
+    points in bases 11 and 13; a ray below the surface is the mirror ray): one (m, 3) array of
+    rays a sample, from the points' unit normals and mirror ``rays``."""
+    view = 2 * np.sum(rays * normals, 1)[:, None] * normals - rays  # towards the camera
     up = np.where(np.abs(normals[:, 2:3]) < 0.999, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     t = np.cross(up, normals)
     t /= np.linalg.norm(t, axis=1)[:, None]
     b = np.cross(normals, t)
-    phi = 2 * np.pi * x2
-    h = (sin_t * np.cos(phi))[:, None] * t + (sin_t * np.sin(phi))[:, None] * b \
-        + cos_t[:, None] * normals
-    h /= np.linalg.norm(h, axis=1)[:, None]
-    ray = 2 * np.sum(view * h, 1)[:, None] * h - view
-    return np.where((np.sum(ray * normals, 1) > 0)[:, None], ray, mirror)
+    a2 = roughness ** 4
+    for k in range(1, count + 1):
+        x1, phi = halton(k, 11), 2 * np.pi * halton(k, 13)
+        cos_t = np.sqrt((1 - x1) / (1 + (a2 - 1) * x1))
+        sin_t = np.sqrt(np.maximum(0.0, 1 - cos_t ** 2))
+        h = (sin_t * np.cos(phi))[:, None] * t + (sin_t * np.sin(phi))[:, None] * b \
+            + cos_t[:, None] * normals
+        h /= np.linalg.norm(h, axis=1)[:, None]
+        ray = 2 * np.sum(view * h, 1)[:, None] * h - view
+        yield np.where((np.sum(ray * normals, 1) > 0)[:, None], ray, rays)
 
 
 def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> dict:
@@ -238,8 +237,8 @@ def lookups(tree, nodes, camera, points, normals, rays, roughness, gi_at_p) -> d
     level = oct.key_level(key)
     own = nodes[key]
     out = {f"the camera's node, {REST_LOBE}": sum(
-        reflect(*own, points, lobe_rays(points, normals, camera, roughness, k), reach, roughness)
-        for k in range(1, REST_SAMPLES + 1)) / REST_SAMPLES}
+        reflect(*own, points, ray, reach, roughness)
+        for ray in lobe_rays(normals, rays, roughness, REST_SAMPLES)) / REST_SAMPLES}
     for label, lobe in ((VIEWER_LOBE, {}),
                         ("3 x 3 taps over the lobe", {"width": 1.0, "taps": 3}),
                         ("5 x 5 taps over the lobe", {"width": 1.0, "taps": 5}),

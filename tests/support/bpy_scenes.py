@@ -1,5 +1,5 @@
 """Scene pieces the tests and benchmarks add with bpy: a box object, a sky coloured by direction,
-a floor under a sky."""
+a black sky with a bright band, a floor under a sky."""
 
 from __future__ import annotations
 
@@ -36,6 +36,26 @@ def direction_world(scene, strength: float = 1.0) -> None:
         tree.links.new(clamp.outputs[0], rgb.inputs[channel])
     tree.links.new(rgb.outputs[0], bg.inputs["Color"])
     bg.inputs["Strength"].default_value = strength
+
+
+def band_sky(scene, low: float, high: float, strength: float) -> None:
+    """A black world with a bright band all round: the directions whose z (Blender's up) is
+    between ``low`` and ``high``."""
+    tree = scene.world.node_tree
+    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
+    split = tree.nodes.new("ShaderNodeSeparateXYZ")
+    tree.links.new(tree.nodes.new("ShaderNodeTexCoord").outputs["Generated"], split.inputs[0])
+    above, below = tree.nodes.new("ShaderNodeMath"), tree.nodes.new("ShaderNodeMath")
+    above.operation, below.operation = "GREATER_THAN", "LESS_THAN"
+    above.inputs[1].default_value, below.inputs[1].default_value = low, high
+    both = tree.nodes.new("ShaderNodeMath")
+    both.operation = "MULTIPLY"
+    for node in (above, below):
+        tree.links.new(split.outputs["Z"], node.inputs[0])
+    tree.links.new(above.outputs[0], both.inputs[0])
+    tree.links.new(below.outputs[0], both.inputs[1])
+    tree.links.new(both.outputs[0], bg.inputs["Strength"])
+    bg.inputs["Color"].default_value = (strength, strength, strength, 1.0)
 
 
 def floor_under(world_strength, lamp=False, emissive=False, edge=20.0):

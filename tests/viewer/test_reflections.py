@@ -83,32 +83,13 @@ def test_a_chrome_floor_reflects_the_sky(browser, tmp_path, artifacts):
     assert black[lower].mean() < 0.25 * floor.mean(), black[lower].mean()
 
 
-def band_sky(scene, low: float, high: float, strength: float) -> None:
-    """A black world with a bright band all round: the directions whose z (Blender's up) is
-    between ``low`` and ``high``."""
-    tree = scene.world.node_tree
-    bg = next(n for n in tree.nodes if n.type == "BACKGROUND")
-    split = tree.nodes.new("ShaderNodeSeparateXYZ")
-    tree.links.new(tree.nodes.new("ShaderNodeTexCoord").outputs["Generated"], split.inputs[0])
-    above, below = tree.nodes.new("ShaderNodeMath"), tree.nodes.new("ShaderNodeMath")
-    above.operation, below.operation = "GREATER_THAN", "LESS_THAN"
-    above.inputs[1].default_value, below.inputs[1].default_value = low, high
-    both = tree.nodes.new("ShaderNodeMath")
-    both.operation = "MULTIPLY"
-    for node in (above, below):
-        tree.links.new(split.outputs["Z"], node.inputs[0])
-    tree.links.new(above.outputs[0], both.inputs[0])
-    tree.links.new(below.outputs[0], both.inputs[1])
-    tree.links.new(both.outputs[0], bg.inputs["Strength"])
-    bg.inputs["Color"].default_value = (strength, strength, strength, 1.0)
-
-
 def rough_floor_scene(path, size):
     """A rough metal floor (metallic 1, roughness 0.45) under a black sky with a bright band
     17 to 30 degrees up; the camera 0.6 m up looking along +X, 25 degrees down, so that the
     floor mirrors the band across the lower half of the frame. A block behind the camera gives
     the bounds their height."""
     from addon.blender import scenes
+    from support.bpy_scenes import band_sky
     scenes.reset()
     scene = bpy.context.scene
     scenes.cycles_defaults(scene)

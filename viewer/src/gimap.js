@@ -203,10 +203,8 @@ export class GIMapTree extends THREE.EventDispatcher {
     // Bases 11 and 13: accumulate.js draws the pixel's offset and the suns' discs from 2 to 7.
     this.uniforms.uGiLobe.value.set(halton(this.restSample, 11),
                                     halton(this.restSample, 13), still ? 1 : 0);
-    if (still !== this.still) {
-      this.still = still;
-      this.setVariant({});
-    }
+    this.still = still;
+    this.setVariant({});
   }
 
   get atRest() { return this.still; }
