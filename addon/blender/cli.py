@@ -78,6 +78,11 @@ def build_parser(blend_required: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--samples", type=_positive_int, default=d.samples, help="Cycles samples")
     p.add_argument("--noise-threshold", type=float, default=d.noise_threshold,
                    help="adaptive sampling noise threshold, 0 for off")
+    p.add_argument("--coarse-sample-factor", type=_positive_int, default=d.coarse_sample_factor,
+                   metavar="K",
+                   help=f"the nodes above the leaf level take K times the samples, at the noise "
+                        f"threshold over the square root of K: their maps serve every cell below "
+                        f"them that is not baked (default {d.coarse_sample_factor}; 1: as the leaves)")
     p.add_argument("--bounces", type=int, default=d.max_bounces, help="Cycles max bounces")
     p.add_argument("--bounds", default="auto",
                    help="'auto' (all visible meshes) or the name of a box object")
@@ -219,7 +224,8 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
     try:
         settings = BakeSettings(resolution=args.res, samples=args.samples,
                                 noise_threshold=args.noise_threshold, max_bounces=args.bounces,
-                                denoise=args.denoise, glossy=args.glossy, bases=args.bases)
+                                denoise=args.denoise, glossy=args.glossy, bases=args.bases,
+                                coarse_sample_factor=args.coarse_sample_factor)
         depth = check_depth(args.depth)
     except SettingsError as err:
         raise InputError(str(err)) from None
@@ -299,7 +305,8 @@ def _run(args: argparse.Namespace) -> tuple[int, str]:
                 tree, args.levels, starts, rings=not args.adaptive)
         print(f"gimap bake: {len(keys)} nodes (depth {depth}, levels 0..{args.levels}"
               f"{', camera path and rings' if starts else ''}), {settings.resolution}px faces, "
-              f"{settings.samples} samples, light key {light}, device {used_device}", file=sys.stderr)
+              f"{settings.samples} samples ({settings.for_level(0, depth).samples} above the "
+              f"leaves), light key {light}, device {used_device}", file=sys.stderr)
         progress = _progress_json if args.progress == "json" else _progress_line
         if args.adaptive:
             store.set_meta("split_tolerance", args.split_tolerance)

@@ -30,7 +30,7 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 
 from ..core import overlay as core_overlay, planning, publish
-from ..core.octree import Octree
+from ..core.octree import Octree, key_level
 from ..core.store import INDEX_NAME, StoreError, clear_store
 from . import export, lights, preferences, render, runner, scene_query
 
@@ -54,6 +54,17 @@ def planned_nodes(context) -> list[int]:
     starts = [tuple(scene.camera.matrix_world.translation)] if scene.camera else []
     return planning.plan_prebake(scene_tree(context), min(g.prebake_levels, g.max_depth), starts,
                                  rings=not g.adaptive)
+
+
+def bake_estimate(context, seconds_per_face: float) -> dict:
+    """overlay.estimate_bake for the planned nodes at the panel's settings."""
+    g = context.scene.gimap
+    nodes = planned_nodes(context)
+    settings = g.bake_settings()
+    coarse = sum(1 for k in nodes if key_level(k) < g.max_depth)
+    factor = settings.for_level(0, 1).samples // settings.samples
+    return core_overlay.estimate_bake(len(nodes), seconds_per_face, g.resolution,
+                                      basis_count(context), g.glossy, coarse, factor)
 
 
 def dynamic_count(scene) -> int:
@@ -308,8 +319,7 @@ class GIMAP_OT_calibrate(bpy.types.Operator):
         g = context.scene.gimap
         g.seconds_per_face = render.calibrate(context.scene, g.bake_settings(),
                                             tree.node_centre(1))
-        est = core_overlay.estimate_bake(len(planned_nodes(context)), g.seconds_per_face,
-                                         g.resolution, basis_count(context), g.glossy)
+        est = bake_estimate(context, g.seconds_per_face)
         self.report({"INFO"}, f"About {est['seconds']:.0f}s and {est['bytes'] / 2**20:.1f} MiB")
         return {"FINISHED"}
 

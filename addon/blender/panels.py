@@ -2,7 +2,6 @@
 
 import bpy
 
-from ..core import overlay as core_overlay
 from . import operators, overlay, preferences
 from .lights import DYNAMIC_PROP
 
@@ -53,8 +52,7 @@ class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
         layout.label(text=f"{nodes} nodes to prebake, {8 ** g.max_depth} leaves")
         row = layout.row(align=True)
         if g.seconds_per_face > 0:
-            est = core_overlay.estimate_bake(nodes, g.seconds_per_face, g.resolution,
-                                             operators.basis_count(context), g.glossy)
+            est = operators.bake_estimate(context, g.seconds_per_face)
             row.label(text=f"≈ {est['seconds']:.0f} s, {est['bytes'] / 2 ** 20:.1f} MiB")
         row.operator("gimap.calibrate", text="Estimate", icon="TIME")
         row = layout.row(align=True)
@@ -94,7 +92,8 @@ class GIMAP_PT_bake(GIMAP_PanelMixin, bpy.types.Panel):
     def draw(self, context):
         g, layout = context.scene.gimap, self.layout
         col = layout.column(align=True)
-        for name in ("resolution", "samples", "noise_threshold", "bounces"):
+        for name in ("resolution", "samples", "coarse_sample_factor", "noise_threshold",
+                     "bounces"):
             col.prop(g, name)
         row = layout.row(align=True)
         row.prop(g, "denoise")

@@ -30,6 +30,11 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
     noise_threshold: FloatProperty(name="Noise Threshold", default=_DEFAULTS.noise_threshold,
                                    min=0.0, max=0.5, precision=3,
                                    description="Adaptive sampling threshold; 0 turns it off")
+    coarse_sample_factor: IntProperty(
+        name="Coarse Samples", default=_DEFAULTS.coarse_sample_factor, min=1, max=MAX_SAMPLES,
+        soft_max=16,
+        description="The nodes above the leaf level take this many times the samples: their "
+                    "maps serve every cell below them that is not baked")
     bounces: IntProperty(name="Bounces", default=_DEFAULTS.max_bounces, min=0, max=MAX_BOUNCES,
                          soft_max=32)
     denoise: BoolProperty(name="Denoise", default=_DEFAULTS.denoise,
@@ -62,7 +67,8 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
     def bake_settings(self) -> BakeSettings:
         return BakeSettings(resolution=self.resolution, samples=self.samples,
                             noise_threshold=self.noise_threshold, max_bounces=self.bounces,
-                            denoise=self.denoise, glossy=self.glossy, bases=self.bases)
+                            denoise=self.denoise, glossy=self.glossy, bases=self.bases,
+                            coarse_sample_factor=self.coarse_sample_factor)
 
     def cli_arguments(self, adaptive: bool | None = None) -> list[str]:
         """The bake CLI's arguments for these settings (the operator and CLI share one path).
@@ -71,7 +77,9 @@ class GIMAP_PG_settings(bpy.types.PropertyGroup):
         args = ["--depth", str(self.max_depth), "--levels", str(min(self.prebake_levels,
                                                                     self.max_depth)),
                 "--res", str(self.resolution), "--samples", str(self.samples),
-                "--noise-threshold", f"{self.noise_threshold:.6g}", "--bounces", str(self.bounces),
+                "--noise-threshold", f"{self.noise_threshold:.6g}",
+                "--coarse-sample-factor", str(self.coarse_sample_factor),
+                "--bounces", str(self.bounces),
                 "--denoise" if self.denoise else "--no-denoise",
                 "--glossy" if self.glossy else "--no-glossy",
                 "--bases" if self.bases else "--no-bases"]

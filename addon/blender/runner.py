@@ -162,13 +162,17 @@ def _run(scene, task, probes, should_cancel):
             passes = ([(preview_settings(settings), rt.PREVIEW)] if task.preview else []) + \
                 [(settings, rt.FINAL)]
             for pass_settings, quality in passes:
-                maps = render_node(scene, *face_camera, point, pass_settings, should_cancel,
+                # The final pass of a node above the leaves takes more samples (for_level); the
+                # map records the bake's settings all the same.
+                rendered = pass_settings.for_level(oct.key_level(task.key), tree.depth) \
+                    if quality == rt.FINAL else pass_settings
+                maps = render_node(scene, *face_camera, point, rendered, should_cancel,
                                    carry=carry)
                 data, report = rt.encode_maps(maps)
                 background = int(np.all(np.isinf(maps.depth), axis=(1, 2)).sum())
                 yield result(rt.BAKED, quality=quality, centre=centre, moved=moved,
                              settings_json=pass_settings.to_json(), maps=data,
-                             samples=pass_settings.samples, probes=stats.probes,
+                             samples=rendered.samples, probes=stats.probes,
                              probe_seconds=stats.probe_seconds, background_faces=background,
                              sanitised=report.total,
                              bases_carried=len(carry[1]) if carry else 0)

@@ -55,7 +55,7 @@ def box_lines(tree: oct.Octree, statuses: dict[int, str], max_level: int,
 
 
 def estimate_bake(n_nodes: int, seconds_per_face: float, resolution: int, bases: int = 0,
-                  glossy: bool = False) -> dict:
+                  glossy: bool = False, coarse_nodes: int = 0, coarse_factor: int = 1) -> dict:
     """Bake time and disk size of ``n_nodes`` nodes from a calibration render's time per face.
 
     Disk: six faces of N x N pixels, RGB half + Z float = 10 bytes a pixel, ZIP-compressed to
@@ -64,9 +64,13 @@ def estimate_bake(n_nodes: int, seconds_per_face: float, resolution: int, bases:
     and each basis adds an RGB half layer (6 bytes a pixel) to the node's file. ``glossy``: the
     radiance is stored too, an RGB half layer more, and one more per basis (an upper bound: a
     scene with no glossy material stores none). The calibration render's time already has the
-    glossy pass when the settings do.
+    glossy pass when the settings do. ``coarse_nodes`` of the nodes (those above the leaf
+    level) render with ``coarse_factor`` times the calibration's samples (BakeSettings.for_level)
+    and count that many times its time: an upper bound, since a render's fixed cost stays (on the
+    classroom, 4x the samples took 2.5 to 3x the time).
     """
     layers = 1 + bases if bases else 0
     per_pixel = 10 + 6 * layers + (6 + 6 * layers if glossy else 0)
-    return {"seconds": 6.0 * seconds_per_face * n_nodes * (1 + bases),
+    renders = n_nodes + coarse_nodes * (coarse_factor - 1)
+    return {"seconds": 6.0 * seconds_per_face * renders * (1 + bases),
             "bytes": int(n_nodes * 6 * resolution * resolution * per_pixel * 0.6)}

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+import math
+from dataclasses import asdict, dataclass, replace
 
 from .tolerances import MAX_LEVEL, PROBE_BLOCK
 
@@ -40,6 +41,14 @@ class BakeSettings:
         classroom_reflections.md: the viewer's frame with and without it)
     bases : also store a GI basis per dynamic light and the rest (addon.core.bases): a render
         per basis, so that the lights' energy, colour and on/off scale maps with no render
+    coarse_sample_factor : the nodes above the tree's leaf level render with this many times
+        the samples, at the noise threshold over its square root (for_level); 1 turns it off.
+        A coarse node's maps serve every cell below it that is not baked (the blended warp's
+        corners, the fallback's parent), so their noise spreads over most of a view: on the
+        classroom, levels 0..2 at 256 samples instead of 64 (37 of its 100 nodes, each about
+        3x longer) raised the viewer's frame from 0.849 to 0.863 SSIM against Cycles; the
+        camera's own leaf at 256 samples added 0.001 more to the blend's score, where levels
+        0..2 added 0.013 (tests/bench/results/classroom.md)
     """
 
     resolution: int = 64
@@ -49,6 +58,7 @@ class BakeSettings:
     denoise: bool = True
     glossy: bool = True
     bases: bool = False
+    coarse_sample_factor: int = 4
 
     def __post_init__(self):
         checks = (
@@ -56,6 +66,8 @@ class BakeSettings:
             ("samples", 1 <= self.samples <= MAX_SAMPLES, f"1..{MAX_SAMPLES}"),
             ("noise_threshold", 0 <= self.noise_threshold < 1, "0 (off) up to below 1"),
             ("max_bounces", 0 <= self.max_bounces <= MAX_BOUNCES, f"0..{MAX_BOUNCES}"),
+            ("coarse_sample_factor", 1 <= self.coarse_sample_factor <= MAX_SAMPLES,
+             f"1..{MAX_SAMPLES}"),
         )
         for name, ok, allowed in checks:
             if not ok:
@@ -79,9 +91,21 @@ class BakeSettings:
     def from_json(cls, text: str) -> "BakeSettings":
         return cls(**json.loads(text))
 
+    def for_level(self, level: int, depth: int) -> "BakeSettings":
+        """What a node of ``level`` in a tree of ``depth`` renders with: these settings at the
+        leaves, above them coarse_sample_factor times the samples (at most MAX_SAMPLES) and the
+        noise threshold over the factor's square root (the noise adaptive sampling stops at
+        falls as one over the root of the samples). A map records the settings' own hash, not
+        this copy's: the store's settings name the whole bake."""
+        factor = min(self.coarse_sample_factor, MAX_SAMPLES // self.samples)
+        if level >= depth or factor <= 1:
+            return self
+        return replace(self, samples=self.samples * factor,
+                       noise_threshold=self.noise_threshold / math.sqrt(factor))
+
 
 #: Fields of BakeSettings that older stores never recorded (see to_json).
-_ADDED_LATER = ("bases",)
+_ADDED_LATER = ("bases", "coarse_sample_factor")
 
 #: Probe cubes: a 16 px, 16 sample, denoised cube costs about a tenth of a default node.
 PROBE_RESOLUTION = 16

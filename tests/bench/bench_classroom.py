@@ -55,8 +55,9 @@ SIZE = (480, 270)
 BAKE = ("--depth", "3", "--levels", "1", "--bounds", "RoomBounds")
 #: What a bake makes beyond its arguments, kept with each store (bench_bake.json): a store made
 #: before the last change of it is baked again. 2 (24 December): the GI maps denoised with
-#: Cycles' denoising albedo and normal as guides (addon/blender/compat.py).
-BAKE_REVISION = 2
+#: Cycles' denoising albedo and normal as guides (addon/blender/compat.py). 3 (the same day):
+#: the nodes above the leaves at 4x the samples (BakeSettings.coarse_sample_factor).
+BAKE_REVISION = 3
 #: Sun rotations (XYZ Euler, radians) added to the file's: its own, and turned and raised.
 FILE_SUN = "the file's sun"
 SUNS = {FILE_SUN: (0.0, 0.0, 0.0), "sun turned 60 deg, 15 deg higher": (-0.26, 0.0, 1.05)}

@@ -164,9 +164,8 @@ def test_failed_background_bake_reports_and_leaves_the_scene(scene, tmp_path):
 def test_calibration_estimate_is_within_a_factor_of_two(scene, cornell_blend, tmp_path):
     assert bpy.ops.gimap.calibrate() == {"FINISHED"}
     g = scene.gimap
-    from addon.core.overlay import estimate_bake
     nodes = len(operators.planned_nodes(bpy.context))
-    estimate = estimate_bake(nodes, g.seconds_per_face, g.resolution)["seconds"]
+    estimate = operators.bake_estimate(bpy.context, g.seconds_per_face)["seconds"]
     proc = run_farm("bake", cornell_blend, "--out", tmp_path / "measured", *TINY_BAKE, "--json",
                     check=True)
     summary = json.loads(proc.stdout)

@@ -1,5 +1,7 @@
 """The bake runner in-process (real bpy): scene settings restored, cancel, failures kept apart."""
 
+from dataclasses import replace
+
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -110,6 +112,37 @@ def test_denoising_reduces_noise_of_the_gi_pass(scene, store):
         g = maps.gi[3].astype(np.float64).mean(axis=-1)
         return np.abs(np.diff(g, axis=1)).mean() / g.mean()
     assert roughness(results["clean"]) < 0.5 * roughness(results["noisy"])
+
+
+def test_nodes_above_the_leaves_bake_with_more_samples(scene, store, tmp_path, monkeypatch):
+    """The root of a depth-1 tree renders with coarse_sample_factor times the samples (less
+    noise, measured on its maps), a leaf with the samples set; both record the bake's hash."""
+    import numpy as np
+    plain = BakeSettings(resolution=TINY.resolution, samples=4, denoise=False,
+                         noise_threshold=0, coarse_sample_factor=1)
+    coarse = replace(plain, coarse_sample_factor=16)
+    rendered, original = {}, runner.render_node
+
+    def render_node(scene, cam, outdir, layer, centre, settings, *args, **kw):
+        rendered.setdefault(tuple(round(c, 6) for c in centre), settings.samples)
+        return original(scene, cam, outdir, layer, centre, settings, *args, **kw)
+
+    monkeypatch.setattr(runner, "render_node", render_node)
+    light = store.put_light_state({})
+    assert runner.bake(scene, store, [1, 8], coarse, light).ok
+    centre = lambda key: tuple(round(float(c), 6) for c in store.node(key).centre)  # noqa: E731
+    assert rendered == {centre(1): 64, centre(8): 4}
+    assert store.is_baked(1, light, coarse.hash) and store.is_baked(8, light, coarse.hash)
+    lo, hi = scene_query.scene_bounds(scene)
+    with Store.create(tmp_path / "plain", "cornell", Octree(lo, hi, 1), TINY.resolution) as other:
+        other_light = other.put_light_state({})
+        assert runner.bake(scene, other, [1], plain, other_light).ok
+        root_plain = other.read_map(1, other_light)
+
+    def roughness(maps):  # the -Y face sees the flat, evenly lit front wall: its variation is noise
+        g = maps.gi[3].astype(np.float64).mean(axis=-1)
+        return np.abs(np.diff(g, axis=1)).mean() / g.mean()
+    assert roughness(store.read_map(1, light)) < 0.5 * roughness(root_plain)
 
 
 def test_dynamic_light_state_reads_marked_lights(scene):

@@ -9,7 +9,7 @@ from numpy.testing import assert_array_equal
 
 from addon.core import exr
 from addon.core.octree import Octree
-from addon.core.settings import BakeSettings, SettingsError
+from addon.core.settings import MAX_SAMPLES, BakeSettings, SettingsError
 from addon.core.store import (BAKED, FAILED, MISSING, QUEUED, SKIPPED_INVALID,
                               SKIPPED_NOT_NEEDED, Store, StoreError,
                               map_relpath)
@@ -186,10 +186,29 @@ def test_schema_constraints_hold(store):
 
 
 @pytest.mark.parametrize("kwargs", [dict(resolution=0), dict(samples=0),
-                                    dict(noise_threshold=-0.1), dict(max_bounces=-1)])
+                                    dict(noise_threshold=-0.1), dict(max_bounces=-1),
+                                    dict(coarse_sample_factor=0)])
 def test_bad_settings_name_the_setting(kwargs):
     with pytest.raises(SettingsError, match=next(iter(kwargs))):
         BakeSettings(**kwargs)
+
+
+def test_nodes_above_the_leaves_render_with_more_samples():
+    settings = BakeSettings(samples=64, noise_threshold=0.05, coarse_sample_factor=4)
+    assert settings.for_level(3, 3) == settings  # the leaves: as set
+    coarse = settings.for_level(2, 3)
+    assert (coarse.samples, coarse.resolution) == (256, 64)
+    assert coarse.noise_threshold == pytest.approx(0.025)
+    assert settings.for_level(0, 3) == coarse  # every level above the leaves alike
+    assert BakeSettings(coarse_sample_factor=1).for_level(0, 3) == BakeSettings(coarse_sample_factor=1)
+    capped = BakeSettings(samples=MAX_SAMPLES // 2, coarse_sample_factor=8).for_level(0, 1)
+    assert capped.samples == MAX_SAMPLES
+    # A factor other than the default is a setting of its own; the default keeps the hash
+    # stores recorded before it existed (test above).
+    other = BakeSettings(coarse_sample_factor=2)
+    assert other.hash != BakeSettings().hash
+    assert BakeSettings.from_json(other.to_json()) == other
+    assert "coarse_sample_factor" not in BakeSettings().to_json()
 
 
 def test_atomic_writes_work_where_folders_cannot_be_opened(tmp_path, monkeypatch):

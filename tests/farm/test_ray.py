@@ -71,7 +71,7 @@ def test_a_render_node_removed_mid_render_loses_nothing(cornell_blend, tmp_path,
     # 32 px at 512 samples: the final render takes seconds, long enough to pull its node away
     # (the 8-sample preview comes first and says when it has started).
     out = bake_cold(cornell_blend, tmp_path / "store", "--samples", "512", "--noise-threshold",
-                    "0", "--res", "32")
+                    "0", "--res", "32", "--coarse-sample-factor", "1")
     with FarmServer(out, "--backend", "ray", "--ray-address", cluster.address,
                     timeout=180) as farm, \
             connect(f"ws://127.0.0.1:{farm.port}{API}/events") as events:

@@ -18,7 +18,8 @@ def cold_farm(cornell_blend, tmp_path_factory):
     # Full renders of 512 samples take seconds, the 8-sample previews a fraction of that: the
     # viewer has time to show a preview even on a loaded machine.
     run_farm("bake", cornell_blend, "--out", out, "--depth", "1", "--res", "16", "--samples",
-             "512", "--noise-threshold", "0", "--no-denoise", "--no-prebake", check=True)
+             "512", "--noise-threshold", "0", "--no-denoise", "--no-prebake",
+             "--coarse-sample-factor", "1", check=True)
     with FarmServer(out) as server:
         yield server
 
