@@ -56,10 +56,11 @@ def planned_nodes(context) -> list[int]:
                                  rings=not g.adaptive)
 
 
-def bake_estimate(context, seconds_per_face: float) -> dict:
-    """overlay.estimate_bake for the planned nodes at the panel's settings."""
+def bake_estimate(context, seconds_per_face: float, nodes: list[int] | None = None) -> dict:
+    """overlay.estimate_bake for the planned nodes (``nodes`` if the caller has them) at the
+    panel's settings."""
     g = context.scene.gimap
-    nodes = planned_nodes(context)
+    nodes = planned_nodes(context) if nodes is None else nodes
     settings = g.bake_settings()
     coarse = sum(1 for k in nodes if key_level(k) < g.max_depth)
     factor = settings.for_level(0, 1).samples // settings.samples

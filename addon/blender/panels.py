@@ -40,7 +40,8 @@ class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
             layout.prop(g, "bounds_object")
         try:
             tree = operators.scene_tree(context)
-            nodes = len(operators.planned_nodes(context))
+            planned = operators.planned_nodes(context)
+            nodes = len(planned)
         except (ValueError, KeyError) as err:
             layout.label(text=str(err), icon="ERROR")
             return
@@ -52,7 +53,7 @@ class GIMAP_PT_tree(GIMAP_PanelMixin, bpy.types.Panel):
         layout.label(text=f"{nodes} nodes to prebake, {8 ** g.max_depth} leaves")
         row = layout.row(align=True)
         if g.seconds_per_face > 0:
-            est = operators.bake_estimate(context, g.seconds_per_face)
+            est = operators.bake_estimate(context, g.seconds_per_face, planned)
             row.label(text=f"≈ {est['seconds']:.0f} s, {est['bytes'] / 2 ** 20:.1f} MiB")
         row.operator("gimap.calibrate", text="Estimate", icon="TIME")
         row = layout.row(align=True)

@@ -46,9 +46,10 @@ class BakeSettings:
         A coarse node's maps serve every cell below it that is not baked (the blended warp's
         corners, the fallback's parent), so their noise spreads over most of a view: on the
         classroom, levels 0..2 at 256 samples instead of 64 (37 of its 100 nodes, each about
-        3x longer) raised the viewer's frame from 0.849 to 0.863 SSIM against Cycles; the
-        camera's own leaf at 256 samples added 0.001 more to the blend's score, where levels
-        0..2 added 0.013 (tests/bench/results/classroom.md)
+        3x longer) raised the viewer's frame from 0.848 to 0.861 SSIM against Cycles at the
+        file's sun and from 0.834 to 0.847 at the turned one (tests/bench/results/
+        classroom.md); in the numpy blend the camera's own leaf at 256 samples added 0.001,
+        levels 0..2 0.013
     """
 
     resolution: int = 64
