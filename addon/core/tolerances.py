@@ -98,4 +98,19 @@ WRAP_FLOOR = 0.0
 #: depth-tested from nearer, are the better half. Scored where the GI term is defined (23
 #: December), 0.2 / 0.5 / 1 give the classroom 0.804 / 0.822 / 0.832, the demo 0.9723 / 0.9719 /
 #: 0.9694 and the courtyard 0.9830 / 0.9823 / 0.9727: 0.5 still.
-FALLBACK_WEIGHT = 0.5
+#:
+#: Then the blend took its nodes from the lattice corners (DESIGN.md's first wording) and this
+#: was 0.5. With the nearest nodes (NEAREST_NODES) the weights are the kernel's, normalised to
+#: sum to 1 before wrap and acceptance, and the single-node fallback only costs where they
+#: find anything: on the classroom (numpy, the frame against Cycles, the file's sun / turned)
+#: 0.5 gave 0.870 / 0.857, 0.25 0.875 / 0.862, 0.1 0.877 / 0.862, 0.05 0.877 / 0.862 and 0
+#: 0.877 / 0.862. So 0.05: the fallback is for the points next to no node sees.
+FALLBACK_WEIGHT = 0.05
+
+#: How many nodes each point's GI is blended from (DESIGN.md, "Warping in the viewer", step 1,
+#: as blend.py words it now): the K nearest capture points of the resident nodes, weighed by a
+#: kernel whose radius is the distance to the (K + 1)-th. On the classroom (numpy, frame SSIM
+#: against Cycles, the file's sun / turned; the lattice blend of the eight corners' serving
+#: nodes gave 0.860 / 0.845): K = 8 0.877 / 0.861, 12 0.878 / 0.862, 16 0.876 / 0.862. Each
+#: is a node's cube sampled per fragment (the lattice's eight corners were up to eight).
+NEAREST_NODES = 12

@@ -177,14 +177,14 @@ def deepest_levels(tree, level, cubes, positions) -> np.ndarray:
 
 
 def blended_term(tree, cubes, positions, normals, camera):
-    """The blend's GI term at the camera's pixels as the viewer makes it: the lattice at the
-    level of the camera's node, that node and its parent as the fallback's references.
-    Returns (gi (H, W, 3) float64, used (H, W) int8, the lattice level)."""
+    """The blend's GI term at the camera's pixels as the viewer makes it: every node of
+    ``cubes`` held, the camera's node and its parent as the fallback's references.
+    Returns (gi (H, W, 3) float64, used (H, W) int8, the camera's node's level: the lattice's)."""
     from addon.core import blend, octree as oct
     path = [k for k in tree.leaf_path(camera) if k in cubes]
     served, parent = cubes[path[-1]], (cubes[path[-2]] if len(path) > 1 else None)
     level = oct.key_level(path[-1])
-    gi, used = blend.blended_warp(positions, normals, tree, level, cubes,
+    gi, used = blend.blended_warp(positions, normals, cubes,
                                   refs=[served] + ([parent] if parent else []),
                                   fallback=parent)
     return gi.astype(np.float64), used, level

@@ -72,21 +72,19 @@ def run_scene(name: str) -> dict:
             positions, normals = frame["positions"], frame.get("normals")
             visible = np.all(np.isfinite(positions), axis=-1)
             total = np.zeros(visible.shape)
-            total[visible] = blend.corner_weights(positions[visible], None if normals is None
-                                                  else normals[visible], tree, DEPTH,
-                                                  have)[1].sum(axis=1)
+            total[visible] = blend.nearest_weights(positions[visible], None if normals is None
+                                                   else normals[visible], have)[1].sum(axis=1)
             short += int((total[visible] < FALLBACK_WEIGHT).sum())
             seen += int(visible.sum())
             for variant, args in VARIANTS.items():
-                gi, used = blend.blended_warp(positions, normals, tree, DEPTH, have,
-                                              **args(ranked, parent))
+                gi, used = blend.blended_warp(positions, normals, have, **args(ranked, parent))
                 rows[variant].append(quality.scores(np.asarray(gi, np.float64), frame))
                 if variant == next(iter(VARIANTS)):
                     holes += int((used[visible] == warp.HOLE).sum())
             if lat == LATENCIES_MS[0]:
                 for threshold in THRESHOLDS:
-                    gi, _ = with_threshold(threshold, blend.blended_warp, positions, normals, tree,
-                                           DEPTH, have, refs=ranked, fallback=parent)
+                    gi, _ = with_threshold(threshold, blend.blended_warp, positions, normals,
+                                           have, refs=ranked, fallback=parent)
                     sweep.setdefault(str(threshold), []).append(
                         quality.scores(np.asarray(gi, np.float64), frame))
         result["latencies"][str(lat)] = {

@@ -89,8 +89,7 @@ def warp_walk(tree, cubes, cams, frames):
     for i, (cam, frame) in enumerate(zip(cams, frames)):
         ahead = cams[min(i + 1, len(cams) - 1)].position
         _, ranked, parent = viewer_references(tree, cubes, cam, cam.position, ahead)
-        level = max(oct.key_level(k) for k in tree.leaf_path(cam.position) if k in cubes)
-        gi, _ = blend.blended_warp(frame["positions"], frame.get("normals"), tree, level, cubes,
+        gi, _ = blend.blended_warp(frame["positions"], frame.get("normals"), cubes,
                                    refs=ranked, fallback=parent)
         rows.append(scores(np.asarray(gi, np.float64), frame))
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}

@@ -653,7 +653,7 @@ def blended(tree, cubes, position, frame, ranked, parent):
     """The blended warp of ``frame`` with the nodes a batch at ``position`` brought (the cells'
     serving nodes and their ancestors among ``cubes``), the paper's references as fallback."""
     from addon.core import blend
-    return blend.blended_warp(frame["positions"], frame.get("normals"), tree, tree.depth,
+    return blend.blended_warp(frame["positions"], frame.get("normals"),
                               batch_cubes(tree, cubes, position), refs=ranked,
                               fallback=parent)[0]
 

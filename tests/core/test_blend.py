@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from addon.core import blend, cube, warp
 from addon.core import octree as oct
-from addon.core.tolerances import FALLBACK_WEIGHT, SOFT_DEPTH_SCALE
+from addon.core.tolerances import FALLBACK_WEIGHT, NEAREST_NODES, SOFT_DEPTH_SCALE
 from support.geometry import cube_depth, first_hits, view_positions
 
 from helpers import room_with_pillar, textured_cube
@@ -49,22 +49,21 @@ def leaf_cubes(mesh, tree, n, seed=0, skip=()):
 
 
 def test_one_node_is_the_single_node_warp():
-    """With one node (the root) every corner is it: the blend is warp.warp's GI where the taps
-    are firmly in or out of the depth test, and warp.warp itself where the node rejects P."""
+    """With one node (the root) the blend is warp.warp's GI where the taps are firmly in or out
+    of the depth test, and warp.warp itself where the node rejects P."""
     mesh = room_with_pillar()
     ref = textured_cube(mesh, (0.0, 0.0, 0.0), 32, seed=1)
-    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 0)
     cam = warp.Camera(np.array([0.0, -1.2, 0.0]), warp.look_at_rotation((1, 0.25, 0)),
                       np.radians(70), 96, 64)
     positions = view_positions(mesh, cam)
-    gi, used = blend.blended_warp(positions, None, tree, 0, {1: ref}, refs=[ref], fill=True)
+    gi, used = blend.blended_warp(positions, None, {1: ref}, refs=[ref], fill=True)
     expected, expected_used = warp.warp(positions, [ref], fill=True)
     seen = np.all(np.isfinite(positions), axis=-1)
     total = np.zeros(seen.shape)
-    total[seen] = blend.corner_weights(positions[seen], None, tree, 0, {1: ref})[1].sum(axis=1)
+    total[seen] = blend.nearest_weights(positions[seen], None, {1: ref})[1].sum(axis=1)
     whole, none = seen & (total >= FALLBACK_WEIGHT), seen & (total == 0)
     single = expected_used == 0
-    # The corners' GI alone where they weigh enough; where they weigh nothing, warp.warp's.
+    # The node's GI alone where it weighs enough; where they weigh nothing, warp.warp's.
     assert (used[whole] == blend.BLENDED).all()
     assert_array_equal(used[none], expected_used[none])
     assert_allclose(gi[none], expected[none], rtol=1e-6)
@@ -91,20 +90,24 @@ def walk_floor(start, end, step):
 
 
 def test_no_seams_across_lattice_faces_and_node_boundaries(artifacts):
-    """Walking the floor in steps of a texel's footprint across every lattice face and leaf
-    boundary of a depth-2 tree whose leaves each have a bias of up to 50%: the blend changes by
-    at most 3% a step, where the single-node warp (the leaf holding P) jumps by more than 10%.
+    """Walking the floor in steps of a texel's footprint across every leaf boundary of a
+    depth-2 tree whose leaves each have a bias of up to 50%, and past every point where one of
+    the K nearest nodes gives way to another: the blend changes by at most 3% a step, where the
+    single-node warp (the leaf holding P) jumps by more than 10%.
 
-    The bound: a step of s moves each corner's trilinear weight by at most s / cell per axis;
-    with the nodes' GI within 50% of each other and two axes moving, that is below
-    2 x 0.5 x 2 s / cell = 2.5% for s = cell / 40 (the texels' footprint on the floor, 16 px
-    faces 1.5 m above it), plus the field's own change, under 0.5% a step."""
+    The bound: a node leaves the K nearest where its kernel weight is 0, and a step of s moves
+    q = d / r by at most s (1 + q) / r <= 2 s / r, so a kernel weight (1 - q^2)^2, whose slope is
+    at most 1.54, by at most 3.1 s / r. With r at least the leaves' spacing (the 13th nearest of
+    a lattice of leaves is further than one cell) and s = cell / 40 (the texels' footprint on
+    the floor, 16 px faces 1.5 m above it), the weights, normalised, move by a few percent of
+    their sum at most, and the nodes' GI is within 50% of each other: under 2.5% a step, plus
+    the field's own change, under 0.5%."""
     mesh = open_room()
     tree = oct.Octree(ROOM_MIN, ROOM_MAX, 2)
     cubes = leaf_cubes(mesh, tree, 16)
     cell = tree.size / 4
     points, normals = walk_floor((-3.7, -2.6, -2.0 + 1e-6), (3.6, 2.7, -2.0 + 1e-6), cell[0] / 40)
-    gi, used = blend.blended_warp(points[:, None], normals[:, None], tree, 2, cubes)
+    gi, used = blend.blended_warp(points[:, None], normals[:, None], cubes)
     assert (used == blend.BLENDED).all()
     g = gi[:, 0, 1].astype(np.float64)
     step = np.abs(np.diff(g)) / g[:-1]
@@ -128,7 +131,7 @@ def test_no_seams_across_lattice_faces_and_node_boundaries(artifacts):
     plt.close(fig)
 
 
-def test_a_corner_that_does_not_see_the_point_gets_no_weight():
+def test_a_node_that_does_not_see_the_point_gets_no_weight():
     """Behind the pillar: a node whose sight of P is blocked gives no weight; the nodes that
     see P share it."""
     mesh = room_with_pillar()
@@ -136,12 +139,13 @@ def test_a_corner_that_does_not_see_the_point_gets_no_weight():
     rng = np.random.default_rng(3)
     cubes = {int(k): textured_cube(mesh, tree.node_centre(int(k)), 32, seed=int(k))
              for k in tree.level_keys(2)}
-    # Points on the pillar's east face (x = 1.8): the corners west of it (x = 1) see its other
+    # Points on the pillar's east face (x = 1.8): the nodes west of it (x = 1) see its other
     # side, those east of it (x = 3) see the points.
     points = np.column_stack([np.full(400, 1.8 + 1e-6), rng.uniform(-0.28, 0.28, 400),
                               rng.uniform(-1.5, 1.5, 400)])
     normals = np.tile((1.0, 0.0, 0.0), (400, 1))
-    keys, weights, _ = blend.corner_weights(points, normals, tree, 2, cubes)
+    keys, weights, _ = blend.nearest_weights(points, normals, cubes)
+    assert (keys > 0).all()
     centres = np.array([[cubes[int(k)].centre for k in row] for row in keys])
     d = points[:, None] - centres
     hits = first_hits(mesh, centres.reshape(-1, 3), d.reshape(-1, 3)).reshape(d.shape)
@@ -156,52 +160,90 @@ def test_a_corner_that_does_not_see_the_point_gets_no_weight():
     assert np.mean(weights[~hidden] > 0) > 0.95
 
 
-def test_a_skipped_leaf_is_served_by_its_ancestor():
-    """A leaf without maps (skipped, or not rendered yet): its corners are the parent's, sampled
-    at the parent's capture point; the other corners keep their leaves."""
+def test_the_nearest_nodes_weigh_by_the_kernel_at_their_capture_points():
+    """The K nearest capture points, wherever a node's was moved (off geometry), and a missing
+    leaf's ancestor among them: weight = kernel x wrap x acceptance, the kernel (1 - (d / r)^2)^2
+    with r the (K + 1)-th distance, normalised; checked against a loop over the nodes."""
     mesh = open_room()
     tree = oct.Octree(ROOM_MIN, ROOM_MAX, 2)
     skipped = int(oct.encode_key(2, 1, 1, 0))
-    parent = oct.parent_key(skipped)
     cubes = leaf_cubes(mesh, tree, 16, skip={skipped})
-    cubes[parent] = field_cube(mesh, tree.node_centre(parent) + (0.1, -0.2, 0.3), 16, 2.0)
-    lo, hi = tree.node_box(skipped)
-    rng = np.random.default_rng(5)
-    points = np.column_stack([rng.uniform(lo[0], hi[0], 200), rng.uniform(lo[1], hi[1], 200),
-                              np.full(200, -2.0 + 1e-6)])
-    cells, _ = blend.lattice_corners(tree, 2, points)
-    keys, weights, gi = blend.corner_weights(points, None, tree, 2, cubes)
-    assert_array_equal(keys[cells == skipped], parent)
-    assert_array_equal(keys[cells != skipped], cells[cells != skipped])
-    expected, accept = blend.sample_cube_soft(cubes[parent], points)
-    rows, cols = np.nonzero(cells == skipped)
-    assert len(rows) > 100
-    assert_allclose(gi[rows, cols], expected[rows])
-    assert_allclose(weights[rows, cols] > 0, accept[rows] > 0)
-
-
-def test_moved_capture_points_weigh_by_the_nominal_lattice():
-    """Moving a node's capture point off its cell's centre changes where it samples from, never
-    its trilinear weight: the corners and weights are the lattice's."""
-    mesh = open_room()
-    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 1)
-    nominal = leaf_cubes(mesh, tree, 16)
-    moved = {k: field_cube(mesh, c.centre + (0.4, -0.3, 0.2), 16, 1.0) for k, c in nominal.items()}
     rng = np.random.default_rng(7)
+    for key in list(cubes)[::5]:  # every fifth capture point moved
+        cubes[key] = field_cube(mesh, cubes[key].centre + rng.uniform(-0.4, 0.4, 3), 16)
+    parent = oct.parent_key(skipped)
+    cubes[parent] = field_cube(mesh, tree.node_centre(parent) + (0.1, -0.2, 0.3), 16, 2.0)
     points = np.column_stack([rng.uniform(-3.5, 3.5, 300), rng.uniform(-2.5, 2.5, 300),
                               np.full(300, -2.0 + 1e-6)])
     normals = np.tile((0.0, 0.0, 1.0), (300, 1))
-    cells, tri = blend.lattice_corners(tree, 1, points)
-    assert_allclose(tri.sum(axis=1), 1.0)
-    for cubes in (nominal, moved):
-        keys, weights, _ = blend.corner_weights(points, normals, tree, 1, cubes)
-        assert_array_equal(keys, cells)
-        for c in range(8):
-            ref = [cubes[int(k)] for k in keys[:, c]]
-            centres = np.array([r.centre for r in ref])
-            accept = np.array([blend.sample_cube_soft(r, p[None])[1][0] for r, p in zip(ref, points)])
-            expected = tri[:, c] * blend.wrap_weight(centres, points, normals) * accept
-            assert_allclose(weights[:, c], expected, atol=1e-12)
+    keys, weights, gi = blend.nearest_weights(points, normals, cubes)
+    k = NEAREST_NODES
+    assert keys.shape == (300, k)
+    ordered = sorted(cubes)
+    centres = np.array([cubes[key].centre for key in ordered])
+    assert parent in keys  # the ancestor is a node like any other
+    for i, p in enumerate(points[:40]):
+        d = np.linalg.norm(centres - p, axis=1)
+        near = np.argsort(d)
+        assert set(keys[i]) == {ordered[j] for j in near[:k]}
+        r = d[near[k]]
+        kernel = {ordered[j]: (1 - (d[j] / r) ** 2) ** 2 for j in near[:k]}
+        total = sum(kernel.values())
+        for c, key in enumerate(keys[i]):
+            ref = cubes[int(key)]
+            value, accept = blend.sample_cube_soft(ref, p[None])
+            wrap = blend.wrap_weight(ref.centre, p[None], normals[i][None])
+            assert_allclose(weights[i, c], kernel[int(key)] / total * wrap[0] * accept[0],
+                            rtol=1e-9, atol=1e-12)
+            assert_allclose(gi[i, c], value[0])
+
+
+def test_the_kernel_is_continuous_and_sums_to_one():
+    """kernel_weights: a node weighs nothing where it stops being one of the K nearest, the
+    weights sum to 1, and with no more than K nodes the radius is SMALL_SET_RADIUS x the
+    farthest."""
+    rng = np.random.default_rng(2)
+    centres = rng.uniform(-1, 1, (20, 3))
+    path = np.linspace((-1.0, -1.0, 0.0), (1.0, 1.0, 0.0), 4001)
+    d = np.linalg.norm(path[:, None] - centres[None], axis=-1)
+    order, kernel = blend.kernel_weights(d, 4)
+    assert_allclose(kernel.sum(axis=1), 1.0)
+    dense = np.zeros((len(path), 20))
+    np.put_along_axis(dense, order, kernel, axis=1)
+    assert np.abs(np.diff(dense, axis=0)).max() < 0.02  # no jump where the nearest four change
+    assert (np.diff(order[:, 0]) != 0).any()  # and they do change along the path
+    few_order, few = blend.kernel_weights(d[:, :3], 4)
+    assert few_order.shape == (len(path), 3)
+    far = d[:, :3].max(axis=1, keepdims=True)
+    q = np.take_along_axis(d[:, :3], few_order, 1) / (blend.SMALL_SET_RADIUS * far)
+    expect = (1 - q ** 2) ** 2
+    assert_allclose(few, expect / expect.sum(axis=1, keepdims=True))
+    _, none = blend.kernel_weights(np.full((2, 3), np.inf), 4)
+    assert (none == 0).all()
+
+
+def test_a_node_fading_in_joins_the_blend_continuously():
+    """A node entering the set (the viewer fades it in) counts its distance as distance / fade:
+    at fade 0 the blend is as without it, at 1 as with it, and in between it moves smoothly."""
+    mesh = open_room()
+    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 2)
+    cubes = leaf_cubes(mesh, tree, 16)
+    newcomer = int(oct.encode_key(2, 1, 1, 0))
+    others = {k: c for k, c in cubes.items() if k != newcomer}
+    lo, hi = tree.node_box(newcomer)
+    rng = np.random.default_rng(4)
+    points = np.column_stack([rng.uniform(lo[0], hi[0], 100), rng.uniform(lo[1], hi[1], 100),
+                              np.full(100, -2.0 + 1e-6)])[:, None]
+    normals = np.tile((0.0, 0.0, 1.0), (100, 1, 1))
+    without, _ = blend.blended_warp(points, normals, others)
+    with_it, _ = blend.blended_warp(points, normals, cubes)
+    assert np.abs(with_it - without).max() > 0.05  # the newcomer matters here
+    fades = np.linspace(0.0, 1.0, 201)
+    steps = [blend.blended_warp(points, normals, cubes, fades={newcomer: f})[0] for f in fades]
+    assert_allclose(steps[0], without, rtol=1e-6)
+    assert_allclose(steps[-1], with_it, rtol=1e-6)
+    change = np.abs(np.diff(np.array(steps), axis=0)).max()
+    assert change < 0.05 * np.abs(with_it - without).max()
 
 
 def test_the_trilinear_weights_are_the_lattice_cell_centres():
@@ -240,29 +282,28 @@ def test_a_node_behind_a_thin_wall_lends_it_almost_nothing():
                               rng.uniform(-1.5, 1.5, 200)])
     normals = np.tile((1.0, 0.0, 0.0), (200, 1))
     lit = field(points)[:, 1]
-    blind, _ = blend.blended_warp(points[:, None], None, tree, 1, cubes)
+    blind, _ = blend.blended_warp(points[:, None], None, cubes)
     assert (blind[:, 0, 1] / lit).mean() > 0.3  # without normals the west nodes are let in
-    gi, used = blend.blended_warp(points[:, None], normals[:, None], tree, 1, cubes)
+    gi, used = blend.blended_warp(points[:, None], normals[:, None], cubes)
     assert (used == blend.BLENDED).all()
     assert (gi[:, 0, 1] / lit).max() < 0.02
 
 
-def test_the_fallback_fills_in_where_the_corners_weigh_little():
+def test_the_fallback_fills_in_where_the_nodes_weigh_little():
     """The only node (the root, its capture point moved east of the wall) sees the wall's west
     face from behind: its depth test accepts, its wrap term gives it a weight near 0. The
     paper's reference in the west room then gives the GI, not that node (the east room's 0)."""
     mesh = two_rooms()
-    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 0)
     behind = field_cube(mesh, (2.0, 0.5, 0.3), 16, 0.0)
     seeing = field_cube(mesh, (-2.0, 0.0, 0.0), 16, 1.0)
     rng = np.random.default_rng(6)
     points = np.column_stack([np.full(100, 0.3 - 1e-6), rng.uniform(-1.0, 1.0, 100),
                               rng.uniform(-1.0, 1.0, 100)])
     normals = np.tile((-1.0, 0.0, 0.0), (100, 1))
-    _, weights, _ = blend.corner_weights(points, normals, tree, 0, {1: behind})
+    _, weights, _ = blend.nearest_weights(points, normals, {1: behind})
     total = weights.sum(axis=1)
-    assert (total > 0).all() and (total < 0.2 * FALLBACK_WEIGHT).all()
-    gi, used = blend.blended_warp(points[:, None], normals[:, None], tree, 0, {1: behind},
+    assert (total > 0).all() and (total < FALLBACK_WEIGHT).all()
+    gi, used = blend.blended_warp(points[:, None], normals[:, None], {1: behind},
                                   refs=[seeing], fill=False)
     assert (used == 0).all()  # the reference's code
     ratio = gi[:, 0, 1] / field(points)[:, 1]
@@ -276,16 +317,15 @@ def test_soft_acceptance_fades_across_the_tolerance():
     assert_allclose(a, [1.0, 1.0, 0.5, 0.0, 0.0], atol=1e-9)
 
 
-def test_where_no_corner_accepts_the_paper_references_answer():
-    """A point no corner sees (the only node is behind a wall to it) falls back to warp.warp of
+def test_where_no_node_accepts_the_paper_references_answer():
+    """A point no node sees (the only node is behind a wall to it) falls back to warp.warp of
     the references given, with its codes."""
     mesh = room_with_pillar()
-    tree = oct.Octree(ROOM_MIN, ROOM_MAX, 0)
     blind = textured_cube(mesh, (3.0, 0.0, 0.0), 64, seed=1)   # east of the pillar
     seeing = textured_cube(mesh, (-2.0, 0.0, 0.0), 16, seed=2)
     p = np.array([[[0.5, 0.0, 0.0]]])  # on the pillar's west face: hidden from the blind node
     p[0, 0, 0] = 1.2 - 1e-6
-    gi, used = blend.blended_warp(p, None, tree, 0, {1: blind}, refs=[seeing], fill=False)
+    gi, used = blend.blended_warp(p, None, {1: blind}, refs=[seeing], fill=False)
     expected, expected_used = warp.warp(p, [seeing], fill=False)
     assert used[0, 0] == 0 == expected_used[0, 0]
     assert_allclose(gi, expected)
