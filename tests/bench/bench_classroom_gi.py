@@ -13,12 +13,16 @@ bench_classroom first.
 - Per kind of pixel, among those where the GI term shows (Cycles' Diffuse Color not black:
   metals and glass have none, so their GI term is 0 and any GI there is no error): blended
   from the nodes around P, or one of the fallbacks (a ranked
-  reference, hole fill, the parent); per deepest level among the nodes serving P's corners (a
-  level-3 cell not baked is served by its level-2 or level-1 ancestor). For each: its share of
+  reference, hole fill, the parent); per deepest level among the nodes blended at P (where the
+  leaves around P are not baked, its nearest are level-2 or level-1 nodes). For each: its share of
   the pixels, the median |log2| of its GI over Cycles' (0.15: 11 % off), and the frame's SSIM
   when that kind alone is given Cycles' GI term (what fixing it would be worth).
+- The blend's nodes: the K nearest capture points (blend.py, K = tolerances.NEAREST_NODES) at
+  a few K, and the lattice's eight corners with the node serving each (DESIGN.md's wording, the
+  blend before it: trilinear x wrap x acceptance, its fallback below 0.5), each scored as the
+  viewer's frame with it as the GI term.
 - The picture: Cycles' GI term, the blend's, their ratio (blue: too dark, red: too bright), and
-  the level serving each pixel (white: the root, red 1, green 2, blue 3).
+  the deepest level blended at each pixel (white: the root, red 1, green 2, blue 3).
 - More of the tree (the file's sun): the same bake settings with every node of levels 0..2
   baked, then every level-3 node that a seen pixel's lattice corners name (the frame complete
   at the lattice's level: what it would be with every node of the tree baked, since no other
@@ -39,6 +43,7 @@ import cv2
 import numpy as np
 
 import bench_classroom as room
+from addon.core.tolerances import NEAREST_NODES
 from common import RESULTS, WORK, table, write
 
 #: Where Cycles' Diffuse Color is darker than this (luminance) the GI term does not show in the
@@ -137,7 +142,7 @@ def one_sun(index: int) -> dict:
     log_ratio = np.log2((lum(gi) + 1e-4) / (lum(cycles_gi) + 1e-4))
     shader_vs_numpy = float(np.median(np.abs(lum(linear["gi"]) - lum(gi))[shows]
                                       / (lum(gi)[shows] + 1e-6)))
-    deepest = deepest_levels(tree, level, cubes, positions)
+    deepest = deepest_levels(cubes, positions, normals)
 
     def kinds(labels, name_of, order) -> list[dict]:
         rows = []
@@ -157,8 +162,9 @@ def one_sun(index: int) -> dict:
               "ssim_numpy_blend": frame_ssim(gi), "ssim_perfect": frame_ssim(cycles_gi),
               "median_abs_log2": float(np.median(np.abs(log_ratio[shows]))),
               "by_kind": kinds(used, USED_NAMES.get, list(USED_NAMES)),
-              "by_level": kinds(deepest, lambda v: f"deepest corner node: level {v}",
+              "by_level": kinds(deepest, lambda v: f"deepest node blended: level {v}",
                                 range(tree.depth + 1))}
+    result["blend_nodes"] = blend_nodes(tree, cubes, positions, normals, camera, frame_ssim)
     result["picture"] = picture(cycles_gi, gi, log_ratio, deepest, shows)
     if index == 0:
         result["more_of_the_tree"] = more_of_the_tree(index, positions, normals, camera,
@@ -166,14 +172,56 @@ def one_sun(index: int) -> dict:
     return result
 
 
-def deepest_levels(tree, level, cubes, positions) -> np.ndarray:
-    """Per pixel, the deepest level among the nodes serving its lattice corners that carry
-    weight (-1 where none does): which part of the tree its GI comes from."""
+#: The blend's nodes compared (the K of blend.nearest_weights), and the lattice blend's threshold.
+NEAREST_SWEEP = (8, 12, 16)
+LATTICE_FALLBACK_WEIGHT = 0.5
+
+
+def lattice_term(tree, level, cubes, positions, normals, refs, parent) -> np.ndarray:
+    """The blend of the lattice's eight corners (blend.corner_weights), as the viewer made it
+    before the nearest nodes: its fallback filling in below LATTICE_FALLBACK_WEIGHT."""
+    from addon.core import blend, warp
+    p = positions.reshape(-1, 3)
+    rows = np.flatnonzero(np.all(np.isfinite(p), axis=1))
+    gi = np.zeros((len(p), 3))
+    _, weights, values = blend.corner_weights(p[rows], normals.reshape(-1, 3)[rows], tree,
+                                              level, cubes)
+    total = weights.sum(axis=1)
+    summed = np.einsum("mc,mck->mk", weights, values)
+    fb, fb_used = blend.fallback_warp(p[rows], refs, parent)
+    fb_w = np.where((total < LATTICE_FALLBACK_WEIGHT) & (fb_used != warp.HOLE),
+                    LATTICE_FALLBACK_WEIGHT - total, 0.0)
+    mixed = (summed + fb_w[:, None] * fb) / np.maximum(total + fb_w, 1e-30)[:, None]
+    gi[rows] = np.where((total + fb_w > 0)[:, None], mixed, 0.0)
+    return gi.reshape(positions.shape)
+
+
+def blend_nodes(tree, cubes, positions, normals, camera, frame_ssim) -> list[dict]:
+    """Rows of the blend's nodes compared: label, frame SSIM with that GI term."""
     from addon.core import blend, octree as oct
-    cells, tri = blend.lattice_corners(tree, level, np.nan_to_num(positions).reshape(-1, 3))
-    keys = blend.serving_keys(cells, cubes)
+    path = [k for k in tree.leaf_path(camera) if k in cubes]
+    refs = [cubes[k] for k in path[::-1][:2]]
+    parent = refs[1] if len(refs) > 1 else None
+    rows = [{"nodes": "the lattice's eight corners, each cell's serving node",
+             "ssim": frame_ssim(lattice_term(tree, oct.key_level(path[-1]), cubes, positions,
+                                             normals, refs, parent))}]
+    for k in NEAREST_SWEEP:
+        gi, _ = blend.blended_warp(positions, normals, cubes, refs=refs, fallback=parent, k=k)
+        rows.append({"nodes": f"the {k} nearest capture points", "ssim": frame_ssim(gi)})
+    return rows
+
+
+def deepest_levels(cubes, positions, normals) -> np.ndarray:
+    """Per pixel, the deepest level among the blend's nodes (the K nearest) that carry weight
+    (-1 where none does): which part of the tree its GI comes from."""
+    from addon.core import blend, octree as oct
+    p = positions.reshape(-1, 3)
+    rows = np.flatnonzero(np.all(np.isfinite(p), axis=1))
+    keys, weights, _ = blend.nearest_weights(p[rows], normals.reshape(-1, 3)[rows], cubes)
     levels = np.vectorize(lambda k: oct.key_level(int(k)) if k else -1)(keys)
-    return np.where(tri > 0, levels, -1).max(axis=1).reshape(positions.shape[:-1])
+    deepest = np.full(len(p), -1)
+    deepest[rows] = np.where(weights > 0, levels, -1).max(axis=1)
+    return deepest.reshape(positions.shape[:-1])
 
 
 def blended_term(tree, cubes, positions, normals, camera):
@@ -264,7 +312,7 @@ def main(argv: list[str] | None = None) -> dict:
     pictures = [r.pop("picture") for r in runs.values()]
     both = np.concatenate(pictures, axis=0)
     both = cv2.copyMakeBorder(both, 0, 22, 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255))
-    cv2.putText(both, f"Cycles GI | blended warp GI; their ratio | level serving P | "
+    cv2.putText(both, f"Cycles GI | blended warp GI; their ratio | deepest level blended | "
                       f"{room.CREDIT}", (6, both.shape[0] - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                 (0, 0, 0), 1, cv2.LINE_AA)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -279,8 +327,13 @@ def main(argv: list[str] | None = None) -> dict:
                   f"The shader's GI term against the numpy blend: median relative difference "
                   f"{r['shader_vs_numpy']:.2%}. Median |log2| of the GI over Cycles' "
                   f"{r['median_abs_log2']:.3f} ({2 ** r['median_abs_log2'] - 1:.0%} off).", ""]
+        if r.get("blend_nodes"):
+            lines += ["The blend's nodes (numpy, the viewer's frame with each as its GI term; "
+                      f"the viewer takes the {NEAREST_NODES} nearest):", "",
+                      *table(["nodes blended", "frame SSIM against Cycles"],
+                             [[b["nodes"], f"{b['ssim']:.3f}"] for b in r["blend_nodes"]]), ""]
         for key, title in (("by_kind", "pixels by how their GI was found"),
-                           ("by_level", "pixels by the deepest node serving their corners")):
+                           ("by_level", "pixels by the deepest node blended at P")):
             lines += [f"{title[0].upper()}{title[1:]}:", "",
                       *table(["pixels", "share", "median abs log2", "mean log2",
                               "frame SSIM with these given Cycles' GI"],
@@ -301,7 +354,7 @@ def main(argv: list[str] | None = None) -> dict:
                              [[m["baked"], m["nodes"], f"{m['added']} nodes, "
                                f"{m['bake_seconds']:.0f} s", f"{m['ssim']:.3f}",
                                f"{m['median_abs_log2']:.3f}"] for m in more]), ""]
-    lines += ["![Cycles' GI term and the blend's, their ratio, the level serving each pixel]"
+    lines += ["![Cycles' GI term and the blend's, their ratio, the deepest level blended]"
               "(classroom_gi.png)", "", f"Scene: {room.CREDIT}."]
     write("classroom_gi", {"suns": runs, "size": room.SIZE}, lines)
     return runs

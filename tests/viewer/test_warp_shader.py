@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from addon.core import blend, warp
+from addon.core.tolerances import NEAREST_NODES
 from addon.core import octree as oct
 from addon.core.exr import CubeMaps
 from farm import encoding as enc
@@ -35,37 +36,26 @@ def pack(ref):
     return {"centre": ref.centre.tolist(), "png": base64.b64encode(png).decode()}
 
 
-def run_shader(page, positions, refs, fallback, fill, view=0, fades=None, lattice=None,
+def run_shader(page, positions, refs, fallback, fill, view=0, fades=None, near=None,
                normals=None, extra=()):
     """The shader's (gi, code) per pixel. refs and fallback: the paper's references (slots 0..,
     the fallback after them); extra: cubes in the next slots that are no reference; fades:
-    {slot: (previous slot, fade)}; lattice: (tree, level, {node key: RefCube}) for the blend,
-    whose cubes take the slots after those."""
+    {slot: (previous slot, fade)}; near: {node key: RefCube}, the blend's candidates, whose
+    cubes take the slots after those (in key order, as blend.nearest_weights takes them)."""
     h, w = positions.shape[:2]
     valid = np.all(np.isfinite(positions), axis=-1)
     pos = np.concatenate([np.nan_to_num(positions), valid[..., None]], axis=-1).astype(np.float32)
     cubes = list(refs) + ([fallback] if fallback else []) + list(extra)
     spec = {"width": w, "height": h, "positions": pos.reshape(-1).tolist(), "fill": fill,
             "refs": list(range(len(refs))), "parent": len(refs) if fallback else -1,
-            "view": view, "lattice": None, "normals": None}
+            "view": view, "near": None, "normals": None}
     if normals is not None:
         nrm = np.concatenate([np.nan_to_num(normals), np.zeros((h, w, 1))], axis=-1)
         spec["normals"] = nrm.astype(np.float32).reshape(-1).tolist()
-    if lattice is not None:
-        tree, level, by_key = lattice
-        keys = list(by_key)
-        slot_of = {k: len(cubes) + i for i, k in enumerate(keys)}
-        cubes += [by_key[k] for k in keys]
-        per = 2 ** level
-        cells = []
-        for k in range(per):
-            for j in range(per):
-                for i in range(per):
-                    cell = oct.encode_key(level, i, j, k)
-                    served = int(blend.serving_keys(np.array([cell]), by_key)[0])
-                    cells.append(slot_of.get(served, -1))
-        spec["lattice"] = {"bounds": {"min": list(tree.bounds_min), "max": list(tree.bounds_max)},
-                           "level": level, "cells": cells}
+    if near is not None:
+        keys = sorted(near)
+        spec["near"] = list(range(len(cubes), len(cubes) + len(keys)))
+        cubes += [near[k] for k in keys]
     nodes = [pack(c) for c in cubes]
     for slot, (previous, fade) in (fades or {}).items():
         nodes[slot].update(previous=previous, fade=fade)
@@ -212,11 +202,16 @@ def test_debug_views_show_exactly_what_the_warp_did(page, view, n_refs, fill):
     assert match[seen].mean() >= 0.99, f"{view}: {match[seen].mean():.4f} of pixels right"
 
 
-def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
+@pytest.mark.parametrize("held", ["every node", "the north wall's"])
+def test_the_blended_warp_matches_the_numpy_reference(page, artifacts, held):
     """The blend (blend.blended_warp) over a depth-2 tree in the room with the pillar, one leaf
-    skipped (its parent serves it) and the capture points moved off the lattice: the shader's
-    corners, soft depth test, wrap term and fallback (filling in where the corners weigh little)
-    give numpy's GI within 1% where both find GI, and the same codes."""
+    missing (its parent held instead), the capture points moved off the lattice and one node
+    fading in: the shader's nearest nodes, kernel, soft depth test, wrap term and fallback
+    (filling in where the nodes weigh little) give numpy's GI within 1% where both find GI, and
+    the same codes. Held: every node (more than K + 1: the kernel's radius is the (K + 1)-th
+    distance), or the west half's along the north wall (y > 1.5), eight (fewer: the
+    small set's radius), from which the pillar hides a band of the east wall that the camera's
+    node sees (the fallback)."""
     mesh = room_with_pillar()
     tree = oct.Octree((-4.0, -3.0, -2.0), (4.0, 3.0, 2.0), 2)
     rng = np.random.default_rng(11)
@@ -240,20 +235,29 @@ def test_the_blended_warp_matches_the_numpy_reference(page, artifacts):
     flip = np.sum(normals * rays, axis=1) > 0
     normals[flip] *= -1
     normals = normals.reshape(positions.shape)
-    expected, used = blend.blended_warp(positions, normals, tree, 2, cubes, refs=[ref],
-                                        fallback=cubes[1] if 1 in cubes else None)
+    if held == "every node":
+        held = cubes
+    else:
+        held = {k: c for k, c in cubes.items() if c.centre[0] < 0 and c.centre[1] > 1.5}
+    assert (len(held) > NEAREST_NODES + 1) == (held is cubes)
+    entering = sorted(held)[5]  # fading in (the viewer's fade): its distance over 0.4
+    expected, used = blend.blended_warp(positions, normals, held, refs=[ref],
+                                        fades={entering: 0.4})
     assert (used == blend.BLENDED).mean() > 0.6  # most blended; the rest is the fallback's
-    out = run_shader(page, positions, [ref], None, True, lattice=(tree, 2, cubes),
-                     normals=normals)
+    out = run_shader(page, positions, [ref], None, True, near=held, normals=normals,
+                     fades={1 + 5: (-1, 0.4)})
     codes = np.rint(out[..., 3]).astype(int)
     agree = codes == used
     assert agree.mean() >= 0.99, f"codes agree on {agree.mean():.4f} of pixels"
     rel = np.abs(out[..., :3] - expected) / np.maximum(np.abs(expected), 1e-6)
-    for both in (agree & (used == blend.BLENDED), agree & (used >= 0) & (used != blend.BLENDED)):
+    fallback = agree & (used >= 0) & (used != blend.BLENDED)
+    for both in (agree & (used == blend.BLENDED), fallback):
+        if both is fallback and held is cubes:
+            continue  # every node: some node sees every point
         assert both.sum() > 20  # the fallback, mixed in or alone, is compared too
         assert np.mean(rel[both] <= 0.01) >= 0.995, f"largest relative error {rel[both].max():.4f}"
     import cv2
     from support.preview import tonemap
     row = np.concatenate([tonemap(expected), tonemap(out[..., :3])], axis=1)
-    cv2.imwrite(str(artifacts / "blend_shader_vs_numpy.png"),
+    cv2.imwrite(str(artifacts / f"blend_shader_vs_numpy_{len(held)}_nodes.png"),
                 cv2.resize(row[..., ::-1], None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))

@@ -22,8 +22,8 @@ const floatTexture = (data, width, height) => {
 //        nodes: [{centre, png: base64 of the rgbe8 PNG as the farm sends it, fade, previous}]
 //          (slot i is nodes[i], decoded by the viewer's own decoder, +inf background included),
 //        refs: [slot] best first, parent: slot or -1 (the fallback),
-//        lattice: null (the single-node warp, giWarp) or {bounds: {min, max}, level, cells:
-//          slot per cell (i fastest)} (the blended warp, giAt),
+//        near: null (the single-node warp, giWarp) or the blend's candidate slots, in the
+//          order numpy takes them (the blended warp, giAt),
 //        view: optional debug view (VIEWS) drawn over a grey 0.5 "final" colour}
 window.runWarp = async (spec) => {
   const { width, height } = spec;
@@ -38,11 +38,7 @@ window.runWarp = async (spec) => {
     resident.setEntry(slot, node.centre, node.fade ?? 1, node.previous ?? -1);
   });
   resident.setReferences(spec.refs, spec.parent ?? -1);
-  if (spec.lattice) {
-    const per = 2 ** spec.lattice.level;
-    resident.setLattice(spec.lattice.bounds, spec.lattice.level, [0, 0, 0],
-                        (i, j, k) => spec.lattice.cells[(k * per + j) * per + i]);
-  }
+  if (spec.near) resident.setCandidates(spec.near);
   const uniforms = { uPositions: { value: floatTexture(spec.positions, width, height) },
                      uNormals: { value: floatTexture(spec.normals || new Array(width * height * 4).fill(0), width, height) },
                      uView: { value: spec.view || 0 }, ...resident.uniforms };
@@ -66,7 +62,7 @@ window.runWarp = async (spec) => {
       void main() {
         vec4 p = texelFetch(uPositions, ivec2(gl_FragCoord.xy), 0);
         if (p.w < 0.5) { outColor = vec4(0.0, 0.0, 0.0, -2.0); return; }
-        outColor = ${spec.lattice ? 'giAt(p.xyz, texelFetch(uNormals, ivec2(gl_FragCoord.xy), 0).xyz)'
+        outColor = ${spec.near ? 'giAt(p.xyz, texelFetch(uNormals, ivec2(gl_FragCoord.xy), 0).xyz)'
                                   : `giWarp(p.xyz, uGiRefCount, ${fill}, uGiRefSlots)`};
         if (uView != 0) outColor = vec4(giDebugView(uView, outColor, vec3(0.5)), outColor.a);
       }`,

@@ -57,6 +57,7 @@ function addBuffer(client, key, level, lightKey = client.lightKey) {
   const url = `/maps/${lightKey}/${level}/${key}.png`;
   const buf = { key, level, lightKey, url, centre: client.tree.nodeCentre(key), n: 2, slot,
                 lastUsed: client.frame, fresh: true };
+  client.resident.setEntry(slot, buf.centre);           // as buffer() does on arrival
   client.cache.set(url, buf);
   return buf;
 }
@@ -80,12 +81,31 @@ test('each cell points at the deepest resident node serving it, an ancestor unti
   assert.equal(window[2] - 1, level1[1].slot);          // cell (2, 0, 0): node 9
   assert.ok(window.every((v) => v > 0));                // nothing without a node
   assert.ok(root.slot >= 0);
-  // A new node fades in from what the cell showed before.
+  // The blend's candidates: every resident node, the first ones shown at once.
+  const near = () => client.resident.nearSlots.map((slot, i) => ({
+    slot, fade: 2 * (client.resident.near[4 * i + 3] - slot) }));
+  assert.deepEqual(near().map((c) => c.slot).sort(),
+                   [root, ...level1, leaf].map((b) => b.slot).sort());
+  assert.ok(near().every((c) => c.fade === 1) && client.fading.size === 0);
+  // A new node joins them by its distance: it enters with fade 0 and no previous slot.
   const next = addBuffer(client, 65, 2);                // cell (1, 0, 0)'s own leaf arrives
   client.buildCells();
-  assert.equal(window[1] - 1, next.slot);
+  const { cells: after } = client.resident;
+  assert.equal(after[1] - 1, next.slot);
   assert.equal(client.fading.get(next.slot), 0);
-  assert.equal(client.resident.table[4 * (client.resident.slots + next.slot)] - 1, level1[0].slot);
+  assert.equal(client.resident.table[4 * (client.resident.slots + next.slot)], 0);
+  assert.equal(near().find((c) => c.slot === next.slot).fade, 0);
+  client.resident.setFade(next.slot, 0.5);
+  assert.equal(near().find((c) => c.slot === next.slot).fade, 0.5);
+  // New maps of a node already shown (a light change) fade from its old maps, mixed per texel;
+  // the old ones leave the candidates.
+  const relit = addBuffer(client, 64, 2, 'f'.repeat(16));
+  client.lightKey = 'f'.repeat(16);
+  client.buildCells();
+  assert.equal(client.fading.get(relit.slot), 0);
+  assert.equal(client.resident.table[4 * (client.resident.slots + relit.slot)] - 1, leaf.slot);
+  assert.ok(!client.resident.nearSlots.includes(leaf.slot));
+  assert.equal(near().find((c) => c.slot === relit.slot).fade, 1);
 });
 
 test('a full set evicts the least recently used node that nothing shows, never a shown one', () => {

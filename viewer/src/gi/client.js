@@ -460,48 +460,53 @@ export class GIClient {
     return null;
   }
 
-  // The cell window of the blend: each level-L cell's slot; a cell whose node changed fades the
-  // new node in from the old one (per node).
+  // The blend's candidates, every node's best resident maps (fresh ones of the current light
+  // key first), and the cell window: each level-L cell's node near the camera (what is in use:
+  // takeSlot keeps it). A node new to the candidates fades in: from the maps of the same node
+  // it replaces (a preview's final maps, a light change), mixed per texel, else by its distance
+  // (the blend divides it by the fade, so the node joins each point's nearest continuously).
+  // The first maps of all show at once.
   buildCells() {
     this.cellsDirty = false;
     if (!this.resident) return;
-    const before = this.resident.cells.slice();
+    const had = this.byKey;
     this.byKey = new Map();
     for (const buf of this.cache.values()) {
-      const had = this.byKey.get(buf.key);
+      const best = this.byKey.get(buf.key);
       const rank = (b) => (b.lightKey === this.lightKey ? 2 : 0) + (b.fresh ? 1 : 0);
-      if (!had || rank(buf) > rank(had)) this.byKey.set(buf.key, buf);
+      if (!best || rank(buf) > rank(best)) this.byKey.set(buf.key, buf);
     }
     const level = this.level;
-    const per = 2 ** level;
     const camera = this.position ? this.tree.locate(this.position, level) : [0, 0, 0];
     const shown = new Map();
-    this.resident.setLattice(this.bounds, level, camera || [0, 0, 0], (i, j, k) => {
+    this.resident.setLattice(level, camera || [0, 0, 0], (i, j, k) => {
       const cell = encodeKey(level, i, j, k);
       const buf = this.residentFor(cell);
       if (!buf) return -1;
       buf.lastUsed = this.frame;
       shown.set(cell, buf);
-      const before = this.shownIn.get(cell);
-      if (before && before !== buf && before.slot !== buf.slot && !buf.shownOnce
-          && this.cache.get(before.url) === before) {
-        buf.fadeFrom = before.slot;
-      }
       return buf.slot;
     });
-    for (const buf of new Set(shown.values())) {
+    const candidates = [...this.byKey.values()].sort((a, b) => a.key - b.key);
+    const anyShown = candidates.some((b) => b.shownOnce);
+    for (const buf of candidates) {
       if (buf.shownOnce) continue;
       buf.shownOnce = true;
-      if (buf.fadeFrom !== undefined) {
-        this.resident.setEntry(buf.slot, buf.centre, 0, buf.fadeFrom);
-        this.fading.set(buf.slot, 0);
-      }
+      if (!anyShown) continue;
+      const before = had.get(buf.key);
+      const from = before && before !== buf && before.slot !== buf.slot
+        && this.cache.get(before.url) === before ? before.slot : -1;
+      this.resident.setEntry(buf.slot, buf.centre, 0, from);
+      this.fading.set(buf.slot, 0);
     }
+    const slots = candidates.map((b) => b.slot);
+    const was = this.resident.nearSlots;
+    this.resident.setCandidates(slots);
     this.shownIn = shown;
-    if (per && shown.size) this.resolveFirstShown();
-    // What the frame shows changed (the frame at rest starts again) only where a cell did.
-    const now = this.resident.cells;
-    if (now.length !== before.length || now.some((v, i) => v !== before[i])) {
+    if (candidates.length) this.resolveFirstShown();
+    // What the frame shows changed (the frame at rest starts again) only where the candidates
+    // did.
+    if (slots.length !== was.length || slots.some((v, i) => v !== was[i])) {
       this.cellsVersion = (this.cellsVersion || 0) + 1;
     }
   }

@@ -148,7 +148,7 @@ vec3 giP = (uGiToBlender * vec4(vGiWorld, 1.0)).xyz; // three.js -> Blender worl
 #endif
 #if GI_MODE == 2
 vec3 giNormal = normalize(mat3(uGiToBlender) * inverseTransformDirection(normal, viewMatrix));
-if (uGiBlendOn || uGiRefCount > 0) giA = giAt(giP, giNormal);
+if (uGiNearCount > 0 || uGiRefCount > 0) giA = giAt(giP, giNormal);
 #elif GI_MODE == 3
 if (uGiRefCount > 0) giA = giWarp(giP, uGiRefCount, true, uGiRefSlots);
 #elif GI_MODE == 1

@@ -1,10 +1,12 @@
 // The resident nodes on the GPU (shaders/gi_warp.glsl.js, "declarations"): one half-float
 // texture array whose layers ("slots") hold the nodes' maps, a slot table (capture point, fade,
-// the slot a node replaced) and a 3D texture mapping the level-L cells around the camera to the
-// slot serving each. WebGL2 gives a fragment shader 16 texture units: the whole resident set
-// takes three, however many nodes it holds. With GI bases (the manifest's `bases`: L dynamic
-// lights) a slot is 1 + L layers: the rest's GI and the depth, then each light's basis (rgb);
-// the shader scales each basis by its light's intensity (uGiBasisScale) before the blend.
+// the slot a node replaced) and the blend's candidates (the slots it may take, one texel each:
+// capture point, slot and fade). WebGL2 gives a fragment shader 16 texture units: the whole
+// resident set takes three, however many nodes it holds. The level-L cells around the camera
+// and the slot serving each (setLattice) stay on the CPU: the client keeps what they show.
+// With GI bases (the manifest's `bases`: L dynamic lights) a slot is 1 + L layers: the rest's
+// GI and the depth, then each light's basis (rgb); the shader scales each basis by its light's
+// intensity (uGiBasisScale) before the blend.
 import * as THREE from 'three';
 
 import { toHalf } from '../core/half.js';
@@ -13,7 +15,7 @@ import { MAX_BASES } from '../shaders/gi_warp.glsl.js';
 // Slots in the array by default: at 32 px faces, 48 KiB a slot, 6 MiB in all.
 export const DEFAULT_SLOTS = 128;
 // The edge of the cell window, in cells: the whole lattice up to level 5, beyond it a window
-// around the camera (cells outside it take the fallback).
+// around the camera.
 export const MAX_WINDOW = 32;
 
 
@@ -39,23 +41,28 @@ export class ResidentNodes {
     Object.assign(this.slotTexture, { minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
                                       generateMipmaps: false, flipY: false });
     this.slotTexture.needsUpdate = true;
+    // The blend's candidates: (capture point, slot + fade / 2), the fade 1 but for a node
+    // entering the set (no previous slot), whose distance the blend divides by it.
+    this.near = new Float32Array(slots * 4);
+    this.nearSlots = [];
+    this.nearTexture = new THREE.DataTexture(this.near, slots, 1, THREE.RGBAFormat, THREE.FloatType);
+    Object.assign(this.nearTexture, { minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
+                                      generateMipmaps: false, flipY: false });
+    this.nearTexture.needsUpdate = true;
     this.setWindow(1);
     this.uniforms = {
       uGiNodes: { value: this.texture }, uGiSlots: { value: this.slotTexture },
-      uGiCells: { value: this.cellTexture }, uGiN: { value: n },
-      uGiLatticeMin: { value: new THREE.Vector3() }, uGiCellSize: { value: new THREE.Vector3() },
-      uGiWindowOrigin: { value: new THREE.Vector3() }, uGiWindow: { value: 1 },
-      uGiCellsPerAxis: { value: 1 }, uGiBlendOn: { value: false },
+      uGiNear: { value: this.nearTexture }, uGiNearCount: { value: 0 }, uGiN: { value: n },
       uGiRefSlots: { value: new THREE.Vector4(-1, -1, -1, -1) }, uGiRefCount: { value: 0 },
       uGiLayers: { value: this.layers },
       uGiBasisScale: { value: Array.from({ length: MAX_BASES }, () => new THREE.Vector3()) },
     };
   }
 
-  // GPU memory of the set, in bytes: the array, the slot table and the cell window.
+  // GPU memory of the set, in bytes: the array, the slot table and the candidates.
   get bytes() {
     return this.layerSize * 2 * this.slots * this.layers + this.table.byteLength
-      + this.cells.byteLength;
+      + this.near.byteLength;
   }
 
   // Each light's factor on its basis (energy x colour, 0 when off), in the manifest's order.
@@ -66,15 +73,8 @@ export class ResidentNodes {
 
   setWindow(w) {
     if (this.cells && this.window === w) return;
-    if (this.cellTexture) this.cellTexture.dispose();
     this.window = w;
     this.cells = new Uint8Array(w * w * w);
-    this.cellTexture = new THREE.Data3DTexture(this.cells, w, w, w);
-    Object.assign(this.cellTexture, { format: THREE.RedFormat, type: THREE.UnsignedByteType,
-                                      minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
-                                      generateMipmaps: false, flipY: false, unpackAlignment: 1 });
-    this.cellTexture.needsUpdate = true;
-    if (this.uniforms) this.uniforms.uGiCells.value = this.cellTexture;
   }
 
   // A node's maps (RGBA, N x 6N, rgb GI, a depth: half floats as a Uint16Array, or a
@@ -98,17 +98,36 @@ export class ResidentNodes {
     this.table.set([centre[0], centre[1], centre[2], fade], 4 * slot);
     this.table.set([previous + 1, 0, 0, 0], 4 * (this.slots + slot));
     this.slotTexture.needsUpdate = true;
+    this.writeCandidates();
   }
 
   setFade(slot, fade) {
     this.table[4 * slot + 3] = fade;
     this.slotTexture.needsUpdate = true;
+    if (this.nearSlots.includes(slot)) this.writeCandidates();
   }
 
-  // The lattice of level ``level`` over the root box and the slot of each cell in the window:
-  // slotOf(i, j, k) -> slot or -1. The window is the whole lattice when it fits MAX_WINDOW,
-  // else MAX_WINDOW cells a side centred on ``around`` (cell indices).
-  setLattice(bounds, level, around, slotOf) {
+  // The slots the blend may take (each node's best resident maps), in the order given.
+  setCandidates(slots) {
+    this.nearSlots = slots.slice(0, this.slots);
+    this.writeCandidates();
+  }
+
+  writeCandidates() {
+    this.nearSlots.forEach((slot, i) => {
+      const t = this.table;
+      const entering = t[4 * (this.slots + slot)] === 0; // no previous slot to fade from
+      const fade = entering ? Math.min(Math.max(t[4 * slot + 3], 0), 1) : 1;
+      this.near.set([t[4 * slot], t[4 * slot + 1], t[4 * slot + 2], slot + 0.5 * fade], 4 * i);
+    });
+    if (this.uniforms) this.uniforms.uGiNearCount.value = this.nearSlots.length;
+    this.nearTexture.needsUpdate = true;
+  }
+
+  // The slot of each level-``level`` cell in the window (``cells``, i fastest): slotOf(i, j, k)
+  // -> slot or -1. The window is the whole lattice when it fits MAX_WINDOW, else MAX_WINDOW
+  // cells a side centred on ``around`` (cell indices).
+  setLattice(level, around, slotOf) {
     const per = 2 ** level;
     const w = Math.min(per, MAX_WINDOW);
     this.setWindow(w);
@@ -121,14 +140,6 @@ export class ResidentNodes {
         }
       }
     }
-    this.cellTexture.needsUpdate = true;
-    const u = this.uniforms;
-    u.uGiLatticeMin.value.fromArray(bounds.min);
-    u.uGiCellSize.value.fromArray(bounds.max.map((v, a) => (v - bounds.min[a]) / per));
-    u.uGiWindowOrigin.value.fromArray(origin);
-    u.uGiWindow.value = w;
-    u.uGiCellsPerAxis.value = per;
-    u.uGiBlendOn.value = true;
   }
 
   // The paper's references for the fallback: slots best first, and the parent's (or -1).
@@ -141,6 +152,6 @@ export class ResidentNodes {
   dispose() {
     this.texture.dispose();
     this.slotTexture.dispose();
-    this.cellTexture.dispose();
+    this.nearTexture.dispose();
   }
 }

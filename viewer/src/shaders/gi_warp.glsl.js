@@ -1,12 +1,12 @@
 // GI warping in the fragment shader: the GLSL twin of addon/core/blend.py (the blended warp:
-// each fragment's GI from the nodes serving the eight lattice corners around it) and of
+// each fragment's GI from the resident nodes whose capture points are nearest to it) and of
 // addon/core/warp.py (the paper's ranked references, hole fill and parent: the fallback).
 // The resident nodes live in one half-float texture array (gi/nodes.js), one layer a node
 // ("slot"): N wide and 6N high, faces stacked in +X, -X, +Y, -Y, +Z, -Z order, each face's
 // row 0 first, GI in rgb and planar depth in a. A slot table holds each slot's capture point and
-// fade (a node replacing another fades in over FADE_S, per node), and a 3D texture maps the
-// level-L cells around the camera to the slot serving them. All maths is in Blender world space
-// (Z up); callers convert three.js positions first.
+// fade (a node replacing another fades in over FADE_S, per node), and a list of the slots the
+// blend may take (the candidates: one texel each). All maths is in Blender world space (Z up);
+// callers convert three.js positions first.
 
 export const name = 'gi_warp';
 
@@ -19,10 +19,14 @@ export const DEPTH_TEXEL_TOL = 1.5;
 export const HOLE_FILL_TOL_SCALE = 4.0;
 export const HOLE_FILL_RADIUS = 2;
 // addon/core/tolerances.py: SOFT_DEPTH_SCALE and WRAP_FLOOR (the blend's soft test and wrap),
-// FALLBACK_WEIGHT (the corners' weight below which the fallback fills in).
+// FALLBACK_WEIGHT (the nodes' weight below which the fallback fills in), NEAREST_NODES (how
+// many nodes a fragment blends); blend.py's SMALL_SET_RADIUS (the kernel's radius over the
+// farthest node's where there are no more).
 export const SOFT_DEPTH_SCALE = 2.0;
 export const WRAP_FLOOR = 0.0;
-export const FALLBACK_WEIGHT = 0.5;
+export const FALLBACK_WEIGHT = 0.05;
+export const NEAREST_NODES = 12;
+export const SMALL_SET_RADIUS = 1.1;
 // Steps of a reflected ray's march through a node's depth (giReflect), before its bisection.
 export const REFLECT_STEPS = 16;
 
@@ -67,31 +71,27 @@ uniform highp sampler2DArray uGiNodes; // uGiLayers layers a slot: rgb GI, a pla
 uniform int uGiLayers;                 // 1 + the dynamic lights with a GI basis
 uniform vec3 uGiBasisScale[${MAX_BASES}];   // each light's energy x colour (0: off)
 uniform highp sampler2D uGiSlots;      // MAX_SLOTS x 2: (capture point, fade), (previous slot + 1)
-uniform highp sampler3D uGiCells;      // the window of level-L cells: (slot + 1) / 255
+uniform highp sampler2D uGiNear;       // the blend's candidates: (capture point, slot + fade / 2)
+uniform int uGiNearCount;              // how many (0: the fallback alone)
 uniform float uGiN;                    // face resolution of every slot
-uniform vec3 uGiLatticeMin, uGiCellSize;
-uniform ivec3 uGiWindowOrigin;         // cell index of the window's first cell
-uniform int uGiWindow, uGiCellsPerAxis; // the window's edge, 2^L
-uniform bool uGiBlendOn;               // the lattice is known (else: the fallback alone)
 uniform ivec4 uGiRefSlots;             // the paper's references, best first, and the parent (-1: none)
 uniform int uGiRefCount;
 `;
 
-// The corners of giBlendCorners: slot s<c> and trilinear weight t<c> of corner c (x fastest);
-// a slot met at an earlier corner adds its weight there and is dropped (-1).
-function cornerCode() {
+// giBlendNearest's insertion of candidate (d, s) into the K + 1 nearest so far (d0 <= d1 <= ...),
+// written out as compare-and-swap steps: SwiftShader keeps dynamically indexed arrays in memory
+// (the lattice's eight corners, looped over arrays, cost a CPU-rendered frame 1.7 times the
+// single-node warp's).
+function insertCode() {
   const lines = [];
-  for (let c = 0; c < 8; c++) {
-    const o = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-    const w = ['x', 'y', 'z'].map((a, i) => `${o[i] ? 'f' : 'g'}.${a}`).join(' * ');
-    lines.push(`  int s${c} = giCellSlot(base + ivec3(${o.join(', ')}));`);
-    lines.push(`  float t${c} = ${w};`);
-    for (let k = 0; k < c; k++) {
-      lines.push(`  if (s${c} >= 0 && s${c} == s${k}) { t${k} += t${c}; s${c} = -1; }`);
-    }
+  for (let j = 0; j <= NEAREST_NODES; j++) {
+    lines.push(`      { bool b = d < d${j}; float td = b ? d${j} : d; int ts = b ? s${j} : s;`
+               + ` d${j} = b ? d : d${j}; s${j} = b ? s : s${j}; d = td; s = ts; }`);
   }
   return lines.join('\n');
 }
+
+const nearestIndices = Array.from({ length: NEAREST_NODES + 1 }, (_, j) => j);
 
 export const functions = /* glsl */ `
 #ifndef GI_FADE
@@ -108,6 +108,7 @@ const float GI_FILL_TOL_SCALE = ${f(HOLE_FILL_TOL_SCALE)};
 const float GI_SOFT_SCALE = ${f(SOFT_DEPTH_SCALE)};
 const float GI_WRAP_FLOOR = ${f(WRAP_FLOOR)};
 const float GI_FALLBACK_WEIGHT = ${f(FALLBACK_WEIGHT)};
+const float GI_SMALL_SET_RADIUS = ${f(SMALL_SET_RADIUS)};
 
 // A slot's texel: rgb the GI (the rest's plus each light's basis times its intensity: one
 // weighted sum a texel, before any blend), a the depth.
@@ -183,21 +184,19 @@ vec4 giSampleSlot(int slot, vec3 P, int test) {
   return giSampleEntry(slot, texelFetch(uGiSlots, ivec2(slot, 0), 0), P, test);
 }
 
-// The slot serving a level-L cell (clamped into the lattice), -1 for none or outside the window.
-int giCellSlot(ivec3 cell) {
-  ivec3 c = clamp(cell, ivec3(0), ivec3(uGiCellsPerAxis - 1)) - uGiWindowOrigin;
-  if (any(lessThan(c, ivec3(0))) || any(greaterThanEqual(c, ivec3(uGiWindow)))) return -1;
-  return int(texelFetch(uGiCells, c, 0).r * 255.0 + 0.5) - 1;
-}
-
-// The blended warp (blend.py): the eight lattice corners around P, each corner's serving slot
-// sampled with the soft depth test, weighted by trilinear x wrap x acceptance. A slot serving
-// several corners is sampled once. rgb = GI, a = the total weight (0: no corner accepts P).
-// The eight corners are written out (cornerCode) rather than looped over arrays: SwiftShader
-// keeps dynamically indexed arrays in memory, and the loop cost a CPU-rendered frame 1.7 times
-// the single-node warp's.
-void giAddCorner(int slot, float tri, vec3 P, vec3 nrm, inout vec3 total, inout float weight) {
-  if (slot < 0 || tri <= 0.0) return;
+// The blended warp (blend.py): the K nearest candidates to P (their distance over their fade
+// while they fade in), each weighted by the kernel (1 - (d / r)^2)^2 (r: the (K + 1)-th
+// distance, or GI_SMALL_SET_RADIUS times the farthest where there are no more), normalised,
+// times wrap times the soft depth test's acceptance. rgb = GI, a = the total weight (0: no node
+// accepts P).
+void giAddNearest(int slot, float d, float r, vec3 P, vec3 nrm, inout vec3 total,
+                  inout float weight, inout float kernel) {
+  if (slot < 0) return;
+  float q = d / r;
+  float k = clamp(1.0 - q * q, 0.0, 1.0);
+  k *= k;
+  kernel += k;
+  if (k <= 0.0) return;
   vec4 entry = texelFetch(uGiSlots, ivec2(slot, 0), 0);
   vec4 s = giSampleEntry(slot, entry, P, 2);
   if (s.a <= 0.0) return;
@@ -205,23 +204,30 @@ void giAddCorner(int slot, float tri, vec3 P, vec3 nrm, inout vec3 total, inout 
   float cosine = dot(to, nrm) / max(length(to), 1e-12);
   float half1 = 0.5 * (cosine + 1.0);
   float wrap = dot(nrm, nrm) > 0.0 ? half1 * half1 + GI_WRAP_FLOOR : 1.0;
-  float w = tri * wrap * s.a;
+  float w = k * wrap * s.a;
   total += w * s.rgb;
   weight += w;
 }
 
-vec4 giBlendCorners(vec3 P, vec3 nrm) {
-  vec3 u = vec3(uGiCellSize.x > 0.0 ? (P.x - uGiLatticeMin.x) / uGiCellSize.x - 0.5 : 0.0,
-                uGiCellSize.y > 0.0 ? (P.y - uGiLatticeMin.y) / uGiCellSize.y - 0.5 : 0.0,
-                uGiCellSize.z > 0.0 ? (P.z - uGiLatticeMin.z) / uGiCellSize.z - 0.5 : 0.0);
-  vec3 b = floor(u);
-  vec3 f = u - b, g = 1.0 - f;
-  ivec3 base = ivec3(b);
-${cornerCode()}
+vec4 giBlendNearest(vec3 P, vec3 nrm) {
+${nearestIndices.map((j) => `  float d${j} = 1e38; int s${j} = -1;`).join('\n')}
+  for (int c = 0; c < uGiNearCount; c++) {
+    vec4 e = texelFetch(uGiNear, ivec2(c, 0), 0);
+    float slotf = floor(e.w);
+    float fade = 2.0 * (e.w - slotf);
+    float d = fade > 0.0 ? length(P - e.xyz) / fade : 1e38;
+    int s = int(slotf + 0.5);
+    if (d < d${NEAREST_NODES}) {
+${insertCode()}
+    }
+  }
+  float far = 0.0;
+${nearestIndices.slice(0, -1).map((j) => `  if (s${j} >= 0) far = d${j};`).join('\n')}
+  float r = s${NEAREST_NODES} >= 0 ? d${NEAREST_NODES} : GI_SMALL_SET_RADIUS * far;
   vec3 total = vec3(0.0);
-  float weight = 0.0;
-${[0, 1, 2, 3, 4, 5, 6, 7].map((c) => `  giAddCorner(s${c}, t${c}, P, nrm, total, weight);`).join('\n')}
-  return weight > 0.0 ? vec4(total / weight, weight) : vec4(0.0);
+  float weight = 0.0, kernel = 0.0;
+${nearestIndices.slice(0, -1).map((j) => `  giAddNearest(s${j}, d${j}, r, P, nrm, total, weight, kernel);`).join('\n')}
+  return weight > 0.0 && kernel > 0.0 ? vec4(total / weight, weight / kernel) : vec4(0.0);
 }
 
 // Hole fill: mean GI of the texels in the nearest square ring (radius 1, then 2) around P's
@@ -292,11 +298,11 @@ vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
   return giParentUntested(P, refs.w);
 }
 
-// The GI at P with normal nrm: the blend where the corners weigh GI_FALLBACK_WEIGHT or more
+// The GI at P with normal nrm: the blend where the nodes weigh GI_FALLBACK_WEIGHT or more
 // (code 5); below it the single-node warp fills in what they lack of it (its code), as
-// blend.py does; before the lattice is known (uGiBlendOn), the single-node warp alone.
+// blend.py does; before any candidate is known (uGiNearCount 0), the single-node warp alone.
 vec4 giAt(vec3 P, vec3 nrm) {
-  vec4 b = uGiBlendOn ? giBlendCorners(P, nrm) : vec4(0.0);
+  vec4 b = uGiNearCount > 0 ? giBlendNearest(P, nrm) : vec4(0.0);
   if (b.a >= GI_FALLBACK_WEIGHT) return vec4(b.rgb, 5.0);
   vec4 w = giWarp(P, uGiRefCount, true, uGiRefSlots);
   if (w.a < -0.5) return b.a > 0.0 ? vec4(b.rgb, 5.0) : w;
