@@ -51,9 +51,9 @@ BLENDED = 5
 
 #: kernel_weights' radius over the farthest node's distance where the set holds no more than K
 #: nodes (a room of a few nodes): the farthest then weighs (1 - 1 / 1.1^2)^2 = 3% of a node at
-#: P, about what the lattice's trilinear weights gave the far side of a two-node cell's width.
-#: At 2 a node behind a 10 cm wall lent its face 4% of its GI (tests/core/test_blend.py), at
-#: 1.1 under 2%.
+#: P. With 2 (a kernel nearly flat over the set) a node behind a 10 cm wall lent its face 4% of
+#: its GI, with 1.5 3.2%, with 1.1 under 2% (tests/core/test_blend.py's thin wall, eight
+#: nodes).
 SMALL_SET_RADIUS = 1.1
 
 #: Points a chunk in nearest_weights (its distances are points x nodes).
@@ -286,7 +286,7 @@ def blended_warp(positions, normals, cubes: Mapping[int, warp.RefCube], refs=(),
     _, weights, values = nearest_weights(p[rows], nrm, cubes, k, fades)
     total = weights.sum(axis=1)
     summed = np.einsum("mc,mck->mk", weights, values)
-    ok = total >= FALLBACK_WEIGHT
+    ok = (total >= FALLBACK_WEIGHT) & (total > 0)
     gi[rows[ok]] = summed[ok] / total[ok, None]
     used[rows[ok]] = BLENDED
     short = np.flatnonzero(~ok)

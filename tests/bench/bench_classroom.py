@@ -23,8 +23,8 @@ minus that is "the rest" (GI, the sky's light, reflections). Mixing one side's d
 the other's rest, through the same table, says how far each term holds the SSIM back; so does
 swapping the GI terms alone (cycles_gi renders Cycles' for the camera's pixels).
 
-The viewer's GI is the blended warp (DESIGN.md, "Warping in the viewer": each fragment's GI
-from the nodes serving the eight lattice corners around it); the same page, same run, also
+The viewer's GI is the blended warp (addon/core/blend.py: each fragment's GI from the 12
+resident nodes whose capture points are nearest to it); the same page, same run, also
 gives its frame with the single-node warp it replaced (GI mode "single node": the paper's
 ranked references, the camera's node first), so the two stand side by side.
 """

@@ -1,7 +1,7 @@
 """The blended warp's fallback, part by part, and its threshold, on the three walks.
 
-Where the corners' weights sum to less than FALLBACK_WEIGHT (no node around P sees it whole, or
-only askance), the blend takes what they lack from a fallback (addon/core/blend.py, step 4):
+Where the blend's nodes' weights sum to less than FALLBACK_WEIGHT (no node near P sees it whole,
+or only askance), the blend takes what they lack from a fallback (addon/core/blend.py, step 4):
 the paper's single-node warp, its ranked references (the nearest that accepts P), its hole fill
 (the mean of a ring of the best reference's texels around P's, under a looser depth test) and
 the parent's cube without a depth test. This benchmark scores the blended warp's GI term with
@@ -11,10 +11,10 @@ them), at 4 updates/s and with the leaf ready:
 
 - the viewer's: the ranked references, the hole fill, then the parent untested;
 - without the hole fill;
-- the ranked references alone (no fill, no parent: where they accept nothing, the corners
+- the ranked references alone (no fill, no parent: where they accept nothing, the nodes
   stand alone);
 - the served node alone;
-- none: the corners' weights alone, renormalised.
+- none: the nodes' weights alone, renormalised.
 
 SSIM on Reinhard-tone-mapped images, of the GI term and of the composite albedo x (direct + GI),
 as bench_warp_quality scores them. The share of pixels below the threshold is the fallback's
@@ -41,10 +41,10 @@ VARIANTS = {
     "without the hole fill": lambda ranked, parent: dict(refs=ranked, fallback=parent, fill=False),
     "ranked references alone": lambda ranked, parent: dict(refs=ranked, fill=False),
     "the served node alone": lambda ranked, parent: dict(refs=ranked[:1], fill=False),
-    "none (the corners alone)": lambda ranked, parent: dict(),
+    "none (the nodes alone)": lambda ranked, parent: dict(),
 }
 #: Thresholds tried with the viewer's fallback, at the first latency.
-THRESHOLDS = (0.2, 0.35, 0.5, 0.7, 1.0)
+THRESHOLDS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5)
 
 
 def run_scene(name: str) -> dict:

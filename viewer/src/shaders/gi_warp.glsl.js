@@ -303,7 +303,7 @@ vec4 giWarp(vec3 P, int count, bool fill, ivec4 refs) {
 // blend.py does; before any candidate is known (uGiNearCount 0), the single-node warp alone.
 vec4 giAt(vec3 P, vec3 nrm) {
   vec4 b = uGiNearCount > 0 ? giBlendNearest(P, nrm) : vec4(0.0);
-  if (b.a >= GI_FALLBACK_WEIGHT) return vec4(b.rgb, 5.0);
+  if (b.a >= GI_FALLBACK_WEIGHT && b.a > 0.0) return vec4(b.rgb, 5.0);
   vec4 w = giWarp(P, uGiRefCount, true, uGiRefSlots);
   if (w.a < -0.5) return b.a > 0.0 ? vec4(b.rgb, 5.0) : w;
   return vec4((b.rgb * b.a + w.rgb * (GI_FALLBACK_WEIGHT - b.a)) / GI_FALLBACK_WEIGHT, w.a);
