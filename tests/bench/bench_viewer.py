@@ -73,7 +73,9 @@ def first_frames(name: str, blend: Path) -> dict:
 WALK_S, WALK_SPEED = 10.0, 0.8
 WALK_SIZE = (320, 180)
 
-#: No node is fading in (the viewer's frame at rest, not one that samples twice a corner).
+#: No node is fading in (the viewer's frame at rest, not one that samples twice a node). On the
+#: cold store every node rendered on demand fades in as it arrives: the wait lasts until they
+#: are all in.
 NO_FADE = "window.__gimap.client.fading.size === 0"
 #: The stock three.js materials in place of the viewer's (GI patch and the app's soft shadows),
 #: as a three.js app without this library draws the scene.
@@ -94,7 +96,7 @@ def frame_times(page, rounds: int, frames: int) -> dict:
         for key in times:
             mode, _, r = key.partition("@")
             # A frame at rest, not one while a node fades in (whose variant samples twice).
-            page.wait_for_function(NO_FADE, timeout=120000)
+            page.wait_for_function(NO_FADE, timeout=600000)
             page.evaluate(f"window.__gimap.setMode('{mode}')")
             page.evaluate(f"window.__gimap.setResolution({r or default})")
             page.evaluate("window.__gimap.timeFrames(1)")
@@ -114,7 +116,7 @@ def resolution_error(page) -> dict:
     and the mean absolute difference over the mean."""
     from skimage.metrics import structural_similarity
     default = page.evaluate("window.__gimap.gi.resolution")
-    page.wait_for_function(NO_FADE, timeout=120000)
+    page.wait_for_function(NO_FADE, timeout=600000)
     frames = {}
     for r in RESOLUTIONS:
         page.evaluate(f"window.__gimap.setResolution({r})")
