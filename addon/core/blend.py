@@ -188,8 +188,8 @@ def kernel_weights(distances, k: int = NEAREST_NODES):
     The kernel is (1 - (d / r)^2)^2 with r the distance to the (K + 1)-th nearest node (where
     there are no more than K, SMALL_SET_RADIUS times the farthest's): a node weighs nothing as
     it stops being one of the K nearest, so the GI is continuous as P moves, and its radius
-    follows the nodes' own
-    spacing (a leaf's neighbourhood near the camera, a level-1 node's across the room). The
+    follows the nodes' own spacing (a leaf's neighbourhood near the camera, a level-1 node's
+    across the room). The
     paper warps each view from one node, and DDGI blends the eight probes of a regular grid;
     an octree's nodes are neither, and the lattice's eight corners were often served by one
     coarse node alone (tolerances.NEAREST_NODES has the figures).
