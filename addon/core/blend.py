@@ -189,10 +189,9 @@ def kernel_weights(distances, k: int = NEAREST_NODES):
     there are no more than K, SMALL_SET_RADIUS times the farthest's): a node weighs nothing as
     it stops being one of the K nearest, so the GI is continuous as P moves, and its radius
     follows the nodes' own spacing (a leaf's neighbourhood near the camera, a level-1 node's
-    across the room). The
-    paper warps each view from one node, and DDGI blends the eight probes of a regular grid;
-    an octree's nodes are neither, and the lattice's eight corners were often served by one
-    coarse node alone (tolerances.NEAREST_NODES has the figures).
+    across the room). The paper warps each view from one node, and DDGI blends the eight probes
+    of a regular grid; an octree's nodes are neither, and the lattice's eight corners were often
+    served by one coarse node alone (tolerances.NEAREST_NODES has the figures).
     """
     d = np.asarray(distances, np.float64)
     m, n = d.shape
@@ -276,6 +275,23 @@ def blended_warp(positions, normals, cubes: Mapping[int, warp.RefCube], refs=(),
     gi : (H, W, 3) float32
     used : (H, W) int8, BLENDED where the nodes gave the GI, else fallback_warp's codes
     """
+    return blend_with_fallback(
+        positions, lambda p, nrm: nearest_weights(p, nrm, cubes, k, fades)[1:], normals, refs,
+        fallback, fill)
+
+
+def blend_with_fallback(positions, node_weights, normals=None, refs=(),
+                        fallback: warp.RefCube | None = None, fill: bool = True,
+                        threshold: float | None = None):
+    """Steps 3 and 4 for a target view: the weighted mean of each pixel's nodes, and the
+    fallback filling in what their weights lack of ``threshold`` (FALLBACK_WEIGHT by default).
+
+    node_weights : callable (points (m, 3), normals (m, 3) or None) -> (weights (m, c),
+        gi (m, c, 3)): which nodes blend and how much each weighs (nearest_weights; the
+        benchmarks' lattice blend, corner_weights)
+    The rest as blended_warp's. Returns (gi (H, W, 3) float32, used (H, W) int8).
+    """
+    threshold = FALLBACK_WEIGHT if threshold is None else threshold
     positions = np.asarray(positions, dtype=np.float64)
     shape = positions.shape[:-1]
     p = positions.reshape(-1, 3)
@@ -284,20 +300,20 @@ def blended_warp(positions, normals, cubes: Mapping[int, warp.RefCube], refs=(),
     used = np.full(len(p), warp.BACKGROUND, dtype=np.int8)
     rows = np.flatnonzero(visible)
     nrm = None if normals is None else np.asarray(normals, np.float64).reshape(-1, 3)[rows]
-    _, weights, values = nearest_weights(p[rows], nrm, cubes, k, fades)
+    weights, values = node_weights(p[rows], nrm)
     total = weights.sum(axis=1)
     summed = np.einsum("mc,mck->mk", weights, values)
-    ok = (total >= FALLBACK_WEIGHT) & (total > 0)
+    ok = (total >= threshold) & (total > 0)
     gi[rows[ok]] = summed[ok] / total[ok, None]
     used[rows[ok]] = BLENDED
     short = np.flatnonzero(~ok)
     if len(short):
-        # The fallback fills in what the nodes lack of FALLBACK_WEIGHT (step 4), so a point
+        # The fallback fills in what the nodes lack of the threshold (step 4), so a point
         # goes over to it continuously; where it finds nothing, the nodes' GI stands alone.
         fb_gi, fb_used = fallback_warp(p[rows[short]], refs, fallback, fill)
         found = fb_used != warp.HOLE
         w = total[short]
-        fb_w = np.where(found, FALLBACK_WEIGHT - w, 0.0)
+        fb_w = np.where(found, threshold - w, 0.0)
         mixed = (summed[short] + fb_w[:, None] * fb_gi) / np.maximum(w + fb_w, 1e-30)[:, None]
         gi[rows[short]] = np.where((w + fb_w > 0)[:, None], mixed, 0.0)
         used[rows[short]] = np.where(found | (w <= 0), fb_used, BLENDED)

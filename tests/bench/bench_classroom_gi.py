@@ -164,7 +164,7 @@ def one_sun(index: int) -> dict:
               "by_kind": kinds(used, USED_NAMES.get, list(USED_NAMES)),
               "by_level": kinds(deepest, lambda v: f"deepest node blended: level {v}",
                                 range(tree.depth + 1))}
-    result["blend_nodes"] = blend_nodes(tree, cubes, positions, normals, camera, frame_ssim)
+    result["blend_nodes"] = blend_nodes(tree, cubes, positions, normals, camera, frame_ssim, gi)
     result["picture"] = picture(cycles_gi, gi, log_ratio, deepest, shows)
     if index == 0:
         result["more_of_the_tree"] = more_of_the_tree(index, positions, normals, camera,
@@ -180,24 +180,15 @@ LATTICE_FALLBACK_WEIGHT = 0.5
 def lattice_term(tree, level, cubes, positions, normals, refs, parent) -> np.ndarray:
     """The blend of the lattice's eight corners (blend.corner_weights), as the viewer made it
     before the nearest nodes: its fallback filling in below LATTICE_FALLBACK_WEIGHT."""
-    from addon.core import blend, warp
-    p = positions.reshape(-1, 3)
-    rows = np.flatnonzero(np.all(np.isfinite(p), axis=1))
-    gi = np.zeros((len(p), 3))
-    _, weights, values = blend.corner_weights(p[rows], normals.reshape(-1, 3)[rows], tree,
-                                              level, cubes)
-    total = weights.sum(axis=1)
-    summed = np.einsum("mc,mck->mk", weights, values)
-    fb, fb_used = blend.fallback_warp(p[rows], refs, parent)
-    fb_w = np.where((total < LATTICE_FALLBACK_WEIGHT) & (fb_used != warp.HOLE),
-                    LATTICE_FALLBACK_WEIGHT - total, 0.0)
-    mixed = (summed + fb_w[:, None] * fb) / np.maximum(total + fb_w, 1e-30)[:, None]
-    gi[rows] = np.where((total + fb_w > 0)[:, None], mixed, 0.0)
-    return gi.reshape(positions.shape)
+    from addon.core import blend
+    corners = lambda p, n: blend.corner_weights(p, n, tree, level, cubes)[1:]  # noqa: E731
+    return blend.blend_with_fallback(positions, corners, normals, refs, parent,
+                                     threshold=LATTICE_FALLBACK_WEIGHT)[0].astype(np.float64)
 
 
-def blend_nodes(tree, cubes, positions, normals, camera, frame_ssim) -> list[dict]:
-    """Rows of the blend's nodes compared: label, frame SSIM with that GI term."""
+def blend_nodes(tree, cubes, positions, normals, camera, frame_ssim, gi) -> list[dict]:
+    """Rows of the blend's nodes compared: label, frame SSIM with that GI term (``gi``: the
+    viewer's own, NEAREST_NODES)."""
     from addon.core import blend, octree as oct
     path = [k for k in tree.leaf_path(camera) if k in cubes]
     refs = [cubes[k] for k in path[::-1][:2]]
@@ -206,8 +197,9 @@ def blend_nodes(tree, cubes, positions, normals, camera, frame_ssim) -> list[dic
              "ssim": frame_ssim(lattice_term(tree, oct.key_level(path[-1]), cubes, positions,
                                              normals, refs, parent))}]
     for k in NEAREST_SWEEP:
-        gi, _ = blend.blended_warp(positions, normals, cubes, refs=refs, fallback=parent, k=k)
-        rows.append({"nodes": f"the {k} nearest capture points", "ssim": frame_ssim(gi)})
+        term = gi if k == NEAREST_NODES else blend.blended_warp(
+            positions, normals, cubes, refs=refs, fallback=parent, k=k)[0]
+        rows.append({"nodes": f"the {k} nearest capture points", "ssim": frame_ssim(term)})
     return rows
 
 

@@ -45,6 +45,7 @@ export class ResidentNodes {
     // entering the set (no previous slot), whose distance the blend divides by it.
     this.near = new Float32Array(slots * 4);
     this.nearSlots = [];
+    this.nearIndex = new Map(); // slot -> its index among the candidates
     this.nearTexture = new THREE.DataTexture(this.near, slots, 1, THREE.RGBAFormat, THREE.FloatType);
     Object.assign(this.nearTexture, { minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter,
                                       generateMipmaps: false, flipY: false });
@@ -98,29 +99,33 @@ export class ResidentNodes {
     this.table.set([centre[0], centre[1], centre[2], fade], 4 * slot);
     this.table.set([previous + 1, 0, 0, 0], 4 * (this.slots + slot));
     this.slotTexture.needsUpdate = true;
-    this.writeCandidates();
+    this.writeCandidate(slot);
   }
 
   setFade(slot, fade) {
     this.table[4 * slot + 3] = fade;
     this.slotTexture.needsUpdate = true;
-    if (this.nearSlots.includes(slot)) this.writeCandidates();
+    this.writeCandidate(slot);
   }
 
   // The slots the blend may take (each node's best resident maps), in the order given.
   setCandidates(slots) {
     this.nearSlots = slots.slice(0, this.slots);
-    this.writeCandidates();
+    this.nearIndex = new Map(this.nearSlots.map((slot, i) => [slot, i]));
+    for (const slot of this.nearSlots) this.writeCandidate(slot);
+    if (this.uniforms) this.uniforms.uGiNearCount.value = this.nearSlots.length;
+    this.nearTexture.needsUpdate = true;
   }
 
-  writeCandidates() {
-    this.nearSlots.forEach((slot, i) => {
-      const t = this.table;
-      const entering = t[4 * (this.slots + slot)] === 0; // no previous slot to fade from
-      const fade = entering ? Math.min(Math.max(t[4 * slot + 3], 0), 1) : 1;
-      this.near.set([t[4 * slot], t[4 * slot + 1], t[4 * slot + 2], slot + 0.5 * fade], 4 * i);
-    });
-    if (this.uniforms) this.uniforms.uGiNearCount.value = this.nearSlots.length;
+  // A candidate's texel from the slot table (nothing for a slot that is none): its capture
+  // point, and its slot + fade / 2, the fade 1 but while it enters (no previous slot).
+  writeCandidate(slot) {
+    const i = this.nearIndex.get(slot);
+    if (i === undefined) return;
+    const t = this.table;
+    const entering = t[4 * (this.slots + slot)] === 0;
+    const fade = entering ? Math.min(Math.max(t[4 * slot + 3], 0), 1) : 1;
+    this.near.set([t[4 * slot], t[4 * slot + 1], t[4 * slot + 2], slot + 0.5 * fade], 4 * i);
     this.nearTexture.needsUpdate = true;
   }
 
