@@ -55,10 +55,14 @@ def first_frames(name: str, blend: Path) -> dict:
         # SwiftShader draws a 1280 x 720 frame in seconds: the walk is drawn smaller, for more
         # frames (its requests depend on where the camera goes, not on the frame's size).
         page.set_viewport_size({"width": WALK_SIZE[0], "height": WALK_SIZE[1]})
+        page.wait_for_function(CANVAS_WIDTH.format(width=WALK_SIZE[0]), timeout=60000)
         pose = page.evaluate(POSE)
         timing["walk"] = walk(page)
         if name == "classroom":
             page.set_viewport_size({"width": 1280, "height": 720})
+            # The canvas follows the window's resize event, not the call: every frame read
+            # after it is 1280 wide.
+            page.wait_for_function(CANVAS_WIDTH.format(width=1280), timeout=60000)
             page.evaluate(f"({SET_POSE})({json.dumps(pose)})")  # back to the scene camera
             timing["resolution_error"] = resolution_error(page)
             timing["frames"] = frame_times(page, ROOM_ROUNDS, ROOM_FRAMES)
@@ -66,6 +70,9 @@ def first_frames(name: str, blend: Path) -> dict:
     timing["glb_bytes"] = (store / "scene.glb").stat().st_size
     return timing
 
+
+#: The canvas is drawn at this width (CSS pixels).
+CANVAS_WIDTH = "window.__gimap.renderer.domElement.style.width === '{width}px'"
 
 #: The walk of walk(): this many seconds at this speed, level, to and fro between the scene
 #: camera and its mirror image through the bounds' centre (the walk stays in the tree), drawn at

@@ -348,6 +348,9 @@ async function main() {
       state.refine = false; // every frame rendered: a moving camera's cost
       const gl = renderer.getContext();
       const px = new Uint8Array(4);
+      // The frame loop's last frame (a sample at rest has the GI at every fragment) is finished
+      // first: it is not one of the n.
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
       const t0 = performance.now();
       for (let i = 0; i < n; i++) {
         draw();
