@@ -19,7 +19,7 @@ import { rankReferences } from '../core/similarity.js';
 import { Space } from '../core/space.js';
 import { cubeTexture } from './cubes.js';
 import { Decoder } from './decode.js';
-import { ResidentNodes } from './nodes.js';
+import { MAX_SLOTS, ResidentNodes } from './nodes.js';
 import { FarmSource } from './sources.js';
 
 // A leaf is kept while the camera stays within this share of the leaf's size along each axis
@@ -240,7 +240,7 @@ export class GIClient {
   ensureResident(n) {
     if (this.resident) return this.resident;
     const slotBytes = n * 6 * n * 4 * 2 * (1 + this.bases.length);
-    const slots = Math.max(8, Math.min(254, Math.floor(this.budgetBytes / slotBytes)));
+    const slots = Math.max(8, Math.min(MAX_SLOTS, Math.floor(this.budgetBytes / slotBytes)));
     this.resident = new ResidentNodes(n, slots, this.bases.length);
     this.free = Array.from({ length: slots }, (_, i) => slots - 1 - i);
     this.stats.residentBytes = this.resident.bytes;

@@ -14,6 +14,9 @@ import { MAX_BASES } from '../shaders/gi_warp.glsl.js';
 
 // Slots in the array by default: at 32 px faces, 48 KiB a slot, 6 MiB in all.
 export const DEFAULT_SLOTS = 128;
+// At most: the cell window holds slot + 1 in a byte, and the shader keys a candidate by its
+// index in a byte (gi_warp.glsl.js, giBlendNearest).
+export const MAX_SLOTS = 254;
 // The edge of the cell window, in cells: the whole lattice up to level 5, beyond it a window
 // around the camera.
 export const MAX_WINDOW = 32;
@@ -24,6 +27,7 @@ export class ResidentNodes {
   // dynamic lights whose GI bases each node has (0: one GI a node).
   constructor(n, slots = DEFAULT_SLOTS, lights = 0) {
     if (lights > MAX_BASES) throw new Error(`gimap: ${lights} GI bases, at most ${MAX_BASES}`);
+    if (slots > MAX_SLOTS) throw new Error(`gimap: ${slots} slots, at most ${MAX_SLOTS}`);
     this.n = n;
     this.slots = slots;
     this.lights = lights;

@@ -70,7 +70,7 @@ export const declarations = /* glsl */ `
 uniform highp sampler2DArray uGiNodes; // uGiLayers layers a slot: rgb GI, a planar depth; bases
 uniform int uGiLayers;                 // 1 + the dynamic lights with a GI basis
 uniform vec3 uGiBasisScale[${MAX_BASES}];   // each light's energy x colour (0: off)
-uniform highp sampler2D uGiSlots;      // MAX_SLOTS x 2: (capture point, fade), (previous slot + 1)
+uniform highp sampler2D uGiSlots;      // slots x 2: (capture point, fade), (previous slot + 1)
 uniform highp sampler2D uGiNear;       // the blend's candidates: (capture point, slot + fade / 2)
 uniform int uGiNearCount;              // how many (0: the fallback alone)
 uniform float uGiN;                    // face resolution of every slot
@@ -78,16 +78,14 @@ uniform ivec4 uGiRefSlots;             // the paper's references, best first, an
 uniform int uGiRefCount;
 `;
 
-// giBlendNearest's insertion of candidate (d, s) into the K + 1 nearest so far (d0 <= d1 <= ...),
-// written out as compare-and-swap steps: SwiftShader keeps dynamically indexed arrays in memory
-// (the lattice's eight corners, looped over arrays, cost a CPU-rendered frame 1.7 times the
-// single-node warp's).
+// giBlendNearest's insertion of candidate key k into the K + 1 smallest so far (k0 < k1 < ...):
+// with the keys sorted, the new k_j is min(k_j, max(k_j-1, k)), from the last down (two
+// integer operations a place, where compare-and-swap took five; SwiftShader keeps dynamically
+// indexed arrays in memory, so the places are written out).
 function insertCode() {
   const lines = [];
-  for (let j = 0; j <= NEAREST_NODES; j++) {
-    lines.push(`      { bool b = d < d${j}; float td = b ? d${j} : d; int ts = b ? s${j} : s;`
-               + ` d${j} = b ? d : d${j}; s${j} = b ? s : s${j}; d = td; s = ts; }`);
-  }
+  for (let j = NEAREST_NODES; j > 0; j--) lines.push(`      k${j} = min(k${j}, max(k${j - 1}, k));`);
+  lines.push('      k0 = min(k0, k);');
   return lines.join('\n');
 }
 
@@ -109,6 +107,8 @@ const float GI_SOFT_SCALE = ${f(SOFT_DEPTH_SCALE)};
 const float GI_WRAP_FLOOR = ${f(WRAP_FLOOR)};
 const float GI_FALLBACK_WEIGHT = ${f(FALLBACK_WEIGHT)};
 const float GI_SMALL_SET_RADIUS = ${f(SMALL_SET_RADIUS)};
+const float GI_NO_DISTANCE = 1e38;
+const uint GI_NO_KEY = 0xffffffffu;
 
 // A slot's texel: rgb the GI (the rest's plus each light's basis times its intensity: one
 // weighted sum a texel, before any blend), a the depth.
@@ -209,18 +209,34 @@ void giAddNearest(int slot, float d, float r, vec3 P, vec3 nrm, inout vec3 total
   weight += w;
 }
 
+// A candidate's distance to P over its fade (GI_NO_DISTANCE: fading from nothing, not one).
+float giNearDistance(vec4 e, vec3 P) {
+  float fade = 2.0 * (e.w - floor(e.w));
+  return fade > 0.0 ? length(P - e.xyz) / fade : GI_NO_DISTANCE;
+}
+
+// The nearest are found by keys: a distance's bits (a non-negative float's bits order as it
+// does) with the candidate's index in the lowest 8 (the candidates are at most MAX_SLOTS,
+// gi/nodes.js), so one integer orders both the distance and, where the distances agree to
+// 2^-15, the candidates' order, as blend.py's stable sort does; the distances themselves are
+// then taken again whole. With compare-and-swap on (distance, slot) pairs the Cornell box's
+// CPU-rendered frame cost 2.06x GI off, with the keys 1.70x (45 candidates, 1280 x 720, the
+// two shaders side by side in one run).
 vec4 giBlendNearest(vec3 P, vec3 nrm) {
-${nearestIndices.map((j) => `  float d${j} = 1e38; int s${j} = -1;`).join('\n')}
+${nearestIndices.map((j) => `  uint k${j} = GI_NO_KEY;`).join('\n')}
   for (int c = 0; c < uGiNearCount; c++) {
-    vec4 e = texelFetch(uGiNear, ivec2(c, 0), 0);
-    float slotf = floor(e.w);
-    float fade = 2.0 * (e.w - slotf);
-    float d = fade > 0.0 ? length(P - e.xyz) / fade : 1e38;
-    int s = int(slotf + 0.5);
-    if (d < d${NEAREST_NODES}) {
+    float d = giNearDistance(texelFetch(uGiNear, ivec2(c, 0), 0), P);
+    uint k = (floatBitsToUint(d) & 0xffffff00u) | uint(c);
+    if (d < GI_NO_DISTANCE && k < k${NEAREST_NODES}) {
 ${insertCode()}
     }
   }
+${nearestIndices.map((j) => `  int s${j} = -1; float d${j} = 0.0;
+  if (k${j} != GI_NO_KEY) {
+    vec4 e = texelFetch(uGiNear, ivec2(int(k${j} & 0xffu), 0), 0);
+    s${j} = int(floor(e.w) + 0.5);
+    d${j} = giNearDistance(e, P);
+  }`).join('\n')}
   float far = 0.0;
 ${nearestIndices.slice(0, -1).map((j) => `  if (s${j} >= 0) far = d${j};`).join('\n')}
   float r = s${NEAREST_NODES} >= 0 ? d${NEAREST_NODES} : GI_SMALL_SET_RADIUS * far;
