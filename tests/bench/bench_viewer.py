@@ -23,7 +23,7 @@ import numpy as np
 from playwright.sync_api import sync_playwright
 
 from common import WORK, in_order, table, write
-from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, run_farm
+from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, metric, run_farm
 from support.viewer_page import linear_frame
 
 ROUNDS, FRAMES = 4, 5
@@ -64,6 +64,7 @@ def first_frames(name: str, blend: Path) -> dict:
             # after it is 1280 wide.
             page.wait_for_function(CANVAS_WIDTH.format(width=1280), timeout=60000)
             page.evaluate(f"({SET_POSE})({json.dumps(pose)})")  # back to the scene camera
+            settle(page, server)
             timing["resolution_error"] = resolution_error(page)
             timing["frames"] = frame_times(page, ROOM_ROUNDS, ROOM_FRAMES)
         browser.close()
@@ -90,6 +91,26 @@ STOCK_MATERIALS = """() => { window.__gimap.scene.traverse((o) => {
   for (const m of (o.isMesh ? [].concat(o.material) : [])) {
     m.onBeforeCompile = () => {}; m.customProgramCacheKey = () => 'stock'; m.needsUpdate = true;
   } }); }"""
+
+
+#: The client has every node its batches named: none downloading or queued, fading in, or
+#: waiting to join the blend's candidates.
+SETTLED = """(() => { const c = window.__gimap.client; return c.inflight.size === 0
+  && c.queue.length === 0 && c.fading.size === 0 && !c.cellsDirty; })()"""
+
+
+def settle(page, server, timeout: float = 600.0) -> None:
+    """Waits until the farm renders nothing (its queue empty, no worker busy: on two cores a
+    worker rendering beside the browser slows its frames) and the client holds what it asked
+    for (SETTLED), twice a second apart; then the frames timed are the viewer's at rest."""
+    deadline = time.time() + timeout
+    calm = 0
+    while time.time() < deadline and calm < 2:
+        idle = metric(server, "queue_depth") == 0 and metric(server, "workers_busy") == 0
+        calm = calm + 1 if idle and page.evaluate(SETTLED) else 0
+        time.sleep(1)
+    if calm < 2:
+        raise TimeoutError(f"the farm or the viewer did not settle in {timeout:.0f} s")
 
 
 def frame_times(page, rounds: int, frames: int) -> dict:
@@ -227,6 +248,7 @@ def main() -> dict:
         # Cold store: the root, then each level down to the leaf, is rendered on demand.
         page.wait_for_function("window.__gimap.client.current.level === 2", timeout=180000)
         upgrades = page.evaluate("window.__gimap.client.upgrades")
+        settle(page, server)
         errors = resolution_error(page)
         times = frame_times(page, ROUNDS, FRAMES)
         browser.close()
@@ -298,8 +320,9 @@ def report(result: dict) -> list[str]:
              f"{ROUNDS} rounds with the stock three.js materials in place of the viewer's: the "
              "frame a three.js app draws without this library. Each GI mode is compiled into the "
              "materials' programs (viewer/src/gi/material.js), so \"GI off\" is three.js's "
-             "shading with the viewer's soft shadows; the frames are timed with no node fading "
-             "in (a fade compiles a second sample a corner in). The GI is computed at "
+             "shading with the viewer's soft shadows; the frames are timed at rest: the farm "
+             "idle (no render beside the browser on two cores), every node the client's batches "
+             "named resident, none fading in (a fade compiles a second sample a node in). The GI is computed at "
              f"{result['rounds'].get('default_resolution', 1)} of the frame's width and height "
              "(the library's default: a GI pass into a smaller target, upsampled by the "
              "materials, viewer/src/gimap.js); the second table times each resolution in the "
