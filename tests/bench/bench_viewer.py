@@ -64,7 +64,7 @@ def first_frames(name: str, blend: Path) -> dict:
             # after it is 1280 wide.
             page.wait_for_function(CANVAS_WIDTH.format(width=1280), timeout=60000)
             page.evaluate(f"({SET_POSE})({json.dumps(pose)})")  # back to the scene camera
-            settle(page, server)
+            timing["settled_s"] = settle(page, server)
             timing["resolution_error"] = resolution_error(page)
             timing["frames"] = frame_times(page, ROOM_ROUNDS, ROOM_FRAMES)
         browser.close()
@@ -99,18 +99,19 @@ SETTLED = """(() => { const c = window.__gimap.client; return c.inflight.size ==
   && c.queue.length === 0 && c.fading.size === 0 && !c.cellsDirty; })()"""
 
 
-def settle(page, server, timeout: float = 600.0) -> None:
+def settle(page, server, timeout: float = 600.0) -> float | None:
     """Waits until the farm renders nothing (its queue empty, no worker busy: on two cores a
     worker rendering beside the browser slows its frames) and the client holds what it asked
-    for (SETTLED), twice a second apart; then the frames timed are the viewer's at rest."""
-    deadline = time.time() + timeout
+    for (SETTLED), twice a second apart; then the frames timed are the viewer's at rest.
+    Returns the seconds it waited, None where it gave up after ``timeout`` (the report says
+    so: the frames were timed beside renders)."""
+    start = time.time()
     calm = 0
-    while time.time() < deadline and calm < 2:
+    while time.time() - start < timeout and calm < 2:
         idle = metric(server, "queue_depth") == 0 and metric(server, "workers_busy") == 0
         calm = calm + 1 if idle and page.evaluate(SETTLED) else 0
         time.sleep(1)
-    if calm < 2:
-        raise TimeoutError(f"the farm or the viewer did not settle in {timeout:.0f} s")
+    return time.time() - start if calm == 2 else None
 
 
 def frame_times(page, rounds: int, frames: int) -> dict:
@@ -248,7 +249,7 @@ def main() -> dict:
         # Cold store: the root, then each level down to the leaf, is rendered on demand.
         page.wait_for_function("window.__gimap.client.current.level === 2", timeout=180000)
         upgrades = page.evaluate("window.__gimap.client.upgrades")
-        settle(page, server)
+        settled = settle(page, server)
         errors = resolution_error(page)
         times = frame_times(page, ROUNDS, FRAMES)
         browser.close()
@@ -259,9 +260,14 @@ def main() -> dict:
     stock = statistics.median(times["stock"])
     result = {"frame_ms": {"warp": warp, "off": off, "stock": stock}, "ratio": warp / off,
               "ratio_stock": warp / stock, "resolution_error": errors,
-              "rounds": times, "upgrades": upgrades, "first_frames": firsts}
+              "rounds": times, "upgrades": upgrades, "first_frames": firsts, "settled_s": settled}
     write("viewer", result, report(result))
     return result
+
+
+def settled_cell(seconds) -> str:
+    """How long the farm and the client took to settle before the frames were timed."""
+    return "not at rest: timed beside renders" if seconds is None else f"{seconds:.0f} s"
 
 
 def room_frames(firsts: dict) -> list[str]:
@@ -272,7 +278,8 @@ def room_frames(firsts: dict) -> list[str]:
             continue
         warp, off, stock = (statistics.median(t["frames"][k]) for k in ("warp", "off", "stock"))
         rows.append([name, f"{warp:.0f} ms", f"{off:.0f} ms", f"{stock:.0f} ms",
-                     f"{warp / off:.2f}", f"{warp / stock:.2f}"])
+                     f"{warp / off:.2f}", f"{warp / stock:.2f}",
+                     settled_cell(t["settled_s"]) if "settled_s" in t else "-"])
         rows_res.append([name, *resolution_cells(t["frames"], t.get("resolution_error"))])
     if not rows:
         return []
@@ -281,8 +288,8 @@ def room_frames(firsts: dict) -> list[str]:
             "small prebake): the Cornell box has no glossy material, so its frame has no "
             "reflection march compiled in (viewer/src/gi/material.js, mayReflect); the "
             "classroom's desks, window frames and floor have one.", "",
-            *table(["scene", "warp", "GI off", "stock three.js", "warp / off", "warp / stock"],
-                   rows), "", "Its frame at each resolution of the GI pass:", "",
+            *table(["scene", "warp", "GI off", "stock three.js", "warp / off", "warp / stock",
+                    "at rest after"], rows), "", "Its frame at each resolution of the GI pass:", "",
             *table(["scene", *resolution_header()], rows_res), ""]
 
 
@@ -335,6 +342,7 @@ def report(result: dict) -> list[str]:
                  ["frame time, stock three.js materials (no GI library)", f"{stock:.0f} ms"],
                  ["ratio warp / off", f"{warp / off:.2f}"],
                  ["ratio warp / stock", f"{warp / stock:.2f}"],
+                 ["farm and client at rest after", settled_cell(result["settled_s"]) if "settled_s" in result else "-"],
                  ["node-ready event to upgraded frame",
                   ", ".join(f"node {u['key']}: {u['ms']:.0f} ms" for u in upgrades) or "none seen"],
              ]), "",
