@@ -109,11 +109,24 @@ class FarmServer:
         self.stop()
 
 
-def metric(server, name) -> float:
-    """The farm's Prometheus metric ``gimap_<name>`` (GET /api/v1/stats of ``server.base``)."""
+def metrics(server) -> dict[str, float]:
+    """The farm's Prometheus metrics ``gimap_<name>``, by name (one GET /api/v1/stats of
+    ``server.base``)."""
     import httpx
     text = httpx.get(f"{server.base}/api/v1/stats", timeout=10).text
-    return float(next(l.split()[1] for l in text.splitlines() if l.startswith(f"gimap_{name} ")))
+    return {line.split()[0].removeprefix("gimap_"): float(line.split()[1])
+            for line in text.splitlines() if line.startswith("gimap_")}
+
+
+def metric(server, name) -> float:
+    """The farm's Prometheus metric ``gimap_<name>``."""
+    return metrics(server)[name]
+
+
+def farm_idle(server) -> bool:
+    """Nothing queued and no worker rendering (one read of the stats)."""
+    m = metrics(server)
+    return m["queue_depth"] == 0 and m["workers_busy"] == 0
 
 
 def wait_for(events, predicate, timeout=120):

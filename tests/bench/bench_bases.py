@@ -286,15 +286,14 @@ def light_change_renders() -> dict:
     """Renders a real farm (one worker) makes for an intensity change and for a move of the
     bedside lamp, over the demo trees baked with and without bases (copies)."""
     import httpx
-    from helpers import FarmServer, metric as stat
+    from helpers import FarmServer, farm_idle
 
     def settle(server, timeout=1800):
         """Until the queue has been empty and the worker idle for 5 s running."""
         deadline, idle = time.monotonic() + timeout, 0
         while time.monotonic() < deadline and idle < 5:
             time.sleep(1.0)
-            busy = stat(server, "queue_depth") or stat(server, "workers_busy")
-            idle = 0 if busy else idle + 1
+            idle = idle + 1 if farm_idle(server) else 0
 
     out = {}
     for label in ("with", "without"):

@@ -23,7 +23,7 @@ import numpy as np
 from playwright.sync_api import sync_playwright
 
 from common import WORK, in_order, table, write
-from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, metric, run_farm
+from helpers import CHROMIUM, CHROMIUM_FLAGS, FarmServer, farm_idle, run_farm
 from support.viewer_page import linear_frame
 
 ROUNDS, FRAMES = 4, 5
@@ -108,8 +108,7 @@ def settle(page, server, timeout: float = 600.0) -> float | None:
     start = time.time()
     calm = 0
     while time.time() - start < timeout and calm < 2:
-        idle = metric(server, "queue_depth") == 0 and metric(server, "workers_busy") == 0
-        calm = calm + 1 if idle and page.evaluate(SETTLED) else 0
+        calm = calm + 1 if farm_idle(server) and page.evaluate(SETTLED) else 0
         time.sleep(1)
     return time.time() - start if calm == 2 else None
 
@@ -265,8 +264,12 @@ def main() -> dict:
     return result
 
 
-def settled_cell(seconds) -> str:
-    """How long the farm and the client took to settle before the frames were timed."""
+def settled_cell(run: dict) -> str:
+    """How long the farm and the client took to settle before ``run``'s frames were timed
+    (its "settled_s"; "-" for a run from before settle)."""
+    if "settled_s" not in run:
+        return "-"
+    seconds = run["settled_s"]
     return "not at rest: timed beside renders" if seconds is None else f"{seconds:.0f} s"
 
 
@@ -278,8 +281,7 @@ def room_frames(firsts: dict) -> list[str]:
             continue
         warp, off, stock = (statistics.median(t["frames"][k]) for k in ("warp", "off", "stock"))
         rows.append([name, f"{warp:.0f} ms", f"{off:.0f} ms", f"{stock:.0f} ms",
-                     f"{warp / off:.2f}", f"{warp / stock:.2f}",
-                     settled_cell(t["settled_s"]) if "settled_s" in t else "-"])
+                     f"{warp / off:.2f}", f"{warp / stock:.2f}", settled_cell(t)])
         rows_res.append([name, *resolution_cells(t["frames"], t.get("resolution_error"))])
     if not rows:
         return []
@@ -328,8 +330,9 @@ def report(result: dict) -> list[str]:
              "frame a three.js app draws without this library. Each GI mode is compiled into the "
              "materials' programs (viewer/src/gi/material.js), so \"GI off\" is three.js's "
              "shading with the viewer's soft shadows; the frames are timed at rest: the farm "
-             "idle (no render beside the browser on two cores), every node the client's batches "
-             "named resident, none fading in (a fade compiles a second sample a node in). The GI is computed at "
+             "idle (no render beside the browser on two cores), every node the client's "
+             "batches named resident, none fading in (a fade compiles a second sample a node "
+             "in). The GI is computed at "
              f"{result['rounds'].get('default_resolution', 1)} of the frame's width and height "
              "(the library's default: a GI pass into a smaller target, upsampled by the "
              "materials, viewer/src/gimap.js); the second table times each resolution in the "
@@ -342,7 +345,7 @@ def report(result: dict) -> list[str]:
                  ["frame time, stock three.js materials (no GI library)", f"{stock:.0f} ms"],
                  ["ratio warp / off", f"{warp / off:.2f}"],
                  ["ratio warp / stock", f"{warp / stock:.2f}"],
-                 ["farm and client at rest after", settled_cell(result["settled_s"]) if "settled_s" in result else "-"],
+                 ["farm and client at rest after", settled_cell(result)],
                  ["node-ready event to upgraded frame",
                   ", ".join(f"node {u['key']}: {u['ms']:.0f} ms" for u in upgrades) or "none seen"],
              ]), "",
